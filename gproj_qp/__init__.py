@@ -1,0 +1,106 @@
+"""gproj_qp: hierarchical whole-body torque control with the generalized projector.
+
+Strict and soft priorities, continuous priority transitions and priority networks
+(Liu, Hak, Padois, ICRA 2015), in an analytical controller (paper eq. 5) and in QPs that
+respect torque and joint limits.
+"""
+
+__version__ = "0.1.0"
+
+import os as _os
+import sys as _sys
+
+# MuJoCo picks its OpenGL backend when it is imported. On a headless Linux machine (no
+# display) render offscreen with EGL unless the user chose a backend.
+if (
+    _sys.platform.startswith("linux")
+    and "MUJOCO_GL" not in _os.environ
+    and not _os.environ.get("DISPLAY")
+    and not _os.environ.get("WAYLAND_DISPLAY")
+):
+    _os.environ["MUJOCO_GL"] = "egl"
+
+from .errors import (
+    ControlFault,
+    DuplicateNameError,
+    GainError,
+    GprojError,
+    InputError,
+    ModelError,
+    NonFiniteError,
+    PriorityCycleError,
+    PriorityError,
+    RangeError,
+    ScenarioError,
+    ScheduleError,
+    ShapeError,
+    SolverError,
+    SolverNotFoundError,
+    UnknownBackendError,
+    UnknownFrameError,
+    UnknownNameError,
+    UnknownRobotError,
+    UnknownScenarioError,
+    UnknownTaskError,
+)
+from .priority import PriorityMatrix
+from .projector import StackProjector, generalized_projector, task_projectors
+from .robot import Robot, available_robots, load_robot
+from .stack import TaskStack
+from .state import RobotState
+from .tasks import Gain, OrientationTask, PoseTask, PositionTask, PostureTask, Task, TaskTerms
+from .trajectories import ConstantTarget, Lemniscate, MinimumJerk, Trajectory
+from .transitions import Phase, PrioritySchedule, PriorityTransition, transition_profile
+
+__all__ = [
+    "ConstantTarget",
+    "ControlFault",
+    "DuplicateNameError",
+    "Gain",
+    "GainError",
+    # errors
+    "GprojError",
+    "InputError",
+    "Lemniscate",
+    "MinimumJerk",
+    "ModelError",
+    "NonFiniteError",
+    "OrientationTask",
+    "Phase",
+    "PoseTask",
+    "PositionTask",
+    "PostureTask",
+    "PriorityCycleError",
+    "PriorityError",
+    "PriorityMatrix",
+    "PrioritySchedule",
+    "PriorityTransition",
+    "RangeError",
+    # robot and state
+    "Robot",
+    "RobotState",
+    "ScenarioError",
+    "ScheduleError",
+    "ShapeError",
+    "SolverError",
+    "SolverNotFoundError",
+    "StackProjector",
+    # tasks
+    "Task",
+    "TaskStack",
+    "TaskTerms",
+    "Trajectory",
+    "UnknownBackendError",
+    "UnknownFrameError",
+    "UnknownNameError",
+    "UnknownRobotError",
+    "UnknownScenarioError",
+    "UnknownTaskError",
+    "__version__",
+    "available_robots",
+    # projector and priorities
+    "generalized_projector",
+    "load_robot",
+    "task_projectors",
+    "transition_profile",
+]

@@ -1,0 +1,203 @@
+"""What every controller shares: the cycle's front end, typed results and fault handling.
+
+One control cycle (:meth:`Controller.compute`): validate the measured state, update the
+:class:`~gproj_qp.state.RobotState` once, read the priority matrix at ``t``, evaluate
+every task, recompute every generalized projector, then let the backend turn that into
+a torque [N m]. A cycle that cannot produce a finite torque falls back to the safe
+torque and is flagged (or raises :class:`~gproj_qp.errors.ControlFault` when
+``on_fault="raise"``): NaN is never sent to the plant.
+
+Safe torque: gravity compensation ``g(q)`` at the last valid configuration, clipped to
+the torque limits. The plant's own joint damping (the LWR's joint-impedance layer) then
+brings the arm to rest.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ControlFault, InputError
+from ..projector import DEFAULT_RTOL, DEFAULT_SINGULAR_BAND, StackProjector
+from ..robot import Robot
+from ..stack import TaskStack
+from ..state import RobotState
+from ..tasks.base import TaskTerms
+from ..validation import as_float, readonly
+
+__all__ = ["ControlResult", "Controller", "CycleInputs"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class ControlResult:
+    """The output of one control cycle."""
+
+    tau: np.ndarray  #: commanded joint torque [N m]
+    status: str  #: "ok", "unconstrained" (QP: no constraint active), or a fallback reason
+    fallback: bool = False  #: True if ``tau`` is the safe torque
+    compute_time: float = 0.0  #: wall time of the whole cycle [s]
+    solve_time: float = 0.0  #: wall time of the QP solve [s] (0 if none)
+    iterations: int = 0  #: solver iterations
+    active: tuple[str, ...] = ()  #: labels of active constraint rows
+    message: str = ""
+    task_errors: list[np.ndarray] = field(default_factory=list)  #: e_i per task (task units)
+    task_commands: list[np.ndarray] = field(default_factory=list)  #: w_i [N, N m] or a_i* [m/s^2, rad/s^2]
+    ddq: np.ndarray | None = None  #: predicted joint acceleration [rad/s^2] (QP backends)
+    alpha: np.ndarray | None = None  #: priority matrix used
+
+    @property
+    def ok(self) -> bool:
+        return not self.fallback
+
+
+@dataclass
+class CycleInputs:
+    """The front end's products, passed to a backend's :meth:`Controller._command`."""
+
+    state: RobotState
+    t: float
+    alpha: np.ndarray
+    terms: list[TaskTerms]
+    jacobian: np.ndarray  #: stacked J, m x n
+    projectors: np.ndarray  #: (nt, n, n)
+
+
+class Controller(ABC):
+    """Base class of the backends.
+
+    Args:
+        robot: the robot (its Pinocchio model is the controller's model).
+        stack: the task stack (tasks and priority schedule).
+        torque_limit_scale: multiplies every joint torque limit (both backends report
+            against the scaled limits; only the QP enforces them).
+        projector_rtol: relative rank tolerance of the generalized projectors.
+        singular_band: relative residual below which a nearly dependent direction's
+            weight is ramped to 0 (continuity through singularities; 0 = the paper's
+            hard rank decision). See :func:`~gproj_qp.projector.generalized_projector`.
+        on_fault: ``"fallback"`` (safe torque, flagged) or ``"raise"``.
+    """
+
+    backend = "base"
+    #: Whether the backend needs the tasks' drifts dJ dq.
+    needs_drift = False
+
+    def __init__(
+        self,
+        robot: Robot,
+        stack: TaskStack,
+        *,
+        torque_limit_scale: float = 1.0,
+        projector_rtol: float = DEFAULT_RTOL,
+        singular_band: float = DEFAULT_SINGULAR_BAND,
+        on_fault: str = "fallback",
+    ) -> None:
+        if not isinstance(robot, Robot):
+            raise InputError(f"robot must be a gproj_qp.Robot, got {robot!r}")
+        if not isinstance(stack, TaskStack) or len(stack) == 0:
+            raise InputError(f"stack must be a non-empty gproj_qp.TaskStack, got {stack!r}")
+        if on_fault not in ("fallback", "raise"):
+            raise InputError(f"on_fault must be 'fallback' or 'raise', got {on_fault!r}")
+        self.robot = robot
+        self.stack = stack
+        self.nv = robot.nv
+        self.on_fault = on_fault
+        self.torque_limit_scale = as_float(torque_limit_scale, "torque_limit_scale", low=0.0, high=10.0, low_open=True)
+        self.tau_limit = readonly(robot.tau_max * self.torque_limit_scale)
+        self.state = RobotState(robot)
+        self.projector = StackProjector(stack.block_sizes, robot.nv, rtol=projector_rtol, singular_band=singular_band)
+        self._P = np.empty((len(stack), robot.nv, robot.nv))
+        self._J = np.empty((stack.dim, robot.nv))
+        self._rows = []
+        r = 0
+        for d in stack.block_sizes:
+            self._rows.append(slice(r, r + d))
+            r += d
+        self._safe_q = np.array(robot.q0, dtype=float)
+        self._safe_state = RobotState(robot)
+        self.cycles = 0
+        self.fallbacks = 0
+
+    # ------------------------------------------------------------------ cycle
+    def compute(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult:
+        """One control cycle at measured ``q`` [rad], ``dq`` [rad/s] and time ``t`` [s]."""
+        t_start = time.perf_counter()
+        self.cycles += 1
+        q = np.asarray(q, dtype=float)
+        dq = np.asarray(dq, dtype=float)
+        if q.shape != (self.nv,) or dq.shape != (self.nv,):
+            raise InputError(f"q and dq must have shape ({self.nv},), got {q.shape} and {dq.shape}")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+            return self._fault("non-finite state", "the measured q or dq contains NaN or inf", t_start)
+        try:
+            inputs = self._front_end(q, dq, t)
+        except FloatingPointError as exc:  # pragma: no cover - numpy set to raise by a user
+            return self._fault("numerical error", str(exc), t_start)
+        for k, terms in enumerate(inputs.terms):
+            if not (np.all(np.isfinite(terms.error)) and np.all(np.isfinite(terms.error_rate))):
+                return self._fault(
+                    "non-finite task", f"task {self.stack.names[k]!r} gave a non-finite error", t_start, inputs
+                )
+        if not np.all(np.isfinite(inputs.jacobian)):
+            return self._fault("non-finite task", "a task Jacobian contains NaN or inf", t_start, inputs)
+        result = self._command(inputs)
+        if not result.fallback and not np.all(np.isfinite(result.tau)):
+            return self._fault("non-finite command", "the backend produced a non-finite torque", t_start, inputs)
+        if result.fallback:
+            self.fallbacks += 1
+            if self.on_fault == "raise":
+                raise ControlFault(f"control cycle at t = {t:.4f} s failed: {result.message}", result=result)
+        else:
+            self._safe_q[:] = q
+        result.task_errors = [tt.error for tt in inputs.terms]
+        result.alpha = inputs.alpha
+        result.compute_time = time.perf_counter() - t_start
+        return result
+
+    def _front_end(self, q: np.ndarray, dq: np.ndarray, t: float) -> CycleInputs:
+        st = self.state
+        st.update(q, dq, t, check=False)
+        alpha = self.stack.alpha_at(t)
+        terms = self.stack.evaluate(st, t, with_drift=self.needs_drift)
+        J = self._J
+        for sl, tt in zip(self._rows, terms):
+            J[sl] = tt.jacobian
+        P = self.projector.compute(J, alpha, out=self._P)
+        return CycleInputs(st, t, alpha, terms, J, P)
+
+    @abstractmethod
+    def _command(self, inputs: CycleInputs) -> ControlResult:
+        """Turn the cycle's inputs into a torque."""
+
+    # ------------------------------------------------------------------ faults
+    def safe_torque(self) -> np.ndarray:
+        """Gravity compensation at the last valid configuration, clipped to the limits [N m]."""
+        st = self._safe_state
+        st.update(self._safe_q, np.zeros(self.nv), check=False)
+        return np.clip(st.gravity, -self.tau_limit, self.tau_limit)
+
+    def _fault(self, status: str, message: str, t_start: float, inputs: CycleInputs | None = None) -> ControlResult:
+        logger.warning("control fault (%s): %s; sending the safe torque", status, message)
+        res = ControlResult(self.safe_torque(), status=status, fallback=True, message=message)
+        self.fallbacks += 1
+        if inputs is not None:
+            res.task_errors = [tt.error for tt in inputs.terms]
+            res.alpha = inputs.alpha
+        res.compute_time = time.perf_counter() - t_start
+        if self.on_fault == "raise":
+            raise ControlFault(f"control cycle failed ({status}): {message}", result=res)
+        return res
+
+    def reset(self) -> None:
+        """Forget solver warm starts and counters (the stack is left as is)."""
+        self.cycles = 0
+        self.fallbacks = 0
+        self._safe_q[:] = self.robot.q0
+
+    def describe(self) -> str:
+        return f"{self.backend} controller, torque limits x{self.torque_limit_scale:g}"

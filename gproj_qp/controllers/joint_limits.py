@@ -1,0 +1,89 @@
+r"""Joint position and velocity limits as bounds on the next joint acceleration.
+
+The plant integrates one control period ``dt`` with semi-implicit Euler (MuJoCo):
+:math:`\dot q^+ = \dot q + dt\,\ddot q`, :math:`q^+ = q + dt\,\dot q^+`. A bound on
+:math:`\ddot q` is *viable* (after Del Prete, "Joint position and velocity bounds in
+discrete-time acceleration/torque control of robot manipulators", RA-L 2018) if from the
+next state the joint can still stop before its position limit with a deceleration of at
+most :math:`a_{max}`:
+
+.. math:: \dot q^+ \le \sqrt{2 a_{max} (q_{max} - q^+)}
+          \iff \dot q^+ \le u_{max} = -a_{max} dt + \sqrt{a_{max}^2 dt^2 + 2 a_{max} (q_{max} - q)}
+
+(and symmetrically at :math:`q_{min}`), intersected with the velocity limit
+:math:`|\dot q^+| \le v_{max}`. This implies :math:`q^+ \le q_{max}` (no separate
+position bound is needed), and if the current state is viable, decelerating at
+:math:`a_{max}` always satisfies it, so the bounds are compatible with any torque limit
+that can deliver :math:`a_{max}`; the QP keeps them soft (an exact penalty) so a cycle
+where the torque limits cannot deliver it is still solved, with the excursion reported.
+With semi-implicit Euler the discrete stopping distance is shorter than
+:math:`\dot q^2 / 2 a_{max}`, so the continuous-time bound is conservative.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from ..validation import as_vector, readonly
+
+__all__ = ["JointLimitBounds"]
+
+
+class JointLimitBounds:
+    """Acceleration bounds [rad/s^2] from position [rad] and velocity [rad/s] limits.
+
+    Args:
+        q_min, q_max: position limits [rad] (a ``margin`` [rad] is kept inside them).
+        v_max: velocity limits [rad/s] (``inf`` for none).
+        a_max: deceleration available to stop a joint [rad/s^2] (per joint, > 0).
+        dt: control period [s].
+    """
+
+    def __init__(
+        self,
+        q_min: np.ndarray,
+        q_max: np.ndarray,
+        v_max: np.ndarray,
+        a_max: np.ndarray,
+        dt: float,
+        *,
+        margin: float = 0.0,
+        position: bool = True,
+        velocity: bool = True,
+    ) -> None:
+        n = len(q_min)
+        self.q_min = readonly(as_vector(q_min, n, "q_min", finite=False) + margin)
+        self.q_max = readonly(as_vector(q_max, n, "q_max", finite=False) - margin)
+        if np.any(self.q_max <= self.q_min):
+            raise InputError(f"joint position limits leave no room with margin {margin} rad")
+        self.v_max = readonly(as_vector(v_max, n, "v_max", finite=False))
+        self.a_max = readonly(as_vector(a_max, n, "a_max", allow_scalar=True))
+        if np.any(self.a_max <= 0.0):
+            raise InputError(f"a_max must be positive [rad/s^2], got {self.a_max.tolist()}")
+        if not dt > 0.0:
+            raise InputError(f"dt must be positive [s], got {dt}")
+        self.dt = float(dt)
+        self.position = bool(position)
+        self.velocity = bool(velocity)
+
+    def velocity_bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds on the next velocity [rad/s] (viability and velocity limits)."""
+        a, dt = self.a_max, self.dt
+        lo = np.full_like(q, -np.inf)
+        hi = np.full_like(q, np.inf)
+        if self.position:
+            with np.errstate(invalid="ignore"):
+                d_hi = np.maximum(self.q_max - q, 0.0)
+                d_lo = np.maximum(q - self.q_min, 0.0)
+                hi = np.where(np.isfinite(d_hi), -a * dt + np.sqrt(a * a * dt * dt + 2.0 * a * d_hi), np.inf)
+                lo = np.where(np.isfinite(d_lo), a * dt - np.sqrt(a * a * dt * dt + 2.0 * a * d_lo), -np.inf)
+        if self.velocity:
+            hi = np.minimum(hi, self.v_max)
+            lo = np.maximum(lo, -self.v_max)
+        return lo, hi
+
+    def acceleration_bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(ddq_lo, ddq_hi)`` [rad/s^2] for the next control period."""
+        lo, hi = self.velocity_bounds(q)
+        return (lo - dq) / self.dt, (hi - dq) / self.dt

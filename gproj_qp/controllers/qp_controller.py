@@ -1,0 +1,456 @@
+r"""The QP backend: the generalized projector inside a QP with torque and joint limits.
+
+Two formulations (SPEC section 3), both over the same robot and task stack as the
+analytical backend:
+
+``wrench`` (default) -- constrained eq. 5. Variables: the task wrenches
+:math:`x = [w_1; \dots; w_{n_t}]`.
+
+.. math::
+    \min_x \sum_i \|w_i - w_i^*\|^2_{W_i}
+    \quad\text{s.t.}\quad
+    \tau(x) = g + \sum_i P_i J_i^T w_i \in [-\tau_{max}, \tau_{max}],\quad
+    \ddot q(x) = \tilde M^{-1}(\tau(x) - h - D\dot q) \in [\ddot q_{lo}, \ddot q_{hi}]
+
+With no active constraint the solution is :math:`w = w^*` and the torque is eq. 5
+exactly (no regulariser bias).
+
+``dynamics`` -- GHC with the full model. Variables: one joint acceleration per task
+:math:`\ddot q_i` (the joint acceleration :math:`\ddot q = \sum_i P_i \ddot q_i` and the
+torque :math:`\tau = \tilde M \ddot q + h + D\dot q` are eliminated, which is the same
+problem with fewer variables).
+
+.. math::
+    \min \sum_i \|J_i \ddot q_i + \dot J_i \dot q - a_i^*\|^2_{W_i} + \epsilon \|N_i \ddot q_i\|^2
+
+subject to the same torque and joint bounds. Unconstrained, with isotropic task weights
+(or full-row-rank tasks), :math:`\ddot q = \sum_i P_i J_i^+ (a_i^* - \dot J_i \dot q)`,
+and strict priorities hold at the acceleration level (:math:`J_j P_i = 0`).
+
+Model: :math:`\tilde M = M + dt\,D` -- the plant integrates its joint damping ``D``
+implicitly over the control period ``dt`` (MuJoCo ``implicitfast``), and the prediction
+uses that same discrete model (``implicit_damping=True``); with ``False``,
+:math:`\tilde M = M`.
+
+Joint position and velocity limits enter as bounds on the predicted acceleration
+(:class:`~gproj_qp.controllers.joint_limits.JointLimitBounds`, viability after Del
+Prete 2018), each softened by one slack variable with a large quadratic weight so that
+the QP stays feasible when the torque limits cannot deliver the deceleration; torque
+limits are hard.
+
+Task weights: the user weight of each task times a priority factor
+``priority_weight_ratio ** e_i``, ``e_i = clip((r_i - r_max) / 2, -4, 0) - min_k e_k``,
+where ``r_i`` is the task's hierarchy rank (:func:`~gproj_qp.projector.hierarchy_rank`): in a strict ladder
+each level weighs ``priority_weight_ratio`` times the level below, so when limits bind
+the lower tasks give way first. The factor is continuous in ``alpha``.
+
+An infeasible or failed QP never ends a run: the cycle returns the safe torque, flagged
+(``fallback=True``), unless ``on_fault="raise"``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..projector import hierarchy_rank
+from ..validation import as_float, as_matrix, as_vector, readonly
+from .base import Controller, ControlResult, CycleInputs
+from .joint_limits import JointLimitBounds
+from .qp_problem import QPProblem
+from .solvers import QPSolver, make_solver
+
+__all__ = ["FORMULATIONS", "LinearConstraint", "QPController"]
+
+FORMULATIONS = ("wrench", "dynamics")
+
+
+@dataclass(frozen=True)
+class LinearConstraint:
+    """A user constraint ``lower <= E v <= upper`` on ``v = ddq`` [rad/s^2] or ``v = tau`` [N m]."""
+
+    name: str
+    on: str
+    E: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @classmethod
+    def make(cls, name: str, on: str, E: Any, lower: Any, upper: Any, n: int) -> LinearConstraint:
+        if on not in ("ddq", "tau"):
+            raise InputError(f"constraint {name!r}: 'on' must be 'ddq' or 'tau', got {on!r}")
+        E = as_matrix(E, (None, n), f"constraint {name!r}: E")
+        k = E.shape[0]
+        lo = as_vector(lower, k, f"constraint {name!r}: lower", finite=False, allow_scalar=True)
+        hi = as_vector(upper, k, f"constraint {name!r}: upper", finite=False, allow_scalar=True)
+        if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
+            raise InputError(f"constraint {name!r}: need lower <= upper (no NaN)")
+        return cls(name, on, readonly(E), readonly(lo), readonly(hi))
+
+
+def default_joint_deceleration(robot: Any, tau_limit: np.ndarray, cap: float = 10.0, share: float = 0.25) -> np.ndarray:
+    """A deceleration [rad/s^2] each joint can surely get: ``min(cap, share * tau_lim / M_jj(q0))``."""
+    st = robot.state(robot.q0)
+    Mjj = np.diag(st.mass_matrix) + robot.armature
+    return np.minimum(cap, share * tau_limit / Mjj)
+
+
+class QPController(Controller):
+    """The generalized projector in a QP with torque and joint limits.
+
+    Args:
+        robot, stack: as for every backend.
+        formulation: ``"wrench"`` (default) or ``"dynamics"``.
+        solver: a name accepted by :func:`~gproj_qp.controllers.solvers.make_solver`.
+        torque_limits, position_limits, velocity_limits: switch each constraint.
+        constraints: extra :class:`LinearConstraint` on ``ddq`` or ``tau``.
+        control_dt: control period [s] used by the joint bounds and the implicit damping
+            model (default: the robot's plant step).
+        joint_deceleration: deceleration [rad/s^2] kept available to stop a joint before
+            its limit (scalar or per joint; default from the torque limits and M(q0)).
+        joint_limit_margin: distance [rad] kept from the position limits.
+        priority_weight_ratio: weight ratio between consecutive strict levels (>= 1).
+        nullspace_regularisation: ``epsilon`` of the dynamics formulation, relative to each
+            task's curvature ``trace(J_i^T W_i J_i) / m_i``.
+        task_damping: ``lambda^2`` added to each task's Hessian (dynamics; damped least
+            squares near singularities; 0 keeps the closed form exact).
+        slack_weight: quadratic weight of the joint-bound slacks, relative to the
+            largest task weight.
+        solver_eps: absolute tolerance of the solver.
+        skip_solve_when_feasible: if the unconstrained optimum satisfies every
+            constraint it is returned without calling the solver (it *is* the QP's
+            solution, exactly).
+    """
+
+    backend = "qp"
+
+    def __init__(
+        self,
+        robot: Any,
+        stack: Any,
+        *,
+        formulation: str = "wrench",
+        solver: str | QPSolver = "proxqp",
+        torque_limits: bool = True,
+        position_limits: bool = True,
+        velocity_limits: bool = True,
+        constraints: Sequence[LinearConstraint] = (),
+        control_dt: float | None = None,
+        joint_deceleration: Any = None,
+        joint_limit_margin: float = 0.0,
+        implicit_damping: bool = True,
+        priority_weight_ratio: float = 100.0,
+        nullspace_regularisation: float = 1e-4,
+        task_damping: float = 0.0,
+        slack_weight: float = 100.0,
+        solver_eps: float = 1e-9,
+        skip_solve_when_feasible: bool = True,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(robot, stack, **kwargs)
+        if formulation not in FORMULATIONS:
+            from ..errors import UnknownNameError
+
+            raise UnknownNameError(formulation, FORMULATIONS, what="formulation")
+        self.formulation = formulation
+        self.needs_drift = formulation == "dynamics"
+        self.solver = solver if isinstance(solver, QPSolver) else make_solver(solver, eps=solver_eps)
+        self.torque_limits = bool(torque_limits)
+        self.dt = as_float(robot.dt if control_dt is None else control_dt, "control_dt", low=0.0, low_open=True)
+        n = robot.nv
+        if joint_deceleration is None:
+            a_max = default_joint_deceleration(robot, self.tau_limit)
+        else:
+            a_max = as_vector(joint_deceleration, n, "joint_deceleration", allow_scalar=True)
+        self.joint_bounds: JointLimitBounds | None = None
+        if position_limits or velocity_limits:
+            self.joint_bounds = JointLimitBounds(
+                robot.q_min,
+                robot.q_max,
+                robot.v_max,
+                a_max,
+                self.dt,
+                margin=as_float(joint_limit_margin, "joint_limit_margin", low=0.0),
+                position=position_limits,
+                velocity=velocity_limits,
+            )
+        self.constraints = tuple(constraints)
+        for c in self.constraints:
+            if not isinstance(c, LinearConstraint) or c.E.shape[1] != n:
+                raise InputError(f"constraints must be LinearConstraint on {n} joints, got {c!r}")
+        self.damping = robot.damping.copy()
+        self.implicit_damping = bool(implicit_damping)
+        self.priority_weight_ratio = as_float(priority_weight_ratio, "priority_weight_ratio", low=1.0)
+        self.nullspace_regularisation = as_float(
+            nullspace_regularisation, "nullspace_regularisation", low=0.0, low_open=True
+        )
+        self.task_damping = as_float(task_damping, "task_damping", low=0.0)
+        self.slack_weight = as_float(slack_weight, "slack_weight", low=0.0, low_open=True)
+        self.skip_solve_when_feasible = bool(skip_solve_when_feasible)
+        self.joint_names = robot.joint_names
+        self.last_problem: QPProblem | None = None
+        self.solves = 0
+        self._eye = np.eye(n)
+
+    def describe(self) -> str:
+        return (
+            f"qp controller ({self.formulation}, solver {self.solver.name}), torque limits x{self.torque_limit_scale:g}"
+        )
+
+    def reset(self) -> None:
+        super().reset()
+        self.solver.reset()
+        self.solves = 0
+
+    # ------------------------------------------------------------------ helpers
+    def priority_factors(self, alpha: np.ndarray) -> np.ndarray:
+        """Per-task weight factors from the hierarchy rank (continuous in alpha)."""
+        r = hierarchy_rank(alpha)
+        expo = np.clip((r - r.max()) / 2.0, -4.0, 0.0)
+        # the least important task weighs 1: the solver's absolute tolerances then bound
+        # every wrench's error, and the largest weight is at most ratio^4
+        return self.priority_weight_ratio ** (expo - expo.min())
+
+    def _mass_model(self, inputs: CycleInputs) -> np.ndarray:
+        M = inputs.state.mass_matrix
+        if self.implicit_damping:
+            return M + self.dt * np.diag(self.damping)
+        return M.copy()
+
+    def _joint_rows(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        if self.joint_bounds is None:
+            return None
+        return self.joint_bounds.acceleration_bounds(q, dq)
+
+    def _labels(self, with_tau: bool, with_joint: bool) -> tuple[str, ...]:
+        out: list[str] = []
+        if with_tau:
+            out += [f"tau[{j}]" for j in self.joint_names]
+        if with_joint:
+            out += [f"ddq[{j}]" for j in self.joint_names]
+        for c in self.constraints:
+            out += [f"{c.name}[{k}]" for k in range(c.E.shape[0])]
+        return tuple(out)
+
+    def _user_rows(self, map_ddq: tuple[np.ndarray, np.ndarray], map_tau: tuple[np.ndarray, np.ndarray]):
+        """Rows of the user constraints in the variables: v = c0 + V x for v = ddq or tau."""
+        rows, lo, hi = [], [], []
+        for c in self.constraints:
+            c0, V = map_ddq if c.on == "ddq" else map_tau
+            rows.append(c.E @ V)
+            base = c.E @ c0
+            lo.append(c.lower - base)
+            hi.append(c.upper - base)
+        return rows, lo, hi
+
+    def _check_feasible(self, tau: np.ndarray, ddq: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None) -> bool:
+        if self.torque_limits and np.any(np.abs(tau) > self.tau_limit):
+            return False
+        if bounds is not None and (np.any(ddq < bounds[0]) or np.any(ddq > bounds[1])):
+            return False
+        for c in self.constraints:
+            v = c.E @ (ddq if c.on == "ddq" else tau)
+            if np.any(v < c.lower) or np.any(v > c.upper):
+                return False
+        return True
+
+    def _solve(self, problem: QPProblem, x0: np.ndarray) -> tuple[np.ndarray | None, Any]:
+        self.last_problem = problem
+        self.solves += 1
+        sol = self.solver.solve(problem, x0)
+        return sol.x, sol
+
+    def _fail(self, sol: Any, commands: list[np.ndarray]) -> ControlResult:
+        return ControlResult(
+            self.safe_torque(),
+            status=f"qp failed ({sol.status})",
+            fallback=True,
+            solve_time=sol.solve_time,
+            iterations=sol.iterations,
+            message=f"{self.solver.name} returned {sol.status}",
+            task_commands=commands,
+        )
+
+    def _finish_tau(self, tau: np.ndarray) -> np.ndarray:
+        if self.torque_limits:
+            # the solver meets the limits to its tolerance; remove that residue exactly
+            np.clip(tau, -self.tau_limit, self.tau_limit, out=tau)
+        return tau
+
+    # ------------------------------------------------------------------ backends
+    def _command(self, inputs: CycleInputs) -> ControlResult:
+        if self.formulation == "wrench":
+            return self._command_wrench(inputs)
+        return self._command_dynamics(inputs)
+
+    def _command_wrench(self, inputs: CycleInputs) -> ControlResult:
+        st, P, terms = inputs.state, inputs.projectors, inputs.terms
+        n = self.nv
+        tasks = self.stack.tasks
+        rows = self._rows
+        m = self.stack.dim
+        w_star = np.empty(m)
+        G = np.empty((n, m))
+        for i, (task, tt) in enumerate(zip(tasks, terms)):
+            w_star[rows[i]] = task.wrench(tt)
+            G[:, rows[i]] = P[i] @ tt.jacobian.T
+        g = st.gravity
+        tau0 = g + G @ w_star
+        Mt = self._mass_model(inputs)
+        bias = st.nonlinear_effects + self.damping * st.dq
+        sol = np.linalg.solve(Mt, np.column_stack([g - bias, G]))
+        a_free, K = sol[:, 0], sol[:, 1:]  # ddq(w) = a_free + K w
+        ddq0 = a_free + K @ w_star
+        bounds = self._joint_rows(st.q, st.dq)
+        commands = [w_star[r].copy() for r in rows]
+        if self.skip_solve_when_feasible and self._check_feasible(tau0, ddq0, bounds):
+            return ControlResult(tau0, status="unconstrained", task_commands=commands, ddq=ddq0)
+
+        # weights: task weight x priority factor (block diagonal)
+        factors = self.priority_factors(inputs.alpha)
+        ns = n if bounds is not None else 0
+        nx = m + ns
+        H = np.zeros((nx, nx))
+        for i, task in enumerate(tasks):
+            H[rows[i], rows[i]] = factors[i] * task.weight.matrix
+        wmax = float(np.max(np.diag(H)[:m]))
+        if ns:
+            H[m:, m:] = np.eye(ns) * self.slack_weight * wmax
+        gvec = np.zeros(nx)
+        gvec[:m] = -H[:m, :m] @ w_star
+        C_rows, lo_rows, hi_rows = [], [], []
+        if self.torque_limits:
+            C_rows.append(np.hstack([G, np.zeros((n, ns))]))
+            lo_rows.append(-self.tau_limit - g)
+            hi_rows.append(self.tau_limit - g)
+        if bounds is not None:
+            C_rows.append(np.hstack([K, np.eye(n)]))
+            lo_rows.append(bounds[0] - a_free)
+            hi_rows.append(bounds[1] - a_free)
+        ur, ul, uh = self._user_rows((a_free, K), (g, G))
+        for r_, l_, h_ in zip(ur, ul, uh):
+            C_rows.append(np.hstack([r_, np.zeros((r_.shape[0], ns))]))
+            lo_rows.append(l_)
+            hi_rows.append(h_)
+        problem = QPProblem(
+            H,
+            gvec,
+            np.vstack(C_rows),
+            np.concatenate(lo_rows),
+            np.concatenate(hi_rows),
+            row_labels=self._labels(self.torque_limits, bounds is not None),
+            var_labels=tuple(f"w_{t.name}[{k}]" for t in tasks for k in range(t.dim))
+            + tuple(f"slack[{j}]" for j in self.joint_names[:ns]),
+        )
+        x0 = np.concatenate([w_star, np.zeros(ns)])
+        x, solution = self._solve(problem, x0)
+        if x is None:
+            return self._fail(solution, commands)
+        w = x[:m]
+        tau = self._finish_tau(g + G @ w)
+        return ControlResult(
+            tau,
+            status="ok",
+            solve_time=solution.solve_time,
+            iterations=solution.iterations,
+            active=problem.active_rows(x),
+            task_commands=[w[r].copy() for r in rows],
+            ddq=a_free + K @ w,
+        )
+
+    def _task_hessians(self, inputs: CycleInputs, factors: np.ndarray):
+        """Per task: (H_i, f_i) of ||J y + dJdq - a*||^2_W + eps ||N y||^2 (+ lambda^2 ||y||^2)."""
+        n = self.nv
+        out = []
+        commands = []
+        N = self.projector.block_nullspaces(inputs.jacobian)
+        for i, (task, tt) in enumerate(zip(self.stack.tasks, inputs.terms)):
+            a_star = task.acceleration(tt)
+            commands.append(a_star)
+            b = a_star if tt.drift is None else a_star - tt.drift
+            J = tt.jacobian
+            W = factors[i] * task.weight.matrix
+            JW = J.T @ W
+            Hi = JW @ J
+            # the regulariser is relative to the task's own curvature (its trace per row):
+            # it only acts in the null space of J_i, so it biases nothing when no
+            # constraint is active, and it keeps the Hessian's conditioning ~1/epsilon
+            scale = max(float(np.trace(Hi)) / task.dim, 1e-12)
+            Hi = Hi + (self.nullspace_regularisation * scale) * N[i]
+            if self.task_damping:
+                Hi += self.task_damping * np.eye(n)
+            out.append((Hi, -(JW @ b)))
+        return out, commands
+
+    def _command_dynamics(self, inputs: CycleInputs) -> ControlResult:
+        st, P = inputs.state, inputs.projectors
+        n = self.nv
+        nt = len(self.stack)
+        factors = self.priority_factors(inputs.alpha)
+        blocks, commands = self._task_hessians(inputs, factors)
+        y0 = np.concatenate([np.linalg.solve(Hi, -fi) for Hi, fi in blocks])
+        S = np.hstack([P[i] for i in range(nt)])  # ddq = S y
+        Mt = self._mass_model(inputs)
+        bias = st.nonlinear_effects + self.damping * st.dq  # tau = Mt ddq + bias
+        ddq0 = S @ y0
+        tau0 = Mt @ ddq0 + bias
+        bounds = self._joint_rows(st.q, st.dq)
+        if self.skip_solve_when_feasible and self._check_feasible(tau0, ddq0, bounds):
+            return ControlResult(tau0, status="unconstrained", task_commands=commands, ddq=ddq0)
+        ny = nt * n
+        ns = n if bounds is not None else 0
+        nx = ny + ns
+        H = np.zeros((nx, nx))
+        gvec = np.zeros(nx)
+        for i, (Hi, fi) in enumerate(blocks):
+            sl = slice(i * n, (i + 1) * n)
+            H[sl, sl] = Hi
+            gvec[sl] = fi
+        hmax = float(np.max(np.diag(H)[:ny]))
+        if ns:
+            H[ny:, ny:] = np.eye(ns) * self.slack_weight * hmax
+        MS = Mt @ S
+        C_rows, lo_rows, hi_rows = [], [], []
+        if self.torque_limits:
+            C_rows.append(np.hstack([MS, np.zeros((n, ns))]))
+            lo_rows.append(-self.tau_limit - bias)
+            hi_rows.append(self.tau_limit - bias)
+        if bounds is not None:
+            C_rows.append(np.hstack([S, np.eye(n)]))
+            lo_rows.append(bounds[0])
+            hi_rows.append(bounds[1])
+        zero = np.zeros(n)
+        ur, ul, uh = self._user_rows((zero, S), (bias, MS))
+        for r_, l_, h_ in zip(ur, ul, uh):
+            C_rows.append(np.hstack([r_, np.zeros((r_.shape[0], ns))]))
+            lo_rows.append(l_)
+            hi_rows.append(h_)
+        problem = QPProblem(
+            H,
+            gvec,
+            np.vstack(C_rows),
+            np.concatenate(lo_rows),
+            np.concatenate(hi_rows),
+            row_labels=self._labels(self.torque_limits, bounds is not None),
+            var_labels=tuple(f"ddq_{t.name}[{j}]" for t in self.stack.tasks for j in self.joint_names)
+            + tuple(f"slack[{j}]" for j in self.joint_names[:ns]),
+        )
+        x0 = np.concatenate([y0, np.zeros(ns)])
+        x, solution = self._solve(problem, x0)
+        if x is None:
+            return self._fail(solution, commands)
+        ddq = S @ x[:ny]
+        tau = self._finish_tau(Mt @ ddq + bias)
+        return ControlResult(
+            tau,
+            status="ok",
+            solve_time=solution.solve_time,
+            iterations=solution.iterations,
+            active=problem.active_rows(x),
+            task_commands=commands,
+            ddq=ddq,
+        )

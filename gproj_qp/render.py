@@ -1,0 +1,99 @@
+"""Offscreen rendering of the MuJoCo plant: still images and videos.
+
+Headless Linux machines render with EGL (``MUJOCO_GL=egl``, set by ``import gproj_qp``
+when no display is present). Task targets can be drawn as markers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from .errors import GprojError, InputError
+
+__all__ = ["Renderer", "render_image"]
+
+
+class Renderer:
+    """An offscreen renderer of a MuJoCo model.
+
+    Args:
+        model: the MuJoCo model (e.g. ``robot.mj_model``).
+        width, height: image size [pixel] (at most the model's offscreen buffer,
+            1280 x 960 for the shipped LWR).
+        camera: a camera name of the model (default ``"overview"`` if present).
+    """
+
+    def __init__(self, model: mujoco.MjModel, width: int = 960, height: int = 720, camera: str | None = None) -> None:
+        self.model = model
+        try:
+            self._r = mujoco.Renderer(model, height=height, width=width)
+        except Exception as exc:  # OpenGL not available
+            raise GprojError(
+                f"cannot create an offscreen OpenGL context ({exc}); on a headless machine set "
+                "MUJOCO_GL=egl (or osmesa) before importing gproj_qp"
+            ) from exc
+        names = [model.camera(i).name for i in range(model.ncam)]
+        if camera is None:
+            camera = "overview" if "overview" in names else None
+        elif camera not in names:
+            raise InputError(f"unknown camera {camera!r}; the model has {names}")
+        self.camera = camera
+
+    def render(
+        self, data: mujoco.MjData, markers: Iterable[tuple[Sequence[float], Sequence[float]]] = ()
+    ) -> np.ndarray:
+        """An RGB image (``height x width x 3``, uint8) of ``data``; ``markers`` are
+        ``(position [m], rgba)`` spheres drawn at task targets."""
+        if self.camera is None:
+            self._r.update_scene(data)
+        else:
+            self._r.update_scene(data, camera=self.camera)
+        scene = self._r.scene
+        for pos, rgba in markers:
+            if scene.ngeom >= scene.maxgeom:
+                break
+            mujoco.mjv_initGeom(
+                scene.geoms[scene.ngeom],
+                int(mujoco.mjtGeom.mjGEOM_SPHERE),
+                np.array([0.018, 0, 0]),
+                np.asarray(pos, dtype=float),
+                np.eye(3).ravel(),
+                np.asarray(rgba, dtype=np.float32),
+            )
+            scene.ngeom += 1
+        return self._r.render().copy()
+
+    def close(self) -> None:
+        self._r.close()
+
+    def __enter__(self) -> Renderer:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def render_image(
+    robot: Any, path: str | Path, q: Any = None, *, width: int = 960, height: int = 720, camera: str | None = None
+) -> Path:
+    """Render the robot at configuration ``q`` [rad] (default ``q0``) into a PNG file."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = robot.q0 if q is None else np.asarray(q, dtype=float)
+    mujoco.mj_forward(m, d)
+    with Renderer(m, width, height, camera) as r:
+        img = r.render(d)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    plt.imsave(path, img)
+    return path

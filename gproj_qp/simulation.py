@@ -1,0 +1,330 @@
+"""Closed loop: a controller driving the MuJoCo plant.
+
+The plant is a fresh MuJoCo model loaded from the robot's MJCF (so that mismatch studies
+can change it without touching the controller's Pinocchio model). It steps at its own
+timestep (1 ms for the LWR); the controller runs every ``plant_steps_per_cycle`` steps
+(``control_rate`` Hz, 1 kHz by default) and its torque is held in between (zero-order
+hold). The plant's motors saturate at the (scaled) torque limits, as real drives do.
+
+Every control cycle is logged (:mod:`gproj_qp.runlog`): time, true ``q`` and ``dq``,
+commanded and applied torque, the priority matrix, every task's error and target, and
+the cycle's compute time.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from .controllers.base import Controller, ControlResult
+from .errors import InputError
+from .runlog import RunLogWriter
+from .validation import as_float, as_vector
+
+__all__ = ["PlantMismatch", "Simulation", "SimulationResult", "log_columns"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PlantMismatch:
+    """Differences between the plant and the controller's model, and sensor noise.
+
+    Attributes:
+        mass_scale: multiplies the mass and inertia of every moving link of the plant.
+        payload_mass: a point mass [kg] at the flange that the model does not know.
+        payload_offset: its position [m] in the flange (last link) frame.
+        q_noise_std: standard deviation [rad] of white noise on measured joint positions.
+        dq_noise_std: standard deviation [rad/s] of white noise on measured velocities.
+        seed: seed of the noise generator.
+    """
+
+    mass_scale: float = 1.0
+    payload_mass: float = 0.0
+    payload_offset: tuple[float, float, float] = (0.0, 0.0, 0.05)
+    q_noise_std: float = 0.0
+    dq_noise_std: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        as_float(self.mass_scale, "mass_scale", low=0.0, low_open=True)
+        as_float(self.payload_mass, "payload_mass", low=0.0)
+        as_vector(self.payload_offset, 3, "payload_offset")
+        as_float(self.q_noise_std, "q_noise_std", low=0.0)
+        as_float(self.dq_noise_std, "dq_noise_std", low=0.0)
+
+    @property
+    def is_nominal(self) -> bool:
+        return (
+            self.mass_scale == 1.0 and self.payload_mass == 0.0 and self.q_noise_std == 0.0 and self.dq_noise_std == 0.0
+        )
+
+    def apply(self, m: mujoco.MjModel) -> None:
+        """Change a plant model in place."""
+        if self.mass_scale != 1.0:
+            for b in range(1, m.nbody):
+                if m.body_jntnum[b] > 0 or m.body_parentid[b] != 0:
+                    m.body_mass[b] *= self.mass_scale
+                    m.body_inertia[b] *= self.mass_scale
+        if self.payload_mass > 0.0:
+            b = m.nbody - 1  # the last link carries the flange
+            m0, c0, I0 = float(m.body_mass[b]), np.array(m.body_ipos[b]), np.array(m.body_inertia[b])
+            mp, cp = self.payload_mass, np.array(self.payload_offset, dtype=float)
+            mt = m0 + mp
+            c = (m0 * c0 + mp * cp) / mt
+            # inertia about the new COM, in the link's principal axes (payload a point mass);
+            # off-diagonal terms from the shift are dropped (the COMs lie on the flange axis
+            # for the default offset)
+            d0, dp = c0 - c, cp - c
+            Idiag = I0 + m0 * (np.dot(d0, d0) - d0**2) + mp * (np.dot(dp, dp) - dp**2)
+            m.body_mass[b] = mt
+            m.body_ipos[b] = c
+            m.body_inertia[b] = Idiag
+
+
+def log_columns(controller: Controller) -> dict[str, tuple[int, str]]:
+    """The log's columns for a controller's robot and stack."""
+    n = controller.nv
+    nt = len(controller.stack)
+    m = controller.stack.dim
+    return {
+        "t": (1, "s"),
+        "q": (n, "rad"),
+        "dq": (n, "rad/s"),
+        "tau_cmd": (n, "N m"),
+        "tau_applied": (n, "N m"),
+        "alpha": (nt * nt, "1"),
+        "err_norm": (nt, "task units"),
+        "err": (m, "task units"),
+        "desired": (m, "task units"),
+        "ddq_pred": (n, "rad/s^2"),
+        "compute_us": (1, "us"),
+        "solve_us": (1, "us"),
+        "iterations": (1, "1"),
+        "fallback": (1, "bool"),
+        "unconstrained": (1, "bool"),
+        "n_active": (1, "1"),
+    }
+
+
+@dataclass
+class SimulationResult:
+    """What a run produced."""
+
+    folder: Path | None
+    cycles: int
+    duration: float  #: simulated time reached [s]
+    wall_time: float  #: [s]
+    fallback_cycles: int
+    interrupted: bool = False
+    q_final: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    log: dict[str, np.ndarray] | None = None
+
+
+class _Progress:
+    def __init__(self, total: float, enabled: bool) -> None:
+        self.total = total
+        self.enabled = enabled and total >= 3.0
+        self.last = 0.0
+        self.t0 = time.perf_counter()
+
+    def update(self, t: float) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if now - self.last < 0.5 and t < self.total:
+            return
+        self.last = now
+        frac = min(t / self.total, 1.0)
+        bar = "#" * int(30 * frac)
+        rate = t / max(now - self.t0, 1e-9)
+        sys.stderr.write(f"\r  [{bar:<30}] {t:7.2f}/{self.total:.2f} s simulated ({rate:4.2f}x real time)")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            self.enabled = False
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+class Simulation:
+    """A controller in closed loop with the MuJoCo plant.
+
+    Args:
+        controller: any :class:`~gproj_qp.controllers.base.Controller`.
+        q0, dq0: initial state [rad], [rad/s] (default the robot's ``q0``, at rest).
+        control_rate: controller rate [Hz]; a multiple of the plant step (1 kHz default).
+        mismatch: plant/model differences and sensor noise (default none).
+        torque_limit_scale: scales the plant motors' limits (default: the controller's).
+    """
+
+    def __init__(
+        self,
+        controller: Controller,
+        *,
+        q0: Any = None,
+        dq0: Any = None,
+        control_rate: float = 1000.0,
+        mismatch: PlantMismatch | None = None,
+        torque_limit_scale: float | None = None,
+    ) -> None:
+        self.controller = controller
+        robot = controller.robot
+        self.robot = robot
+        self.plant = mujoco.MjModel.from_xml_path(str(robot.path))
+        scale = (
+            controller.torque_limit_scale
+            if torque_limit_scale is None
+            else as_float(torque_limit_scale, "torque_limit_scale", low=0.0, low_open=True)
+        )
+        self.plant.actuator_ctrlrange[:] *= scale
+        self.plant.jnt_actfrcrange[:] *= scale
+        self.tau_limit = robot.tau_max * scale
+        self.mismatch = mismatch or PlantMismatch()
+        self.mismatch.apply(self.plant)
+        self.data = mujoco.MjData(self.plant)
+        n = robot.nv
+        self.q0 = as_vector(robot.q0 if q0 is None else q0, n, "q0")
+        self.dq0 = as_vector(np.zeros(n) if dq0 is None else dq0, n, "dq0")
+        rate = as_float(control_rate, "control_rate", low=0.0, low_open=True)
+        ratio = 1.0 / (rate * self.plant.opt.timestep)
+        k = round(ratio)
+        if k < 1 or abs(ratio - k) > 1e-6:
+            raise InputError(f"control_rate {rate} Hz must divide the plant rate {1.0 / self.plant.opt.timestep:g} Hz")
+        self.steps_per_cycle = k
+        self.control_dt = k * self.plant.opt.timestep
+        self._rng = np.random.default_rng(self.mismatch.seed)
+        self.reset()
+
+    def reset(self) -> None:
+        mujoco.mj_resetData(self.plant, self.data)
+        self.data.qpos[:] = self.q0
+        self.data.qvel[:] = self.dq0
+        mujoco.mj_forward(self.plant, self.data)
+
+    def _measure(self) -> tuple[np.ndarray, np.ndarray]:
+        q = self.data.qpos.copy()
+        dq = self.data.qvel.copy()
+        mm = self.mismatch
+        if mm.q_noise_std > 0.0:
+            q += self._rng.normal(0.0, mm.q_noise_std, q.shape)
+        if mm.dq_noise_std > 0.0:
+            dq += self._rng.normal(0.0, mm.dq_noise_std, dq.shape)
+        return q, dq
+
+    def run(
+        self,
+        duration: float,
+        *,
+        out: str | Path | None = None,
+        progress: bool = False,
+        keep_log: bool = True,
+        catch_interrupt: bool = False,
+        meta: dict[str, Any] | None = None,
+        on_cycle: Any = None,
+    ) -> SimulationResult:
+        """Simulate ``duration`` [s] from the current state.
+
+        Args:
+            out: run folder for the log (``log.npz``); None keeps it in memory only.
+            keep_log: return the log arrays in the result.
+            catch_interrupt: on Ctrl-C, finish the log and return (``interrupted=True``)
+                instead of re-raising.
+            on_cycle: optional ``f(t, result)`` called after every control cycle.
+        """
+        duration = as_float(duration, "duration", low=0.0, low_open=True)
+        ctrl = self.controller
+        stack = ctrl.stack
+        cols = log_columns(ctrl)
+        folder = Path(out) if out is not None else None
+        if folder is not None:
+            writer = RunLogWriter(folder, cols, meta=meta)
+        else:
+            import tempfile
+
+            self._tmp = tempfile.TemporaryDirectory(prefix="gproj_qp_run_")
+            writer = RunLogWriter(self._tmp.name, cols, meta=meta)
+        m, d = self.plant, self.data
+        n_cycles = math.floor(duration / self.control_dt + 1e-9)
+        bar = _Progress(duration, progress)
+        tasks = stack.tasks
+        rows = ctrl._rows
+        t = float(d.time)
+        cycles = 0
+        fallbacks = 0
+        interrupted = False
+        wall0 = time.perf_counter()
+        prev_tau: np.ndarray | None = None
+        try:
+            for _ in range(n_cycles):
+                t = float(d.time)
+                q_meas, dq_meas = self._measure()
+                res: ControlResult = ctrl.compute(q_meas, dq_meas, t)
+                tau = res.tau
+                if not np.all(np.isfinite(tau)):  # defence in depth: never send NaN
+                    tau = ctrl.safe_torque() if prev_tau is None else prev_tau
+                    res.fallback = True
+                d.ctrl[:] = tau
+                row = writer.row()
+                writer.set(row, "t", t)
+                writer.set(row, "q", d.qpos)
+                writer.set(row, "dq", d.qvel)
+                writer.set(row, "tau_cmd", tau)
+                writer.set(row, "alpha", res.alpha.ravel() if res.alpha is not None else np.nan)
+                if res.task_errors:
+                    errs = res.task_errors
+                    writer.set(row, "err_norm", [float(np.sqrt(e @ e)) for e in errs])
+                    for sl, e in zip(rows, errs):
+                        row[writer.offsets["err"].start + sl.start : writer.offsets["err"].start + sl.stop] = e
+                base = writer.offsets["desired"].start
+                for sl, task in zip(rows, tasks):
+                    row[base + sl.start : base + sl.stop] = task.desired(t)
+                if res.ddq is not None:
+                    writer.set(row, "ddq_pred", res.ddq)
+                writer.set(row, "compute_us", res.compute_time * 1e6)
+                writer.set(row, "solve_us", res.solve_time * 1e6)
+                writer.set(row, "iterations", res.iterations)
+                writer.set(row, "fallback", float(res.fallback))
+                writer.set(row, "unconstrained", float(res.status == "unconstrained"))
+                writer.set(row, "n_active", len(res.active))
+                fallbacks += int(res.fallback)
+                for _k in range(self.steps_per_cycle):
+                    mujoco.mj_step(m, d)
+                writer.set(row, "tau_applied", d.actuator_force)
+                prev_tau = tau
+                cycles += 1
+                if on_cycle is not None:
+                    on_cycle(t, res)
+                bar.update(float(d.time))
+        except KeyboardInterrupt:
+            interrupted = True
+            logger.warning("run interrupted at t = %.3f s; keeping the %d cycles simulated", t, cycles)
+            if not catch_interrupt:
+                raise
+        finally:  # an error or an interrupt keeps what was written
+            bar.close()
+            writer.close()
+        log = None
+        if keep_log:
+            from .runlog import load_log
+
+            log = load_log(writer.folder)
+        return SimulationResult(
+            folder,
+            cycles,
+            float(d.time),
+            time.perf_counter() - wall0,
+            fallbacks,
+            interrupted=interrupted,
+            q_final=d.qpos.copy(),
+            log=log,
+        )

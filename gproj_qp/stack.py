@@ -1,0 +1,313 @@
+"""The task stack: tasks plus their priority matrix as a function of time.
+
+>>> import gproj_qp as g
+>>> robot = g.load_robot("lwr4")
+>>> stack = g.TaskStack([
+...     g.PostureTask("posture", robot, kp=5.0, kd=0.01),
+...     g.PositionTask("ee", robot, "ee", [0.55, 0.05, 0.40], kp=300.0, kd=80.0),
+... ], priority="posture > ee")
+>>> _ = stack.swap("posture", "ee", start=1.0, duration=2.0)   # ee on top from t = 3 s
+>>> stack.priority_at(5.0).relation("ee", "posture")
+'ee > posture'
+
+All tasks are added before any transition is scheduled; a task that should appear later
+is added with ``active=False`` and inserted with :meth:`TaskStack.insert`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .errors import DuplicateNameError, InputError, PriorityError, UnknownTaskError
+from .priority import PriorityMatrix, parse_chains
+from .tasks.base import Task, TaskTerms
+from .transitions import Phase, PrioritySchedule
+from .validation import as_float
+
+if TYPE_CHECKING:
+    from .state import RobotState
+
+__all__ = ["TaskStack"]
+
+
+class TaskStack:
+    """Named tasks and a :class:`~gproj_qp.transitions.PrioritySchedule` over them.
+
+    Args:
+        tasks: the tasks, in stack order (their order in the Jacobian ``J``).
+        priority: the initial priority: a string of chains (``"a > b > c"``), a
+            :class:`PriorityMatrix`, or None (every task free and active).
+        label: name of the initial phase (default: the priority string).
+    """
+
+    def __init__(
+        self,
+        tasks: Iterable[Task] = (),
+        priority: str | PriorityMatrix | None = None,
+        *,
+        label: str | None = None,
+    ) -> None:
+        self._tasks: dict[str, Task] = {}
+        self._inactive: set[str] = set()
+        self._schedule: PrioritySchedule | None = None
+        self._initial_spec: str | PriorityMatrix | None = None
+        self._initial_label = label
+        for t in tasks:
+            self.add(t)
+        if priority is not None:
+            self.set_priority(priority, label=label)
+
+    # ----------------------------------------------------------------- tasks
+    def add(self, task: Task, *, active: bool = True) -> Task:
+        """Add a task (before any transition). Inactive tasks start removed (``alpha_ii = 1``)."""
+        if not isinstance(task, Task):
+            raise InputError(f"a stack holds Task objects, got {task!r}")
+        if task.name in self._tasks:
+            raise DuplicateNameError(f"the stack already has a task named {task.name!r}; names must be unique")
+        if self._schedule is not None and self._schedule.transitions:
+            raise PriorityError(
+                f"cannot add task {task.name!r} after transitions are scheduled; add every task "
+                "first (use active=False for one that appears later, then insert() it)"
+            )
+        self._tasks[task.name] = task
+        if not active:
+            self._inactive.add(task.name)
+        if self._schedule is not None:
+            # extend the initial matrix: the new task is free (and removed if inactive)
+            old = self._schedule.initial
+            names = self.names
+            A = np.zeros((len(names), len(names)))
+            A[: old.nt, : old.nt] = old.values
+            if not active:
+                A[-1, -1] = 1.0
+            self._schedule = PrioritySchedule(PriorityMatrix(names, A), label=self._schedule.initial_label)
+        return task
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self._tasks)
+
+    @property
+    def tasks(self) -> tuple[Task, ...]:
+        return tuple(self._tasks.values())
+
+    def __len__(self) -> int:
+        return len(self._tasks)
+
+    def __iter__(self):
+        return iter(self._tasks.values())
+
+    def __getitem__(self, name: str) -> Task:
+        return self.task(name)
+
+    def task(self, name: str) -> Task:
+        try:
+            return self._tasks[name]
+        except KeyError:
+            raise UnknownTaskError(name, self.names) from None
+
+    def index(self, name: str) -> int:
+        self.task(name)
+        return self.names.index(name)
+
+    @property
+    def block_sizes(self) -> tuple[int, ...]:
+        return tuple(t.dim for t in self._tasks.values())
+
+    @property
+    def dim(self) -> int:
+        return sum(self.block_sizes)
+
+    # ----------------------------------------------------------------- priorities
+    def matrix(
+        self,
+        spec: str | Sequence[Sequence[str]] | PriorityMatrix | None,
+        *,
+        removed: Iterable[str] = (),
+        soft: Mapping[tuple[str, str], float] | None = None,
+        base: PriorityMatrix | None = None,
+    ) -> PriorityMatrix:
+        """A priority matrix over this stack's tasks from chains, soft entries and removals."""
+        if isinstance(spec, PriorityMatrix):
+            if sorted(spec.names) != sorted(self.names):
+                raise PriorityError(f"the matrix's tasks {list(spec.names)} differ from the stack's {list(self.names)}")
+            return spec.reordered(self.names)
+        return PriorityMatrix.from_spec(self.names, spec, removed=removed, soft=soft, base=base)
+
+    def set_priority(self, priority: str | PriorityMatrix, *, label: str | None = None) -> PriorityMatrix:
+        """Set the initial priority (before any transition)."""
+        if self._schedule is not None and self._schedule.transitions:
+            raise PriorityError("the initial priority cannot change once transitions are scheduled")
+        if not self._tasks:
+            raise PriorityError("add tasks before setting their priority")
+        inactive = [n for n in self.names if n in self._inactive]
+        if isinstance(priority, PriorityMatrix):
+            A = self.matrix(priority)
+        else:
+            A = self.matrix(priority, removed=inactive)
+        default_label = priority if isinstance(priority, str) else A.describe()
+        self._schedule = PrioritySchedule(A, label=label or default_label)
+        return A
+
+    @property
+    def schedule(self) -> PrioritySchedule:
+        """The priority as a function of time (all tasks free if no priority was set)."""
+        if self._schedule is None:
+            if not self._tasks:
+                raise PriorityError("the stack has no task")
+            removed = [n for n in self.names if n in self._inactive]
+            self._schedule = PrioritySchedule(
+                PriorityMatrix.from_spec(self.names, None, removed=removed), label="all free"
+            )
+        return self._schedule
+
+    @property
+    def current(self) -> PriorityMatrix:
+        """The matrix at the end of every scheduled transition."""
+        return self.schedule.final
+
+    def _check_window(self, start: float, duration: float) -> tuple[float, float]:
+        t1 = as_float(start, "start", low=0.0)
+        T = as_float(duration, "duration", low=0.0, low_open=True)
+        return t1, t1 + T
+
+    def transition_to(
+        self,
+        priority: str | Sequence[Sequence[str]] | PriorityMatrix,
+        start: float,
+        duration: float,
+        *,
+        remove: Iterable[str] = (),
+        insert: Iterable[str] = (),
+        soft: Mapping[tuple[str, str], float] | None = None,
+        label: str | None = None,
+    ) -> PriorityMatrix:
+        """Move every entry that differs to a new priority over ``[start, start + duration]`` [s] (eq. 7).
+
+        Args:
+            priority: chains over the tasks that stay or become active.
+            remove: tasks removed by this transition (their ``alpha_ii -> 1``).
+            insert: removed tasks made active again (they must be placed in ``priority``).
+            soft: soft entries ``{(i, j): alpha_ij}`` on top of the chains.
+
+        Every task must end up either placed in a chain, related by a soft entry, or
+        removed; a task that is removed and not re-inserted stays removed.
+        """
+        t1, t2 = self._check_window(start, duration)
+        cur = self.current
+        remove, insert = list(remove), list(insert)
+        for n in remove + insert:
+            self.task(n)
+        for n in remove:
+            if cur.is_removed(n):
+                raise PriorityError(f"cannot remove task {n!r}: it is already removed")
+        for n in insert:
+            if not cur.is_removed(n):
+                raise PriorityError(f"cannot insert task {n!r}: it is active (only a removed task can be inserted)")
+        if isinstance(priority, PriorityMatrix):
+            target = self.matrix(priority)
+        else:
+            still_removed = [n for n in self.names if cur.is_removed(n) and n not in insert]
+            placed: set[str] = set()
+            chain_list = parse_chains(priority) if isinstance(priority, str) else [list(c) for c in priority]
+            for c in chain_list:
+                placed.update(c)
+            for n in insert:
+                if n not in placed:
+                    raise PriorityError(f"task {n!r} is inserted but not placed in the priority {priority!r}")
+            for n in still_removed:
+                if n in placed:
+                    raise PriorityError(
+                        f"task {n!r} is removed; list it in insert=[...] to place it in the priority again"
+                    )
+            target = self.matrix(
+                chain_list, removed=sorted(set(remove) | set(still_removed), key=self.names.index), soft=soft, base=cur
+            )
+        text = priority if isinstance(priority, str) else target.describe()
+        if remove:
+            text += f" ({', '.join(remove)} removed)"
+        if insert:
+            text += f" ({', '.join(insert)} inserted)"
+        self.schedule.add(target, t1, t2, label=label or text)
+        return target
+
+    def swap(self, a: str, b: str, start: float, duration: float, *, label: str | None = None) -> PriorityMatrix:
+        """Exchange the priorities of two tasks (``alpha_ab <-> alpha_ba``), eq. 7."""
+        t1, t2 = self._check_window(start, duration)
+        target = self.current.swapped(a, b)
+        self.schedule.add(target, t1, t2, label=label or f"swap {a}, {b}")
+        return target
+
+    def set_soft(
+        self,
+        i: str,
+        j: str,
+        value: float,
+        start: float,
+        duration: float,
+        *,
+        complementary: bool = True,
+        label: str | None = None,
+    ) -> PriorityMatrix:
+        """Move ``alpha[i, j]`` (and ``alpha[j, i] = 1 - value`` if complementary) to ``value``."""
+        t1, t2 = self._check_window(start, duration)
+        v = as_float(value, f"alpha[{i}, {j}]", low=0.0, high=1.0)
+        target = self.current.with_soft(i, j, v, complementary=complementary)
+        self.schedule.add(target, t1, t2, label=label or f"alpha[{i},{j}] = {v:g}")
+        return target
+
+    def remove(self, name: str, start: float, duration: float, *, label: str | None = None) -> PriorityMatrix:
+        """Remove a task smoothly: ramp ``alpha_ii`` to 1 and release the tasks that yielded to it."""
+        t1, t2 = self._check_window(start, duration)
+        target = self.current.removed(name)
+        self.schedule.add(target, t1, t2, label=label or f"{name} removed")
+        return target
+
+    def insert(
+        self,
+        name: str,
+        start: float,
+        duration: float,
+        *,
+        above: Iterable[str] = (),
+        below: Iterable[str] = (),
+        label: str | None = None,
+    ) -> PriorityMatrix:
+        """Insert a removed task smoothly: ``alpha_ii -> 0``, strictly above the tasks of
+        ``above`` and strictly below those of ``below``."""
+        t1, t2 = self._check_window(start, duration)
+        target = self.current.inserted(name, above=above, below=below)
+        self.schedule.add(target, t1, t2, label=label or f"{name} inserted")
+        return target
+
+    def priority_at(self, t: float) -> PriorityMatrix:
+        return self.schedule.at(t)
+
+    def alpha_at(self, t: float) -> np.ndarray:
+        """The ``nt x nt`` priority values at time ``t`` [s]."""
+        return self.schedule.values_at(t)
+
+    def phases(self, t_end: float) -> list[Phase]:
+        """The holds of the schedule up to ``t_end`` [s]."""
+        return self.schedule.phases(t_end)
+
+    # ----------------------------------------------------------------- evaluation
+    def evaluate(self, state: RobotState, t: float, *, with_drift: bool = False) -> list[TaskTerms]:
+        """Every task's terms at the state and time ``t`` [s]."""
+        return [task.compute(state, t, with_drift=with_drift) for task in self._tasks.values()]
+
+    def describe(self) -> str:
+        lines = [f"task stack of {len(self)} tasks:"]
+        for t in self._tasks.values():
+            lines.append(f"  {t.name:<10} {type(t).__name__:<16} dim {t.dim}")
+        sch = self.schedule
+        lines.append(f"  initial priority: {sch.initial.describe()}")
+        for tr in sch.transitions:
+            lines.append(f"  [{tr.t1:g}, {tr.t2:g}] s -> {tr.label}")
+        return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        return f"TaskStack({list(self.names)})"

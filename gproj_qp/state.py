@@ -1,0 +1,120 @@
+"""The robot state of one control cycle.
+
+:class:`RobotState` runs the Pinocchio algorithms once per cycle and caches the frame
+quantities that tasks ask for. Tasks read it; they never call Pinocchio themselves.
+
+Valid after :meth:`RobotState.update`:
+    q [rad], dq [rad/s], M(q) [kg m^2], h(q, dq) = C(q, dq) dq + g(q) [N m], g(q) [N m],
+    joint Jacobians, frame placements. Frame Jacobians, velocities and drifts are computed
+    on first request and cached until the next update.
+
+Frames: every frame quantity is expressed in ``LOCAL_WORLD_ALIGNED`` (origin at the
+frame, axes of the world): linear rows first, angular rows second.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pinocchio as pin
+
+from .validation import as_vector
+
+if TYPE_CHECKING:
+    from .robot import Robot
+
+__all__ = ["RobotState"]
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+class RobotState:
+    """Kinematics and dynamics of a robot at one ``(q, dq)``, computed once per cycle."""
+
+    def __init__(self, robot: Robot) -> None:
+        self.robot = robot
+        self.model = robot.model
+        self.data = robot.model.createData()
+        self.nv = robot.nv
+        self.q = np.zeros(self.nv)
+        self.dq = np.zeros(self.nv)
+        self.t = 0.0
+        self._valid = False
+        self._jac: dict[int, np.ndarray] = {}
+        self._pose: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._drift: dict[int, np.ndarray] = {}
+        self._dj_valid = False
+
+    def update(self, q: np.ndarray, dq: np.ndarray, t: float = 0.0, *, check: bool = True) -> None:
+        """Recompute everything at joint positions ``q`` [rad] and velocities ``dq`` [rad/s]."""
+        if check:
+            q = as_vector(q, self.nv, "q")
+            dq = as_vector(dq, self.nv, "dq")
+        self.q[:] = q
+        self.dq[:] = dq
+        self.t = float(t)
+        # One pass: FK (positions, velocities), joint Jacobians, M, h = C dq + g, g.
+        pin.computeAllTerms(self.model, self.data, self.q, self.dq)
+        pin.updateFramePlacements(self.model, self.data)
+        self._jac.clear()
+        self._pose.clear()
+        self._drift.clear()
+        self._dj_valid = False
+        self._valid = True
+
+    # --------------------------------------------------------------- joint space
+    @property
+    def mass_matrix(self) -> np.ndarray:
+        """M(q) [kg m^2], symmetric positive definite."""
+        return self.data.M
+
+    @property
+    def nonlinear_effects(self) -> np.ndarray:
+        """h(q, dq) = C(q, dq) dq + g(q) [N m]."""
+        return self.data.nle
+
+    @property
+    def gravity(self) -> np.ndarray:
+        """g(q) [N m], the torque that holds the arm still against gravity."""
+        return self.data.g
+
+    # --------------------------------------------------------------- frames
+    def frame_jacobian(self, frame_id: int) -> np.ndarray:
+        """6 x nv Jacobian of a frame in LOCAL_WORLD_ALIGNED: [v; w] = J dq."""
+        J = self._jac.get(frame_id)
+        if J is None:
+            J = pin.getFrameJacobian(self.model, self.data, frame_id, _LWA)
+            self._jac[frame_id] = J
+        return J
+
+    def frame_pose(self, frame_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """(position [m] in world, rotation matrix frame-to-world) of a frame."""
+        pose = self._pose.get(frame_id)
+        if pose is None:
+            oMf = self.data.oMf[frame_id]
+            pose = (oMf.translation, oMf.rotation)
+            self._pose[frame_id] = pose
+        return pose
+
+    def frame_position(self, frame_id: int) -> np.ndarray:
+        return self.frame_pose(frame_id)[0]
+
+    def frame_rotation(self, frame_id: int) -> np.ndarray:
+        return self.frame_pose(frame_id)[1]
+
+    def frame_velocity(self, frame_id: int) -> np.ndarray:
+        """[v; w]: linear velocity [m/s] of the frame origin and angular velocity [rad/s], world axes."""
+        return self.frame_jacobian(frame_id) @ self.dq
+
+    def frame_drift(self, frame_id: int) -> np.ndarray:
+        """dJ/dt dq: the frame's classical acceleration [m/s^2; rad/s^2] when ddq = 0."""
+        a = self._drift.get(frame_id)
+        if a is None:
+            if not self._dj_valid:
+                pin.computeJointJacobiansTimeVariation(self.model, self.data, self.q, self.dq)
+                self._dj_valid = True
+            dJ = pin.getFrameJacobianTimeVariation(self.model, self.data, frame_id, _LWA)
+            a = dJ @ self.dq
+            self._drift[frame_id] = a
+        return a

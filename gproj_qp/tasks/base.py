@@ -1,0 +1,174 @@
+r"""The task contract.
+
+A task reads the cycle's :class:`~gproj_qp.state.RobotState` and returns its
+:class:`TaskTerms`: error :math:`e` (desired minus actual), its rate :math:`\dot e`,
+Jacobian :math:`J` (``m x n``, :math:`\dot x = J \dot q`), drift :math:`\dot J \dot q`
+and the target's acceleration. From them, its PD law gives
+
+* a wrench :math:`w = K_p e + K_d \dot e + w_{ff}` (analytical and ``wrench`` backends;
+  N and N m, from gains in N/m, N s/m or N m/rad, N m s/rad), and
+* a desired task acceleration :math:`a^* = \ddot x_d + K_p^a e + K_d^a \dot e`
+  (``dynamics`` formulation; gains in 1/s^2 and 1/s).
+
+Gains are non-negative scalars or symmetric matrices: ``kp`` positive definite, ``kd``
+positive semi-definite.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..errors import GainError, InputError
+from ..validation import readonly
+
+if TYPE_CHECKING:
+    from ..state import RobotState
+
+__all__ = ["Gain", "Task", "TaskTerms"]
+
+
+@dataclass
+class TaskTerms:
+    """What a task gives a controller at one cycle (task units, world axes)."""
+
+    error: np.ndarray  #: e = desired - actual
+    error_rate: np.ndarray  #: de/dt (velocity error)
+    jacobian: np.ndarray  #: J, m x n
+    drift: np.ndarray | None  #: dJ/dt dq (None unless requested)
+    target_acceleration: np.ndarray  #: desired task acceleration (feed-forward)
+
+
+class Gain:
+    """A scalar or a symmetric matrix gain of a ``dim``-dimensional task.
+
+    ``definite=True`` requires positive definiteness (stiffness), else semi-definiteness
+    (damping). Scalars are kept as scalars (fast path).
+    """
+
+    __slots__ = ("dim", "is_scalar", "matrix", "name", "value")
+
+    def __init__(self, value: Any, dim: int, name: str, *, definite: bool) -> None:
+        self.dim = dim
+        self.name = name
+        if isinstance(value, Gain):
+            value = value.matrix if not value.is_scalar else value.value
+        arr = np.asarray(value, dtype=float) if not isinstance(value, bool) else None
+        if arr is None or arr.dtype.kind not in "fiu":
+            raise GainError(f"{name} must be a number or a {dim} x {dim} matrix, got {value!r}")
+        if not np.all(np.isfinite(arr)):
+            raise GainError(f"{name} must be finite, got {value!r}")
+        if arr.ndim == 0:
+            g = float(arr)
+            if g < 0.0 or (definite and g == 0.0):
+                need = "> 0" if definite else ">= 0"
+                raise GainError(f"{name} must be {need}, got {g}")
+            self.is_scalar = True
+            self.value = g
+            self.matrix = readonly(np.eye(dim) * g)
+            return
+        if arr.ndim == 1 and arr.shape == (dim,):
+            arr = np.diag(arr)
+        if arr.shape != (dim, dim):
+            raise GainError(
+                f"{name} must be a scalar, {dim} diagonal entries or a {dim} x {dim} matrix, got shape {arr.shape}"
+            )
+        if not np.allclose(arr, arr.T, rtol=1e-10, atol=1e-12):
+            raise GainError(f"{name} must be symmetric; got {arr.tolist()}")
+        arr = 0.5 * (arr + arr.T)
+        eig = np.linalg.eigvalsh(arr)
+        if eig.min() < 0.0 or (definite and eig.min() <= 0.0):
+            need = "positive definite" if definite else "positive semi-definite"
+            raise GainError(f"{name} must be {need}; its smallest eigenvalue is {eig.min():.6g}")
+        self.is_scalar = False
+        self.value = float("nan")
+        self.matrix = readonly(arr)
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        return self.value * x if self.is_scalar else self.matrix @ x
+
+    def __repr__(self) -> str:
+        return f"{self.value:g}" if self.is_scalar else f"matrix {self.matrix.tolist()}"
+
+
+class Task(ABC):
+    """Base class of every task.
+
+    Args:
+        name: unique name in a stack.
+        dim: task dimension ``m``.
+        kp, kd: torque-level gains of the wrench law (analytical and ``wrench``).
+        accel_kp, accel_kd: acceleration-level gains [1/s^2], [1/s] (``dynamics``);
+            ``None`` if the task is only used by torque-level backends.
+        weight: weight of the task's objective in the QP backends (scalar or matrix).
+        wrench_feedforward: constant feed-forward wrench ``w_ff`` (task units).
+    """
+
+    #: Units of the task coordinates, for plots and reports.
+    units: str = ""
+
+    def __init__(
+        self,
+        name: str,
+        dim: int,
+        *,
+        kp: Any,
+        kd: Any,
+        accel_kp: Any = None,
+        accel_kd: Any = None,
+        weight: Any = 1.0,
+        wrench_feedforward: Any = None,
+    ) -> None:
+        if not isinstance(name, str) or not name:
+            raise InputError(f"a task name must be a non-empty string, got {name!r}")
+        self.name = name
+        self.dim = int(dim)
+        self.kp = Gain(kp, self.dim, f"task {name!r}: kp", definite=True)
+        self.kd = Gain(kd, self.dim, f"task {name!r}: kd", definite=False)
+        if (accel_kp is None) != (accel_kd is None):
+            raise GainError(f"task {name!r}: give both accel_kp and accel_kd, or neither")
+        self.accel_kp = (
+            None if accel_kp is None else Gain(accel_kp, self.dim, f"task {name!r}: accel_kp", definite=True)
+        )
+        self.accel_kd = (
+            None if accel_kd is None else Gain(accel_kd, self.dim, f"task {name!r}: accel_kd", definite=False)
+        )
+        self.weight = Gain(weight, self.dim, f"task {name!r}: weight", definite=True)
+        if wrench_feedforward is None:
+            self.wrench_feedforward = None
+        else:
+            from ..validation import as_vector
+
+            self.wrench_feedforward = readonly(
+                as_vector(wrench_feedforward, self.dim, f"task {name!r}: wrench_feedforward")
+            )
+
+    @abstractmethod
+    def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
+        """Error, rate, Jacobian (and drift if asked) at the state's configuration."""
+
+    def desired(self, t: float) -> np.ndarray:
+        """The target's position at time ``t`` (task units), for logs and plots."""
+        raise NotImplementedError
+
+    def wrench(self, terms: TaskTerms) -> np.ndarray:
+        """``w = Kp e + Kd de (+ w_ff)`` in task units (N, N m)."""
+        w = self.kp @ terms.error + self.kd @ terms.error_rate
+        if self.wrench_feedforward is not None:
+            w = w + self.wrench_feedforward
+        return w
+
+    def acceleration(self, terms: TaskTerms) -> np.ndarray:
+        """``a* = xdd_d + Kp^a e + Kd^a de``: desired task acceleration (m/s^2, rad/s^2)."""
+        if self.accel_kp is None or self.accel_kd is None:
+            raise GainError(
+                f"task {self.name!r} has no acceleration gains (accel_kp, accel_kd), which the "
+                "'dynamics' formulation needs"
+            )
+        return terms.target_acceleration + self.accel_kp @ terms.error + self.accel_kd @ terms.error_rate
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, dim={self.dim})"

@@ -1,0 +1,154 @@
+r"""Targets and trajectories that tasks sample at time ``t`` [s].
+
+Every trajectory returns ``(position, velocity, acceleration)`` from :meth:`sample`, in
+the task's units (m, m/s, m/s^2 for points; rad, rad/s, rad/s^2 for joints), with exact
+derivatives.
+
+* :class:`ConstantTarget`: a fixed point (or joint vector).
+* :class:`Lemniscate`: Bernoulli's lemniscate (a figure of eight) in a plane,
+  :math:`x = a \cos\theta / (1 + \sin^2\theta)`, :math:`y = a \sin\theta\cos\theta /
+  (1 + \sin^2\theta)`, :math:`\theta = 2\pi t / T + \phi`; the paper's orbital period is
+  :math:`T = 2\pi` s.
+* :class:`MinimumJerk`: a smooth point-to-point move (quintic, zero velocity and
+  acceleration at both ends).
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError, RangeError
+from .validation import as_float, as_vector, readonly
+
+__all__ = ["ConstantTarget", "Lemniscate", "MinimumJerk", "Trajectory", "as_trajectory"]
+
+
+class Trajectory(ABC):
+    """A target that moves: ``sample(t) -> (p, v, a)``."""
+
+    dim: int
+
+    @abstractmethod
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity and acceleration at time ``t`` [s]."""
+
+    def position(self, t: float) -> np.ndarray:
+        return self.sample(t)[0]
+
+
+class ConstantTarget(Trajectory):
+    """A fixed target (zero velocity and acceleration)."""
+
+    def __init__(self, value: Any, *, name: str = "target") -> None:
+        self.value = readonly(as_vector(value, None, name))
+        self.dim = self.value.shape[0]
+        self._zero = readonly(np.zeros(self.dim))
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.value, self._zero, self._zero
+
+    def __repr__(self) -> str:
+        return f"ConstantTarget({self.value.tolist()})"
+
+
+class Lemniscate(Trajectory):
+    """Bernoulli's lemniscate of half-width ``size`` [m] in the plane spanned by ``axes``.
+
+    Args:
+        center: centre of the figure, world frame [m] (3,).
+        size: half-width ``a`` [m]: the curve spans ``[-a, a]`` along the first axis and
+            ``[-a/(2 sqrt 2), a/(2 sqrt 2)]`` along the second.
+        period: orbital period ``T`` [s] (the paper's: 2 pi s).
+        axes: two orthonormal world directions ``(u, v)`` spanning the plane; default
+            ``u = y``, ``v = z`` (a vertical plane facing the robot).
+        phase: initial parameter ``phi`` [rad]; 0 starts at ``center + a u``.
+        t0: time [s] at which the parameter is ``phi``.
+    """
+
+    def __init__(
+        self,
+        center: Any,
+        size: float,
+        period: float = 2.0 * math.pi,
+        *,
+        axes: Any = ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
+        phase: float = 0.0,
+        t0: float = 0.0,
+    ) -> None:
+        self.center = readonly(as_vector(center, 3, "lemniscate center"))
+        self.size = as_float(size, "lemniscate size", low=0.0, low_open=True)
+        self.period = as_float(period, "lemniscate period", low=0.0, low_open=True)
+        ax = np.array(axes, dtype=float)
+        if ax.shape != (2, 3) or not np.all(np.isfinite(ax)):
+            raise InputError(f"lemniscate axes must be two 3-D vectors, got {axes!r}")
+        if not np.allclose(ax @ ax.T, np.eye(2), atol=1e-9):
+            raise InputError(f"lemniscate axes must be orthonormal, got {ax.tolist()}")
+        self.u = readonly(ax[0].copy())
+        self.v = readonly(ax[1].copy())
+        self.phase = as_float(phase, "lemniscate phase")
+        self.t0 = as_float(t0, "lemniscate t0")
+        self.dim = 3
+
+    def planar(self, theta: float) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
+        """Curve, first and second derivative w.r.t. ``theta`` in plane coordinates [m]."""
+        a = self.size
+        s, c = math.sin(theta), math.cos(theta)
+        D = 1.0 + s * s
+        x = a * c / D
+        y = a * s * c / D
+        dx = -a * s * (3.0 - s * s) / D**2
+        dy = a * (1.0 - 3.0 * s * s) / D**2
+        ddx = -a * c * (3.0 - 12.0 * s * s + s**4) / D**3
+        ddy = -a * s * c * (10.0 - 6.0 * s * s) / D**3
+        return (x, y), (dx, dy), (ddx, ddy)
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        w = 2.0 * math.pi / self.period
+        theta = w * (t - self.t0) + self.phase
+        (x, y), (dx, dy), (ddx, ddy) = self.planar(theta)
+        p = self.center + x * self.u + y * self.v
+        v = w * (dx * self.u + dy * self.v)
+        acc = w * w * (ddx * self.u + ddy * self.v)
+        return p, v, acc
+
+    def __repr__(self) -> str:
+        return f"Lemniscate(center={self.center.tolist()}, size={self.size}, period={self.period})"
+
+
+class MinimumJerk(Trajectory):
+    """A quintic move from ``start`` to ``goal`` over ``[t0, t0 + duration]`` [s]."""
+
+    def __init__(self, start: Any, goal: Any, t0: float, duration: float) -> None:
+        self.start = readonly(as_vector(start, None, "start"))
+        self.goal = readonly(as_vector(goal, self.start.shape[0], "goal"))
+        self.t0 = as_float(t0, "t0")
+        self.duration = as_float(duration, "duration", low=0.0, low_open=True)
+        self.dim = self.start.shape[0]
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        T = self.duration
+        tau = min(max((t - self.t0) / T, 0.0), 1.0)
+        d = self.goal - self.start
+        s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+        if 0.0 < tau < 1.0:
+            ds = 30.0 * tau**2 * (1.0 - tau) ** 2 / T
+            dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (T * T)
+        else:
+            ds = dds = 0.0
+        return self.start + s * d, ds * d, dds * d
+
+    def __repr__(self) -> str:
+        return f"MinimumJerk({self.start.tolist()} -> {self.goal.tolist()}, t0={self.t0}, T={self.duration})"
+
+
+def as_trajectory(target: Any, dim: int, name: str) -> Trajectory:
+    """A :class:`Trajectory` from a trajectory or a constant vector of length ``dim``."""
+    if isinstance(target, Trajectory):
+        if target.dim != dim:
+            raise RangeError(f"{name}: the trajectory has dimension {target.dim}, the task needs {dim}")
+        return target
+    return ConstantTarget(as_vector(target, dim, name), name=name)

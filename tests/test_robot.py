@@ -1,0 +1,208 @@
+"""The LWR 4+ model: Pinocchio (controller model) and MuJoCo (plant) agree, and the file
+carries the facts' limits."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+from conftest import random_configurations
+
+import gproj_qp as g
+
+DEG = np.pi / 180.0
+
+
+def test_limits_equal_the_facts_table(robot):
+    np.testing.assert_allclose(robot.q_max, np.array([170, 120, 170, 120, 170, 120, 170]) * DEG, atol=1e-7)
+    np.testing.assert_allclose(robot.q_min, -robot.q_max)
+    np.testing.assert_allclose(robot.v_max, np.array([110, 110, 128, 128, 204, 184, 184]) * DEG, atol=1e-7)
+    np.testing.assert_array_equal(robot.tau_max, [176, 176, 100, 100, 100, 38, 38])
+    np.testing.assert_allclose(robot.q0, np.array([0, -40, 0, 80, 0, -60, 0]) * DEG, atol=1e-7)
+    assert robot.nq == robot.nv == 7
+    assert robot.joint_names == ("j1", "j2", "j3", "j4", "j5", "j6", "j7")
+    assert robot.dt == pytest.approx(1e-3)
+
+
+def test_limit_arrays_are_read_only(robot):
+    with pytest.raises(ValueError, match="read-only"):
+        robot.tau_max[0] = 1.0
+
+
+def test_kinematics_at_home_match_the_facts(robot):
+    s = robot.state(robot.q0)
+    np.testing.assert_allclose(s.frame_position(robot.frame_id("elbow")), [0.2571, 0.0, 0.6169], atol=1e-4)
+    np.testing.assert_allclose(s.frame_position(robot.frame_id("ee")), [0.5949, 0.0, 0.3439], atol=1e-4)
+    # the flange points straight down: its z axis is -z of the world
+    np.testing.assert_allclose(s.frame_rotation(robot.frame_id("ee"))[:, 2], [0, 0, -1], atol=1e-7)
+    assert np.max(np.abs(s.gravity)) <= 30.0
+
+
+def test_inertials_total_mass(robot):
+    masses = [robot.model.inertias[j].mass for j in range(1, robot.model.njoints)]
+    assert sum(masses) == pytest.approx(12.4, abs=0.05)
+
+
+def _mujoco_terms(robot, q, v):
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    d.qvel[:] = v
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    bias = d.qfrc_bias.copy()  # C(q, v) v + g(q)
+    d.qvel[:] = 0.0
+    mujoco.mj_forward(m, d)
+    grav = d.qfrc_bias.copy()
+    sites = {}
+    for name in ("ee", "elbow"):
+        jp = np.zeros((3, m.nv))
+        jr = np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jp, jr, m.site(name).id)
+        sites[name] = (d.site_xpos[m.site(name).id].copy(), d.site_xmat[m.site(name).id].reshape(3, 3).copy(), jp, jr)
+    return M, bias, grav, sites
+
+
+def test_pinocchio_and_mujoco_agree(robot, rng):
+    for q in random_configurations(robot, rng, 25):
+        v = rng.normal(0.0, 1.0, robot.nv)
+        M, bias, grav, sites = _mujoco_terms(robot, q, v)
+        s = robot.state(q, v)
+        np.testing.assert_allclose(s.mass_matrix, M, atol=1e-9)
+        np.testing.assert_allclose(s.nonlinear_effects, bias, atol=1e-9)
+        np.testing.assert_allclose(s.gravity, grav, atol=1e-9)
+        for name, (pos, rot, jp, jr) in sites.items():
+            fid = robot.frame_id(name)
+            np.testing.assert_allclose(s.frame_position(fid), pos, atol=1e-9)
+            np.testing.assert_allclose(s.frame_rotation(fid), rot, atol=1e-9)
+            J = s.frame_jacobian(fid)
+            np.testing.assert_allclose(J[:3], jp, atol=1e-9)
+            np.testing.assert_allclose(J[3:], jr, atol=1e-9)
+
+
+def test_mass_matrix_symmetric_positive_definite(robot, rng):
+    for q in random_configurations(robot, rng, 20):
+        M = robot.state(q).mass_matrix
+        np.testing.assert_allclose(M, M.T, atol=1e-12)
+        assert np.linalg.eigvalsh(M).min() > 0.0
+
+
+def test_coriolis_term_is_velocity_quadratic(robot, rng):
+    # C(q, v) v - g is quadratic in v: doubling v multiplies it by 4
+    q = random_configurations(robot, rng, 1)[0]
+    v = rng.normal(size=robot.nv)
+    c1 = robot.state(q, v).nonlinear_effects - robot.state(q).gravity
+    c2 = robot.state(q, 2 * v).nonlinear_effects - robot.state(q).gravity
+    np.testing.assert_allclose(c2, 4 * c1, atol=1e-9)
+
+
+def test_elbow_position_jacobian_has_rank_two(robot, rng):
+    fid = robot.frame_id("elbow")
+    for q in random_configurations(robot, rng, 20, margin=0.2):
+        J = robot.state(q).frame_jacobian(fid)[:3]
+        s = np.linalg.svd(J, compute_uv=False)
+        assert np.linalg.matrix_rank(J, tol=1e-9) == 2
+        np.testing.assert_allclose(s[:2], sorted([0.4, 0.4 * abs(np.sin(q[1]))], reverse=True), atol=1e-9)
+        # only q1 and q2 move the elbow
+        np.testing.assert_allclose(J[:, 2:], 0.0, atol=1e-12)
+
+
+def test_gravity_hold_at_home_drifts_less_than_a_microradian(robot):
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = robot.q0
+    mujoco.mj_forward(m, d)
+    s = g.RobotState(robot)
+    for _ in range(2000):  # 2 s at 1 ms
+        s.update(d.qpos, d.qvel)
+        d.ctrl[:] = s.gravity
+        mujoco.mj_step(m, d)
+    assert np.max(np.abs(d.qpos - robot.q0)) < 1e-6
+
+
+def test_frame_lookup_lists_valid_names(robot):
+    with pytest.raises(g.UnknownFrameError) as err:
+        robot.frame_id("flange")
+    msg = str(err.value)
+    assert "unknown frame 'flange'" in msg
+    assert "'ee'" in msg
+    assert "'elbow'" in msg
+    assert robot.frame("ee").kind == "site"
+
+
+def test_unknown_robot_lists_shipped_robots():
+    with pytest.raises(g.UnknownRobotError, match=r"unknown robot 'kuka'.*'lwr4'"):
+        g.load_robot("kuka")
+
+
+def test_from_mjcf_reads_any_path(robot):
+    again = g.Robot.from_mjcf(robot.path)
+    assert again.nv == 7
+    assert again.name == "lwr4"
+
+
+def test_from_mjcf_rejects_a_free_joint(tmp_path):
+    path = tmp_path / "floating.xml"
+    path.write_text(
+        """<mujoco><worldbody><body name="b"><freejoint/><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/>
+        </body></worldbody></mujoco>"""
+    )
+    with pytest.raises(g.ModelError, match="only hinge and slide joints"):
+        g.Robot.from_mjcf(path)
+
+
+def test_from_mjcf_rejects_a_moved_root_body(tmp_path):
+    path = tmp_path / "moved.xml"
+    path.write_text(
+        """<mujoco><worldbody><body name="base" pos="0 0 0.5"><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/>
+        <body name="l1"><joint name="j" axis="0 0 1" range="-1 1" actuatorfrcrange="-5 5"/>
+        <inertial pos="0 0 0.1" mass="1" diaginertia="0.1 0.1 0.1"/></body></body></worldbody>
+        <actuator><motor joint="j" ctrlrange="-5 5"/></actuator></mujoco>"""
+    )
+    with pytest.raises(g.ModelError, match="identity pose"):
+        g.Robot.from_mjcf(path)
+
+
+def test_from_mjcf_without_velocity_limits_warns_and_is_unbounded(tmp_path, caplog):
+    path = tmp_path / "one.xml"
+    path.write_text(
+        """<mujoco><compiler angle="radian"/><worldbody>
+        <body name="base"><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/>
+        <body name="l1"><joint name="j" axis="0 0 1" range="-1 1" actuatorfrcrange="-5 5"/>
+        <inertial pos="0 0 0.1" mass="1" diaginertia="0.1 0.1 0.1"/></body></body></worldbody>
+        <actuator><motor joint="j" ctrlrange="-5 5"/></actuator></mujoco>"""
+    )
+    r = g.Robot.from_mjcf(path)
+    assert np.isinf(r.v_max).all()
+    assert r.tau_max[0] == 5.0
+    assert "no custom numeric 'v_max'" in caplog.text
+
+
+def test_everything_in_all_resolves():
+    for name in g.__all__:
+        assert getattr(g, name) is not None, name
+    import gproj_qp.controllers as c
+
+    for name in c.__all__:
+        assert getattr(c, name) is not None, name
+
+
+def test_installed_package_finds_its_robot_from_another_directory(tmp_path):
+    code = "import gproj_qp as g; r = g.load_robot('lwr4'); print(r.nv, r.tau_max.astype(int).tolist())"
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "7 [176, 176, 100, 100, 100, 38, 38]"
+
+
+def test_model_file_states_damping_and_armature_choice(robot):
+    text = Path(robot.path).read_text()
+    assert "Joint damping D" in text
+    assert "Armature" in text
+    np.testing.assert_array_equal(robot.damping, robot.model.damping)
+    assert np.all(robot.damping > 0)
+    assert np.all(pin.neutral(robot.model) == 0.0)
