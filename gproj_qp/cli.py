@@ -34,6 +34,99 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _controller_options(args: argparse.Namespace) -> dict:
+    opts: dict = {}
+    if getattr(args, "formulation", None):
+        opts["formulation"] = args.formulation
+    if getattr(args, "solver", None):
+        opts["solver"] = args.solver
+    return opts
+
+
+def _print_outcome(outcome) -> None:
+    m = outcome.metrics
+    print(f"  {m.get('scenario')} / {m.get('backend')}" + (f" / {m['formulation']}" if m.get("formulation") else ""))
+    for ph in m.get("phases", []):
+        errs = ", ".join(
+            f"{n} {v:.2e}" + ("*" if n in ph["top_tasks"] else "")
+            for n, v in ph["steady_state_error"].items()
+            if v is not None
+        )
+        print(f"    {ph['label']:<42} {errs}")
+    if "max_torque_ratio" in m:
+        print(
+            f"    max torque/limit {m['max_torque_ratio']:.3f}, max torque rate {m['max_torque_rate']:.3g} N m/s, "
+            f"joint-limit excursion {m['joint_limit_violation']:.2e} rad, fallback cycles {m['fallback_cycles']}, "
+            f"control time median {m['control_time_us']['median']:.0f} us (p99 {m['control_time_us']['p99']:.0f} us)"
+        )
+    print(
+        f"    (* top task)  written to {outcome.folder}/" + ("  [PARTIAL: interrupted]" if outcome.interrupted else "")
+    )
+
+
+def _install_sigterm() -> None:
+    import signal
+
+    def _raise(signum, frame):  # SIGTERM ends a run like Ctrl-C: the log and metrics are kept
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _raise)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .experiment import run_scenario
+    from .scenario import load_scenario
+
+    overrides = {}
+    if args.torque_limit_scale is not None:
+        overrides["torque_limit_scale"] = args.torque_limit_scale
+    scenario = load_scenario(args.scenario, **overrides)
+    _install_sigterm()
+    outcome = run_scenario(
+        scenario,
+        args.backend,
+        args.out,
+        duration=args.duration,
+        figures=not args.no_figures,
+        video=args.video,
+        progress=not args.quiet,
+        controller_options=_controller_options(args),
+    )
+    _print_outcome(outcome)
+    return 130 if outcome.interrupted else 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .experiment import run_scenario
+    from .scenario import load_scenario
+
+    _install_sigterm()
+    root = args.out
+    combos = [("analytical", {}), ("qp", {"formulation": "wrench"}), ("qp", {"formulation": "dynamics"})]
+    written = []
+    for name in ("icra2015-static", "icra2015-lemniscate"):
+        for backend, opts in combos:
+            scenario = load_scenario(name)
+            tag = backend + (f"-{opts['formulation']}" if opts else "")
+            print(f"running {name} with {tag} ...", flush=True)
+            outcome = run_scenario(
+                scenario,
+                backend,
+                f"{root}/{name}/{tag}",
+                duration=args.duration,
+                video=args.video,
+                progress=not args.quiet,
+                controller_options=opts,
+            )
+            _print_outcome(outcome)
+            written.append(outcome.folder)
+            if outcome.interrupted:
+                return 130
+    print("\ntables: " + ", ".join(str(f / "table1.md") for f in written))
+    print("figures: priorities_errors.png (paper Fig. 2/3), ee_path.png (Fig. 4, lemniscate), torques.png, joints.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="gproj-qp", description="Hierarchical torque control with the generalized projector."
@@ -52,6 +145,30 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--height", type=int, default=720)
     render.add_argument("--camera", default=None, help="a camera of the model (default: overview)")
     render.set_defaults(func=_cmd_render)
+
+    run = sub.add_parser("run", help="simulate a scenario; write log, metrics, Table I and figures")
+    run.add_argument("scenario", help="a shipped scenario (icra2015-static, icra2015-lemniscate) or a TOML path")
+    run.add_argument("--backend", choices=("analytical", "qp"), default="analytical")
+    run.add_argument(
+        "--formulation", choices=("wrench", "dynamics"), default=None, help="QP formulation (default wrench)"
+    )
+    run.add_argument("--solver", default=None, help="QP solver: proxqp (default), a qpsolvers name, casadi:<plugin>")
+    run.add_argument("--out", default=None, help="run folder (default runs/<scenario>-<backend>[-<formulation>])")
+    run.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: the scenario's)")
+    run.add_argument(
+        "--torque-limit-scale", type=float, default=None, help="multiply every torque limit (both backends)"
+    )
+    run.add_argument("--no-figures", action="store_true", help="skip the figures")
+    run.add_argument("--video", action="store_true", help="render an MP4 offscreen (needs the 'video' extra)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=_cmd_run)
+
+    demo = sub.add_parser("demo", help="the main job: both paper experiments with every backend, into runs/")
+    demo.add_argument("--out", default="runs", help="root folder (default: %(default)s)")
+    demo.add_argument("--duration", type=float, default=None, help="simulated time per run [s] (default: full)")
+    demo.add_argument("--video", action="store_true", help="also render videos (needs the 'video' extra)")
+    demo.add_argument("--quiet", action="store_true", help="no progress bar")
+    demo.set_defaults(func=_cmd_demo)
     return p
 
 

@@ -42,7 +42,7 @@ from .validation import check_names, readonly
 
 __all__ = ["PriorityMatrix", "parse_chains"]
 
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*$")
 
 
 def parse_chains(spec: str) -> list[list[str]]:

@@ -114,6 +114,11 @@ class TaskStack:
         return self.names.index(name)
 
     @property
+    def inactive_names(self) -> tuple[str, ...]:
+        """Tasks added with ``active=False`` (removed at the start)."""
+        return tuple(n for n in self.names if n in self._inactive)
+
+    @property
     def block_sizes(self) -> tuple[int, ...]:
         return tuple(t.dim for t in self._tasks.values())
 

@@ -1,0 +1,500 @@
+"""Declarative scenarios: a TOML file holds the robot, the tasks with their gains and
+targets, and a timeline of priority phases.
+
+Schema (units SI, angles in rad; see ``tasks/icra2015_static.toml`` for a full example)::
+
+    [scenario]
+    name = "icra2015-static"        # required
+    description = "..."
+    robot = "lwr4"                  # a shipped robot, or an MJCF path relative to the file
+    duration = 65.0                 # [s], default: end of the last phase
+    control_rate = 1000.0           # [Hz]
+    torque_limit_scale = 1.0        # multiplies every torque limit (both backends)
+    initial_q = "home"              # "home" or a list [rad]
+
+    [plant]                         # optional plant/model mismatch and sensor noise
+    mass_scale = 1.0
+    payload_mass = 0.0              # [kg]
+    q_noise_std = 0.0               # [rad]
+
+    [qp]                            # optional QP backend options (QPController keywords)
+    formulation = "wrench"
+
+    [[tasks]]
+    name = "ee"
+    type = "position"               # posture | position | orientation | pose
+    frame = "ee"
+    kp = 300.0                      # torque-level gains (N/m, N s/m; N m/rad, N m s/rad)
+    kd = 80.0
+    accel_kp = 100.0                # acceleration-level gains (1/s^2, 1/s), 'dynamics'
+    accel_kd = 20.0
+    target = [0.68, 0.05, 0.38]     # or "initial", or a table: constant | lemniscate | minimum_jerk
+
+    [[phases]]                      # the first phase sets the initial priority
+    label = "posture > ee > elbow"
+    priority = "posture > ee > elbow"
+    hold = 5.0                      # [s]
+
+    [[phases]]
+    priority = "ee > posture"
+    remove = ["elbow"]              # and insert = [...] for removed tasks placed again
+    transition = 3.0                # [s], eq. 7
+    hold = 12.0
+    # start = 20.0                  # optional absolute start of the transition [s]
+    # soft = { "ee,elbow" = 0.3 }   # optional soft entries alpha[i, j]
+
+Every error names the file, the entry and what is wrong.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import GprojError, ScenarioError, UnknownScenarioError
+from .resources import scenarios_dir
+from .robot import Robot, load_robot
+from .simulation import PlantMismatch
+from .stack import TaskStack
+from .tasks import OrientationTask, PoseTask, PositionTask, PostureTask, Task
+from .trajectories import ConstantTarget, Lemniscate, MinimumJerk, Trajectory
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["Scenario", "PhaseSpec", "load_scenario", "available_scenarios", "scenario_path"]
+
+_SCENARIO_KEYS = {"name", "description", "robot", "duration", "control_rate", "torque_limit_scale", "initial_q"}
+_TASK_KEYS = {
+    "posture": {"name", "type", "target", "joints", "kp", "kd", "accel_kp", "accel_kd", "weight", "active"},
+    "position": {"name", "type", "frame", "target", "axes", "kp", "kd", "accel_kp", "accel_kd", "weight", "active"},
+    "orientation": {"name", "type", "frame", "target", "kp", "kd", "accel_kp", "accel_kd", "weight", "active"},
+    "pose": {"name", "type", "frame", "target", "rotation", "kp", "kd", "accel_kp", "accel_kd", "weight", "active"},
+}
+_PHASE_KEYS = {"label", "priority", "hold", "transition", "start", "remove", "insert", "soft"}
+_PLANT_KEYS = {"mass_scale", "payload_mass", "payload_offset", "q_noise_std", "dq_noise_std", "seed"}
+
+
+@dataclass(frozen=True)
+class PhaseSpec:
+    """One phase of a timeline: a transition [t1, t2] then a hold [t2, t_end] (s)."""
+
+    label: str
+    t1: float
+    t2: float
+    t_end: float
+
+
+@dataclass
+class Scenario:
+    """A loaded scenario: the robot, the stack, and the run settings."""
+
+    name: str
+    description: str
+    path: Path | None
+    robot: Robot
+    stack: TaskStack
+    duration: float
+    control_rate: float = 1000.0
+    torque_limit_scale: float = 1.0
+    initial_q: np.ndarray | None = None
+    mismatch: PlantMismatch = field(default_factory=PlantMismatch)
+    qp_options: dict[str, Any] = field(default_factory=dict)
+    phases: list[PhaseSpec] = field(default_factory=list)
+
+    def controller(self, backend: str, **options: Any):
+        """A controller for this scenario's robot and stack (scenario options, then ``options``)."""
+        from .controllers import make_controller
+
+        opts: dict[str, Any] = {"torque_limit_scale": self.torque_limit_scale}
+        if backend == "qp":
+            opts.update(self.qp_options)
+        opts.update(options)
+        return make_controller(backend, self.robot, self.stack, **opts)
+
+    def simulation(self, controller: Any, **options: Any):
+        """A :class:`~gproj_qp.simulation.Simulation` of this scenario with ``controller``."""
+        from .simulation import Simulation
+
+        opts: dict[str, Any] = {"q0": self.initial_q, "control_rate": self.control_rate, "mismatch": self.mismatch}
+        opts.update(options)
+        return Simulation(controller, **opts)
+
+    def hold_windows(self) -> list[tuple[str, float, float]]:
+        """(label, start, end) [s] of every phase's hold."""
+        return [(p.label, p.t2, p.t_end) for p in self.phases]
+
+
+def available_scenarios() -> dict[str, Path]:
+    """Shipped scenarios by name (``tasks/icra2015_static.toml`` is ``icra2015-static``)."""
+    root = scenarios_dir()
+    return {p.stem.replace("_", "-"): p for p in sorted(root.glob("*.toml"))}
+
+
+def scenario_path(name_or_path: str | Path) -> Path:
+    """The file of a shipped scenario name, or the given path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml":
+        if not p.is_file():
+            raise ScenarioError(f"scenario file {p} does not exist")
+        return p.resolve()
+    shipped = available_scenarios()
+    key = str(name_or_path).replace("_", "-")
+    if key not in shipped:
+        raise UnknownScenarioError(str(name_or_path), shipped)
+    return shipped[key]
+
+
+def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
+    """Load a shipped scenario by name or a TOML file by path.
+
+    ``overrides`` replace keys of the ``[scenario]`` table (e.g. ``duration=5.0``,
+    ``torque_limit_scale=0.3``).
+    """
+    path = scenario_path(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"not valid TOML: {exc}", path=path) from exc
+    return scenario_from_dict(data, path=path, **overrides)
+
+
+# --------------------------------------------------------------------------- parsing
+class _Ctx:
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+
+    def fail(self, entry: str, message: str) -> ScenarioError:
+        return ScenarioError(message, path=self.path, entry=entry)
+
+    def table(self, data: Mapping[str, Any], key: str, entry: str, *, required: bool = True) -> dict[str, Any]:
+        if key not in data:
+            if required:
+                raise self.fail(entry, f"missing table [{key}]")
+            return {}
+        v = data[key]
+        if not isinstance(v, dict):
+            raise self.fail(entry, f"[{key}] must be a table, got {type(v).__name__}")
+        return v
+
+    def check_keys(self, d: Mapping[str, Any], allowed: set[str], entry: str) -> None:
+        unknown = sorted(set(d) - allowed)
+        if unknown:
+            raise self.fail(entry, f"unknown key(s) {unknown}; allowed keys are {sorted(allowed)}")
+
+    def number(
+        self,
+        d: Mapping[str, Any],
+        key: str,
+        entry: str,
+        *,
+        default: Any = None,
+        low: float | None = None,
+        positive: bool = False,
+    ) -> float:
+        if key not in d:
+            if default is None:
+                raise self.fail(entry, f"missing key {key!r}")
+            return float(default)
+        v = d[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.fail(f"{entry}.{key}", f"must be a number, got {v!r} ({type(v).__name__})")
+        x = float(v)
+        if not math.isfinite(x):
+            raise self.fail(f"{entry}.{key}", f"must be finite, got {x}")
+        if positive and x <= 0.0:
+            raise self.fail(f"{entry}.{key}", f"must be > 0, got {x}")
+        if low is not None and x < low:
+            raise self.fail(f"{entry}.{key}", f"must be >= {low}, got {x}")
+        return x
+
+    def string(self, d: Mapping[str, Any], key: str, entry: str, *, default: str | None = None) -> str:
+        if key not in d:
+            if default is None:
+                raise self.fail(entry, f"missing key {key!r}")
+            return default
+        v = d[key]
+        if not isinstance(v, str) or not v:
+            raise self.fail(f"{entry}.{key}", f"must be a non-empty string, got {v!r}")
+        return v
+
+    def vector(self, v: Any, size: int | None, entry: str) -> np.ndarray:
+        if not isinstance(v, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            raise self.fail(entry, f"must be a list of numbers, got {v!r}")
+        arr = np.array(v, dtype=float)
+        if size is not None and arr.shape != (size,):
+            raise self.fail(entry, f"must hold {size} numbers, got {arr.shape[0]}")
+        if not np.all(np.isfinite(arr)):
+            raise self.fail(entry, "must be finite")
+        return arr
+
+    def names(self, d: Mapping[str, Any], key: str, entry: str) -> list[str]:
+        v = d.get(key, [])
+        if isinstance(v, str):
+            v = [v]
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise self.fail(f"{entry}.{key}", f"must be a list of task names, got {v!r}")
+        return v
+
+
+def _trajectory(ctx: _Ctx, spec: Any, dim: int, entry: str, initial: np.ndarray) -> Trajectory:
+    if isinstance(spec, str):
+        if spec in ("initial", "home"):
+            return ConstantTarget(initial)
+        raise ctx.fail(entry, f"unknown target {spec!r}; use 'initial', a list of {dim} numbers or a table")
+    if isinstance(spec, list):
+        return ConstantTarget(ctx.vector(spec, dim, entry))
+    if not isinstance(spec, dict):
+        raise ctx.fail(entry, f"a target is 'initial', a list or a table, got {spec!r}")
+    kind = ctx.string(spec, "type", entry)
+    try:
+        if kind == "constant":
+            ctx.check_keys(spec, {"type", "position"}, entry)
+            return ConstantTarget(ctx.vector(spec.get("position"), dim, f"{entry}.position"))
+        if kind == "lemniscate":
+            ctx.check_keys(spec, {"type", "center", "size", "period", "axes", "phase", "t0"}, entry)
+            if dim != 3:
+                raise ctx.fail(entry, "a lemniscate is a 3-D target (position tasks)")
+            center = (
+                initial
+                if spec.get("center", "initial") == "initial"
+                else ctx.vector(spec["center"], 3, f"{entry}.center")
+            )
+            kw: dict[str, Any] = {}
+            if "axes" in spec:
+                kw["axes"] = spec["axes"]
+            return Lemniscate(
+                center,
+                ctx.number(spec, "size", entry, positive=True),
+                ctx.number(spec, "period", entry, default=2.0 * math.pi, positive=True),
+                phase=ctx.number(spec, "phase", entry, default=0.0),
+                t0=ctx.number(spec, "t0", entry, default=0.0),
+                **kw,
+            )
+        if kind == "minimum_jerk":
+            ctx.check_keys(spec, {"type", "start", "goal", "t0", "duration"}, entry)
+            start = (
+                initial
+                if spec.get("start", "initial") == "initial"
+                else ctx.vector(spec["start"], dim, f"{entry}.start")
+            )
+            return MinimumJerk(
+                start,
+                ctx.vector(spec.get("goal"), dim, f"{entry}.goal"),
+                ctx.number(spec, "t0", entry, default=0.0),
+                ctx.number(spec, "duration", entry, positive=True),
+            )
+    except GprojError as exc:
+        if isinstance(exc, ScenarioError):
+            raise
+        raise ctx.fail(entry, str(exc)) from exc
+    raise ctx.fail(f"{entry}.type", f"unknown target type {kind!r}; valid: 'constant', 'lemniscate', 'minimum_jerk'")
+
+
+def _rotation(ctx: _Ctx, spec: Any, entry: str, initial: np.ndarray) -> np.ndarray:
+    if spec == "initial" or spec is None:
+        return initial
+    if isinstance(spec, list) and len(spec) == 3 and all(isinstance(r, list) for r in spec):
+        return np.array(spec, dtype=float)
+    if isinstance(spec, dict):
+        if "quaternion" in spec:
+            return np.array(ctx.vector(spec["quaternion"], 4, f"{entry}.quaternion"))
+        if "rpy" in spec:
+            import pinocchio as pin
+
+            r, p, y = ctx.vector(spec["rpy"], 3, f"{entry}.rpy")
+            return pin.rpy.rpyToMatrix(r, p, y)
+    raise ctx.fail(
+        entry, "a rotation is 'initial', a 3 x 3 matrix, {quaternion = [w, x, y, z]} or {rpy = [r, p, y]} (rad)"
+    )
+
+
+def _task(ctx: _Ctx, spec: Any, k: int, robot: Robot, q_init: np.ndarray) -> tuple[Task, bool]:
+    entry = f"tasks[{k}]"
+    if not isinstance(spec, dict):
+        raise ctx.fail(entry, f"a task is a table, got {spec!r}")
+    name = ctx.string(spec, "name", entry)
+    entry = f"tasks[{k}] ({name})"
+    kind = ctx.string(spec, "type", entry)
+    if kind not in _TASK_KEYS:
+        raise ctx.fail(f"{entry}.type", f"unknown task type {kind!r}; valid types are {sorted(_TASK_KEYS)}")
+    ctx.check_keys(spec, _TASK_KEYS[kind], entry)
+    gains: dict[str, Any] = {}
+    for key in ("kp", "kd"):
+        if key not in spec:
+            raise ctx.fail(entry, f"missing key {key!r} (torque-level gain)")
+        gains[key] = spec[key]
+    for key in ("accel_kp", "accel_kd", "weight"):
+        if key in spec:
+            gains[key] = spec[key]
+    active = spec.get("active", True)
+    if not isinstance(active, bool):
+        raise ctx.fail(f"{entry}.active", f"must be true or false, got {active!r}")
+    state = robot.state(q_init)
+    try:
+        if kind == "posture":
+            joints = spec.get("joints")
+            idx = [robot.joint_index(j) for j in joints] if joints else list(range(robot.nv))
+            target = _trajectory(ctx, spec.get("target", "initial"), len(idx), f"{entry}.target", q_init[idx])
+            task: Task = PostureTask(name, robot, target, joints=joints, **gains)
+        elif kind == "position":
+            frame = ctx.string(spec, "frame", entry)
+            p0 = state.frame_position(robot.frame_id(frame)).copy()
+            target = _trajectory(ctx, spec.get("target", "initial"), 3, f"{entry}.target", p0)
+            task = PositionTask(name, robot, frame, target, axes=spec.get("axes", "xyz"), **gains)
+        elif kind == "orientation":
+            frame = ctx.string(spec, "frame", entry)
+            R0 = state.frame_rotation(robot.frame_id(frame)).copy()
+            task = OrientationTask(
+                name, robot, frame, _rotation(ctx, spec.get("target"), f"{entry}.target", R0), **gains
+            )
+        else:
+            frame = ctx.string(spec, "frame", entry)
+            p0, R0 = (a.copy() for a in state.frame_pose(robot.frame_id(frame)))
+            target = _trajectory(ctx, spec.get("target", "initial"), 3, f"{entry}.target", p0)
+            task = PoseTask(
+                name, robot, frame, target, _rotation(ctx, spec.get("rotation"), f"{entry}.rotation", R0), **gains
+            )
+    except ScenarioError:
+        raise
+    except GprojError as exc:
+        raise ctx.fail(entry, str(exc)) from exc
+    return task, active
+
+
+def _soft(ctx: _Ctx, spec: Any, entry: str) -> dict[tuple[str, str], float]:
+    if spec is None:
+        return {}
+    if not isinstance(spec, dict):
+        raise ctx.fail(entry, f"soft must be a table {{'i,j' = value}}, got {spec!r}")
+    out = {}
+    for key, v in spec.items():
+        parts = [p.strip() for p in key.split(",")]
+        if len(parts) != 2:
+            raise ctx.fail(entry, f"soft key {key!r} must be 'i,j' (alpha[i, j])")
+        x = ctx.number(spec, key, entry)
+        if not 0.0 <= x <= 1.0:
+            raise ctx.fail(f"{entry}.{key}", f"alpha must lie in [0, 1], got {x}")
+        out[(parts[0], parts[1])] = x
+    return out
+
+
+def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **overrides: Any) -> Scenario:
+    """Build a :class:`Scenario` from parsed TOML (``path`` only for messages and relative files)."""
+    ctx = _Ctx(path)
+    if not isinstance(data, Mapping):
+        raise ctx.fail("", "a scenario is a TOML document with tables")
+    top_allowed = {"scenario", "tasks", "phases", "plant", "qp"}
+    unknown = sorted(set(data) - top_allowed)
+    if unknown:
+        raise ctx.fail("", f"unknown table(s) {unknown}; allowed are {sorted(top_allowed)}")
+    sc = dict(ctx.table(data, "scenario", "scenario"))
+    for k, v in overrides.items():
+        if k not in _SCENARIO_KEYS:
+            raise ScenarioError(f"cannot override {k!r}; allowed are {sorted(_SCENARIO_KEYS)}", path=path)
+        if v is not None:
+            sc[k] = v
+    ctx.check_keys(sc, _SCENARIO_KEYS, "scenario")
+    name = ctx.string(sc, "name", "scenario")
+    robot_name = ctx.string(sc, "robot", "scenario", default="lwr4")
+    try:
+        if robot_name.endswith(".xml") and path is not None:
+            robot = Robot.from_mjcf((path.parent / robot_name).resolve())
+        else:
+            robot = load_robot(robot_name)
+    except GprojError as exc:
+        raise ctx.fail("scenario.robot", str(exc)) from exc
+    init = sc.get("initial_q", "home")
+    q_init = robot.q0.copy() if init == "home" else ctx.vector(init, robot.nv, "scenario.initial_q")
+    rate = ctx.number(sc, "control_rate", "scenario", default=1000.0, positive=True)
+    scale = ctx.number(sc, "torque_limit_scale", "scenario", default=1.0, positive=True)
+
+    tasks_spec = data.get("tasks")
+    if not isinstance(tasks_spec, list) or not tasks_spec:
+        raise ctx.fail("tasks", "missing [[tasks]]: a scenario needs at least one task")
+    stack = TaskStack()
+    for k, spec in enumerate(tasks_spec):
+        task, active = _task(ctx, spec, k, robot, q_init)
+        try:
+            stack.add(task, active=active)
+        except GprojError as exc:
+            raise ctx.fail(f"tasks[{k}]", str(exc)) from exc
+
+    phases_spec = data.get("phases")
+    if not isinstance(phases_spec, list) or not phases_spec:
+        raise ctx.fail("phases", "missing [[phases]]: the first phase gives the initial priority")
+    phases: list[PhaseSpec] = []
+    t = 0.0
+    for k, ph in enumerate(phases_spec):
+        entry = f"phases[{k}]"
+        if not isinstance(ph, dict):
+            raise ctx.fail(entry, f"a phase is a table, got {ph!r}")
+        ctx.check_keys(ph, _PHASE_KEYS, entry)
+        prio = ctx.string(ph, "priority", entry)
+        label = ph.get("label", prio)
+        entry = f"phases[{k}] ({label})"
+        hold = ctx.number(ph, "hold", entry, low=0.0)
+        remove = ctx.names(ph, "remove", entry)
+        insert = ctx.names(ph, "insert", entry)
+        soft = _soft(ctx, ph.get("soft"), f"{entry}.soft")
+        try:
+            if k == 0:
+                if "transition" in ph or remove or insert:
+                    raise ctx.fail(entry, "the first phase sets the initial priority: no transition, remove or insert")
+                initial = stack.matrix(prio, removed=stack.inactive_names, soft=soft)
+                stack.set_priority(initial, label=label)
+                t1 = t2 = 0.0
+            else:
+                T = ctx.number(ph, "transition", entry, positive=True)
+                t1 = ctx.number(ph, "start", entry, default=t, low=0.0)
+                if t1 < t - 1e-12:
+                    raise ctx.fail(
+                        f"{entry}.start",
+                        f"starts at {t1} s, before the previous phase ends ({t} s): time cannot go back",
+                    )
+                t2 = t1 + T
+                stack.transition_to(prio, t1, T, remove=remove, insert=insert, soft=soft or None, label=label)
+        except ScenarioError:
+            raise
+        except GprojError as exc:
+            raise ctx.fail(entry, str(exc)) from exc
+        t = t2 + hold
+        phases.append(PhaseSpec(label, t1, t2, t))
+    duration = ctx.number(sc, "duration", "scenario", default=t, positive=True)
+
+    plant = ctx.table(data, "plant", "plant", required=False)
+    ctx.check_keys(plant, _PLANT_KEYS, "plant")
+    try:
+        mismatch = PlantMismatch(
+            mass_scale=ctx.number(plant, "mass_scale", "plant", default=1.0, positive=True),
+            payload_mass=ctx.number(plant, "payload_mass", "plant", default=0.0, low=0.0),
+            payload_offset=tuple(ctx.vector(plant.get("payload_offset", [0.0, 0.0, 0.05]), 3, "plant.payload_offset")),
+            q_noise_std=ctx.number(plant, "q_noise_std", "plant", default=0.0, low=0.0),
+            dq_noise_std=ctx.number(plant, "dq_noise_std", "plant", default=0.0, low=0.0),
+            seed=int(ctx.number(plant, "seed", "plant", default=0, low=0)),
+        )
+    except GprojError as exc:
+        raise ctx.fail("plant", str(exc)) from exc
+    qp = dict(ctx.table(data, "qp", "qp", required=False))
+    return Scenario(
+        name=name,
+        description=str(sc.get("description", "")),
+        path=path,
+        robot=robot,
+        stack=stack,
+        duration=duration,
+        control_rate=rate,
+        torque_limit_scale=scale,
+        initial_q=q_init,
+        mismatch=mismatch,
+        qp_options=qp,
+        phases=phases,
+    )
