@@ -27,7 +27,7 @@ from .scenario import Scenario
 from .tasks import PositionTask
 from .trajectories import ConstantTarget
 
-__all__ = ["RunOutcome", "run_scenario", "run_data", "scenario_metrics"]
+__all__ = ["RunOutcome", "run_data", "run_scenario", "scenario_metrics"]
 
 logger = logging.getLogger(__name__)
 
@@ -123,9 +123,7 @@ def run_scenario(
         "backend": backend,
         "formulation": formulation,
         "solver": solver,
-        "torque_limit_scale": scenario.torque_limit_scale
-        if "torque_limit_scale" not in options
-        else options["torque_limit_scale"],
+        "torque_limit_scale": options.get("torque_limit_scale", scenario.torque_limit_scale),
         "requested_duration": T,
         "gproj_qp_version": __version__,
         "python": platform.python_version(),
@@ -138,7 +136,7 @@ def run_scenario(
     try:
         result = sim.run(T, out=folder, progress=progress, keep_log=False, catch_interrupt=catch_interrupt, meta=info)
         interrupted = result.interrupted
-    except BaseException as exc:  # noqa: BLE001 - re-raised below, after the metrics are written
+    except BaseException as exc:
         error = exc
     log = load_log(folder)
     complete = (

@@ -29,7 +29,7 @@ import numpy as np
 
 from .priority import PriorityMatrix
 
-__all__ = ["compute_metrics", "top_tasks", "write_metrics", "table1_markdown", "PAPER_TABLE_I"]
+__all__ = ["PAPER_TABLE_I", "compute_metrics", "table1_markdown", "top_tasks", "write_metrics"]
 
 #: Table I of the paper (hardware, steady-state error norms): (priority, posture [rad], ee [m], elbow [m]).
 PAPER_TABLE_I = [
@@ -157,9 +157,12 @@ def table1_markdown(metrics: Mapping[str, Any], *, with_paper: bool = True) -> s
             row += [_fmt(v) if v != "" else "" for v in paper][: len(names)]
         lines.append("| " + " | ".join(row) + " |")
     lines.append("")
+    ct = metrics["control_time_us"]
     lines.append(
-        f"max torque / limit {metrics['max_torque_ratio']:.3f}; max torque rate {metrics['max_torque_rate']:.3g} N m/s; "
-        f"joint-limit excursion {metrics['joint_limit_violation']:.2e} rad; fallback cycles {metrics['fallback_cycles']}; "
-        f"control time median {metrics['control_time_us']['median']:.0f} us, p99 {metrics['control_time_us']['p99']:.0f} us."
+        f"max torque / limit {metrics['max_torque_ratio']:.3f}; "
+        f"max torque rate {metrics['max_torque_rate']:.3g} N m/s; "
+        f"joint-limit excursion {metrics['joint_limit_violation']:.2e} rad; "
+        f"fallback cycles {metrics['fallback_cycles']}; "
+        f"control time median {ct['median']:.0f} us, p99 {ct['p99']:.0f} us."
     )
     return "\n".join(lines) + "\n"

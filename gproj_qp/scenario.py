@@ -70,7 +70,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["Scenario", "PhaseSpec", "load_scenario", "available_scenarios", "scenario_path"]
+__all__ = ["PhaseSpec", "Scenario", "available_scenarios", "load_scenario", "scenario_path"]
 
 _SCENARIO_KEYS = {"name", "description", "robot", "duration", "control_rate", "torque_limit_scale", "initial_q"}
 _TASK_KEYS = {
@@ -376,7 +376,7 @@ def _soft(ctx: _Ctx, spec: Any, entry: str) -> dict[tuple[str, str], float]:
     if not isinstance(spec, dict):
         raise ctx.fail(entry, f"soft must be a table {{'i,j' = value}}, got {spec!r}")
     out = {}
-    for key, v in spec.items():
+    for key, _v in spec.items():
         parts = [p.strip() for p in key.split(",")]
         if len(parts) != 2:
             raise ctx.fail(entry, f"soft key {key!r} must be 'i,j' (alpha[i, j])")

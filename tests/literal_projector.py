@@ -41,6 +41,6 @@ def literal_projector(J: np.ndarray, weights: np.ndarray, eps: float = 1e-10) ->
     index = np.argsort(-np.asarray(weights, dtype=float), kind="stable")
     a_sorted = np.asarray(weights, dtype=float)[index]
     J_sorted = J[index]
-    B, origin, r = get_orth_basis(J_sorted, eps)
+    B, origin, _r = get_orth_basis(J_sorted, eps)
     a_sel = a_sorted[origin]
     return np.eye(n) - B.T @ np.diag(a_sel) @ B

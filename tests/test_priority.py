@@ -19,7 +19,8 @@ def test_strict_order_sets_every_pair_of_the_chain():
     A = g.PriorityMatrix.from_order("a > b > c")
     assert A.names == ("a", "b", "c")
     np.testing.assert_array_equal(A.values, [[0, 0, 0], [1, 0, 0], [1, 1, 0]])
-    assert A["b", "a"] == 1.0 and A["a", "b"] == 0.0
+    assert A["b", "a"] == 1.0
+    assert A["a", "b"] == 0.0
     assert A.relation("a", "c") == "a > c"
     assert A.relation("c", "a") == "a > c"
     assert g.PriorityMatrix.from_order(["a", "b", "c"]) == A
@@ -46,7 +47,8 @@ def test_removal_releases_the_tasks_that_yielded():
     R = A.removed("elbow")
     assert R.is_removed("elbow")
     assert R["elbow", "elbow"] == 1.0
-    assert R["ee", "elbow"] == 0.0 and R["posture", "elbow"] == 0.0  # nobody yields to it
+    assert R["ee", "elbow"] == 0.0
+    assert R["posture", "elbow"] == 0.0
     assert R["posture", "ee"] == 1.0  # the rest is unchanged
     assert R.active_names == ("posture", "ee")
     with pytest.raises(g.PriorityError, match="already removed"):
@@ -57,7 +59,8 @@ def test_insertion_places_the_task():
     R = g.PriorityMatrix.from_order("ee > posture", names=NAMES).removed("elbow")
     Ins = R.inserted("elbow", above=["ee", "posture"])
     assert not Ins.is_removed("elbow")
-    assert Ins["ee", "elbow"] == 1.0 and Ins["posture", "elbow"] == 1.0
+    assert Ins["ee", "elbow"] == 1.0
+    assert Ins["posture", "elbow"] == 1.0
     assert Ins == g.PriorityMatrix.from_order("elbow > ee > posture", names=NAMES)
     with pytest.raises(g.PriorityError, match="not removed"):
         Ins.inserted("elbow")
@@ -140,9 +143,9 @@ def test_simultaneous_transitions_on_disjoint_entries():
     assert 0.0 < A[0, 0] < 1.0  # posture being removed
     assert A[2, 1] == pytest.approx(1.0 - g.transition_profile(2.5, 1.0, 3.0))  # swap 75 % through
     assert sch.at(10.0) == A1
+    sch2 = g.PrioritySchedule(A0)
+    sch2.add(A0.swapped("ee", "elbow"), 1.0, 3.0, label="swap")
     with pytest.raises(g.ScheduleError, match="overlaps 'swap'"):
-        sch2 = g.PrioritySchedule(A0)
-        sch2.add(A0.swapped("ee", "elbow"), 1.0, 3.0, label="swap")
         sch2.add(A0, 2.0, 4.0, label="back")
 
 

@@ -253,7 +253,10 @@ def test_singular_band_bounds_the_strictness_leak(rng):
 def test_band_factor_profile():
     s = np.array([0.0, 1e-8, 5e-4, 1e-3, 1.0])
     f = band_factor(s, 1e-8, 1e-3)
-    assert f[0] == 0.0 and f[1] == 0.0 and f[3] == 1.0 and f[4] == 1.0
+    assert f[0] == 0.0
+    assert f[1] == 0.0
+    assert f[3] == 1.0
+    assert f[4] == 1.0
     assert 0.4 < f[2] < 0.6
     np.testing.assert_array_equal(band_factor(s, 1e-8, 0.0), [0.0, 0.0, 1.0, 1.0, 1.0])
 
