@@ -56,8 +56,13 @@ class Gain:
         self.name = name
         if isinstance(value, Gain):
             value = value.matrix if not value.is_scalar else value.value
-        arr = np.asarray(value, dtype=float) if not isinstance(value, bool) else None
-        if arr is None or arr.dtype.kind not in "fiu":
+        arr = None
+        if not isinstance(value, (bool, str)):
+            try:
+                arr = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                arr = None
+        if arr is None:
             raise GainError(f"{name} must be a number or a {dim} x {dim} matrix, got {value!r}")
         if not np.all(np.isfinite(arr)):
             raise GainError(f"{name} must be finite, got {value!r}")
