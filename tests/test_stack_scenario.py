@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 import gproj_qp as g
 from gproj_qp.scenario import available_scenarios, load_scenario, scenario_from_dict
+import contextlib
 
 
 def three_tasks(robot):
@@ -88,7 +89,7 @@ def test_stack_errors(robot):
 def test_shipped_scenarios_are_found():
     shipped = available_scenarios()
     assert {"icra2015-static", "icra2015-lemniscate"} <= set(shipped)
-    with pytest.raises(g.UnknownScenarioError, match="unknown scenario 'paper'.*'icra2015-static'"):
+    with pytest.raises(g.UnknownScenarioError, match=r"unknown scenario 'paper'.*'icra2015-static'"):
         load_scenario("paper")
 
 
@@ -193,7 +194,7 @@ def test_removing_a_task_that_is_not_there(tmp_path):
 def test_invalid_toml_is_reported(tmp_path):
     p = tmp_path / "broken.toml"
     p.write_text("[scenario\nname = 1")
-    with pytest.raises(g.ScenarioError, match="broken.toml: not valid TOML"):
+    with pytest.raises(g.ScenarioError, match=r"broken\.toml: not valid TOML"):
         load_scenario(p)
 
 
@@ -252,10 +253,8 @@ values = st.recursive(
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.dictionaries(keys, values, max_size=5))
 def test_fuzzed_scenarios_load_or_raise_a_scenario_error(doc):
-    try:
+    with contextlib.suppress(g.ScenarioError):
         scenario_from_dict(doc)
-    except g.ScenarioError:
-        pass
 
 
 @settings(max_examples=150, deadline=None)
@@ -275,7 +274,5 @@ def test_fuzzed_entries_of_a_valid_scenario(table, index, key, value):
     if isinstance(node, list):
         node = node[min(index, len(node) - 1)]
     node[key] = value
-    try:
+    with contextlib.suppress(g.ScenarioError):
         scenario_from_dict(d)
-    except g.ScenarioError:
-        pass

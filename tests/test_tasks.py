@@ -128,9 +128,10 @@ def test_other_bad_task_input(robot):
         g.PositionTask("p", robot, "ee", [0, 0], kp=1.0, kd=0.1)
     with pytest.raises(g.InputError, match="not a rotation"):
         g.OrientationTask("r", robot, "ee", np.ones((3, 3)), kp=1.0, kd=0.1)
+    t = g.PostureTask("p", robot, kp=1.0, kd=0.1)
+    terms = t.compute(robot.state(), 0.0)
     with pytest.raises(g.GainError, match="no acceleration gains"):
-        t = g.PostureTask("p", robot, kp=1.0, kd=0.1)
-        t.acceleration(t.compute(robot.state(), 0.0))
+        t.acceleration(terms)
 
 
 def test_lemniscate_derivatives_are_exact():
