@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -9,7 +11,6 @@ from hypothesis import strategies as st
 
 import gproj_qp as g
 from gproj_qp.scenario import available_scenarios, load_scenario, scenario_from_dict
-import contextlib
 
 
 def three_tasks(robot):
