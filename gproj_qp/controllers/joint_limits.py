@@ -18,6 +18,15 @@ that can deliver :math:`a_{max}`; the QP keeps them soft (an exact penalty) so a
 where the torque limits cannot deliver it is still solved, with the excursion reported.
 With semi-implicit Euler the discrete stopping distance is shorter than
 :math:`\dot q^2 / 2 a_{max}`, so the continuous-time bound is conservative.
+
+Smooth approach to the velocity limit: its acceleration bound is
+:math:`(v_{max} - \dot q) / \tau` with a time constant :math:`\tau \ge dt`
+(``time_constant``): the next velocity is the convex combination
+:math:`(1 - dt/\tau)\,\dot q + (dt/\tau)\,v_{max}`, so it never passes the limit, but a
+joint reaches it exponentially instead of hitting it, which avoids a torque step the
+cycle it arrives. The viability bound stays a one-step bound: its curve moves as the
+joint approaches its limit, and a velocity that only converged to it would lag behind
+and overshoot the position limit.
 """
 
 from __future__ import annotations
@@ -38,6 +47,7 @@ class JointLimitBounds:
         v_max: velocity limits [rad/s] (``inf`` for none).
         a_max: deceleration available to stop a joint [rad/s^2] (per joint, > 0).
         dt: control period [s].
+        time_constant: approach time constant [s] (>= dt; default dt, the hard bound).
     """
 
     def __init__(
@@ -51,6 +61,7 @@ class JointLimitBounds:
         margin: float = 0.0,
         position: bool = True,
         velocity: bool = True,
+        time_constant: float | None = None,
     ) -> None:
         n = len(q_min)
         self.q_min = readonly(as_vector(q_min, n, "q_min", finite=False) + margin)
@@ -64,26 +75,32 @@ class JointLimitBounds:
         if not dt > 0.0:
             raise InputError(f"dt must be positive [s], got {dt}")
         self.dt = float(dt)
+        tau = self.dt if time_constant is None else float(time_constant)
+        if not tau >= self.dt:
+            raise InputError(f"time_constant must be >= dt = {self.dt} s, got {tau}")
+        self.time_constant = tau
         self.position = bool(position)
         self.velocity = bool(velocity)
 
-    def velocity_bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds on the next velocity [rad/s] (viability and velocity limits)."""
+    def viability_bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds on the next velocity [rad/s] from the position limits (viability)."""
         a, dt = self.a_max, self.dt
-        lo = np.full_like(q, -np.inf)
-        hi = np.full_like(q, np.inf)
-        if self.position:
-            with np.errstate(invalid="ignore"):
-                d_hi = np.maximum(self.q_max - q, 0.0)
-                d_lo = np.maximum(q - self.q_min, 0.0)
-                hi = np.where(np.isfinite(d_hi), -a * dt + np.sqrt(a * a * dt * dt + 2.0 * a * d_hi), np.inf)
-                lo = np.where(np.isfinite(d_lo), a * dt - np.sqrt(a * a * dt * dt + 2.0 * a * d_lo), -np.inf)
-        if self.velocity:
-            hi = np.minimum(hi, self.v_max)
-            lo = np.maximum(lo, -self.v_max)
+        if not self.position:
+            return np.full_like(q, -np.inf), np.full_like(q, np.inf)
+        with np.errstate(invalid="ignore"):
+            d_hi = np.maximum(self.q_max - q, 0.0)
+            d_lo = np.maximum(q - self.q_min, 0.0)
+            hi = np.where(np.isfinite(d_hi), -a * dt + np.sqrt(a * a * dt * dt + 2.0 * a * d_hi), np.inf)
+            lo = np.where(np.isfinite(d_lo), a * dt - np.sqrt(a * a * dt * dt + 2.0 * a * d_lo), -np.inf)
         return lo, hi
 
     def acceleration_bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(ddq_lo, ddq_hi)`` [rad/s^2] for the next control period."""
-        lo, hi = self.velocity_bounds(q)
-        return (lo - dq) / self.dt, (hi - dq) / self.dt
+        lo_v, hi_v = self.viability_bounds(q)
+        lo = (lo_v - dq) / self.dt
+        hi = (hi_v - dq) / self.dt
+        if self.velocity:
+            tau = self.time_constant
+            hi = np.minimum(hi, (self.v_max - dq) / tau)
+            lo = np.maximum(lo, (-self.v_max - dq) / tau)
+        return lo, hi

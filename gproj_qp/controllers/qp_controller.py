@@ -34,11 +34,20 @@ uses that same discrete model (``implicit_damping=True``); with ``False``,
 
 Joint position and velocity limits enter as bounds on the predicted acceleration
 (:class:`~gproj_qp.controllers.joint_limits.JointLimitBounds`, viability after Del
-Prete 2018), each softened by one slack variable with a large quadratic weight so that
-the QP stays feasible when the torque limits cannot deliver the deceleration; torque
-limits are hard.
+Prete 2018), each softened by one slack variable with a large quadratic weight
+(``slack_weight`` = 1e6 times the largest task weight) so that the QP stays feasible
+when the torque limits cannot deliver the deceleration. While they can, the slack only
+relaxes a bound by its multiplier over that weight: on the LWR a joint pushed into its
+limit stops within ~1e-9 rad of it. Torque limits are hard.
 
-Task weights: the user weight of each task times a priority factor
+Task weights (``W_i``): in the ``wrench`` formulation a deviation ``dw_i`` is measured
+by the change of joint acceleration it causes, in the kinetic-energy metric (Gauss's
+principle of least constraint): ``W_i ~ (P_i J_i^T)^T M~^-1 (P_i J_i^T)``. The units are
+then the same for every task, a constraint is met by the smallest change of motion, and
+neither a low-priority wrench whose projector maps it to large null-space torques nor a
+light joint (the LWR's wrist: 7e-5 kg m^2) absorbs it. ``wrench_metric="torque"`` or
+``"wrench"`` select the plain torque or task-space metrics. In both formulations the weight
+is multiplied by a priority factor
 ``priority_weight_ratio ** e_i``, ``e_i = clip((r_i - r_max) / 2, -4, 0) - min_k e_k``,
 where ``r_i`` is the task's hierarchy rank (:func:`~gproj_qp.projector.hierarchy_rank`): in a strict ladder
 each level weighs ``priority_weight_ratio`` times the level below, so when limits bind
@@ -67,6 +76,7 @@ from .solvers import QPSolver, make_solver
 __all__ = ["FORMULATIONS", "LinearConstraint", "QPController"]
 
 FORMULATIONS = ("wrench", "dynamics")
+WRENCH_METRICS = ("acceleration", "torque", "wrench")
 
 
 @dataclass(frozen=True)
@@ -113,6 +123,9 @@ class QPController(Controller):
         joint_deceleration: deceleration [rad/s^2] kept available to stop a joint before
             its limit (scalar or per joint; default from the torque limits and M(q0)).
         joint_limit_margin: distance [rad] kept from the position limits.
+        joint_bound_time_constant: time constant [s] with which a joint may approach its
+            velocity limit or braking curve (see ``JointLimitBounds``; the control period
+            gives the hard one-step bound).
         priority_weight_ratio: weight ratio between consecutive strict levels (>= 1).
         nullspace_regularisation: ``epsilon`` of the dynamics formulation, relative to each
             task's curvature ``trace(J_i^T W_i J_i) / m_i``.
@@ -120,6 +133,12 @@ class QPController(Controller):
             squares near singularities; 0 keeps the closed form exact).
         slack_weight: quadratic weight of the joint-bound slacks, relative to the
             largest task weight.
+        wrench_metric: how the wrench formulation measures a task's deviation
+            ``w_i - w_i*``: ``"acceleration"`` (default: by the joint acceleration it
+            changes, kinetic-energy metric), ``"torque"`` (by the joint torque) or
+            ``"wrench"`` (in task units, weighted by the task weight).
+        wrench_regularisation: relative weight of the plain wrench deviation added to the
+            torque metric.
         solver_eps: absolute tolerance of the solver.
         skip_solve_when_feasible: if the unconstrained optimum satisfies every
             constraint it is returned without calling the solver (it *is* the QP's
@@ -142,11 +161,14 @@ class QPController(Controller):
         control_dt: float | None = None,
         joint_deceleration: Any = None,
         joint_limit_margin: float = 0.0,
+        joint_bound_time_constant: float = 0.02,
         implicit_damping: bool = True,
-        priority_weight_ratio: float = 100.0,
-        nullspace_regularisation: float = 1e-4,
+        priority_weight_ratio: float = 10.0,
+        nullspace_regularisation: float = 1.0,
         task_damping: float = 0.0,
-        slack_weight: float = 100.0,
+        slack_weight: float = 1e6,
+        wrench_metric: str = "acceleration",
+        wrench_regularisation: float = 1e-3,
         solver_eps: float = 1e-9,
         skip_solve_when_feasible: bool = True,
         **kwargs: Any,
@@ -177,6 +199,7 @@ class QPController(Controller):
                 margin=as_float(joint_limit_margin, "joint_limit_margin", low=0.0),
                 position=position_limits,
                 velocity=velocity_limits,
+                time_constant=max(as_float(joint_bound_time_constant, "joint_bound_time_constant", low=0.0), self.dt),
             )
         self.constraints = tuple(constraints)
         for c in self.constraints:
@@ -190,6 +213,12 @@ class QPController(Controller):
         )
         self.task_damping = as_float(task_damping, "task_damping", low=0.0)
         self.slack_weight = as_float(slack_weight, "slack_weight", low=0.0, low_open=True)
+        if wrench_metric not in WRENCH_METRICS:
+            from ..errors import UnknownNameError
+
+            raise UnknownNameError(wrench_metric, WRENCH_METRICS, what="wrench metric")
+        self.wrench_metric = wrench_metric
+        self.wrench_regularisation = as_float(wrench_regularisation, "wrench_regularisation", low=0.0, low_open=True)
         self.skip_solve_when_feasible = bool(skip_solve_when_feasible)
         self.joint_names = robot.joint_names
         self.last_problem: QPProblem | None = None
@@ -310,13 +339,15 @@ class QPController(Controller):
         if self.skip_solve_when_feasible and self._check_feasible(tau0, ddq0, bounds):
             return ControlResult(tau0, status="unconstrained", task_commands=commands, ddq=ddq0)
 
-        # weights: task weight x priority factor (block diagonal)
+        # weights: priority factor x the task's metric (block diagonal)
         factors = self.priority_factors(inputs.alpha)
         ns = n if bounds is not None else 0
         nx = m + ns
         H = np.zeros((nx, nx))
         for i, task in enumerate(tasks):
-            H[rows[i], rows[i]] = factors[i] * task.weight.matrix
+            H[rows[i], rows[i]] = factors[i] * self._wrench_metric(
+                task, G[:, rows[i]], K[:, rows[i]], terms[i].jacobian, Mt
+            )
         wmax = float(np.max(np.diag(H)[:m]))
         if ns:
             H[m:, m:] = np.eye(ns) * self.slack_weight * wmax
@@ -361,6 +392,38 @@ class QPController(Controller):
             task_commands=[w[r].copy() for r in rows],
             ddq=a_free + K @ w,
         )
+
+    def _wrench_metric(
+        self, task: Any, G_i: np.ndarray, K_i: np.ndarray, J_i: np.ndarray, Mt: np.ndarray
+    ) -> np.ndarray:
+        """W_i of the wrench formulation (before the priority factor).
+
+        ``"acceleration"`` (default): the deviation is measured by the change of joint
+        acceleration it causes, in the kinetic-energy metric (Gauss's principle of least
+        constraint): ``dtau^T M~^-1 dtau = dw^T (G_i^T M~^-1 G_i) dw``; a light joint is
+        therefore never used to absorb torque. ``"torque"``: by the torque it changes,
+        ``G_i^T G_i``. Both get ``wrench_regularisation`` times the mean eigenvalue of the
+        same metric without the projector (``J_i M~^-1 J_i^T``, or ``J_i J_i^T``) added,
+        so that wrench components without effect (all of them for a removed task) stay
+        at ``w_i*`` and the Hessian stays well conditioned; then the task weight.
+        ``"wrench"``: the task weight alone (task units).
+        """
+        Wu = task.weight.matrix
+        if self.wrench_metric == "wrench":
+            return Wu
+        if self.wrench_metric == "acceleration":
+            T = G_i.T @ K_i
+            ref = J_i @ np.linalg.solve(Mt, J_i.T)
+        else:
+            T = G_i.T @ G_i
+            ref = J_i @ J_i.T
+        T = 0.5 * (T + T.T)
+        scale = max(float(np.trace(ref)) / task.dim, 1e-12)
+        T = T + (self.wrench_regularisation * scale) * np.eye(task.dim)
+        if task.weight.is_scalar:
+            return task.weight.value * T
+        L = np.linalg.cholesky(Wu)
+        return L @ T @ L.T
 
     def _task_hessians(self, inputs: CycleInputs, factors: np.ndarray):
         """Per task: (H_i, f_i) of ||J y + dJdq - a*||^2_W + eps ||N y||^2 (+ lambda^2 ||y||^2)."""

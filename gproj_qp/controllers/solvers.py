@@ -93,16 +93,28 @@ class QPSolver(ABC):
 
 
 class ProxQPSolver(QPSolver):
-    """Dense ProxQP, re-initialised only when the problem's dimensions change."""
+    """Dense ProxQP, re-initialised only when the problem's dimensions change, warm
+    started from the previous solution; a failed solve resets it."""
 
     name = "proxqp"
 
-    def __init__(self, *, eps: float = DEFAULT_EPS, max_iter: int = 2000) -> None:
+    def __init__(
+        self,
+        *,
+        eps: float = DEFAULT_EPS,
+        max_iter: int = 2000,
+        warm_max_iter: int = 300,
+        update_preconditioner: bool = True,
+    ) -> None:
         import proxsuite
 
         self._px = proxsuite.proxqp
         self.eps = float(eps)
         self.max_iter = int(max_iter)
+        self.warm_max_iter = int(warm_max_iter)
+        # the data change every cycle (M, J, P, bounds): a stale equilibration can stall
+        # the solver, so it is recomputed at each update (cheap at these sizes)
+        self.update_preconditioner = bool(update_preconditioner)
         self._qp: Any = None
         self._dims: tuple[int, int, int] | None = None
 
@@ -124,11 +136,13 @@ class ProxQPSolver(QPSolver):
     def solve(self, problem: QPProblem, x0: np.ndarray | None = None) -> QPSolution:
         t0 = time.perf_counter()
         dims = (problem.nx, problem.n_eq, problem.n_in)
-        if self._qp is None or dims != self._dims:
-            self._qp = self._new(problem)
-            self._dims = dims
-        else:
+        warm = self._qp is not None and dims == self._dims
+        if warm:
+            # warm start from the previous cycle's solution; if the problem moved too far
+            # for it (at most warm_max_iter iterations), solve again from scratch
+            self._qp.settings.max_iter = self.warm_max_iter
             self._qp.update(
+                update_preconditioner=self.update_preconditioner,
                 H=problem.H,
                 g=problem.g,
                 A=problem.A if problem.n_eq else None,
@@ -137,19 +151,32 @@ class ProxQPSolver(QPSolver):
                 l=problem.l,
                 u=problem.u,
             )
+            self._qp.solve()
+            iterations = int(self._qp.results.info.iter)
+            if self._qp.results.info.status == self._px.PROXQP_SOLVED:
+                return self._result(t0, iterations)
+        else:
+            iterations = 0
+        self._qp = self._new(problem)
+        self._dims = dims
         self._qp.solve()
+        result = self._result(t0, iterations + int(self._qp.results.info.iter))
+        if not result.found:
+            self.reset()  # a failed solve must not poison the next warm start
+        result.extras["retried_cold"] = warm
+        return result
+
+    def _result(self, t0: float, iterations: int) -> QPSolution:
         res = self._qp.results
         status = res.info.status
         found = status == self._px.PROXQP_SOLVED
         x = np.array(res.x, dtype=float) if found else None
-        if not found:
-            self.reset()  # a failed solve must not poison the next warm start
         return QPSolution(
             x,
             found,
             str(status).split(".")[-1],
             time.perf_counter() - t0,
-            int(res.info.iter),
+            iterations,
             {"pri_res": float(res.info.pri_res), "dua_res": float(res.info.dua_res)},
         )
 

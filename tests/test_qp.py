@@ -1,0 +1,327 @@
+"""The QP backend: exactness when unconstrained, limits in closed loop, the casadi oracle,
+solvers and failures."""
+
+from __future__ import annotations
+
+import copy
+import pathlib
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+from conftest import random_configurations
+
+import gproj_qp as g
+from gproj_qp.controllers import LinearConstraint, QPController, make_controller, make_solver
+from gproj_qp.experiment import scenario_metrics
+from gproj_qp.projector import hierarchy_rank
+from gproj_qp.scenario import load_scenario, scenario_from_dict
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+TIMES = (0.0, 6.5, 12.0, 21.5, 36.0, 45.0, 51.0, 60.0)  # strict, soft, removed, inserting
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario("icra2015-static")
+
+
+def _states(robot, rng, count):
+    return [(q, rng.normal(0.0, 0.3, robot.nv)) for q in random_configurations(robot, rng, count, margin=0.4)]
+
+
+def test_wrench_unconstrained_equals_the_analytical_torque(scenario, robot, rng):
+    ana = make_controller("analytical", robot, scenario.stack)
+    # random states may sit at a joint bound, and far targets ask for large torques
+    free = {"position_limits": False, "velocity_limits": False, "torque_limit_scale": 10.0}
+    exact = QPController(robot, scenario.stack, **free)
+    solved = QPController(robot, scenario.stack, skip_solve_when_feasible=False, **free)
+    for q, dq in _states(robot, rng, 6):
+        for t in TIMES:
+            ref = ana.compute(q, dq, t).tau
+            a = exact.compute(q, dq, t)
+            assert a.status == "unconstrained"
+            np.testing.assert_allclose(a.tau, ref, atol=1e-9)
+            b = solved.compute(q, dq, t)
+            assert b.status == "ok"
+            assert b.active == ()
+            np.testing.assert_allclose(b.tau, ref, atol=1e-6)  # solver tolerance (eps_abs = 1e-9 on x)
+
+
+def test_dynamics_unconstrained_is_the_closed_form(scenario, robot, rng):
+    free = {"position_limits": False, "velocity_limits": False, "torque_limit_scale": 10.0}
+    exact = QPController(robot, scenario.stack, formulation="dynamics", **free)
+    solved = QPController(robot, scenario.stack, formulation="dynamics", skip_solve_when_feasible=False, **free)
+    D = np.diag(robot.damping)
+    for q, dq in _states(robot, rng, 5):
+        for t in TIMES:
+            s = robot.state(q, dq)
+            terms = [task.compute(s, t, with_drift=True) for task in scenario.stack.tasks]
+            P = g.task_projectors([tt.jacobian for tt in terms], scenario.stack.alpha_at(t), singular_band=1e-3)
+            ddq = sum(
+                P[i] @ np.linalg.pinv(tt.jacobian, rcond=1e-8) @ (task.acceleration(tt) - tt.drift)
+                for i, (task, tt) in enumerate(zip(scenario.stack.tasks, terms))
+            )
+            tau = (s.mass_matrix + robot.dt * D) @ ddq + s.nonlinear_effects + D @ dq
+            a = exact.compute(q, dq, t)
+            assert a.status == "unconstrained"
+            np.testing.assert_allclose(a.ddq, ddq, atol=1e-8)
+            np.testing.assert_allclose(a.tau, tau, atol=1e-8)
+            b = solved.compute(q, dq, t)
+            np.testing.assert_allclose(b.tau, tau, atol=1e-5)
+
+
+def test_dynamics_lower_tasks_change_no_higher_task_acceleration(scenario, robot, rng):
+    """J_h P_l = 0: a strictly lower task's acceleration never reaches a higher task."""
+    # no active constraint (they would couple the tasks: see the closed-loop tests)
+    free = {"position_limits": False, "velocity_limits": False, "torque_limit_scale": 10.0}
+    ctrl = QPController(robot, scenario.stack, formulation="dynamics", singular_band=0.0, **free)
+    q, dq = _states(robot, rng, 1)[0]
+    t = 12.0  # ee > elbow > posture
+    base = ctrl.compute(q, dq, t)
+    J_ee = robot.state(q, dq).frame_jacobian(robot.frame_id("ee"))[:3]
+    for name in ("elbow", "posture"):
+        task = scenario.stack[name]
+        old = task.accel_kp
+        task.accel_kp = g.Gain(50 * old.value, task.dim, "probe", definite=True)
+        try:
+            moved = ctrl.compute(q, dq, t)
+        finally:
+            task.accel_kp = old
+        assert moved.status == "unconstrained"
+        assert np.linalg.norm(moved.ddq - base.ddq) > 1e-3  # the lower task did change the motion
+        np.testing.assert_allclose(J_ee @ moved.ddq, J_ee @ base.ddq, atol=1e-9)
+
+
+def _oracle_wrench(ctrl, q, dq, t):
+    """The wrench QP written independently with casadi Opti (qpOASES)."""
+    robot, stack = ctrl.robot, ctrl.stack
+    s = robot.state(q, dq)
+    alpha = stack.alpha_at(t)
+    terms = [task.compute(s, t) for task in stack.tasks]
+    P = g.task_projectors([tt.jacobian for tt in terms], alpha, singular_band=1e-3)
+    n = robot.nv
+    D = np.diag(robot.damping)
+    Mt = s.mass_matrix + ctrl.dt * D
+    r = hierarchy_rank(alpha)
+    e = np.clip((r - r.max()) / 2, -4, 0)
+    factor = ctrl.priority_weight_ratio ** (e - e.min())
+    opti = ca.Opti("conic")
+    ws = [opti.variable(tt.error.shape[0]) for tt in terms]
+    slack = opti.variable(n)
+    tau = ca.DM(s.gravity)
+    cost = 0
+    weights = []
+    for i, (task, tt) in enumerate(zip(stack.tasks, terms)):
+        Gi = P[i] @ tt.jacobian.T
+        tau = tau + ca.DM(Gi) @ ws[i]
+        Wi = Gi.T @ np.linalg.solve(Mt, Gi)
+        Wi = 0.5 * (Wi + Wi.T)
+        ref = tt.jacobian @ np.linalg.solve(Mt, tt.jacobian.T)
+        Wi = factor[i] * (Wi + ctrl.wrench_regularisation * np.trace(ref) / task.dim * np.eye(task.dim))
+        weights.append(Wi)
+        d = ws[i] - ca.DM(task.wrench(tt))
+        cost = cost + ca.mtimes([d.T, ca.DM(Wi), d])
+    wmax = max(float(np.max(np.diag(Wk))) for Wk in weights)
+    ddq = ca.DM(np.linalg.inv(Mt)) @ (tau - ca.DM(s.nonlinear_effects + D @ dq))
+    lo, hi = ctrl.joint_bounds.acceleration_bounds(q, dq)
+    opti.subject_to(opti.bounded(-ctrl.tau_limit, tau, ctrl.tau_limit))
+    opti.subject_to(opti.bounded(lo, ddq + slack, hi))
+    opti.minimize(cost + ctrl.slack_weight * wmax * ca.sumsqr(slack))
+    opti.solver("qpoases", {"printLevel": "none", "error_on_fail": True})
+    sol = opti.solve()
+    return np.array(sol.value(tau)).ravel()
+
+
+def _oracle_dynamics(ctrl, q, dq, t):
+    """The dynamics QP in SPEC's variables [ddq; tau; ddq_1 .. ddq_nt], with casadi Opti."""
+    robot, stack = ctrl.robot, ctrl.stack
+    s = robot.state(q, dq)
+    alpha = stack.alpha_at(t)
+    terms = [task.compute(s, t, with_drift=True) for task in stack.tasks]
+    P = g.task_projectors([tt.jacobian for tt in terms], alpha, singular_band=1e-3)
+    n = robot.nv
+    D = np.diag(robot.damping)
+    r = hierarchy_rank(alpha)
+    e = np.clip((r - r.max()) / 2, -4, 0)
+    factor = ctrl.priority_weight_ratio ** (e - e.min())
+    opti = ca.Opti("conic")
+    ddq, tau, slack = opti.variable(n), opti.variable(n), opti.variable(n)
+    ddqs = [opti.variable(n) for _ in terms]
+    cost = 0
+    hmax = 0.0
+    for i, (task, tt) in enumerate(zip(stack.tasks, terms)):
+        J = tt.jacobian
+        W = factor[i] * task.weight.matrix
+        res = ca.DM(J) @ ddqs[i] + ca.DM(tt.drift - task.acceleration(tt))
+        N = np.eye(n) - np.linalg.pinv(J, rcond=1e-8) @ J
+        eps = ctrl.nullspace_regularisation * np.trace(J.T @ W @ J) / task.dim
+        cost = cost + ca.mtimes([res.T, ca.DM(W), res]) + eps * ca.sumsqr(ca.DM(N) @ ddqs[i])
+        hmax = max(hmax, float(np.max(np.diag(J.T @ W @ J + eps * N))))
+    opti.subject_to(ca.DM(s.mass_matrix + ctrl.dt * D) @ ddq + ca.DM(s.nonlinear_effects + D @ dq) == tau)
+    opti.subject_to(ddq == sum(ca.DM(P[i]) @ ddqs[i] for i in range(len(terms))))
+    opti.subject_to(opti.bounded(-ctrl.tau_limit, tau, ctrl.tau_limit))
+    lo, hi = ctrl.joint_bounds.acceleration_bounds(q, dq)
+    opti.subject_to(opti.bounded(lo, ddq + slack, hi))
+    opti.minimize(cost + ctrl.slack_weight * hmax * ca.sumsqr(slack))
+    opti.solver("qpoases", {"printLevel": "none", "error_on_fail": True})
+    sol = opti.solve()
+    return np.array(sol.value(tau)).ravel()
+
+
+@pytest.mark.parametrize("formulation", ["wrench", "dynamics"])
+def test_casadi_oracle_and_proxqp_agree_on_random_constrained_instances(scenario, robot, rng, formulation):
+    ctrl = QPController(robot, scenario.stack, formulation=formulation, torque_limit_scale=0.15)
+    oracle = _oracle_wrench if formulation == "wrench" else _oracle_dynamics
+    constrained = 0
+    for q, dq in _states(robot, rng, 6):
+        for t in (6.5, 12.0, 45.0):
+            res = ctrl.compute(q, dq, t)
+            assert not res.fallback, res.message
+            ref = oracle(ctrl, q, dq, t)
+            np.testing.assert_allclose(res.tau, ref, atol=1e-5, err_msg=f"t = {t}, active {res.active}")
+            constrained += res.status == "ok" and bool(res.active)
+            assert np.all(np.abs(res.tau) <= ctrl.tau_limit)
+    assert constrained >= 6  # the instances did exercise active constraints
+
+
+@pytest.mark.parametrize("solver", ["daqp", "quadprog", "casadi:qpoases"])
+def test_other_solvers_give_the_same_torque(scenario, robot, rng, solver):
+    ref = QPController(robot, scenario.stack, torque_limit_scale=0.15)
+    other = QPController(robot, scenario.stack, torque_limit_scale=0.15, solver=solver)
+    for q, dq in _states(robot, rng, 4):
+        a, b = ref.compute(q, dq, 12.0), other.compute(q, dq, 12.0)
+        np.testing.assert_allclose(b.tau, a.tau, atol=1e-6)
+
+
+def test_unknown_solver_lists_the_installed_ones(scenario, robot):
+    with pytest.raises(g.SolverNotFoundError) as err:
+        QPController(robot, scenario.stack, solver="gurobi")
+    msg = str(err.value)
+    assert "unknown solver 'gurobi'" in msg
+    assert "'proxqp'" in msg and "'daqp'" in msg and "'casadi:qpoases'" in msg
+    with pytest.raises(g.SolverNotFoundError, match="unknown solver 'casadi:nope'"):
+        make_solver("casadi:nope")
+    with pytest.raises(g.UnknownNameError, match="unknown formulation 'kinematic'"):
+        QPController(robot, scenario.stack, formulation="kinematic")
+
+
+def test_infeasible_qp_falls_back_to_the_safe_torque_or_raises(scenario, robot):
+    # a user constraint that contradicts the torque limits: tau_1 >= 2 tau_max,1
+    impossible = LinearConstraint.make("impossible", "tau", np.eye(1, 7), 2 * robot.tau_max[0], np.inf, 7)
+    ctrl = QPController(robot, scenario.stack, constraints=[impossible])
+    res = ctrl.compute(robot.q0, np.zeros(7), 0.0)
+    assert res.fallback
+    assert res.status.startswith("qp failed")
+    assert "proxqp returned" in res.message
+    np.testing.assert_allclose(res.tau, np.clip(robot.state().gravity, -robot.tau_max, robot.tau_max))
+    assert ctrl.fallbacks == 1
+    strict = QPController(robot, scenario.stack, constraints=[impossible], on_fault="raise")
+    with pytest.raises(g.ControlFault, match="proxqp returned"):
+        strict.compute(robot.q0, np.zeros(7), 0.0)
+
+
+def test_user_constraints_are_enforced(scenario, robot, rng):
+    cap = LinearConstraint.make("cap_j4", "tau", np.eye(7)[[3]], -np.inf, 5.0, 7)
+    slow = LinearConstraint.make("slow_j1", "ddq", np.eye(7)[[0]], -0.5, 0.5, 7)
+    for form in ("wrench", "dynamics"):
+        ctrl = QPController(robot, scenario.stack, formulation=form, constraints=[cap, slow])
+        for q, dq in _states(robot, rng, 3):
+            res = ctrl.compute(q, dq, 12.0)
+            assert not res.fallback
+            assert res.tau[3] <= 5.0 + 1e-7
+            assert abs(res.ddq[0]) <= 0.5 + 1e-6
+    with pytest.raises(g.InputError, match="'on' must be 'ddq' or 'tau'"):
+        LinearConstraint.make("x", "q", np.eye(7), 0, 1, 7)
+
+
+def _fast_paper_sequence(duration=None, scale=0.2):
+    """The paper's sequence with 0.3 s transitions and torque limits x0.2: the limits bind."""
+    path = pathlib.Path(load_scenario("icra2015-static").path)
+    d = tomllib.loads(path.read_text())
+    for ph in d["phases"][1:]:
+        ph["transition"] = 0.3
+    d["scenario"]["torque_limit_scale"] = scale
+    if duration:
+        d["scenario"]["duration"] = duration
+    return scenario_from_dict(copy.deepcopy(d), path=path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("formulation", ["wrench", "dynamics"])
+def test_closed_loop_with_binding_torque_limits(formulation):
+    """Over the whole (fast) paper sequence the QP never exceeds the scaled torque limits
+    nor a joint limit, and still reaches every top task; the analytical command exceeds."""
+    sc = _fast_paper_sequence()
+    qp = sc.controller("qp", formulation=formulation)
+    log = sc.simulation(qp).run(sc.duration).log
+    m = scenario_metrics(sc, log, qp, {})
+    assert m["max_torque_ratio"] <= 1.0 + 1e-6
+    assert m["joint_limit_violation"] == 0.0
+    assert m["max_velocity_ratio"] <= 1.0 + 1e-6
+    assert m["fallback_cycles"] == 0
+    assert np.sum(log["unconstrained"] == 0) > 100  # the constraints were active
+    for ph in m["phases"]:
+        for top in ph["top_tasks"]:
+            assert ph["steady_state_error"][top] < 1e-4, ph
+    if formulation == "wrench":
+        ana = sc.controller("analytical")
+        mana = scenario_metrics(sc, sc.simulation(ana).run(12.0).log, ana, {})
+        assert mana["max_torque_ratio"] > 1.2
+
+
+def test_joint_target_beyond_the_range_is_held_inside_by_the_qp(robot):
+    q_target = robot.q0.copy()
+    q_target[3] = robot.q_max[3] + 0.3  # 0.3 rad beyond the elbow's range
+    results = {}
+    for backend in ("analytical", "qp"):
+        stack = g.TaskStack([g.PostureTask("posture", robot, q_target, kp=50.0, kd=1.0, accel_kp=25.0, accel_kd=10.0)])
+        ctrl = make_controller(backend, robot, stack)
+        from gproj_qp.simulation import Simulation
+
+        log = Simulation(ctrl).run(3.0).log
+        results[backend] = log["q"][:, 3].max() - robot.q_max[3]
+    # the bound is exact up to the joint-bound slack (weight 1e6: violation ~1e-9 rad)
+    assert results["qp"] <= 1e-8
+    assert results["qp"] > -0.05  # but it does go close to it
+    assert results["analytical"] > 1e-4  # the plant's limit stops the analytical one only past it
+
+
+def test_cli_qp_options(tmp_path):
+    import json
+    import subprocess
+
+    exe = pathlib.Path(sys.executable).with_name("gproj-qp")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "gproj_qp.cli"]
+    out = subprocess.run(
+        [
+            *cmd,
+            "run",
+            "icra2015-static",
+            "--backend",
+            "qp",
+            "--formulation",
+            "dynamics",
+            "--solver",
+            "daqp",
+            "--torque-limit-scale",
+            "0.5",
+            "--duration",
+            "0.5",
+            "--out",
+            str(tmp_path),
+            "--no-figures",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["backend"] == "qp" and m["formulation"] == "dynamics" and m["solver"] == "daqp"
+    np.testing.assert_allclose(m["torque_limits"], 0.5 * np.array([176, 176, 100, 100, 100, 38, 38]))
