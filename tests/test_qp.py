@@ -271,7 +271,7 @@ def test_closed_loop_with_binding_torque_limits(formulation):
             assert ph["steady_state_error"][top] < 1e-4, ph
     if formulation == "wrench":
         ana = sc.controller("analytical")
-        mana = scenario_metrics(sc, sc.simulation(ana).run(12.0).log, ana, {})
+        mana = scenario_metrics(sc, sc.simulation(ana).run(sc.duration).log, ana, {})
         assert mana["max_torque_ratio"] > 1.2
 
 

@@ -49,6 +49,8 @@ class ControlResult:
     task_errors: list[np.ndarray] = field(default_factory=list)  #: e_i per task (task units)
     task_commands: list[np.ndarray] = field(default_factory=list)  #: w_i [N, N m] or a_i* [m/s^2, rad/s^2]
     ddq: np.ndarray | None = None  #: predicted joint acceleration [rad/s^2] (QP backends)
+    #: the dynamics formulation's per-task joint accelerations ddq_i [rad/s^2] (ddq = sum P_i ddq_i)
+    task_accelerations: list[np.ndarray] | None = None
     alpha: np.ndarray | None = None  #: priority matrix used
 
     @property

@@ -463,7 +463,13 @@ class QPController(Controller):
         tau0 = Mt @ ddq0 + bias
         bounds = self._joint_rows(st.q, st.dq)
         if self.skip_solve_when_feasible and self._check_feasible(tau0, ddq0, bounds):
-            return ControlResult(tau0, status="unconstrained", task_commands=commands, ddq=ddq0)
+            return ControlResult(
+                tau0,
+                status="unconstrained",
+                task_commands=commands,
+                ddq=ddq0,
+                task_accelerations=[y0[i * n : (i + 1) * n] for i in range(nt)],
+            )
         ny = nt * n
         ns = n if bounds is not None else 0
         nx = ny + ns
@@ -516,4 +522,5 @@ class QPController(Controller):
             active=problem.active_rows(x),
             task_commands=commands,
             ddq=ddq,
+            task_accelerations=[x[i * n : (i + 1) * n].copy() for i in range(nt)],
         )
