@@ -127,6 +127,38 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from . import bench
+
+    solvers = args.solvers.split(",") if args.solvers else None
+    record = bench.run_benchmark(args.cycles, solvers=solvers)
+    if args.scaling:
+        record["scaling"] = bench.scaling_benchmark(cycles=args.scaling_cycles)
+        if args.plot:
+            record["scaling_plot"] = str(bench.plot_scaling(record["scaling"], args.plot))
+    if args.json:
+        print(bench.dump(record))
+        return 0
+    print(bench.format_table(record))
+    if args.scaling:
+        print("\nscaling (median us per cycle; QP rows always solve):")
+        print(
+            f"  {'n':>3} {'nt':>3} {'m':>4} {'proj native':>12} {'proj numpy':>11} "
+            f"{'qp wrench':>10} {'qp dynamics':>12}"
+        )
+        for r in record["scaling"]["rows"]:
+            print(
+                f"  {r['n']:>3} {r['nt']:>3} {r['m']:>4} {r.get('projectors_native', float('nan')):>12.1f} "
+                f"{r['projectors_numpy']:>11.1f} {r['qp_wrench']:>10.1f} {r['qp_dynamics']:>12.1f}"
+            )
+        print("  growth exponents in n (log-log slope):")
+        for k, v in record["scaling"]["exponents_in_n"].items():
+            print(f"    {k:<28} {v:5.2f}")
+        if args.plot:
+            print(f"  plot: {record['scaling_plot']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="gproj-qp", description="Hierarchical torque control with the generalized projector."
@@ -169,6 +201,17 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--video", action="store_true", help="also render videos (needs the 'video' extra)")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
     demo.set_defaults(func=_cmd_demo)
+
+    bench = sub.add_parser("bench", help="time the control cycle of every backend (medians, p99, vs a naive baseline)")
+    bench.add_argument(
+        "--cycles", type=int, default=4000, help="control cycles replayed per backend (default: %(default)s)"
+    )
+    bench.add_argument("--solvers", default=None, help="comma-separated QP solvers (default: proxqp, daqp, quadprog)")
+    bench.add_argument("--scaling", action="store_true", help="also time synthetic chains (n, nt) and fit growth")
+    bench.add_argument("--scaling-cycles", type=int, default=200, help="cycles per scaling point")
+    bench.add_argument("--plot", default=None, help="write the scaling log-log plot to this PNG")
+    bench.add_argument("--json", action="store_true", help="print one JSON record with every figure and the machine")
+    bench.set_defaults(func=_cmd_bench)
     return p
 
 

@@ -37,6 +37,7 @@ Why this form (and not a literal Gram-Schmidt over sorted rows):
 
 from __future__ import annotations
 
+import ctypes
 from collections.abc import Sequence
 
 import numpy as np
@@ -171,6 +172,7 @@ class StackProjector:
         block_sizes: the task dimensions ``m_j``, in stack order.
         n: number of joints (columns of each Jacobian).
         rtol, zero_tol, singular_band: see :func:`generalized_projector`.
+        backend: ``"auto"`` (native kernel if available, else numpy), ``"native"``, ``"numpy"``.
 
     The plan (which cumulative sets of blocks each task needs, with which coefficients)
     depends only on the priority matrix and is cached while it does not change; the
@@ -185,6 +187,7 @@ class StackProjector:
         rtol: float = DEFAULT_RTOL,
         zero_tol: float = DEFAULT_ZERO_TOL,
         singular_band: float = 0.0,
+        backend: str = "auto",
     ) -> None:
         sizes = [int(s) for s in block_sizes]
         if not sizes or any(s <= 0 for s in sizes):
@@ -202,6 +205,54 @@ class StackProjector:
         self._sets: list[tuple[int, ...]] = []
         self._rows: list[np.ndarray] = []
         self._coef = np.zeros((self.nt, 0))
+        self._last_alpha: np.ndarray | None = None
+        if backend not in ("auto", "native", "numpy"):
+            from .errors import UnknownNameError
+
+            raise UnknownNameError(backend, ("auto", "native", "numpy"), what="projector backend")
+        from . import native
+
+        self._lib = None if backend == "numpy" else native.load()
+        if backend == "native" and self._lib is None:
+            from .errors import GprojError
+
+            raise GprojError(f"the native projector kernel is not available: {native.status()}")
+        self.backend = "native" if self._lib is not None else "numpy"
+        if self._lib is not None:
+            # one prebuilt argument struct per kernel: a call passes one pointer (ctypes
+            # converts each argument at ~0.5 us; 15 of them cost more than the maths)
+            self._block_start = np.array([sl.start for sl in self.blocks] + [self.m], dtype=np.int32)
+            self._work = np.empty(2 * self.m * self.n + self.n * self.n)
+            self._rows_work = np.empty(max(sizes), dtype=np.int32)
+            self._set_ptr = np.zeros(1, dtype=np.int32)
+            self._set_rows = np.zeros(1, dtype=np.int32)
+            self._coef_c = np.zeros((self.nt, 1))
+            self._args = native.KernelArgs(
+                m=self.m,
+                n=self.n,
+                nblocks=self.nt,
+                nsets=0,
+                nt=self.nt,
+                zero_tol=self.zero_tol,
+                rtol=self.rtol,
+                band=self.singular_band,
+                block_start=self._block_start.ctypes.data,
+                work=self._work.ctypes.data,
+                rows=self._rows_work.ctypes.data,
+            )
+            if self.nt > 64:
+                raise InputError(f"the native kernel handles at most 64 tasks, got {self.nt}; use backend='numpy'")
+            self._iwork = np.zeros(3 * self.nt * self.nt + self.m + self.nt, dtype=np.int32)
+            self._dwork = np.zeros(2 * self.nt * self.nt)
+            self._args.iwork = self._iwork.ctypes.data
+            self._args.dwork = self._dwork.ctypes.data
+            self._alpha_ptr: tuple[int, int] = (0, 0)
+            self._args_addr = ctypes.addressof(self._args)
+            self._fn_stack = self._lib.gproj_stack_projectors_s
+            self._fn = self._lib.gproj_projectors_s
+            self._fn_null = self._lib.gproj_block_nullspaces_s
+            self._J_ptr: tuple[int, int] = (0, 0)  # (id of the last J, its address)
+            self._out_ptr: tuple[int, int] = (0, 0)
 
     def _make_plan(self, alpha: np.ndarray) -> None:
         """The distinct cumulative sets and, per task, the coefficient of each set."""
@@ -223,10 +274,25 @@ class StackProjector:
         for i, k, c in entries:
             coef[i, k] += c
         self._coef = coef
+        if self._lib is not None:
+            ptr = np.cumsum([0] + [len(r) for r in self._rows])
+            self._set_ptr = np.ascontiguousarray(ptr, dtype=np.int32)
+            flat = np.concatenate(self._rows) if self._rows else np.zeros(1)
+            self._set_rows = np.ascontiguousarray(flat, dtype=np.int32)
+            self._coef_c = np.ascontiguousarray(coef, dtype=float)
+            a = self._args
+            a.nsets = len(self._sets)
+            a.set_ptr = self._set_ptr.ctypes.data
+            a.set_rows = self._set_rows.ctypes.data
+            a.coef = self._coef_c.ctypes.data
 
     @property
     def sets(self) -> list[tuple[int, ...]]:
-        """The cumulative block sets of the current plan (tuples of block indices)."""
+        """The cumulative block sets of the last priority matrix (tuples of block indices),
+        each projected once per cycle whichever tasks need it."""
+        if self._last_alpha is not None and self._last_alpha.tobytes() != self._plan_key:
+            self._make_plan(self._last_alpha)
+            self._plan_key = self._last_alpha.tobytes()
         return list(self._sets)
 
     def check_alpha(self, alpha: np.ndarray) -> np.ndarray:
@@ -242,13 +308,26 @@ class StackProjector:
         matrix (``alpha[i, j]``: priority of task ``j`` with respect to task ``i``). Inputs
         are trusted (validated by the callers); :func:`task_projectors` checks them.
         """
+        n = self.n
+        if out is None:
+            out = np.empty((self.nt, n, n))
+        self._last_alpha = alpha
+        if self._lib is not None:  # the kernel plans from alpha itself: no Python planning
+            self._bind(J, out)
+            if not (alpha.flags.c_contiguous and alpha.dtype == np.float64):
+                alpha = np.ascontiguousarray(alpha, dtype=float)
+            if self._alpha_ptr[0] != id(alpha):
+                self._alpha_ptr = (id(alpha), alpha.ctypes.data)
+                self._alpha_ref = alpha
+                self._args.alpha = self._alpha_ptr[1]
+            code = self._fn_stack(self._args_addr)
+            if code != 0:  # pragma: no cover - sizes are checked at construction
+                raise InputError(f"native projector kernel failed with code {code}")
+            return out
         key = alpha.tobytes()
         if key != self._plan_key:
             self._make_plan(alpha)
             self._plan_key = key
-        n = self.n
-        if out is None:
-            out = np.empty((self.nt, n, n))
         out[:] = np.eye(n)
         if not self._sets:
             return out
@@ -257,9 +336,30 @@ class StackProjector:
         out -= (self._coef @ projs.reshape(len(self._sets), n * n)).reshape(self.nt, n, n)
         return out
 
+    def _bind(self, J: np.ndarray, out: np.ndarray) -> None:
+        """Point the kernel's arguments at J and out (addresses cached per array object)."""
+        if not (J.flags.c_contiguous and J.dtype == np.float64 and J.shape == (self.m, self.n)):
+            J = np.ascontiguousarray(J, dtype=float)
+            self._J_keep = J
+        if not (out.flags.c_contiguous and out.dtype == np.float64 and out.shape == (self.nt, self.n, self.n)):
+            raise InputError(f"out must be a C-contiguous float64 array of shape ({self.nt}, {self.n}, {self.n})")
+        if self._J_ptr[0] != id(J):
+            self._J_ptr = (id(J), J.ctypes.data)
+            self._J_ref = J
+            self._args.J = self._J_ptr[1]
+        if self._out_ptr[0] != id(out):
+            self._out_ptr = (id(out), out.ctypes.data)
+            self._out_ref = out
+            self._args.out = self._out_ptr[1]
+
     def block_nullspaces(self, J: np.ndarray) -> np.ndarray:
         """``N_j = I - Pi(rows of J_j)`` for each block alone, with the same rank
         decisions as the projectors (hard, at ``rtol``): ``(nt, n, n)``."""
+        if self._lib is not None:
+            out = np.empty((self.nt, self.n, self.n))
+            self._bind(J, out)
+            self._fn_null(self._args_addr)
+            return out
         Jn = _normalise_rows(J, self.blocks, self.zero_tol)
         eye = np.eye(self.n)
         return np.stack([eye - span_projector(Jn[sl], self.rtol) for sl in self.blocks])
@@ -272,6 +372,7 @@ def task_projectors(
     rtol: float = DEFAULT_RTOL,
     zero_tol: float = DEFAULT_ZERO_TOL,
     singular_band: float = 0.0,
+    backend: str = "auto",
 ) -> list[np.ndarray]:
     """The generalized projector of every task of a stack.
 
@@ -282,6 +383,8 @@ def task_projectors(
             influence on ``i``; ``alpha[i, i]`` = 1 removes task ``i``).
         rtol, zero_tol, singular_band: see :func:`generalized_projector` (``zero_tol`` is
             relative to each block's longest row).
+        backend: ``"auto"`` (the native kernel if it could be built, else numpy),
+            ``"native"`` or ``"numpy"``.
 
     Returns:
         ``[P_1, ..., P_nt]``, each ``n x n``.
@@ -297,7 +400,9 @@ def task_projectors(
             )
         if Jj.shape[0] == 0:
             raise ShapeError(f"jacobians[{j}] has no rows")
-    sp = StackProjector([Jj.shape[0] for Jj in mats], n, rtol=rtol, zero_tol=zero_tol, singular_band=singular_band)
+    sp = StackProjector(
+        [Jj.shape[0] for Jj in mats], n, rtol=rtol, zero_tol=zero_tol, singular_band=singular_band, backend=backend
+    )
     alpha = sp.check_alpha(alpha)
     P = sp.compute(np.vstack(mats), alpha)
     return [P[i].copy() for i in range(sp.nt)]

@@ -106,10 +106,12 @@ class PrioritySchedule:
         self.initial = initial
         self.initial_label = label
         self.transitions: list[PriorityTransition] = []
-        # per transition: mask of changed entries, start values and deltas (fast evaluation)
+        # per transition: the mask of the entries it changes
         self._masks: list[np.ndarray] = []
-        self._deltas: list[np.ndarray] = []
         self._final = initial
+        self._starts = np.zeros(0)
+        self._ends_max = np.zeros(0)
+        self._hold_cache: dict[int, np.ndarray] = {}
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -155,22 +157,55 @@ class PrioritySchedule:
                 )
         self.transitions.append(tr)
         self._masks.append(mask)
-        self._deltas.append(target.values - self._final.values)
         self._final = target
+        self._starts = np.array([x.t1 for x in self.transitions])
+        self._ends_max = np.maximum.accumulate(np.array([x.t2 for x in self.transitions]))
+        self._hold_cache.clear()
         # validate the matrix wherever a transition begins or ends
         for t in sorted({t1, t2} | {p.t1 for p in self.transitions} | {p.t2 for p in self.transitions}):
             PriorityMatrix(self.names, self.values_at(t))
         return tr
 
     def values_at(self, t: float) -> np.ndarray:
-        """The ``nt x nt`` matrix at time ``t`` [s] (a new array)."""
+        """The ``nt x nt`` matrix at time ``t`` [s] (read-only; a cached array during holds)."""
+        hold = self._hold_index(t)
+        if hold is not None:
+            cached = self._hold_cache.get(hold)
+            if cached is None:
+                cached = self._evaluate(t)
+                cached.setflags(write=False)
+                self._hold_cache[hold] = cached
+            return cached
+        A = self._evaluate(t)
+        A.setflags(write=False)
+        return A
+
+    def _hold_index(self, t: float) -> int | None:
+        """Index k of the hold containing t (no transition under way), else None."""
+        if not self.transitions:
+            return 0
+        starts, ends = self._starts, self._ends_max
+        k = int(np.searchsorted(starts, t, side="left"))  # transitions with t1 < t: k of them
+        if k == 0:
+            return 0  # before the first transition
+        if t >= ends[k - 1]:
+            return k  # after every transition that started before t
+        return None
+
+    def _evaluate(self, t: float) -> np.ndarray:
+        # Each transition interpolates its own entries between its exact start and end
+        # values, so a finished transition leaves exactly its target (no rounding drift:
+        # summing deltas, 1 - 0.98 - 0.02 != 0).
         A = self.initial.values.copy()
-        for tr, mask, delta in zip(self.transitions, self._masks, self._deltas):
+        for tr, mask in zip(self.transitions, self._masks):
             if t <= tr.t1:
                 break
-            s = transition_profile(t, tr.t1, tr.t2)
-            A[mask] += s * delta[mask]
-        np.clip(A, 0.0, 1.0, out=A)  # rounding of sums of deltas
+            if t >= tr.t2:
+                A[mask] = tr.end.values[mask]
+            else:
+                s = transition_profile(t, tr.t1, tr.t2)
+                a0 = tr.start.values[mask]
+                A[mask] = a0 + s * (tr.end.values[mask] - a0)
         return A
 
     def at(self, t: float) -> PriorityMatrix:

@@ -15,6 +15,7 @@ brings the arm to rest.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -134,22 +135,18 @@ class Controller(ABC):
         dq = np.asarray(dq, dtype=float)
         if q.shape != (self.nv,) or dq.shape != (self.nv,):
             raise InputError(f"q and dq must have shape ({self.nv},), got {q.shape} and {dq.shape}")
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-            return self._fault("non-finite state", "the measured q or dq contains NaN or inf", t_start)
+        if not math.isfinite(q @ q + dq @ dq):
+            return self._fault("non-finite state", "the measured q or dq contains NaN or inf (or is huge)", t_start)
         try:
             inputs = self._front_end(q, dq, t)
+            result = self._command(inputs)
         except FloatingPointError as exc:  # pragma: no cover - numpy set to raise by a user
             return self._fault("numerical error", str(exc), t_start)
-        for k, terms in enumerate(inputs.terms):
-            if not (np.all(np.isfinite(terms.error)) and np.all(np.isfinite(terms.error_rate))):
-                return self._fault(
-                    "non-finite task", f"task {self.stack.names[k]!r} gave a non-finite error", t_start, inputs
-                )
-        if not np.all(np.isfinite(inputs.jacobian)):
-            return self._fault("non-finite task", "a task Jacobian contains NaN or inf", t_start, inputs)
-        result = self._command(inputs)
-        if not result.fallback and not np.all(np.isfinite(result.tau)):
-            return self._fault("non-finite command", "the backend produced a non-finite torque", t_start, inputs)
+        # NaN or inf anywhere upstream (a target, a gain, a Jacobian) reaches the torque;
+        # one check on the way out, and a diagnosis only when it fails
+        if not result.fallback and not math.isfinite(result.tau @ result.tau):
+            status, message = self._diagnose(inputs)
+            return self._fault(status, message, t_start, inputs)
         if result.fallback:
             self.fallbacks += 1
             if self.on_fault == "raise":
@@ -160,6 +157,15 @@ class Controller(ABC):
         result.alpha = inputs.alpha
         result.compute_time = time.perf_counter() - t_start
         return result
+
+    def _diagnose(self, inputs: CycleInputs) -> tuple[str, str]:
+        """Which input made the torque non-finite."""
+        for name, terms in zip(self.stack.names, inputs.terms):
+            if not (np.all(np.isfinite(terms.error)) and np.all(np.isfinite(terms.error_rate))):
+                return "non-finite task", f"task {name!r} gave a non-finite error (check its target)"
+            if not np.all(np.isfinite(terms.jacobian)):
+                return "non-finite task", f"task {name!r} gave a non-finite Jacobian"
+        return "non-finite command", "the backend produced a non-finite torque (check gains and model)"
 
     def _front_end(self, q: np.ndarray, dq: np.ndarray, t: float) -> CycleInputs:
         st = self.state

@@ -81,17 +81,29 @@ class JointLimitBounds:
         self.time_constant = tau
         self.position = bool(position)
         self.velocity = bool(velocity)
+        # constants of the viability bound (joints without a finite limit get +-inf)
+        a = self.a_max
+        self._adt = a * self.dt
+        self._adt2 = self._adt * self._adt
+        self._two_a = 2.0 * a
+        self._finite_hi = np.isfinite(self.q_max)
+        self._finite_lo = np.isfinite(self.q_min)
+        self._qmax = np.where(self._finite_hi, self.q_max, 0.0)
+        self._qmin = np.where(self._finite_lo, self.q_min, 0.0)
+        self._all_finite = bool(self._finite_hi.all() and self._finite_lo.all())
 
     def viability_bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds on the next velocity [rad/s] from the position limits (viability)."""
-        a, dt = self.a_max, self.dt
+        """Bounds on the next velocity [rad/s] from the position limits (viability):
+        ``u_max = -a dt + sqrt(a^2 dt^2 + 2 a (q_max - q))`` and its mirror at ``q_min``."""
         if not self.position:
             return np.full_like(q, -np.inf), np.full_like(q, np.inf)
-        with np.errstate(invalid="ignore"):
-            d_hi = np.maximum(self.q_max - q, 0.0)
-            d_lo = np.maximum(q - self.q_min, 0.0)
-            hi = np.where(np.isfinite(d_hi), -a * dt + np.sqrt(a * a * dt * dt + 2.0 * a * d_hi), np.inf)
-            lo = np.where(np.isfinite(d_lo), a * dt - np.sqrt(a * a * dt * dt + 2.0 * a * d_lo), -np.inf)
+        d_hi = np.maximum(self._qmax - q, 0.0)
+        d_lo = np.maximum(q - self._qmin, 0.0)
+        hi = np.sqrt(self._adt2 + self._two_a * d_hi) - self._adt
+        lo = self._adt - np.sqrt(self._adt2 + self._two_a * d_lo)
+        if not self._all_finite:
+            hi[~self._finite_hi] = np.inf
+            lo[~self._finite_lo] = -np.inf
         return lo, hi
 
     def acceleration_bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

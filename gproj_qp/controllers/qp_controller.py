@@ -224,6 +224,14 @@ class QPController(Controller):
         self.last_problem: QPProblem | None = None
         self.solves = 0
         self._eye = np.eye(n)
+        self._zero_n = np.zeros(n)
+        self._dt_D = self.dt * np.diag(self.damping)
+        self._factors_key: bytes | None = None
+        self._factors = np.ones(len(stack))
+        self._problems: dict[tuple[int, bool], QPProblem] = {}
+        slack_names = tuple(f"slack[{j}]" for j in self.joint_names)
+        self._wrench_vars = tuple(f"w_{t.name}[{k}]" for t in stack.tasks for k in range(t.dim)) + slack_names
+        self._dynamics_vars = tuple(f"ddq_{t.name}[{j}]" for t in stack.tasks for j in self.joint_names) + slack_names
 
     def describe(self) -> str:
         return (
@@ -237,17 +245,24 @@ class QPController(Controller):
 
     # ------------------------------------------------------------------ helpers
     def priority_factors(self, alpha: np.ndarray) -> np.ndarray:
-        """Per-task weight factors from the hierarchy rank (continuous in alpha)."""
+        """Per-task weight factors from the hierarchy rank (continuous in alpha); cached
+        while the priority matrix does not change."""
+        key = alpha.tobytes()
+        if key == self._factors_key:
+            return self._factors
         r = hierarchy_rank(alpha)
         expo = np.clip((r - r.max()) / 2.0, -4.0, 0.0)
         # the least important task weighs 1: the solver's absolute tolerances then bound
         # every wrench's error, and the largest weight is at most ratio^4
-        return self.priority_weight_ratio ** (expo - expo.min())
+        self._factors = self.priority_weight_ratio ** (expo - expo.min())
+        self._factors_key = key
+        return self._factors
 
     def _mass_model(self, inputs: CycleInputs) -> np.ndarray:
+        """M~ = M + dt D (implicit damping) or M."""
         M = inputs.state.mass_matrix
         if self.implicit_damping:
-            return M + self.dt * np.diag(self.damping)
+            return M + self._dt_D
         return M.copy()
 
     def _joint_rows(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -265,27 +280,63 @@ class QPController(Controller):
             out += [f"{c.name}[{k}]" for k in range(c.E.shape[0])]
         return tuple(out)
 
-    def _user_rows(self, map_ddq: tuple[np.ndarray, np.ndarray], map_tau: tuple[np.ndarray, np.ndarray]):
-        """Rows of the user constraints in the variables: v = c0 + V x for v = ddq or tau."""
-        rows, lo, hi = [], [], []
-        for c in self.constraints:
-            c0, V = map_ddq if c.on == "ddq" else map_tau
-            rows.append(c.E @ V)
-            base = c.E @ c0
-            lo.append(c.lower - base)
-            hi.append(c.upper - base)
-        return rows, lo, hi
-
     def _check_feasible(self, tau: np.ndarray, ddq: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None) -> bool:
-        if self.torque_limits and np.any(np.abs(tau) > self.tau_limit):
+        if self.torque_limits and float(np.max(np.abs(tau) - self.tau_limit)) > 0.0:
             return False
-        if bounds is not None and (np.any(ddq < bounds[0]) or np.any(ddq > bounds[1])):
+        if bounds is not None and (float(np.max(bounds[0] - ddq)) > 0.0 or float(np.max(ddq - bounds[1])) > 0.0):
             return False
         for c in self.constraints:
             v = c.E @ (ddq if c.on == "ddq" else tau)
             if np.any(v < c.lower) or np.any(v > c.upper):
                 return False
         return True
+
+    def _fill_rows(
+        self, C: np.ndarray, lo: np.ndarray, hi: np.ndarray, nvar: int, ns: int, bounds, tau_map, ddq_map
+    ) -> None:
+        """Constraint rows in the variables x (``nvar`` command variables, ``ns`` slacks):
+        ``tau = tau_map[0] + tau_map[1] x``, ``ddq = ddq_map[0] + ddq_map[1] x``."""
+        n = self.nv
+        r = 0
+        C.fill(0.0)
+        if self.torque_limits:
+            C[:n, :nvar] = tau_map[1]
+            np.subtract(-self.tau_limit, tau_map[0], out=lo[:n])
+            np.subtract(self.tau_limit, tau_map[0], out=hi[:n])
+            r = n
+        if bounds is not None:
+            C[r : r + n, :nvar] = ddq_map[1]
+            C[r : r + n, nvar : nvar + ns] = self._eye
+            np.subtract(bounds[0], ddq_map[0], out=lo[r : r + n])
+            np.subtract(bounds[1], ddq_map[0], out=hi[r : r + n])
+            r += n
+        for c in self.constraints:
+            c0, V = ddq_map if c.on == "ddq" else tau_map
+            k = c.E.shape[0]
+            C[r : r + k, :nvar] = c.E @ V
+            base = c.E @ c0
+            lo[r : r + k] = c.lower - base
+            hi[r : r + k] = c.upper - base
+            r += k
+
+    def _problem(self, nx: int, ns: int, with_bounds: bool, var_labels) -> QPProblem:
+        """The controller's QP object, kept and refilled in place while its shape holds."""
+        key = (nx, with_bounds)
+        p = self._problems.get(key)
+        if p is None:
+            nc = (self.nv if self.torque_limits else 0) + (self.nv if with_bounds else 0)
+            nc += sum(c.E.shape[0] for c in self.constraints)
+            p = QPProblem(
+                np.zeros((nx, nx)),
+                np.zeros(nx),
+                np.zeros((nc, nx)),
+                np.zeros(nc),
+                np.zeros(nc),
+                row_labels=self._labels(self.torque_limits, with_bounds),
+                var_labels=var_labels,
+            )
+            self._problems[key] = p
+        return p
 
     def _solve(self, problem: QPProblem, x0: np.ndarray) -> tuple[np.ndarray | None, Any]:
         self.last_problem = problem
@@ -318,67 +369,44 @@ class QPController(Controller):
 
     def _command_wrench(self, inputs: CycleInputs) -> ControlResult:
         st, P, terms = inputs.state, inputs.projectors, inputs.terms
-        n = self.nv
         tasks = self.stack.tasks
         rows = self._rows
         m = self.stack.dim
         w_star = np.empty(m)
-        G = np.empty((n, m))
+        G = np.empty((self.nv, m))
         for i, (task, tt) in enumerate(zip(tasks, terms)):
             w_star[rows[i]] = task.wrench(tt)
-            G[:, rows[i]] = P[i] @ tt.jacobian.T
+            np.matmul(P[i], tt.jacobian.T, out=G[:, rows[i]])
         g = st.gravity
         tau0 = g + G @ w_star
-        Mt = self._mass_model(inputs)
+        Minv = np.linalg.inv(self._mass_model(inputs))  # 7 x 7, symmetric positive definite
         bias = st.nonlinear_effects + self.damping * st.dq
-        sol = np.linalg.solve(Mt, np.column_stack([g - bias, G]))
-        a_free, K = sol[:, 0], sol[:, 1:]  # ddq(w) = a_free + K w
-        ddq0 = a_free + K @ w_star
+        ddq0 = Minv @ (tau0 - bias)
         bounds = self._joint_rows(st.q, st.dq)
-        commands = [w_star[r].copy() for r in rows]
+        commands = [w_star[r] for r in rows]
         if self.skip_solve_when_feasible and self._check_feasible(tau0, ddq0, bounds):
             return ControlResult(tau0, status="unconstrained", task_commands=commands, ddq=ddq0)
 
-        # weights: priority factor x the task's metric (block diagonal)
+        K = Minv @ G  # ddq(w) = a_free + K w
+        a_free = ddq0 - K @ w_star
         factors = self.priority_factors(inputs.alpha)
-        ns = n if bounds is not None else 0
+        ns = self.nv if bounds is not None else 0
         nx = m + ns
-        H = np.zeros((nx, nx))
+        p = self._problem(nx, ns, bounds is not None, self._wrench_vars[:nx])
+        H = p.H
+        H.fill(0.0)
         for i, task in enumerate(tasks):
-            H[rows[i], rows[i]] = factors[i] * self._wrench_metric(
-                task, G[:, rows[i]], K[:, rows[i]], terms[i].jacobian, Mt
-            )
-        wmax = float(np.max(np.diag(H)[:m]))
+            r = rows[i]
+            H[r, r] = factors[i] * self._wrench_metric(task, G[:, r], K[:, r], terms[i].jacobian, Minv)
         if ns:
-            H[m:, m:] = np.eye(ns) * self.slack_weight * wmax
-        gvec = np.zeros(nx)
-        gvec[:m] = -H[:m, :m] @ w_star
-        C_rows, lo_rows, hi_rows = [], [], []
-        if self.torque_limits:
-            C_rows.append(np.hstack([G, np.zeros((n, ns))]))
-            lo_rows.append(-self.tau_limit - g)
-            hi_rows.append(self.tau_limit - g)
-        if bounds is not None:
-            C_rows.append(np.hstack([K, np.eye(n)]))
-            lo_rows.append(bounds[0] - a_free)
-            hi_rows.append(bounds[1] - a_free)
-        ur, ul, uh = self._user_rows((a_free, K), (g, G))
-        for r_, l_, h_ in zip(ur, ul, uh):
-            C_rows.append(np.hstack([r_, np.zeros((r_.shape[0], ns))]))
-            lo_rows.append(l_)
-            hi_rows.append(h_)
-        problem = QPProblem(
-            H,
-            gvec,
-            np.vstack(C_rows),
-            np.concatenate(lo_rows),
-            np.concatenate(hi_rows),
-            row_labels=self._labels(self.torque_limits, bounds is not None),
-            var_labels=tuple(f"w_{t.name}[{k}]" for t in tasks for k in range(t.dim))
-            + tuple(f"slack[{j}]" for j in self.joint_names[:ns]),
-        )
-        x0 = np.concatenate([w_star, np.zeros(ns)])
-        x, solution = self._solve(problem, x0)
+            wmax = float(np.max(np.diagonal(H)[:m]))
+            H[m:, m:] = self._eye * (self.slack_weight * wmax)
+        p.g[:m] = -(H[:m, :m] @ w_star)
+        p.g[m:] = 0.0
+        self._fill_rows(p.C, p.l, p.u, m, ns, bounds, (g, G), (a_free, K))
+        x0 = np.zeros(nx)
+        x0[:m] = w_star
+        x, solution = self._solve(p, x0)
         if x is None:
             return self._fail(solution, commands)
         w = x[:m]
@@ -388,13 +416,13 @@ class QPController(Controller):
             status="ok",
             solve_time=solution.solve_time,
             iterations=solution.iterations,
-            active=problem.active_rows(x),
+            active=p.active_rows(x),
             task_commands=[w[r].copy() for r in rows],
             ddq=a_free + K @ w,
         )
 
     def _wrench_metric(
-        self, task: Any, G_i: np.ndarray, K_i: np.ndarray, J_i: np.ndarray, Mt: np.ndarray
+        self, task: Any, G_i: np.ndarray, K_i: np.ndarray, J_i: np.ndarray, Minv: np.ndarray
     ) -> np.ndarray:
         """W_i of the wrench formulation (before the priority factor).
 
@@ -413,21 +441,20 @@ class QPController(Controller):
             return Wu
         if self.wrench_metric == "acceleration":
             T = G_i.T @ K_i
-            ref = J_i @ np.linalg.solve(Mt, J_i.T)
+            ref_trace = float(np.einsum("ij,jk,ik->", J_i, Minv, J_i))
         else:
             T = G_i.T @ G_i
-            ref = J_i @ J_i.T
+            ref_trace = float(np.einsum("ij,ij->", J_i, J_i))
         T = 0.5 * (T + T.T)
-        scale = max(float(np.trace(ref)) / task.dim, 1e-12)
-        T = T + (self.wrench_regularisation * scale) * np.eye(task.dim)
+        scale = max(ref_trace / task.dim, 1e-12)
+        T[np.diag_indices(task.dim)] += self.wrench_regularisation * scale
         if task.weight.is_scalar:
-            return task.weight.value * T
+            return task.weight.value * T if task.weight.value != 1.0 else T
         L = np.linalg.cholesky(Wu)
         return L @ T @ L.T
 
     def _task_hessians(self, inputs: CycleInputs, factors: np.ndarray):
         """Per task: (H_i, f_i) of ||J y + dJdq - a*||^2_W + eps ||N y||^2 (+ lambda^2 ||y||^2)."""
-        n = self.nv
         out = []
         commands = []
         N = self.projector.block_nullspaces(inputs.jacobian)
@@ -436,16 +463,16 @@ class QPController(Controller):
             commands.append(a_star)
             b = a_star if tt.drift is None else a_star - tt.drift
             J = tt.jacobian
-            W = factors[i] * task.weight.matrix
-            JW = J.T @ W
+            W = task.weight
+            JW = J.T * (factors[i] * W.value) if W.is_scalar else J.T @ (factors[i] * W.matrix)
             Hi = JW @ J
             # the regulariser is relative to the task's own curvature (its trace per row):
             # it only acts in the null space of J_i, so it biases nothing when no
             # constraint is active, and it keeps the Hessian's conditioning ~1/epsilon
             scale = max(float(np.trace(Hi)) / task.dim, 1e-12)
-            Hi = Hi + (self.nullspace_regularisation * scale) * N[i]
+            Hi += (self.nullspace_regularisation * scale) * N[i]
             if self.task_damping:
-                Hi += self.task_damping * np.eye(n)
+                Hi[np.diag_indices(self.nv)] += self.task_damping
             out.append((Hi, -(JW @ b)))
         return out, commands
 
@@ -456,7 +483,7 @@ class QPController(Controller):
         factors = self.priority_factors(inputs.alpha)
         blocks, commands = self._task_hessians(inputs, factors)
         y0 = np.concatenate([np.linalg.solve(Hi, -fi) for Hi, fi in blocks])
-        S = np.hstack([P[i] for i in range(nt)])  # ddq = S y
+        S = P.transpose(1, 0, 2).reshape(n, nt * n)  # [P_1 ... P_nt]: ddq = S y
         Mt = self._mass_model(inputs)
         bias = st.nonlinear_effects + self.damping * st.dq  # tau = Mt ddq + bias
         ddq0 = S @ y0
@@ -473,43 +500,21 @@ class QPController(Controller):
         ny = nt * n
         ns = n if bounds is not None else 0
         nx = ny + ns
-        H = np.zeros((nx, nx))
-        gvec = np.zeros(nx)
+        p = self._problem(nx, ns, bounds is not None, self._dynamics_vars[:nx])
+        H, gvec = p.H, p.g
+        H.fill(0.0)
+        gvec.fill(0.0)
         for i, (Hi, fi) in enumerate(blocks):
             sl = slice(i * n, (i + 1) * n)
             H[sl, sl] = Hi
             gvec[sl] = fi
-        hmax = float(np.max(np.diag(H)[:ny]))
         if ns:
-            H[ny:, ny:] = np.eye(ns) * self.slack_weight * hmax
-        MS = Mt @ S
-        C_rows, lo_rows, hi_rows = [], [], []
-        if self.torque_limits:
-            C_rows.append(np.hstack([MS, np.zeros((n, ns))]))
-            lo_rows.append(-self.tau_limit - bias)
-            hi_rows.append(self.tau_limit - bias)
-        if bounds is not None:
-            C_rows.append(np.hstack([S, np.eye(n)]))
-            lo_rows.append(bounds[0])
-            hi_rows.append(bounds[1])
-        zero = np.zeros(n)
-        ur, ul, uh = self._user_rows((zero, S), (bias, MS))
-        for r_, l_, h_ in zip(ur, ul, uh):
-            C_rows.append(np.hstack([r_, np.zeros((r_.shape[0], ns))]))
-            lo_rows.append(l_)
-            hi_rows.append(h_)
-        problem = QPProblem(
-            H,
-            gvec,
-            np.vstack(C_rows),
-            np.concatenate(lo_rows),
-            np.concatenate(hi_rows),
-            row_labels=self._labels(self.torque_limits, bounds is not None),
-            var_labels=tuple(f"ddq_{t.name}[{j}]" for t in self.stack.tasks for j in self.joint_names)
-            + tuple(f"slack[{j}]" for j in self.joint_names[:ns]),
-        )
-        x0 = np.concatenate([y0, np.zeros(ns)])
-        x, solution = self._solve(problem, x0)
+            hmax = float(np.max(np.diagonal(H)[:ny]))
+            H[ny:, ny:] = self._eye * (self.slack_weight * hmax)
+        self._fill_rows(p.C, p.l, p.u, ny, ns, bounds, (bias, Mt @ S), (self._zero_n, S))
+        x0 = np.zeros(nx)
+        x0[:ny] = y0
+        x, solution = self._solve(p, x0)
         if x is None:
             return self._fail(solution, commands)
         ddq = S @ x[:ny]
@@ -519,7 +524,7 @@ class QPController(Controller):
             status="ok",
             solve_time=solution.solve_time,
             iterations=solution.iterations,
-            active=problem.active_rows(x),
+            active=p.active_rows(x),
             task_commands=commands,
             ddq=ddq,
             task_accelerations=[x[i * n : (i + 1) * n].copy() for i in range(nt)],

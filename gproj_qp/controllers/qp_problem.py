@@ -79,15 +79,17 @@ class QPProblem:
         return v
 
     def active_rows(self, x: np.ndarray, tol: float = 1e-7) -> tuple[str, ...]:
-        """Labels of the inequality rows at a bound (within ``tol``, relative to the bound's scale)."""
+        """Labels of the inequality rows at a bound (within ``tol`` (1 + |bound|))."""
         Cx = self.C @ x
-        scale = 1.0 + np.maximum(np.abs(self.l), np.abs(self.u)).clip(max=1e12)
-        at_lo = np.isfinite(self.l) & (Cx - self.l <= tol * scale)
-        at_hi = np.isfinite(self.u) & (self.u - Cx <= tol * scale)
+        with np.errstate(invalid="ignore"):
+            at_lo = Cx - self.l <= tol * (1.0 + np.abs(self.l))
+            at_hi = self.u - Cx <= tol * (1.0 + np.abs(self.u))
+        if not (at_lo.any() or at_hi.any()):
+            return ()
         labels = self.row_labels or tuple(f"row{k}" for k in range(self.n_in))
-        out = [f"{labels[k]}>=" for k in np.flatnonzero(at_lo)]
-        out += [f"{labels[k]}<=" for k in np.flatnonzero(at_hi)]
-        return tuple(out)
+        return tuple(
+            [f"{labels[k]}>=" for k in np.flatnonzero(at_lo)] + [f"{labels[k]}<=" for k in np.flatnonzero(at_hi)]
+        )
 
     def save(self, path: str | Path) -> Path:
         """Write the problem to an ``.npz`` file (for bug reports and offline checks)."""

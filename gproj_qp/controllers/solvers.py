@@ -104,7 +104,7 @@ class ProxQPSolver(QPSolver):
         eps: float = DEFAULT_EPS,
         max_iter: int = 2000,
         warm_max_iter: int = 300,
-        update_preconditioner: bool = True,
+        update_preconditioner: bool = False,
     ) -> None:
         import proxsuite
 
@@ -112,8 +112,9 @@ class ProxQPSolver(QPSolver):
         self.eps = float(eps)
         self.max_iter = int(max_iter)
         self.warm_max_iter = int(warm_max_iter)
-        # the data change every cycle (M, J, P, bounds): a stale equilibration can stall
-        # the solver, so it is recomputed at each update (cheap at these sizes)
+        # consecutive cycles give close problems: the equilibration of the last cold start
+        # is kept (recomputing it costs ~5x the warm solve); if it has gone stale and the
+        # warm solve stalls, the cold retry recomputes it
         self.update_preconditioner = bool(update_preconditioner)
         self._qp: Any = None
         self._dims: tuple[int, int, int] | None = None

@@ -1,0 +1,367 @@
+"""Benchmarks: per-cycle controller time on the LWR paper stack, and scaling.
+
+``gproj-qp bench`` replays states of a closed-loop run of the paper's sequence (strict
+holds and soft transitions both) through every backend in order, so that warm starts
+are as in a real run, and times each control cycle (model update + projectors + command;
+the simulator excluded). It prints medians and p99 side by side with a naive baseline run
+in the same process: the paper's Algorithms 1-2 written literally in plain Python and a
+plain eq. 5 loop. ``--scaling`` adds synthetic chains (n in {7, 14, 30, 60} joints,
+nt in {3, 6, 12} tasks), a log-log plot and fitted growth exponents.
+
+Timing is a measurement, never a pass/fail test: the machines are shared and noisy; the
+figures are medians over many cycles.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__, native
+from .controllers import make_controller
+from .controllers.solvers import available_solvers
+from .projector import StackProjector
+from .scenario import Scenario, load_scenario
+from .simulation import Simulation
+
+__all__ = ["NaiveAnalytical", "format_table", "machine_info", "naive_projector", "run_benchmark", "scaling_benchmark"]
+
+
+# --------------------------------------------------------------------------- baseline
+def naive_projector(J: list[list[float]], weights: list[float], eps: float = 1e-9) -> list[list[float]]:
+    """Algorithms 1-2 literally, in plain Python (lists, loops): the benchmark's baseline."""
+    m, n = len(J), len(J[0])
+    order = sorted(range(m), key=lambda k: -weights[k])  # stable descending sort
+    B: list[list[float]] = []
+    a_sel: list[float] = []
+    for k in order:
+        if len(B) >= n:
+            break
+        row = list(J[k])
+        norm0 = sum(x * x for x in row) ** 0.5
+        if norm0 == 0.0:
+            continue
+        for b in B:
+            d = sum(x * y for x, y in zip(row, b))
+            row = [x - d * y for x, y in zip(row, b)]
+        nr = sum(x * x for x in row) ** 0.5
+        if nr > eps * norm0:
+            B.append([x / nr for x in row])
+            a_sel.append(weights[k])
+    P = [[1.0 if i == j else 0.0 for j in range(n)] for i in range(n)]
+    for b, a in zip(B, a_sel):
+        for i in range(n):
+            for j in range(n):
+                P[i][j] -= a * b[i] * b[j]
+    return P
+
+
+class NaiveAnalytical:
+    """The paper's eq. 5 with the literal projector: same model update and tasks, then
+    plain Python for the projectors and the torque sum (the baseline)."""
+
+    def __init__(self, robot: Any, stack: Any) -> None:
+        from .state import RobotState
+
+        self.robot = robot
+        self.stack = stack
+        self.state = RobotState(robot)
+        self.dims = list(stack.block_sizes)
+
+    def compute(self, q: np.ndarray, dq: np.ndarray, t: float) -> np.ndarray:
+        st = self.state
+        st.update(q, dq, t)
+        alpha = self.stack.alpha_at(t).tolist()
+        terms = [task.compute(st, t) for task in self.stack.tasks]
+        J = [row for tt in terms for row in tt.jacobian.tolist()]
+        n = self.robot.nv
+        tau = st.gravity.tolist()
+        for i, (task, tt) in enumerate(zip(self.stack.tasks, terms)):
+            weights = [alpha[i][j] for j, d in enumerate(self.dims) for _ in range(d)]
+            P = naive_projector(J, weights)
+            w = task.wrench(tt).tolist()
+            Ji = tt.jacobian.tolist()
+            JTw = [sum(Ji[r][c] * w[r] for r in range(len(w))) for c in range(n)]
+            for a in range(n):
+                tau[a] += sum(P[a][b] * JTw[b] for b in range(n))
+        return np.array(tau)
+
+
+# --------------------------------------------------------------------------- machine
+def machine_info() -> dict[str, Any]:
+    """CPU, core count, library versions and BLAS threading of this process."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    versions = {}
+    for mod in ("numpy", "pinocchio", "mujoco", "proxsuite", "qpsolvers", "casadi"):
+        try:
+            versions[mod] = __import__(mod).__version__
+        except Exception:  # pragma: no cover - reported, not required
+            versions[mod] = "n/a"
+    blas = {k: os.environ.get(k, "unset") for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    return {
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "gproj_qp": __version__,
+        "versions": versions,
+        "blas_threads": blas,
+        "projector_kernel": native.status(),
+    }
+
+
+# --------------------------------------------------------------------------- lwr bench
+def _replay_states(sc: Scenario, seconds: float) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """States of a closed-loop run (analytical backend) covering strict and soft phases."""
+    ctrl = sc.controller("analytical")
+    log = Simulation(ctrl).run(seconds).log
+    return [(log["q"][k], log["dq"][k], float(log["t"][k])) for k in range(log["t"].size)]
+
+
+def _time_cycles(
+    fn: Callable[[np.ndarray, np.ndarray, float], Any], states: Sequence[tuple[np.ndarray, np.ndarray, float]]
+) -> np.ndarray:
+    out = np.empty(len(states))
+    clock = time.perf_counter
+    for k, (q, dq, t) in enumerate(states):
+        t0 = clock()
+        fn(q, dq, t)
+        out[k] = clock() - t0
+    return out * 1e6
+
+
+def _stats(us: np.ndarray) -> dict[str, float]:
+    return {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)), "mean_us": float(np.mean(us))}
+
+
+def run_benchmark(
+    cycles: int = 4000, *, solvers: Sequence[str] | None = None, naive_cycles: int = 400
+) -> dict[str, Any]:
+    """Per-cycle times on the LWR paper stack; returns a JSON-ready record."""
+    sc = load_scenario("icra2015-static")
+    # 5 s strict (posture on top) + 3 s transition (soft) + strict ee > elbow > posture
+    seconds = min(max(cycles / 1000.0, 1.0), 20.0)
+    states = _replay_states(load_scenario("icra2015-static", torque_limit_scale=1.0), max(seconds, 9.0))
+    if len(states) > cycles:
+        # keep the soft transition [5, 8] s and spread the rest over the strict holds
+        idx = np.unique(np.linspace(0, len(states) - 1, cycles).astype(int))
+        states = [states[i] for i in idx]
+    phases = {
+        "strict": [s for s in states if not sc.stack.schedule.in_transition(s[2])],
+        "soft": [s for s in states if sc.stack.schedule.in_transition(s[2])],
+    }
+    record: dict[str, Any] = {"machine": machine_info(), "cycles": len(states), "rows": []}
+
+    def add(name: str, fn: Callable, sts: Sequence, **extra: Any) -> dict[str, Any]:
+        for q, dq, t in sts[:20]:  # warm up (first-use compilation, caches)
+            fn(q, dq, t)
+        us = _time_cycles(fn, sts)
+        row = {"name": name, **_stats(us), "cycles": len(sts), **extra}
+        record["rows"].append(row)
+        return row
+
+    solver_list = (
+        list(solvers) if solvers else ["proxqp"] + [s for s in ("daqp", "quadprog") if s in available_solvers()]
+    )
+    # projectors alone (the three LWR projectors together)
+    sp_native = StackProjector(sc.stack.block_sizes, sc.robot.nv, singular_band=1e-3)
+    sp_numpy = StackProjector(sc.stack.block_sizes, sc.robot.nv, singular_band=1e-3, backend="numpy")
+    st = sc.robot.state()
+    proj_inputs = []
+    for q, dq, t in states:
+        st.update(q, dq, t)
+        J = np.vstack([task.compute(st, t).jacobian for task in sc.stack.tasks])
+        proj_inputs.append((J, sc.stack.alpha_at(t)))
+    out = np.empty((3, 7, 7))
+    for name, sp in (("projectors (native kernel)", sp_native), ("projectors (numpy)", sp_numpy)):
+        if name.startswith("projectors (native") and sp.backend != "native":
+            continue
+        us = np.empty(len(proj_inputs))
+        for k, (J, A) in enumerate(proj_inputs):
+            t0 = time.perf_counter()
+            sp.compute(J, A, out)
+            us[k] = time.perf_counter() - t0
+        record["rows"].append({"name": name, **_stats(us * 1e6), "cycles": len(proj_inputs)})
+    lit = [(J.tolist(), A) for J, A in proj_inputs[:naive_cycles]]
+    dims = list(sc.stack.block_sizes)
+    us = np.empty(len(lit))
+    for k, (J, A) in enumerate(lit):
+        t0 = time.perf_counter()
+        for i in range(3):
+            naive_projector(J, [A[i, j] for j, d in enumerate(dims) for _ in range(d)])
+        us[k] = time.perf_counter() - t0
+    record["rows"].append({"name": "projectors (naive baseline)", **_stats(us * 1e6), "cycles": len(lit)})
+
+    # controllers
+    ana = make_controller("analytical", sc.robot, sc.stack)
+    add("analytical", ana.compute, states)
+    for s in solver_list:
+        for form in ("wrench", "dynamics"):
+            c = make_controller("qp", sc.robot, sc.stack, formulation=form, solver=s)
+            row = add(f"qp/{form} ({s})", c.compute, states)
+            row["solved_fraction"] = c.solves / max(c.cycles, 1)
+            c2 = make_controller("qp", sc.robot, sc.stack, formulation=form, solver=s, skip_solve_when_feasible=False)
+            add(f"qp/{form} ({s}, always solve)", c2.compute, states)
+    naive = NaiveAnalytical(sc.robot, sc.stack)
+    add("naive baseline: literal Alg. 1-2 + plain eq. 5", naive.compute, states[:naive_cycles])
+    for p in phases:
+        for c_name, ctrl in (
+            ("analytical", make_controller("analytical", sc.robot, sc.stack)),
+            ("qp/wrench (proxqp)", make_controller("qp", sc.robot, sc.stack)),
+        ):
+            add(f"{c_name} [{p} phases only]", ctrl.compute, phases[p])
+    base = {r["name"]: r for r in record["rows"]}
+    nb = base["naive baseline: literal Alg. 1-2 + plain eq. 5"]["median_us"]
+    npj = base["projectors (naive baseline)"]["median_us"]
+    for r in record["rows"]:
+        ref = npj if r["name"].startswith("projectors") else nb
+        r["speedup_vs_naive"] = ref / r["median_us"] if r["median_us"] > 0 else float("nan")
+    return record
+
+
+def format_table(record: dict[str, Any]) -> str:
+    m = record["machine"]
+    lines = [
+        f"gproj-qp bench  {m['date']}  {m['cpu']} ({m['cores']} cores), Python {m['python']}, gproj_qp {m['gproj_qp']}",
+        f"projector kernel: {m['projector_kernel']}",
+        "",
+        f"{'per control cycle (LWR paper stack: posture 7 + ee 3 + elbow 3)':<58} "
+        f"{'median':>9} {'p99':>9} {'vs naive':>9}",
+        f"{'':<58} {'[us]':>9} {'[us]':>9} {'[x]':>9}",
+    ]
+    for r in record["rows"]:
+        extra = f"  (solved {100 * r['solved_fraction']:.0f} % of cycles)" if "solved_fraction" in r else ""
+        lines.append(f"{r['name']:<58} {r['median_us']:>9.1f} {r['p99_us']:>9.1f} {r['speedup_vs_naive']:>9.1f}{extra}")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- scaling
+def chain_mjcf(n: int) -> str:
+    """A synthetic serial arm of ``n`` hinge joints (alternating axes), for scaling runs."""
+    link = 0.6 / n
+    parts = [
+        '<mujoco model="chain"><compiler angle="radian" autolimits="true"/><option timestep="0.001"/>',
+        "<worldbody><body name='base'><inertial pos='0 0 0' mass='1' diaginertia='0.01 0.01 0.01'/>",
+    ]
+    for k in range(n):
+        axis = ("0 0 1", "0 1 0", "1 0 0")[k % 3]
+        parts.append(
+            f"<body name='l{k}' pos='0 0 {link if k else 0.1}'><joint name='j{k}' axis='{axis}' range='-2.9 2.9' "
+            f"actuatorfrcrange='-200 200' damping='1'/><inertial pos='0 0 {link / 2}' mass='{2.0 / n + 0.05}' "
+            f"diaginertia='0.01 0.01 0.005'/><site name='s{k}' pos='0 0 {link}'/>"
+        )
+    parts.append("</body>" * n + "</body></worldbody><actuator>")
+    parts += [f"<motor joint='j{k}' ctrlrange='-200 200'/>" for k in range(n)]
+    parts.append("</actuator></mujoco>")
+    return "".join(parts)
+
+
+def scaling_benchmark(
+    ns: Sequence[int] = (7, 14, 30, 60), nts: Sequence[int] = (3, 6, 12), cycles: int = 300
+) -> dict[str, Any]:
+    """Projector and QP cycle times on synthetic chains; growth exponents fitted on log-log."""
+    from .priority import PriorityMatrix
+    from .robot import Robot
+    from .stack import TaskStack
+    from .tasks import PositionTask, PostureTask
+
+    rows = []
+    tmp = tempfile.TemporaryDirectory(prefix="gproj_qp_chain_")
+    rng = np.random.default_rng(0)
+    for n in ns:
+        path = Path(tmp.name) / f"chain{n}.xml"
+        path.write_text(chain_mjcf(n))
+        robot = Robot.from_mjcf(path)
+        for nt in nts:
+            tasks: list = [PostureTask("posture", robot, kp=5.0, kd=0.1, accel_kp=9.0, accel_kd=6.0)]
+            for k in range(nt - 1):
+                site = f"s{max(0, n - 1 - (k * n) // max(nt - 1, 1))}"
+                tasks.append(
+                    PositionTask(f"p{k}", robot, site, [0.1, 0.1, 0.5], kp=100.0, kd=10.0, accel_kp=25.0, accel_kd=10.0)
+                )
+            names = [t.name for t in tasks]
+            stack = TaskStack(tasks, priority=PriorityMatrix.from_order([*names[1:], "posture"], names=names))
+            states = [(robot.q0 + 0.1 * rng.normal(size=n), 0.1 * rng.normal(size=n), 1.0) for _ in range(cycles)]
+            st = robot.state()
+            Js = []
+            for q, dq, _ in states[:cycles]:
+                st.update(q, dq)
+                Js.append(np.vstack([task.compute(st, 0.0).jacobian for task in tasks]))
+            A = stack.alpha_at(0.0)
+            m = sum(stack.block_sizes)
+            entry: dict[str, Any] = {"n": n, "nt": nt, "m": m}
+            for label, backend in (("projectors_native", "auto"), ("projectors_numpy", "numpy")):
+                sp = StackProjector(stack.block_sizes, n, backend=backend)
+                if label == "projectors_native" and sp.backend != "native":
+                    continue
+                out = np.empty((nt, n, n))
+                sp.compute(Js[0], A, out)
+                t0 = time.perf_counter()
+                for J in Js:
+                    sp.compute(J, A, out)
+                entry[label] = (time.perf_counter() - t0) / len(Js) * 1e6
+            for form in ("wrench", "dynamics"):
+                c = make_controller("qp", robot, stack, formulation=form, skip_solve_when_feasible=False)
+                for q, dq, t in states[:10]:
+                    c.compute(q, dq, t)
+                us = _time_cycles(c.compute, states)
+                entry[f"qp_{form}"] = float(np.median(us))
+            rows.append(entry)
+    tmp.cleanup()
+    fits = {}
+    for key in ("projectors_native", "projectors_numpy", "qp_wrench", "qp_dynamics"):
+        for nt in nts:
+            pts = [(r["n"], r[key]) for r in rows if r["nt"] == nt and key in r]
+            if len(pts) >= 2:
+                x = np.log([p[0] for p in pts])
+                y = np.log([p[1] for p in pts])
+                fits[f"{key}@nt={nt}"] = float(np.polyfit(x, y, 1)[0])
+    return {"rows": rows, "exponents_in_n": fits}
+
+
+def plot_scaling(result: dict[str, Any], path: str | Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result["rows"]
+    nts = sorted({r["nt"] for r in rows})
+    keys = [
+        k for k in ("projectors_native", "projectors_numpy", "qp_wrench", "qp_dynamics") if any(k in r for r in rows)
+    ]
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.8), squeeze=False)
+    for ax, key in zip(axes[0], keys):
+        for nt in nts:
+            pts = sorted((r["n"], r[key]) for r in rows if r["nt"] == nt and key in r)
+            ax.loglog([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"nt = {nt}")
+        ax.set_title(key.replace("_", " "), fontsize=9)
+        ax.set_xlabel("joints n")
+        ax.grid(alpha=0.3, which="both")
+    axes[0][0].set_ylabel("median time per cycle [us]")
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def dump(record: dict[str, Any]) -> str:
+    return json.dumps(record, indent=2)

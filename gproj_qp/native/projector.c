@@ -1,0 +1,259 @@
+/*
+ * gproj_qp native kernel: every task's generalized projector for a stack, in one call.
+ *
+ * The same algorithm as gproj_qp/projector.py (the basis-free form):
+ *   P_i = I - sum_s coef[i, s] * Pi_f(S_s),
+ * where S_s are the cumulative row sets of the plan and Pi_f(S) = V f(Sigma) V^T is the
+ * spectral projector onto the span of the row-normalised rows of S, with f = 0 at or below
+ * rtol, 1 above band (or above rtol if band <= rtol), a C1 smoothstep in between.
+ *
+ * The SVD is a one-sided Jacobi (Hestenes) orthogonalisation of the rows: rotating pairs
+ * of rows until they are orthogonal leaves vectors whose norms are the singular values and
+ * whose directions are the right singular vectors. It is accurate to high relative
+ * precision, needs no LAPACK, and is fast at these sizes (k <= ~40 rows, n <= ~60).
+ *
+ * All matrices are row-major doubles. Returns 0 on success, a negative code on bad sizes.
+ */
+#include <math.h>
+#include <string.h>
+
+static double band_factor(double s, double rtol, double band) {
+    if (band <= rtol) return s > rtol ? 1.0 : 0.0;
+    double x = (s - rtol) / (band - rtol);
+    if (x <= 0.0) return 0.0;
+    if (x >= 1.0) return 1.0;
+    return x * x * (3.0 - 2.0 * x);
+}
+
+static double dot(const double *a, const double *b, int n) {
+    double s = 0.0;
+    for (int k = 0; k < n; ++k) s += a[k] * b[k];
+    return s;
+}
+
+/* rows (k x n, unit or zero on entry) are overwritten by orthogonal rows spanning the
+ * same space. A row whose norm falls below 1e-14 is numerical noise left by an exactly
+ * dependent row: it counts as zero and is not rotated any more (its relative
+ * orthogonality would never converge). */
+static void jacobi_rows(double *R, int k, int n) {
+    const double eps = 1e-15, noise2 = 1e-28;
+    for (int sweep = 0; sweep < 60; ++sweep) {
+        int rotated = 0;
+        for (int p = 0; p < k - 1; ++p) {
+            double *rp = R + (size_t)p * n;
+            for (int q = p + 1; q < k; ++q) {
+                double *rq = R + (size_t)q * n;
+                double a = dot(rp, rp, n), b = dot(rq, rq, n), c = dot(rp, rq, n);
+                if (a <= noise2 || b <= noise2 || fabs(c) <= eps * sqrt(a * b)) continue;
+                double zeta = (b - a) / (2.0 * c);
+                double t = (zeta >= 0.0 ? 1.0 : -1.0) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
+                double cs = 1.0 / sqrt(1.0 + t * t), sn = cs * t;
+                for (int j = 0; j < n; ++j) {
+                    double x = rp[j], y = rq[j];
+                    rp[j] = cs * x - sn * y;
+                    rq[j] = sn * x + cs * y;
+                }
+                rotated = 1;
+            }
+        }
+        if (!rotated) break;
+    }
+}
+
+/* unit rows, negligible rows of a block set to zero (norm <= zero_tol * block's max) */
+static void normalise_rows(const double *J, double *Jn, int m, int n, int nblocks, const int *block_start, double zero_tol) {
+    for (int b = 0; b < nblocks; ++b) {
+        double top = 0.0;
+        for (int r = block_start[b]; r < block_start[b + 1]; ++r) {
+            double nr = sqrt(dot(J + (size_t)r * n, J + (size_t)r * n, n));
+            if (nr > top) top = nr;
+        }
+        for (int r = block_start[b]; r < block_start[b + 1]; ++r) {
+            double nr = sqrt(dot(J + (size_t)r * n, J + (size_t)r * n, n));
+            double *out = Jn + (size_t)r * n;
+            if (top > 0.0 && nr > zero_tol * top) {
+                for (int j = 0; j < n; ++j) out[j] = J[(size_t)r * n + j] / nr;
+            } else {
+                memset(out, 0, sizeof(double) * (size_t)n);
+            }
+        }
+    }
+    (void)m;
+}
+
+/* Pi_f of the rows listed in rows[0..k) of Jn, written into Pi (n x n); R is k x n work */
+static void span_projector(const double *Jn, int n, const int *rows, int k, double rtol, double band, double *R, double *Pi) {
+    int kk = 0;
+    for (int i = 0; i < k; ++i) {
+        const double *src = Jn + (size_t)rows[i] * n;
+        if (dot(src, src, n) == 0.0) continue;
+        memcpy(R + (size_t)kk * n, src, sizeof(double) * (size_t)n);
+        ++kk;
+    }
+    memset(Pi, 0, sizeof(double) * (size_t)n * n);
+    if (kk == 0) return;
+    jacobi_rows(R, kk, n);
+    for (int i = 0; i < kk; ++i) {
+        const double *r = R + (size_t)i * n;
+        double s2 = dot(r, r, n);
+        if (s2 <= 1e-28) continue;
+        double s = sqrt(s2);
+        double f = band_factor(s, rtol, band);
+        if (f == 0.0) continue;
+        double w = f / s2;
+        for (int a = 0; a < n; ++a) {
+            double ra = w * r[a];
+            for (int b = 0; b < n; ++b) Pi[(size_t)a * n + b] += ra * r[b];
+        }
+    }
+}
+
+/*
+ * J: m x n stacked Jacobian; block_start: nblocks + 1 row offsets.
+ * Plan: nsets cumulative sets, the rows of set s are set_rows[set_ptr[s] .. set_ptr[s+1]);
+ * coef: nt x nsets. work: at least 2 m n + n n doubles. P: nt x n x n (output).
+ */
+int gproj_projectors(int m, int n, const double *J, int nblocks, const int *block_start, double zero_tol, int nsets,
+                     const int *set_ptr, const int *set_rows, int nt, const double *coef, double rtol, double band,
+                     double *work, double *P) {
+    if (m <= 0 || n <= 0 || nblocks <= 0 || nt <= 0 || nsets < 0) return -1;
+    double *Jn = work;
+    double *R = work + (size_t)m * n;
+    double *Pi = R + (size_t)m * n;
+    for (int i = 0; i < nt; ++i) {
+        double *Pk = P + (size_t)i * n * n;
+        memset(Pk, 0, sizeof(double) * (size_t)n * n);
+        for (int a = 0; a < n; ++a) Pk[(size_t)a * n + a] = 1.0;
+    }
+    if (nsets == 0) return 0;
+    normalise_rows(J, Jn, m, n, nblocks, block_start, zero_tol);
+    for (int s = 0; s < nsets; ++s) {
+        int k = set_ptr[s + 1] - set_ptr[s];
+        if (k > m) return -2;
+        span_projector(Jn, n, set_rows + set_ptr[s], k, rtol, band, R, Pi);
+        for (int i = 0; i < nt; ++i) {
+            double c = coef[(size_t)i * nsets + s];
+            if (c == 0.0) continue;
+            double *Pk = P + (size_t)i * n * n;
+            for (size_t e = 0; e < (size_t)n * n; ++e) Pk[e] -= c * Pi[e];
+        }
+    }
+    return 0;
+}
+
+/*
+ * Every task's projector straight from the priority matrix alpha (nt x nt, row-major):
+ * for task i, the blocks j with alpha[i][j] > 0 sorted by decreasing weight; each distinct
+ * weight a_l gives the cumulative set S_l = {j : alpha[i][j] >= a_l} (a bit mask of blocks)
+ * with coefficient a_l - a_(l+1); equal sets of different tasks are projected once.
+ * nt <= 64. work: 2 m n + n n doubles; iwork: 3 nt nt + m ints (+ nt nt doubles in dwork).
+ */
+int gproj_stack_projectors(int m, int n, int nt, const int *block_start, double zero_tol, double rtol, double band,
+                           const double *J, const double *alpha, double *work, int *iwork, double *dwork, double *P) {
+    if (m <= 0 || n <= 0 || nt <= 0 || nt > 64) return -1;
+    double *Jn = work;
+    double *R = work + (size_t)m * n;
+    double *Pi = R + (size_t)m * n;
+    unsigned long long *masks = (unsigned long long *)dwork; /* nt*nt entries, reuse of dwork */
+    double *coefs = dwork + (size_t)nt * nt;                 /* nt*nt */
+    int *owner = iwork;                                       /* nt*nt: task of entry e */
+    int *order = iwork + (size_t)nt * nt;                     /* nt */
+    int *rows = iwork + (size_t)nt * nt + nt;                 /* m */
+    int nent = 0;
+    for (int i = 0; i < nt; ++i) {
+        double *Pk = P + (size_t)i * n * n;
+        memset(Pk, 0, sizeof(double) * (size_t)n * n);
+        for (int a = 0; a < n; ++a) Pk[(size_t)a * n + a] = 1.0;
+        const double *row = alpha + (size_t)i * nt;
+        int cnt = 0;
+        for (int j = 0; j < nt; ++j)
+            if (row[j] > 0.0) order[cnt++] = j;
+        /* insertion sort by decreasing weight (nt is small) */
+        for (int x = 1; x < cnt; ++x) {
+            int v = order[x], y = x - 1;
+            while (y >= 0 && row[order[y]] < row[v]) { order[y + 1] = order[y]; --y; }
+            order[y + 1] = v;
+        }
+        unsigned long long mask = 0ULL;
+        for (int x = 0; x < cnt; ++x) {
+            mask |= 1ULL << order[x];
+            double a_l = row[order[x]];
+            if (x + 1 < cnt && row[order[x + 1]] == a_l) continue; /* same level: extend the set */
+            double next = (x + 1 < cnt) ? row[order[x + 1]] : 0.0;
+            masks[nent] = mask;
+            coefs[nent] = a_l - next;
+            owner[nent] = i;
+            ++nent;
+        }
+    }
+    if (nent == 0) return 0;
+    normalise_rows(J, Jn, m, n, nt, block_start, zero_tol);
+    for (int e = 0; e < nent; ++e) {
+        if (masks[e] == 0ULL) continue; /* already projected with an equal set */
+        unsigned long long mk = masks[e];
+        int k = 0;
+        for (int j = 0; j < nt; ++j)
+            if (mk & (1ULL << j))
+                for (int r = block_start[j]; r < block_start[j + 1]; ++r) rows[k++] = r;
+        span_projector(Jn, n, rows, k, rtol, band, R, Pi);
+        for (int f = e; f < nent; ++f) {
+            if (masks[f] != mk) continue;
+            double *Pk = P + (size_t)owner[f] * n * n;
+            double c = coefs[f];
+            for (size_t q = 0; q < (size_t)n * n; ++q) Pk[q] -= c * Pi[q];
+            if (f != e) masks[f] = 0ULL;
+        }
+        masks[e] = 0ULL;
+    }
+    return 0;
+}
+
+/* N_j = I - Pi(rows of block j) (hard rank decision at rtol), for every block: nblocks x n x n */
+int gproj_block_nullspaces(int m, int n, const double *J, int nblocks, const int *block_start, double zero_tol,
+                           double rtol, double *work, int *rows, double *N) {
+    if (m <= 0 || n <= 0 || nblocks <= 0) return -1;
+    double *Jn = work;
+    double *R = work + (size_t)m * n;
+    double *Pi = R + (size_t)m * n;
+    normalise_rows(J, Jn, m, n, nblocks, block_start, zero_tol);
+    for (int b = 0; b < nblocks; ++b) {
+        int k = block_start[b + 1] - block_start[b];
+        for (int i = 0; i < k; ++i) rows[i] = block_start[b] + i;
+        span_projector(Jn, n, rows, k, rtol, 0.0, R, Pi);
+        double *Nb = N + (size_t)b * n * n;
+        for (size_t e = 0; e < (size_t)n * n; ++e) Nb[e] = -Pi[e];
+        for (int a = 0; a < n; ++a) Nb[(size_t)a * n + a] += 1.0;
+    }
+    return 0;
+}
+
+/* The same two entry points with every argument in one struct (one ctypes argument:
+ * the Python side builds the struct once and only updates what changes). */
+typedef struct {
+    int m, n, nblocks, nsets, nt;
+    double zero_tol, rtol, band;
+    const double *J;
+    const int *block_start, *set_ptr, *set_rows;
+    const double *coef;
+    double *work;
+    int *rows;
+    double *out;
+    const double *alpha;
+    int *iwork;
+    double *dwork;
+} gproj_args;
+
+int gproj_stack_projectors_s(const gproj_args *a) {
+    return gproj_stack_projectors(a->m, a->n, a->nt, a->block_start, a->zero_tol, a->rtol, a->band, a->J, a->alpha,
+                                  a->work, a->iwork, a->dwork, a->out);
+}
+
+int gproj_projectors_s(const gproj_args *a) {
+    return gproj_projectors(a->m, a->n, a->J, a->nblocks, a->block_start, a->zero_tol, a->nsets, a->set_ptr, a->set_rows,
+                            a->nt, a->coef, a->rtol, a->band, a->work, a->out);
+}
+
+int gproj_block_nullspaces_s(const gproj_args *a) {
+    return gproj_block_nullspaces(a->m, a->n, a->J, a->nblocks, a->block_start, a->zero_tol, a->rtol, a->work, a->rows,
+                                  a->out);
+}
