@@ -6,6 +6,9 @@ Schema (units SI, angles in rad; see ``tasks/icra2015_static.toml`` for a full e
     [scenario]
     name = "icra2015-static"        # required
     description = "..."
+    # base = "icra2015-static"      # inherit a scenario: [scenario], [plant], [qp] keys are
+    #                               # overridden, [[tasks]] / [[phases]] replaced if given
+    # phase_transition = 0.3        # [s] every phase's transition time (overrides them)
     robot = "lwr4"                  # a shipped robot, or an MJCF path relative to the file
     duration = 65.0                 # [s], default: end of the last phase
     control_rate = 1000.0           # [Hz]
@@ -72,7 +75,17 @@ else:  # pragma: no cover
 
 __all__ = ["PhaseSpec", "Scenario", "available_scenarios", "load_scenario", "scenario_path"]
 
-_SCENARIO_KEYS = {"name", "description", "robot", "duration", "control_rate", "torque_limit_scale", "initial_q"}
+_SCENARIO_KEYS = {
+    "name",
+    "description",
+    "robot",
+    "duration",
+    "control_rate",
+    "torque_limit_scale",
+    "initial_q",
+    "base",
+    "phase_transition",
+}
 _TASK_KEYS = {
     "posture": {"name", "type", "target", "joints", "kp", "kd", "accel_kp", "accel_kd", "weight", "active"},
     "position": {"name", "type", "frame", "target", "axes", "kp", "kd", "accel_kp", "accel_kd", "weight", "active"},
@@ -160,11 +173,45 @@ def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
     ``torque_limit_scale=0.3``).
     """
     path = scenario_path(name_or_path)
+    data = _read_with_base(path, set())
+    return scenario_from_dict(data, path=path, **overrides)
+
+
+def _read_with_base(path: Path, seen: set[Path]) -> dict[str, Any]:
+    """The file's tables, on top of its ``[scenario] base`` (a shipped name or a path)."""
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"not valid TOML: {exc}", path=path) from exc
-    return scenario_from_dict(data, path=path, **overrides)
+    sc = data.get("scenario", {})
+    base = sc.get("base") if isinstance(sc, dict) else None
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ScenarioError(
+            f"base must be a scenario name or a file path, got {base!r}", path=path, entry="scenario.base"
+        )
+    try:
+        base_path = (path.parent / base).resolve() if base.endswith(".toml") else scenario_path(base)
+        if not base_path.is_file():
+            raise ScenarioError(f"base scenario file {base_path} does not exist", path=path, entry="scenario.base")
+    except UnknownScenarioError as exc:
+        raise ScenarioError(str(exc), path=path, entry="scenario.base") from exc
+    if base_path in seen or base_path == path.resolve():
+        raise ScenarioError(f"base scenarios form a cycle through {base_path}", path=path, entry="scenario.base")
+    merged = _read_with_base(base_path, seen | {path.resolve()})
+    for key, value in data.items():
+        if key == "scenario":
+            table = dict(merged.get("scenario", {}))
+            table.update({k: v for k, v in value.items() if k != "base"})
+            merged["scenario"] = table
+        elif key in ("plant", "qp") and isinstance(value, dict):
+            table = dict(merged.get(key, {}))
+            table.update(value)
+            merged[key] = table
+        else:  # tasks and phases: replaced whole
+            merged[key] = value
+    return merged
 
 
 # --------------------------------------------------------------------------- parsing
@@ -415,6 +462,9 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
     init = sc.get("initial_q", "home")
     q_init = robot.q0.copy() if init == "home" else ctx.vector(init, robot.nv, "scenario.initial_q")
     rate = ctx.number(sc, "control_rate", "scenario", default=1000.0, positive=True)
+    if "base" in sc:
+        raise ctx.fail("scenario.base", "'base' is only read from files (load_scenario)")
+    phase_T = ctx.number(sc, "phase_transition", "scenario", default=0.0, low=0.0) if "phase_transition" in sc else None
     scale = ctx.number(sc, "torque_limit_scale", "scenario", default=1.0, positive=True)
 
     tasks_spec = data.get("tasks")
@@ -453,7 +503,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
                 stack.set_priority(initial, label=label)
                 t1 = t2 = 0.0
             else:
-                T = ctx.number(ph, "transition", entry, positive=True)
+                T = phase_T if phase_T else ctx.number(ph, "transition", entry, positive=True)
                 t1 = ctx.number(ph, "start", entry, default=t, low=0.0)
                 if t1 < t - 1e-12:
                     raise ctx.fail(
