@@ -81,6 +81,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.torque_limit_scale is not None:
         overrides["torque_limit_scale"] = args.torque_limit_scale
     scenario = load_scenario(args.scenario, **overrides)
+    changes = {
+        k: v
+        for k, v in (
+            ("mass_scale", args.mass_scale),
+            ("payload_mass", args.payload_mass),
+            ("q_noise_std", args.q_noise),
+        )
+        if v is not None
+    }
+    if changes:
+        import dataclasses
+
+        scenario.mismatch = dataclasses.replace(scenario.mismatch, **changes)
     _install_sigterm()
     outcome = run_scenario(
         scenario,
@@ -125,6 +138,30 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     print("\ntables: " + ", ".join(str(f / "table1.md") for f in written))
     print("figures: priorities_errors.png (paper Fig. 2/3), ee_path.png (Fig. 4, lemniscate), torques.png, joints.png")
     return 0
+
+
+def _cmd_soak(args: argparse.Namespace) -> int:
+    import json
+
+    from .soak import soak
+
+    seconds = args.seconds if args.seconds is not None else 60.0 * args.minutes
+    _install_sigterm()
+    reports = []
+    backends = (
+        [("analytical", "wrench"), ("qp", "wrench"), ("qp", "dynamics")]
+        if args.backend == "all"
+        else [(args.backend, args.formulation or "wrench")]
+    )
+    for backend, form in backends:
+        rep = soak(backend, seconds, seed=args.seed, formulation=form, progress=not args.quiet)
+        reports.append(rep)
+        if not args.json:
+            print(rep.summary(), flush=True)
+    if args.json:
+        print(json.dumps([r.as_dict() for r in reports], indent=2))
+    bad = [r for r in reports if r.non_finite_torques or (r.backend.startswith("qp") and r.max_torque_ratio > 1 + 1e-6)]
+    return 1 if bad else 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -193,7 +230,26 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
     run.add_argument("--video", action="store_true", help="render an MP4 offscreen (needs the 'video' extra)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument(
+        "--mass-scale", type=float, default=None, help="plant link masses and inertias x this (model mismatch)"
+    )
+    run.add_argument(
+        "--payload-mass", type=float, default=None, help="a payload [kg] at the flange the model does not know"
+    )
+    run.add_argument("--q-noise", type=float, default=None, help="white noise [rad] on the measured joint positions")
     run.set_defaults(func=_cmd_run)
+
+    soak = sub.add_parser(
+        "soak", help="long run with random priority events and targets; invariants checked every cycle"
+    )
+    soak.add_argument("--minutes", type=float, default=10.0, help="simulated minutes (default: %(default)s)")
+    soak.add_argument("--seconds", type=float, default=None, help="simulated seconds (overrides --minutes)")
+    soak.add_argument("--backend", choices=("analytical", "qp", "all"), default="all")
+    soak.add_argument("--formulation", choices=("wrench", "dynamics"), default=None)
+    soak.add_argument("--seed", type=int, default=0)
+    soak.add_argument("--json", action="store_true")
+    soak.add_argument("--quiet", action="store_true", help="no progress bar")
+    soak.set_defaults(func=_cmd_soak)
 
     demo = sub.add_parser("demo", help="the main job: both paper experiments with every backend, into runs/")
     demo.add_argument("--out", default="runs", help="root folder (default: %(default)s)")

@@ -26,6 +26,7 @@ from .runlog import load_log
 from .scenario import Scenario
 from .tasks import PositionTask
 from .trajectories import ConstantTarget
+from .validation import as_float
 
 __all__ = ["RunOutcome", "run_data", "run_scenario", "scenario_metrics"]
 
@@ -110,13 +111,13 @@ def run_scenario(
         duration: simulated time [s] (default the scenario's).
     """
     options = dict(controller_options or {})
+    T = as_float(duration, "duration", low=0.0, low_open=True) if duration is not None else scenario.duration
     ctrl = scenario.controller(backend, **options)
     formulation = getattr(ctrl, "formulation", None)
     solver = getattr(getattr(ctrl, "solver", None), "name", None)
     name = f"{scenario.name}-{backend}" + (f"-{formulation}" if formulation else "")
     folder = Path(out) if out is not None else Path("runs") / name
     folder.mkdir(parents=True, exist_ok=True)
-    T = float(duration) if duration is not None else scenario.duration
     info: dict[str, Any] = {
         "scenario": scenario.name,
         "scenario_file": str(scenario.path) if scenario.path else None,
@@ -138,6 +139,8 @@ def run_scenario(
         interrupted = result.interrupted
     except BaseException as exc:
         error = exc
+    if error is not None and not (folder / "log_schema.json").exists():
+        raise error  # failed before the first cycle: nothing was written
     log = load_log(folder)
     complete = (
         not interrupted

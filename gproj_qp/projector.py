@@ -352,6 +352,34 @@ class StackProjector:
             self._out_ref = out
             self._args.out = self._out_ptr[1]
 
+    def block_svd(self, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Singular values ``S`` (m,) and unit right singular vectors ``V`` (m x n) of each
+        block's rows (task units, not normalised): the rows of block ``j`` of ``V`` span the
+        row space of ``J_j``; a dependent row gets ``S = 0`` and a zero vector."""
+        m, n = self.m, self.n
+        S = np.zeros(m)
+        V = np.zeros((m, n))
+        if self._lib is not None:
+            Jc = J if (J.flags.c_contiguous and J.dtype == np.float64) else np.ascontiguousarray(J, dtype=float)
+            self._lib.gproj_block_svd(
+                m,
+                n,
+                Jc.ctypes.data,
+                self.nt,
+                self._block_start.ctypes.data,
+                self._work.ctypes.data,
+                S.ctypes.data,
+                V.ctypes.data,
+            )
+            return S, V
+        for sl in self.blocks:
+            _, s, Vt = np.linalg.svd(J[sl], full_matrices=False)
+            keep = s > 1e-14 * (s[0] if s.size else 0.0)
+            k = int(np.count_nonzero(keep))
+            S[sl.start : sl.start + k] = s[:k]
+            V[sl.start : sl.start + k] = Vt[:k]
+        return S, V
+
     def block_nullspaces(self, J: np.ndarray) -> np.ndarray:
         """``N_j = I - Pi(rows of J_j)`` for each block alone, with the same rank
         decisions as the projectors (hard, at ``rtol``): ``(nt, n, n)``."""

@@ -228,6 +228,7 @@ class Simulation:
         out: str | Path | None = None,
         progress: bool = False,
         keep_log: bool = True,
+        log: bool = True,
         catch_interrupt: bool = False,
         meta: dict[str, Any] | None = None,
         on_cycle: Any = None,
@@ -235,29 +236,28 @@ class Simulation:
         """Simulate ``duration`` [s] from the current state.
 
         Args:
-            out: run folder for the log (``log.npz``); None keeps it in memory only.
+            out: run folder for the log (``log.npz``); None writes it to a temporary folder.
             keep_log: return the log arrays in the result.
+            log: write no log at all (long soak runs; ``on_cycle`` still sees every cycle).
             catch_interrupt: on Ctrl-C, finish the log and return (``interrupted=True``)
                 instead of re-raising.
             on_cycle: optional ``f(t, result)`` called after every control cycle.
         """
         duration = as_float(duration, "duration", low=0.0, low_open=True)
         ctrl = self.controller
-        stack = ctrl.stack
-        cols = log_columns(ctrl)
-        folder = Path(out) if out is not None else None
-        if folder is not None:
-            writer = RunLogWriter(folder, cols, meta=meta)
-        else:
-            import tempfile
+        writer: RunLogWriter | None = None
+        if log:
+            cols = log_columns(ctrl)
+            if out is not None:
+                writer = RunLogWriter(Path(out), cols, meta=meta)
+            else:
+                import tempfile
 
-            self._tmp = tempfile.TemporaryDirectory(prefix="gproj_qp_run_")
-            writer = RunLogWriter(self._tmp.name, cols, meta=meta)
+                self._tmp = tempfile.TemporaryDirectory(prefix="gproj_qp_run_")
+                writer = RunLogWriter(self._tmp.name, cols, meta=meta)
         m, d = self.plant, self.data
         n_cycles = math.floor(duration / self.control_dt + 1e-9)
         bar = _Progress(duration, progress)
-        tasks = stack.tasks
-        rows = ctrl._rows
         t = float(d.time)
         cycles = 0
         fallbacks = 0
@@ -274,32 +274,12 @@ class Simulation:
                     tau = ctrl.safe_torque() if prev_tau is None else prev_tau
                     res.fallback = True
                 d.ctrl[:] = tau
-                row = writer.row()
-                writer.set(row, "t", t)
-                writer.set(row, "q", d.qpos)
-                writer.set(row, "dq", d.qvel)
-                writer.set(row, "tau_cmd", tau)
-                writer.set(row, "alpha", res.alpha.ravel() if res.alpha is not None else np.nan)
-                if res.task_errors:
-                    errs = res.task_errors
-                    writer.set(row, "err_norm", [float(np.sqrt(e @ e)) for e in errs])
-                    for sl, e in zip(rows, errs):
-                        row[writer.offsets["err"].start + sl.start : writer.offsets["err"].start + sl.stop] = e
-                base = writer.offsets["desired"].start
-                for sl, task in zip(rows, tasks):
-                    row[base + sl.start : base + sl.stop] = task.desired(t)
-                if res.ddq is not None:
-                    writer.set(row, "ddq_pred", res.ddq)
-                writer.set(row, "compute_us", res.compute_time * 1e6)
-                writer.set(row, "solve_us", res.solve_time * 1e6)
-                writer.set(row, "iterations", res.iterations)
-                writer.set(row, "fallback", float(res.fallback))
-                writer.set(row, "unconstrained", float(res.status == "unconstrained"))
-                writer.set(row, "n_active", len(res.active))
+                row = self._log_cycle(writer, t, tau, res) if writer is not None else None
                 fallbacks += int(res.fallback)
                 for _k in range(self.steps_per_cycle):
                     mujoco.mj_step(m, d)
-                writer.set(row, "tau_applied", d.actuator_force)
+                if row is not None:
+                    writer.set(row, "tau_applied", d.actuator_force)  # type: ignore[union-attr]
                 prev_tau = tau
                 cycles += 1
                 if on_cycle is not None:
@@ -312,19 +292,48 @@ class Simulation:
                 raise
         finally:  # an error or an interrupt keeps what was written
             bar.close()
-            writer.close()
-        log = None
-        if keep_log:
+            if writer is not None:
+                writer.close()
+        arrays = None
+        if keep_log and writer is not None:
             from .runlog import load_log
 
-            log = load_log(writer.folder)
+            arrays = load_log(writer.folder)
         return SimulationResult(
-            folder,
+            Path(out) if out is not None else None,
             cycles,
             float(d.time),
             time.perf_counter() - wall0,
             fallbacks,
             interrupted=interrupted,
             q_final=d.qpos.copy(),
-            log=log,
+            log=arrays,
         )
+
+    def _log_cycle(self, writer: RunLogWriter, t: float, tau: np.ndarray, res: ControlResult) -> np.ndarray:
+        d = self.data
+        ctrl = self.controller
+        row = writer.row()
+        writer.set(row, "t", t)
+        writer.set(row, "q", d.qpos)
+        writer.set(row, "dq", d.qvel)
+        writer.set(row, "tau_cmd", tau)
+        writer.set(row, "alpha", res.alpha.ravel() if res.alpha is not None else np.nan)
+        if res.task_errors:
+            errs = res.task_errors
+            writer.set(row, "err_norm", [float(np.sqrt(e @ e)) for e in errs])
+            base = writer.offsets["err"].start
+            for sl, e in zip(ctrl._rows, errs):
+                row[base + sl.start : base + sl.stop] = e
+        base = writer.offsets["desired"].start
+        for sl, task in zip(ctrl._rows, ctrl.stack.tasks):
+            row[base + sl.start : base + sl.stop] = task.desired(t)
+        if res.ddq is not None:
+            writer.set(row, "ddq_pred", res.ddq)
+        writer.set(row, "compute_us", res.compute_time * 1e6)
+        writer.set(row, "solve_us", res.solve_time * 1e6)
+        writer.set(row, "iterations", res.iterations)
+        writer.set(row, "fallback", float(res.fallback))
+        writer.set(row, "unconstrained", float(res.status == "unconstrained"))
+        writer.set(row, "n_active", len(res.active))
+        return row

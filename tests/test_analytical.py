@@ -122,10 +122,9 @@ def test_cli_version_info_and_errors():
     assert "j7" in out.stdout and "176.0" in out.stdout and "ee" in out.stdout
     out = _cli("run", "no-such-scenario")
     assert out.returncode == 2
-    assert (
-        "unknown scenario 'no-such-scenario'; valid scenarios are: 'icra2015-lemniscate', 'icra2015-static'"
-        in out.stderr
-    )
+    assert "unknown scenario 'no-such-scenario'; valid scenarios are: " in out.stderr
+    assert "'icra2015-lemniscate'" in out.stderr
+    assert "'icra2015-static'" in out.stderr
     out = _cli("run", "icra2015-static", "--backend", "qp", "--solver", "gurobi", "--duration", "0.01")
     assert out.returncode == 2 and "unknown solver 'gurobi'" in out.stderr and "'proxqp'" in out.stderr
 

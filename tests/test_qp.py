@@ -53,18 +53,40 @@ def test_wrench_unconstrained_equals_the_analytical_torque(scenario, robot, rng)
             np.testing.assert_allclose(b.tau, ref, atol=1e-6)  # solver tolerance (eps_abs = 1e-9 on x)
 
 
+def damped_pinv(J: np.ndarray, band: float) -> np.ndarray:
+    """J^+ with the selective damping of the dynamics formulation: gain 1/s for s >= eps,
+    s / eps^2 below (eps = band * s_max), 0 for a null direction."""
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    eps = band * s.max()
+    gain = np.where(s >= eps, 1.0 / np.where(s > 0, s, 1.0), s / eps**2)
+    gain[s <= 1e-12 * s.max()] = 0.0
+    return (Vt.T * gain) @ U.T
+
+
 def test_dynamics_unconstrained_is_the_closed_form(scenario, robot, rng):
     free = {"position_limits": False, "velocity_limits": False, "torque_limit_scale": 10.0}
     exact = QPController(robot, scenario.stack, formulation="dynamics", **free)
     solved = QPController(robot, scenario.stack, formulation="dynamics", skip_solve_when_feasible=False, **free)
+    plain = QPController(robot, scenario.stack, formulation="dynamics", singularity_band=0.0, **free)
     D = np.diag(robot.damping)
+    # with the damping off it is exactly the Moore-Penrose pseudo-inverse, at every state
+    for q, dq in _states(robot, rng, 3):
+        s = robot.state(q, dq)
+        terms = [task.compute(s, 12.0, with_drift=True) for task in scenario.stack.tasks]
+        P = g.task_projectors([tt.jacobian for tt in terms], scenario.stack.alpha_at(12.0), singular_band=1e-3)
+        ddq = sum(
+            P[i] @ np.linalg.pinv(tt.jacobian, rcond=1e-8) @ (task.acceleration(tt) - tt.drift)
+            for i, (task, tt) in enumerate(zip(scenario.stack.tasks, terms))
+        )
+        np.testing.assert_allclose(plain.compute(q, dq, 12.0).ddq, ddq, atol=1e-8)
     for q, dq in _states(robot, rng, 5):
         for t in TIMES:
             s = robot.state(q, dq)
             terms = [task.compute(s, t, with_drift=True) for task in scenario.stack.tasks]
             P = g.task_projectors([tt.jacobian for tt in terms], scenario.stack.alpha_at(t), singular_band=1e-3)
+            # J^+ (away from singularities: the selective damping only acts within 10 % of one)
             ddq = sum(
-                P[i] @ np.linalg.pinv(tt.jacobian, rcond=1e-8) @ (task.acceleration(tt) - tt.drift)
+                P[i] @ damped_pinv(tt.jacobian, exact.singularity_band) @ (task.acceleration(tt) - tt.drift)
                 for i, (task, tt) in enumerate(zip(scenario.stack.tasks, terms))
             )
             tau = (s.mass_matrix + robot.dt * D) @ ddq + s.nonlinear_effects + D @ dq
@@ -162,7 +184,15 @@ def _oracle_dynamics(ctrl, q, dq, t):
         N = np.eye(n) - np.linalg.pinv(J, rcond=1e-8) @ J
         eps = ctrl.nullspace_regularisation * np.trace(J.T @ W @ J) / task.dim
         cost = cost + ca.mtimes([res.T, ca.DM(W), res]) + eps * ca.sumsqr(ca.DM(N) @ ddqs[i])
-        hmax = max(hmax, float(np.max(np.diag(J.T @ W @ J + eps * N))))
+        # selective damping of near-singular directions (singular values below the band)
+        _, sv, Vt = np.linalg.svd(J, full_matrices=False)
+        band = ctrl.singularity_band * sv.max()
+        Hd = np.zeros((n, n))
+        for s_k, v_k in zip(sv, Vt):
+            if 1e-12 * sv.max() < s_k < band:
+                Hd += factor[i] * task.weight.value * (band**2 - s_k**2) * np.outer(v_k, v_k)
+        cost = cost + ca.mtimes([ddqs[i].T, ca.DM(Hd), ddqs[i]])
+        hmax = max(hmax, float(np.max(np.diag(J.T @ W @ J + eps * N + Hd))))
     opti.subject_to(ca.DM(s.mass_matrix + ctrl.dt * D) @ ddq + ca.DM(s.nonlinear_effects + D @ dq) == tau)
     opti.subject_to(ddq == sum(ca.DM(P[i]) @ ddqs[i] for i in range(len(terms))))
     opti.subject_to(opti.bounded(-ctrl.tau_limit, tau, ctrl.tau_limit))

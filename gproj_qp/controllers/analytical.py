@@ -12,6 +12,8 @@ torque limits (the plant saturates) -- that is what the QP backend adds.
 
 from __future__ import annotations
 
+import numpy as np
+
 from .base import Controller, ControlResult, CycleInputs
 
 __all__ = ["AnalyticalController"]
@@ -22,12 +24,37 @@ class AnalyticalController(Controller):
 
     backend = "analytical"
 
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        lib = self.projector._lib  # the native kernels, if the projector uses them
+        self._native = lib.gproj_analytical_torque if lib is not None else None
+        if self._native is not None:
+            self._W = np.empty(self.stack.dim)
+            self._v = np.empty(self.nv)
+            self._g = np.empty(self.nv)
+            self._bs = self.projector._block_start
+            self._ptrs = (
+                self._bs.ctypes.data,
+                self._P.ctypes.data,
+                self._J.ctypes.data,
+                self._W.ctypes.data,
+                self._g.ctypes.data,
+                self._v.ctypes.data,
+            )
+
     def _command(self, inputs: CycleInputs) -> ControlResult:
-        tau = inputs.state.gravity.copy()
         P = inputs.projectors
-        wrenches = []
-        for i, (task, terms) in enumerate(zip(self.stack.tasks, inputs.terms)):
-            w = task.wrench(terms)
-            wrenches.append(w)
+        wrenches = [task.wrench(terms) for task, terms in zip(self.stack.tasks, inputs.terms)]
+        if self._native is not None and P is self._P and inputs.jacobian is self._J:
+            W = self._W
+            for sl, w in zip(self._rows, wrenches):
+                W[sl] = w
+            self._g[:] = inputs.state.gravity
+            tau = np.empty(self.nv)
+            bs, Pp, Jp, Wp, gp, vp = self._ptrs
+            self._native(self.nv, len(self.stack), bs, Pp, Jp, Wp, gp, vp, tau.ctypes.data)
+            return ControlResult(tau, status="ok", task_commands=wrenches)
+        tau = inputs.state.gravity.copy()
+        for i, (w, terms) in enumerate(zip(wrenches, inputs.terms)):
             tau += P[i] @ (terms.jacobian.T @ w)
         return ControlResult(tau, status="ok", task_commands=wrenches)

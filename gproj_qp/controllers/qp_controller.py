@@ -25,7 +25,10 @@ problem with fewer variables).
 
 subject to the same torque and joint bounds. Unconstrained, with isotropic task weights
 (or full-row-rank tasks), :math:`\ddot q = \sum_i P_i J_i^+ (a_i^* - \dot J_i \dot q)`,
-and strict priorities hold at the acceleration level (:math:`J_j P_i = 0`).
+and strict priorities hold at the acceleration level (:math:`J_j P_i = 0`). Near a
+singularity of a task (a singular value below ``singularity_band`` = 10 % of its largest),
+that direction is damped selectively, so that the pseudo-inverse never blows up; away from
+singularities :math:`J_i^+` is exact.
 
 Model: :math:`\tilde M = M + dt\,D` -- the plant integrates its joint damping ``D``
 implicitly over the control period ``dt`` (MuJoCo ``implicitfast``), and the prediction
@@ -59,6 +62,7 @@ An infeasible or failed QP never ends a run: the cycle returns the safe torque, 
 
 from __future__ import annotations
 
+import ctypes
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -129,8 +133,12 @@ class QPController(Controller):
         priority_weight_ratio: weight ratio between consecutive strict levels (>= 1).
         nullspace_regularisation: ``epsilon`` of the dynamics formulation, relative to each
             task's curvature ``trace(J_i^T W_i J_i) / m_i``.
-        task_damping: ``lambda^2`` added to each task's Hessian (dynamics; damped least
-            squares near singularities; 0 keeps the closed form exact).
+        task_damping: ``lambda^2`` added to each task's Hessian (dynamics; uniform damped
+            least squares; 0 keeps the closed form exact).
+        singularity_band: dynamics formulation: relative singular value (of each task's
+            Jacobian, against its largest) below which a direction is damped selectively
+            (gain ``s / eps^2`` instead of ``1 / s``). Away from singularities the closed
+            form ``J^+`` is exact; 0 disables the damping.
         slack_weight: quadratic weight of the joint-bound slacks, relative to the
             largest task weight.
         wrench_metric: how the wrench formulation measures a task's deviation
@@ -143,6 +151,9 @@ class QPController(Controller):
         skip_solve_when_feasible: if the unconstrained optimum satisfies every
             constraint it is returned without calling the solver (it *is* the QP's
             solution, exactly).
+        native_command: assemble the wrench formulation with the compiled kernel where
+            it applies (default metric, scalar task weights, no user constraints); the
+            Python path gives the same numbers (tested) and is used otherwise.
     """
 
     backend = "qp"
@@ -166,11 +177,13 @@ class QPController(Controller):
         priority_weight_ratio: float = 10.0,
         nullspace_regularisation: float = 1.0,
         task_damping: float = 0.0,
+        singularity_band: float = 0.1,
         slack_weight: float = 1e6,
         wrench_metric: str = "acceleration",
         wrench_regularisation: float = 1e-3,
         solver_eps: float = 1e-9,
         skip_solve_when_feasible: bool = True,
+        native_command: bool = True,
         **kwargs: Any,
     ) -> None:
         super().__init__(robot, stack, **kwargs)
@@ -212,6 +225,7 @@ class QPController(Controller):
             nullspace_regularisation, "nullspace_regularisation", low=0.0, low_open=True
         )
         self.task_damping = as_float(task_damping, "task_damping", low=0.0)
+        self.singularity_band = as_float(singularity_band, "singularity_band", low=0.0, high=1.0)
         self.slack_weight = as_float(slack_weight, "slack_weight", low=0.0, low_open=True)
         if wrench_metric not in WRENCH_METRICS:
             from ..errors import UnknownNameError
@@ -226,6 +240,8 @@ class QPController(Controller):
         self._eye = np.eye(n)
         self._zero_n = np.zeros(n)
         self._dt_D = self.dt * np.diag(self.damping)
+        self._use_native = self._native_wrench_ready() and native_command
+        self._nw: dict[str, np.ndarray] | None = None
         self._factors_key: bytes | None = None
         self._factors = np.ones(len(stack))
         self._problems: dict[tuple[int, bool], QPProblem] = {}
@@ -364,8 +380,128 @@ class QPController(Controller):
     # ------------------------------------------------------------------ backends
     def _command(self, inputs: CycleInputs) -> ControlResult:
         if self.formulation == "wrench":
+            if self._use_native and inputs.projectors is self._P and inputs.jacobian is self._J:
+                return self._command_wrench_native(inputs)
             return self._command_wrench(inputs)
         return self._command_dynamics(inputs)
+
+    def _native_wrench_ready(self) -> bool:
+        """The compiled wrench path handles the default metric, scalar task weights and no
+        user constraints; anything else runs the Python path (the reference)."""
+        lib = self.projector._lib
+        return (
+            lib is not None
+            and self.wrench_metric == "acceleration"
+            and not self.constraints
+            and all(t.weight.is_scalar for t in self.stack.tasks)
+        )
+
+    def _setup_native_wrench(self) -> None:
+        from .. import native
+
+        n, m, nt = self.nv, self.stack.dim, len(self.stack)
+        ns = n if self.joint_bounds is not None else 0
+        nx = m + ns
+        p = self._problem(nx, ns, self.joint_bounds is not None, self._wrench_vars[:nx])
+        b = {
+            "W": np.empty(m),
+            "g": np.empty(n),
+            "Mt": np.empty((n, n)),
+            "bias": np.empty(n),
+            "lo": np.zeros(n),
+            "hi": np.zeros(n),
+            "factors": np.ones(nt),
+            "user_w": np.array([t.weight.value for t in self.stack.tasks]),
+            "G": np.empty((n, m)),
+            "K": np.empty((n, m)),
+            "Minv": np.empty((n, n)),
+            "tau0": np.empty(n),
+            "ddq0": np.empty(n),
+            "a_free": np.empty(n),
+            "feasible": np.zeros(1, dtype=np.int32),
+            "work": np.empty(n * n + n),
+        }
+        self._nw = b
+        self._nw_problem = p
+        a = native.WrenchArgs(
+            n=n,
+            m=m,
+            nt=nt,
+            build=0,
+            has_tau_lim=int(self.torque_limits),
+            has_bounds=int(self.joint_bounds is not None),
+            reg=self.wrench_regularisation,
+            slack_weight=self.slack_weight,
+        )
+        a.block_start = self.projector._block_start.ctypes.data
+        a.J, a.P = self._J.ctypes.data, self._P.ctypes.data
+        a.tau_lim = self.tau_limit.ctypes.data
+        for name in (
+            "W",
+            "g",
+            "Mt",
+            "bias",
+            "lo",
+            "hi",
+            "factors",
+            "user_w",
+            "G",
+            "K",
+            "Minv",
+            "tau0",
+            "ddq0",
+            "a_free",
+            "feasible",
+            "work",
+        ):
+            setattr(a, name, b[name].ctypes.data)
+        a.H, a.gq, a.C, a.l, a.u = (x.ctypes.data for x in (p.H, p.g, p.C, p.l, p.u))
+        self._nw_args = a
+        self._nw_fn = self.projector._lib.gproj_wrench_qp
+        self._nw_addr = ctypes.addressof(a)
+
+    def _command_wrench_native(self, inputs: CycleInputs) -> ControlResult:
+        if self._nw is None:
+            self._setup_native_wrench()
+        b, a = self._nw, self._nw_args
+        st, terms = inputs.state, inputs.terms
+        rows = self._rows
+        W = b["W"]
+        for task, tt, r in zip(self.stack.tasks, terms, rows):
+            W[r] = task.wrench(tt)
+        b["g"][:] = st.gravity
+        np.add(st.mass_matrix, self._dt_D if self.implicit_damping else 0.0, out=b["Mt"])
+        np.multiply(self.damping, st.dq, out=b["bias"])
+        b["bias"] += st.nonlinear_effects
+        bounds = self._joint_rows(st.q, st.dq)
+        if bounds is not None:
+            b["lo"][:] = bounds[0]
+            b["hi"][:] = bounds[1]
+        b["factors"][:] = self.priority_factors(inputs.alpha)
+        a.build = 0 if self.skip_solve_when_feasible else 1
+        if self._nw_fn(self._nw_addr) != 0:
+            return self._command_wrench(inputs)  # M~ not positive definite: the Python path reports it
+        commands = [W[r].copy() for r in rows]
+        if b["feasible"][0] and self.skip_solve_when_feasible:
+            return ControlResult(b["tau0"].copy(), status="unconstrained", task_commands=commands, ddq=b["ddq0"].copy())
+        p = self._nw_problem
+        m = self.stack.dim
+        x0 = np.zeros(p.nx)
+        x0[:m] = W
+        x, solution = self._solve(p, x0)
+        if x is None:
+            return self._fail(solution, commands)
+        w = x[:m]
+        tau = self._finish_tau(b["g"] + b["G"] @ w)
+        return ControlResult(
+            tau,
+            status="ok",
+            solve_time=solution.solve_time,
+            iterations=solution.iterations,
+            active=p.active_rows(x),
+            task_commands=[w[r].copy() for r in rows],
+            ddq=b["a_free"] + b["K"] @ w,
+        )
 
     def _command_wrench(self, inputs: CycleInputs) -> ControlResult:
         st, P, terms = inputs.state, inputs.projectors, inputs.terms
@@ -458,6 +594,8 @@ class QPController(Controller):
         out = []
         commands = []
         N = self.projector.block_nullspaces(inputs.jacobian)
+        if self.singularity_band > 0.0:
+            S, V = self.projector.block_svd(inputs.jacobian)
         for i, (task, tt) in enumerate(zip(self.stack.tasks, inputs.terms)):
             a_star = task.acceleration(tt)
             commands.append(a_star)
@@ -471,6 +609,20 @@ class QPController(Controller):
             # constraint is active, and it keeps the Hessian's conditioning ~1/epsilon
             scale = max(float(np.trace(Hi)) / task.dim, 1e-12)
             Hi += (self.nullspace_regularisation * scale) * N[i]
+            if self.singularity_band > 0.0:
+                # selectively damped least squares: a direction whose singular value s is
+                # below eps = band * s_max gets lambda^2 = eps^2 - s^2, so that its gain
+                # s / (s^2 + lambda^2) = s / eps^2 falls to 0 with s instead of blowing up
+                # as 1/s (continuous at s = eps; exact J^+ when every s >= eps)
+                sl = self._rows[i]
+                s_b, V_b = S[sl], V[sl]
+                eps = self.singularity_band * float(np.max(s_b)) if s_b.size else 0.0
+                near = (s_b > 0.0) & (s_b < eps)
+                if np.any(near):
+                    w_i = factors[i] * (W.value if W.is_scalar else float(np.trace(W.matrix)) / task.dim)
+                    lam2 = (eps * eps - s_b[near] ** 2) * w_i
+                    Vn = V_b[near]
+                    Hi += (Vn.T * lam2) @ Vn
             if self.task_damping:
                 Hi[np.diag_indices(self.nv)] += self.task_damping
             out.append((Hi, -(JW @ b)))

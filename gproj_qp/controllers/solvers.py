@@ -60,7 +60,7 @@ def available_solvers() -> list[str]:
     return names
 
 
-def make_solver(name: str, *, eps: float = DEFAULT_EPS, max_iter: int = 2000) -> QPSolver:
+def make_solver(name: str, *, eps: float = DEFAULT_EPS, max_iter: int = 200) -> QPSolver:
     """A solver by name; an unknown name raises an error listing the installed ones."""
     if not isinstance(name, str):
         raise SolverNotFoundError(repr(name), available_solvers())
@@ -102,8 +102,8 @@ class ProxQPSolver(QPSolver):
         self,
         *,
         eps: float = DEFAULT_EPS,
-        max_iter: int = 2000,
-        warm_max_iter: int = 300,
+        max_iter: int = 200,
+        warm_max_iter: int = 50,
         update_preconditioner: bool = False,
     ) -> None:
         import proxsuite
@@ -139,8 +139,9 @@ class ProxQPSolver(QPSolver):
         dims = (problem.nx, problem.n_eq, problem.n_in)
         warm = self._qp is not None and dims == self._dims
         if warm:
-            # warm start from the previous cycle's solution; if the problem moved too far
-            # for it (at most warm_max_iter iterations), solve again from scratch
+            # warm start from the previous cycle's solution (closed-loop solves take <= 10
+            # iterations); if the problem moved too far for it (warm_max_iter), solve again
+            # from scratch (max_iter): a failing cycle costs a bounded time
             self._qp.settings.max_iter = self.warm_max_iter
             self._qp.update(
                 update_preconditioner=self.update_preconditioner,

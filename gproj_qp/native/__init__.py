@@ -76,12 +76,41 @@ class KernelArgs(ctypes.Structure):
     ]
 
 
+class WrenchArgs(ctypes.Structure):
+    """Mirror of ``gproj_wrench_args`` in projector.c."""
+
+    _fields_ = [
+        ("n", ctypes.c_int),
+        ("m", ctypes.c_int),
+        ("nt", ctypes.c_int),
+        ("build", ctypes.c_int),
+        ("has_tau_lim", ctypes.c_int),
+        ("has_bounds", ctypes.c_int),
+        *[
+            (name, ctypes.c_void_p)
+            for name in ("block_start", "J", "P", "W", "g", "Mt", "bias", "tau_lim", "lo", "hi", "factors", "user_w")
+        ],
+        ("reg", ctypes.c_double),
+        ("slack_weight", ctypes.c_double),
+        *[
+            (name, ctypes.c_void_p)
+            for name in ("G", "K", "Minv", "tau0", "ddq0", "a_free", "H", "gq", "C", "l", "u", "feasible", "work")
+        ],
+    ]
+
+
 def _declare(lib: ctypes.CDLL) -> None:
     vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
     lib.gproj_projectors.argtypes = [ci, ci, vp, ci, vp, cd, ci, vp, vp, ci, vp, cd, cd, vp, vp]
     lib.gproj_projectors.restype = ci
     lib.gproj_block_nullspaces.argtypes = [ci, ci, vp, ci, vp, cd, cd, vp, vp, vp]
     lib.gproj_block_nullspaces.restype = ci
+    lib.gproj_analytical_torque.argtypes = [ci, ci, vp, vp, vp, vp, vp, vp, vp]
+    lib.gproj_analytical_torque.restype = ci
+    lib.gproj_wrench_qp.argtypes = [vp]
+    lib.gproj_wrench_qp.restype = ci
+    lib.gproj_block_svd.argtypes = [ci, ci, vp, ci, vp, vp, vp, vp]
+    lib.gproj_block_svd.restype = ci
     for name in ("gproj_projectors_s", "gproj_block_nullspaces_s", "gproj_stack_projectors_s"):
         fn = getattr(lib, name)
         fn.argtypes = [vp]  # the address of a KernelArgs

@@ -227,6 +227,50 @@ int gproj_block_nullspaces(int m, int n, const double *J, int nblocks, const int
     return 0;
 }
 
+/*
+ * Singular values and right singular vectors of every block's rows (not normalised):
+ * block j's rows are orthogonalised by one-sided Jacobi in place of a copy; row r of V
+ * is the unit right singular vector of singular value S[r] (0 and a zero row for a
+ * dependent row). work: m n doubles.
+ */
+int gproj_block_svd(int m, int n, const double *J, int nblocks, const int *block_start, double *work, double *S,
+                    double *V) {
+    if (m <= 0 || n <= 0 || nblocks <= 0) return -1;
+    memcpy(work, J, sizeof(double) * (size_t)m * n);
+    double top = 0.0;
+    for (int r = 0; r < m; ++r) {
+        double nr = dot(J + (size_t)r * n, J + (size_t)r * n, n);
+        if (nr > top) top = nr;
+    }
+    for (int b = 0; b < nblocks; ++b) {
+        int k = block_start[b + 1] - block_start[b];
+        double *R = work + (size_t)block_start[b] * n;
+        /* scale to unit largest row so that the noise threshold is relative */
+        double bt = 0.0;
+        for (int i = 0; i < k; ++i) {
+            double nr = dot(R + (size_t)i * n, R + (size_t)i * n, n);
+            if (nr > bt) bt = nr;
+        }
+        double sc = bt > 0.0 ? 1.0 / sqrt(bt) : 0.0;
+        for (int i = 0; i < k * n; ++i) R[i] *= sc;
+        jacobi_rows(R, k, n);
+        for (int i = 0; i < k; ++i) {
+            int r = block_start[b] + i;
+            double s2 = dot(R + (size_t)i * n, R + (size_t)i * n, n);
+            if (s2 <= 1e-28 || sc == 0.0) {
+                S[r] = 0.0;
+                memset(V + (size_t)r * n, 0, sizeof(double) * (size_t)n);
+                continue;
+            }
+            double s = sqrt(s2);
+            S[r] = s / sc;
+            for (int j = 0; j < n; ++j) V[(size_t)r * n + j] = R[(size_t)i * n + j] / s;
+        }
+    }
+    (void)top;
+    return 0;
+}
+
 /* The same two entry points with every argument in one struct (one ctypes argument:
  * the Python side builds the struct once and only updates what changes). */
 typedef struct {
@@ -256,4 +300,155 @@ int gproj_projectors_s(const gproj_args *a) {
 int gproj_block_nullspaces_s(const gproj_args *a) {
     return gproj_block_nullspaces(a->m, a->n, a->J, a->nblocks, a->block_start, a->zero_tol, a->rtol, a->work, a->rows,
                                   a->out);
+}
+
+/* ------------------------------------------------------------------------------------ */
+/* Command kernels: the analytical torque and the wrench formulation's QP, assembled in  */
+/* one call (mirrors gproj_qp/controllers: same equations, same order of operations).   */
+
+/* tau = g + sum_i P_i J_i^T W_i */
+int gproj_analytical_torque(int n, int nt, const int *block_start, const double *P, const double *J, const double *W,
+                            const double *g, double *v, double *tau) {
+    for (int a = 0; a < n; ++a) tau[a] = g[a];
+    for (int i = 0; i < nt; ++i) {
+        for (int c = 0; c < n; ++c) v[c] = 0.0;
+        for (int r = block_start[i]; r < block_start[i + 1]; ++r)
+            for (int c = 0; c < n; ++c) v[c] += J[(size_t)r * n + c] * W[r];
+        const double *Pi = P + (size_t)i * n * n;
+        for (int a = 0; a < n; ++a) tau[a] += dot(Pi + (size_t)a * n, v, n);
+    }
+    return 0;
+}
+
+/* inverse of a symmetric positive definite n x n matrix (Cholesky); L: n n work */
+static int spd_inverse(const double *A, int n, double *L, double *Ainv) {
+    memset(L, 0, sizeof(double) * (size_t)n * n);
+    for (int j = 0; j < n; ++j) {
+        double d = A[(size_t)j * n + j];
+        for (int k = 0; k < j; ++k) d -= L[(size_t)j * n + k] * L[(size_t)j * n + k];
+        if (!(d > 0.0)) return -1;
+        double ljj = sqrt(d);
+        L[(size_t)j * n + j] = ljj;
+        for (int i = j + 1; i < n; ++i) {
+            double s = A[(size_t)i * n + j];
+            for (int k = 0; k < j; ++k) s -= L[(size_t)i * n + k] * L[(size_t)j * n + k];
+            L[(size_t)i * n + j] = s / ljj;
+        }
+    }
+    /* Ainv = L^-T L^-1: solve column by column */
+    for (int c = 0; c < n; ++c) {
+        double *x = Ainv + (size_t)c * n; /* row c of Ainv (symmetric) */
+        for (int i = 0; i < n; ++i) { /* forward: L y = e_c */
+            double s = (i == c) ? 1.0 : 0.0;
+            for (int k = 0; k < i; ++k) s -= L[(size_t)i * n + k] * x[k];
+            x[i] = s / L[(size_t)i * n + i];
+        }
+        for (int i = n - 1; i >= 0; --i) { /* backward: L^T x = y */
+            double s = x[i];
+            for (int k = i + 1; k < n; ++k) s -= L[(size_t)k * n + i] * x[k];
+            x[i] = s / L[(size_t)i * n + i];
+        }
+    }
+    return 0;
+}
+
+typedef struct {
+    int n, m, nt, build, has_tau_lim, has_bounds;
+    const int *block_start;
+    const double *J, *P, *W, *g, *Mt, *bias, *tau_lim, *lo, *hi, *factors, *user_w;
+    double reg, slack_weight;
+    /* outputs */
+    double *G, *K, *Minv, *tau0, *ddq0, *a_free, *H, *gq, *C, *l, *u;
+    int *feasible;
+    double *work; /* n n + n */
+} gproj_wrench_args;
+
+/*
+ * The wrench formulation: G = [P_i J_i^T], tau0 = g + G W, ddq0 = Mt^-1 (tau0 - bias),
+ * feasibility against the torque limits and the joint acceleration bounds; if infeasible
+ * or build != 0: K = Mt^-1 G, the QP over x = [w; s] (s: one slack per joint row):
+ *   H = blkdiag(factor_i user_i (G_i^T K_i sym + reg * tr(J_i Mt^-1 J_i^T)/m_i I), slack I),
+ *   g = -H_ww W, C = [[G, 0], [K, I]], l/u accordingly.
+ * Returns 0, or -1 if Mt is not positive definite.
+ */
+int gproj_wrench_qp(const gproj_wrench_args *a) {
+    const int n = a->n, m = a->m, nt = a->nt;
+    double *L = a->work, *tmp = a->work + (size_t)n * n;
+    if (spd_inverse(a->Mt, n, L, a->Minv) != 0) return -1;
+    /* G = [P_i J_i^T] (n x m) */
+    for (int i = 0; i < nt; ++i) {
+        const double *Pi = a->P + (size_t)i * n * n;
+        for (int r = a->block_start[i]; r < a->block_start[i + 1]; ++r) {
+            const double *Jr = a->J + (size_t)r * n;
+            for (int row = 0; row < n; ++row) a->G[(size_t)row * m + r] = dot(Pi + (size_t)row * n, Jr, n);
+        }
+    }
+    for (int row = 0; row < n; ++row) a->tau0[row] = a->g[row] + dot(a->G + (size_t)row * m, a->W, m);
+    for (int row = 0; row < n; ++row) tmp[row] = a->tau0[row] - a->bias[row];
+    for (int row = 0; row < n; ++row) a->ddq0[row] = dot(a->Minv + (size_t)row * n, tmp, n);
+    int ok = 1;
+    if (a->has_tau_lim)
+        for (int row = 0; row < n; ++row)
+            if (fabs(a->tau0[row]) > a->tau_lim[row]) ok = 0;
+    if (a->has_bounds)
+        for (int row = 0; row < n; ++row)
+            if (a->ddq0[row] < a->lo[row] || a->ddq0[row] > a->hi[row]) ok = 0;
+    *a->feasible = ok;
+    if (ok && !a->build) return 0;
+    /* K = Minv G; a_free = ddq0 - K W */
+    for (int row = 0; row < n; ++row)
+        for (int c = 0; c < m; ++c) {
+            double s = 0.0;
+            for (int k = 0; k < n; ++k) s += a->Minv[(size_t)row * n + k] * a->G[(size_t)k * m + c];
+            a->K[(size_t)row * m + c] = s;
+        }
+    for (int row = 0; row < n; ++row) a->a_free[row] = a->ddq0[row] - dot(a->K + (size_t)row * m, a->W, m);
+    const int ns = a->has_bounds ? n : 0, nx = m + ns;
+    memset(a->H, 0, sizeof(double) * (size_t)nx * nx);
+    double wmax = 0.0;
+    for (int i = 0; i < nt; ++i) {
+        int r0 = a->block_start[i], r1 = a->block_start[i + 1], d = r1 - r0;
+        double ref = 0.0; /* tr(J_i Minv J_i^T) */
+        for (int r = r0; r < r1; ++r) {
+            const double *Jr = a->J + (size_t)r * n;
+            for (int p = 0; p < n; ++p) ref += Jr[p] * dot(a->Minv + (size_t)p * n, Jr, n);
+        }
+        double scale = ref / d;
+        if (scale < 1e-12) scale = 1e-12;
+        double f = a->factors[i] * a->user_w[i];
+        for (int r = r0; r < r1; ++r)
+            for (int c = r0; c < r1; ++c) {
+                double t1 = 0.0, t2 = 0.0; /* (G^T K)[r][c] and [c][r] */
+                for (int k = 0; k < n; ++k) {
+                    t1 += a->G[(size_t)k * m + r] * a->K[(size_t)k * m + c];
+                    t2 += a->G[(size_t)k * m + c] * a->K[(size_t)k * m + r];
+                }
+                double v = 0.5 * (t1 + t2) + (r == c ? a->reg * scale : 0.0);
+                a->H[(size_t)r * nx + c] = f * v;
+            }
+        for (int r = r0; r < r1; ++r)
+            if (a->H[(size_t)r * nx + r] > wmax) wmax = a->H[(size_t)r * nx + r];
+    }
+    for (int k = 0; k < ns; ++k) a->H[(size_t)(m + k) * nx + (m + k)] = a->slack_weight * wmax;
+    for (int r = 0; r < m; ++r) a->gq[r] = -dot(a->H + (size_t)r * nx, a->W, m);
+    for (int k = 0; k < ns; ++k) a->gq[m + k] = 0.0;
+    int nc = (a->has_tau_lim ? n : 0) + ns;
+    memset(a->C, 0, sizeof(double) * (size_t)nc * nx);
+    int row0 = 0;
+    if (a->has_tau_lim) {
+        for (int row = 0; row < n; ++row) {
+            memcpy(a->C + (size_t)row * nx, a->G + (size_t)row * m, sizeof(double) * (size_t)m);
+            a->l[row] = -a->tau_lim[row] - a->g[row];
+            a->u[row] = a->tau_lim[row] - a->g[row];
+        }
+        row0 = n;
+    }
+    for (int row = 0; row < ns; ++row) {
+        double *Cr = a->C + (size_t)(row0 + row) * nx;
+        memcpy(Cr, a->K + (size_t)row * m, sizeof(double) * (size_t)m);
+        Cr[m + row] = 1.0;
+        a->l[row0 + row] = a->lo[row] - a->a_free[row];
+        a->u[row0 + row] = a->hi[row] - a->a_free[row];
+    }
+    return 0;
 }
