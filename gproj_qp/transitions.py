@@ -11,6 +11,7 @@ overlap in time must change disjoint entries (several simultaneous transitions).
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -109,8 +110,8 @@ class PrioritySchedule:
         # per transition: the mask of the entries it changes
         self._masks: list[np.ndarray] = []
         self._final = initial
-        self._starts = np.zeros(0)
-        self._ends_max = np.zeros(0)
+        self._starts: list[float] = []
+        self._ends_max: list[float] = []
         self._hold_cache: dict[int, np.ndarray] = {}
 
     @property
@@ -158,8 +159,8 @@ class PrioritySchedule:
         self.transitions.append(tr)
         self._masks.append(mask)
         self._final = target
-        self._starts = np.array([x.t1 for x in self.transitions])
-        self._ends_max = np.maximum.accumulate(np.array([x.t2 for x in self.transitions]))
+        self._starts = [x.t1 for x in self.transitions]
+        self._ends_max = list(np.maximum.accumulate(np.array([x.t2 for x in self.transitions])))
         self._hold_cache.clear()
         # validate the matrix wherever a transition begins or ends
         for t in sorted({t1, t2} | {p.t1 for p in self.transitions} | {p.t2 for p in self.transitions}):
@@ -185,7 +186,7 @@ class PrioritySchedule:
         if not self.transitions:
             return 0
         starts, ends = self._starts, self._ends_max
-        k = int(np.searchsorted(starts, t, side="left"))  # transitions with t1 < t: k of them
+        k = bisect.bisect_left(starts, t)  # transitions with t1 < t: k of them
         if k == 0:
             return 0  # before the first transition
         if t >= ends[k - 1]:

@@ -355,3 +355,49 @@ def test_cli_qp_options(tmp_path):
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["backend"] == "qp" and m["formulation"] == "dynamics" and m["solver"] == "daqp"
     np.testing.assert_allclose(m["torque_limits"], 0.5 * np.array([176, 176, 100, 100, 100, 38, 38]))
+
+
+@pytest.mark.parametrize("formulation", ["wrench", "dynamics"])
+def test_compiled_qp_assembly_gives_the_python_numbers(scenario, robot, rng, formulation):
+    """The native kernels and the Python path build the same QP and give the same torque."""
+    for scale, skip in ((1.0, True), (0.15, True), (0.15, False)):
+        fast = QPController(
+            robot, scenario.stack, formulation=formulation, torque_limit_scale=scale, skip_solve_when_feasible=skip
+        )
+        ref = QPController(
+            robot,
+            scenario.stack,
+            formulation=formulation,
+            torque_limit_scale=scale,
+            skip_solve_when_feasible=skip,
+            native_command=False,
+        )
+        if fast.projector.backend != "native":
+            pytest.skip("no C compiler: the native kernels are not built")
+        assert fast._use_native
+        solved = 0
+        for q, dq in _states(robot, rng, 12):
+            t = float(rng.choice([0.0, 6.5, 12.0, 36.0, 45.0, 51.0]))
+            a, b = fast.compute(q, dq, t), ref.compute(q, dq, t)
+            assert a.status == b.status
+            np.testing.assert_allclose(a.tau, b.tau, atol=1e-8)
+            if a.status == "ok":
+                np.testing.assert_allclose(fast.last_problem.H, ref.last_problem.H, rtol=1e-10, atol=1e-10)
+                np.testing.assert_allclose(fast.last_problem.C, ref.last_problem.C, rtol=1e-10, atol=1e-10)
+                solved += 1
+        assert solved or skip
+
+
+def test_compiled_analytical_torque_is_eq5(scenario, robot, rng):
+    ctrl = make_controller("analytical", robot, scenario.stack)
+    if ctrl._native is None:
+        pytest.skip("no C compiler: the native kernels are not built")
+    for q, dq in _states(robot, rng, 4):
+        for t in TIMES:
+            a = ctrl.compute(q, dq, t).tau
+            native, ctrl._native = ctrl._native, None
+            try:
+                b = ctrl.compute(q, dq, t).tau
+            finally:
+                ctrl._native = native
+            np.testing.assert_allclose(a, b, atol=1e-12)

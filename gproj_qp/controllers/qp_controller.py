@@ -151,9 +151,10 @@ class QPController(Controller):
         skip_solve_when_feasible: if the unconstrained optimum satisfies every
             constraint it is returned without calling the solver (it *is* the QP's
             solution, exactly).
-        native_command: assemble the wrench formulation with the compiled kernel where
-            it applies (default metric, scalar task weights, no user constraints); the
-            Python path gives the same numbers (tested) and is used otherwise.
+        native_command: assemble the QP with the compiled kernels where they apply
+            (scalar task weights, no user constraints; the default wrench metric; no
+            uniform task damping); the Python path gives the same numbers (tested) and
+            is used otherwise.
     """
 
     backend = "qp"
@@ -242,6 +243,7 @@ class QPController(Controller):
         self._dt_D = self.dt * np.diag(self.damping)
         self._use_native = self._native_wrench_ready() and native_command
         self._nw: dict[str, np.ndarray] | None = None
+        self._nd: dict[str, np.ndarray] | None = None
         self._factors_key: bytes | None = None
         self._factors = np.ones(len(stack))
         self._problems: dict[tuple[int, bool], QPProblem] = {}
@@ -379,22 +381,21 @@ class QPController(Controller):
 
     # ------------------------------------------------------------------ backends
     def _command(self, inputs: CycleInputs) -> ControlResult:
+        native = self._use_native and inputs.projectors is self._P and inputs.jacobian is self._J
         if self.formulation == "wrench":
-            if self._use_native and inputs.projectors is self._P and inputs.jacobian is self._J:
-                return self._command_wrench_native(inputs)
-            return self._command_wrench(inputs)
+            return self._command_wrench_native(inputs) if native else self._command_wrench(inputs)
+        if native and self.task_damping == 0.0:
+            return self._command_dynamics_native(inputs)
         return self._command_dynamics(inputs)
 
     def _native_wrench_ready(self) -> bool:
-        """The compiled wrench path handles the default metric, scalar task weights and no
-        user constraints; anything else runs the Python path (the reference)."""
+        """The compiled paths handle scalar task weights without user constraints (and,
+        for the wrench formulation, the default metric; for the dynamics formulation, no
+        uniform task damping); anything else runs the Python path (the reference)."""
         lib = self.projector._lib
-        return (
-            lib is not None
-            and self.wrench_metric == "acceleration"
-            and not self.constraints
-            and all(t.weight.is_scalar for t in self.stack.tasks)
-        )
+        if lib is None or self.constraints or not all(t.weight.is_scalar for t in self.stack.tasks):
+            return False
+        return self.wrench_metric == "acceleration" if self.formulation == "wrench" else True
 
     def _setup_native_wrench(self) -> None:
         from .. import native
@@ -627,6 +628,122 @@ class QPController(Controller):
                 Hi[np.diag_indices(self.nv)] += self.task_damping
             out.append((Hi, -(JW @ b)))
         return out, commands
+
+    def _setup_native_dynamics(self) -> None:
+        from .. import native
+
+        n, m, nt = self.nv, self.stack.dim, len(self.stack)
+        ns = n if self.joint_bounds is not None else 0
+        nx = nt * n + ns
+        p = self._problem(nx, ns, self.joint_bounds is not None, self._dynamics_vars[:nx])
+        b = {
+            "B": np.empty(m),
+            "w_task": np.ones(nt),
+            "Mt": np.empty((n, n)),
+            "bias": np.empty(n),
+            "lo": np.zeros(n),
+            "hi": np.zeros(n),
+            "Hblk": np.empty((nt, n, n)),
+            "fblk": np.empty((nt, n)),
+            "y0": np.empty(nt * n),
+            "ddq0": np.empty(n),
+            "tau0": np.empty(n),
+            "feasible": np.zeros(1, dtype=np.int32),
+            "work": np.empty(2 * m * n + 2 * n * n + n),
+            "rows": np.empty(m, dtype=np.int32),
+        }
+        self._nd = b
+        self._nd_problem = p
+        self._nd_user_w = np.array([t.weight.value for t in self.stack.tasks])
+        a = native.DynamicsArgs(
+            n=n,
+            m=m,
+            nt=nt,
+            build=0,
+            has_tau_lim=int(self.torque_limits),
+            has_bounds=int(self.joint_bounds is not None),
+            ns_reg=self.nullspace_regularisation,
+            band=self.singularity_band,
+            rtol=self.projector.rtol,
+            zero_tol=self.projector.zero_tol,
+            slack_weight=self.slack_weight,
+        )
+        a.block_start = self.projector._block_start.ctypes.data
+        a.J, a.P = self._J.ctypes.data, self._P.ctypes.data
+        a.tau_lim = self.tau_limit.ctypes.data
+        for name in (
+            "B",
+            "w_task",
+            "Mt",
+            "bias",
+            "lo",
+            "hi",
+            "Hblk",
+            "fblk",
+            "y0",
+            "ddq0",
+            "tau0",
+            "feasible",
+            "work",
+            "rows",
+        ):
+            setattr(a, name, b[name].ctypes.data)
+        a.H, a.gq, a.C, a.l, a.u = (x.ctypes.data for x in (p.H, p.g, p.C, p.l, p.u))
+        self._nd_args = a
+        self._nd_fn = self.projector._lib.gproj_dynamics_qp
+        self._nd_addr = ctypes.addressof(a)
+
+    def _command_dynamics_native(self, inputs: CycleInputs) -> ControlResult:
+        if self._nd is None:
+            self._setup_native_dynamics()
+        b, a = self._nd, self._nd_args
+        st, terms, P = inputs.state, inputs.terms, inputs.projectors
+        n, nt = self.nv, len(self.stack)
+        B = b["B"]
+        commands = []
+        for task, tt, r in zip(self.stack.tasks, terms, self._rows):
+            a_star = task.acceleration(tt)
+            commands.append(a_star)
+            B[r] = a_star if tt.drift is None else a_star - tt.drift
+        np.multiply(self.priority_factors(inputs.alpha), self._nd_user_w, out=b["w_task"])
+        np.add(st.mass_matrix, self._dt_D if self.implicit_damping else 0.0, out=b["Mt"])
+        np.multiply(self.damping, st.dq, out=b["bias"])
+        b["bias"] += st.nonlinear_effects
+        bounds = self._joint_rows(st.q, st.dq)
+        if bounds is not None:
+            b["lo"][:] = bounds[0]
+            b["hi"][:] = bounds[1]
+        a.build = 0 if self.skip_solve_when_feasible else 1
+        if self._nd_fn(self._nd_addr) != 0:
+            return self._command_dynamics(inputs)  # a block not positive definite: the Python path reports it
+        y0 = b["y0"]
+        if b["feasible"][0] and self.skip_solve_when_feasible:
+            return ControlResult(
+                b["tau0"].copy(),
+                status="unconstrained",
+                task_commands=commands,
+                ddq=b["ddq0"].copy(),
+                task_accelerations=[y0[i * n : (i + 1) * n].copy() for i in range(nt)],
+            )
+        p = self._nd_problem
+        ny = nt * n
+        x0 = np.zeros(p.nx)
+        x0[:ny] = y0
+        x, solution = self._solve(p, x0)
+        if x is None:
+            return self._fail(solution, commands)
+        ddq = np.einsum("ijk,ik->j", P, x[:ny].reshape(nt, n))
+        tau = self._finish_tau(b["Mt"] @ ddq + b["bias"])
+        return ControlResult(
+            tau,
+            status="ok",
+            solve_time=solution.solve_time,
+            iterations=solution.iterations,
+            active=p.active_rows(x),
+            task_commands=commands,
+            ddq=ddq,
+            task_accelerations=[x[i * n : (i + 1) * n].copy() for i in range(nt)],
+        )
 
     def _command_dynamics(self, inputs: CycleInputs) -> ControlResult:
         st, P = inputs.state, inputs.projectors

@@ -99,6 +99,32 @@ class WrenchArgs(ctypes.Structure):
     ]
 
 
+class DynamicsArgs(ctypes.Structure):
+    """Mirror of ``gproj_dynamics_args`` in projector.c."""
+
+    _fields_ = [
+        ("n", ctypes.c_int),
+        ("m", ctypes.c_int),
+        ("nt", ctypes.c_int),
+        ("build", ctypes.c_int),
+        ("has_tau_lim", ctypes.c_int),
+        ("has_bounds", ctypes.c_int),
+        *[
+            (name, ctypes.c_void_p)
+            for name in ("block_start", "J", "P", "B", "w_task", "Mt", "bias", "tau_lim", "lo", "hi")
+        ],
+        ("ns_reg", ctypes.c_double),
+        ("band", ctypes.c_double),
+        ("rtol", ctypes.c_double),
+        ("zero_tol", ctypes.c_double),
+        ("slack_weight", ctypes.c_double),
+        *[
+            (name, ctypes.c_void_p)
+            for name in ("Hblk", "fblk", "y0", "ddq0", "tau0", "H", "gq", "C", "l", "u", "feasible", "work", "rows")
+        ],
+    ]
+
+
 def _declare(lib: ctypes.CDLL) -> None:
     vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
     lib.gproj_projectors.argtypes = [ci, ci, vp, ci, vp, cd, ci, vp, vp, ci, vp, cd, cd, vp, vp]
@@ -109,6 +135,8 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.gproj_analytical_torque.restype = ci
     lib.gproj_wrench_qp.argtypes = [vp]
     lib.gproj_wrench_qp.restype = ci
+    lib.gproj_dynamics_qp.argtypes = [vp]
+    lib.gproj_dynamics_qp.restype = ci
     lib.gproj_block_svd.argtypes = [ci, ci, vp, ci, vp, vp, vp, vp]
     lib.gproj_block_svd.restype = ci
     for name in ("gproj_projectors_s", "gproj_block_nullspaces_s", "gproj_stack_projectors_s"):

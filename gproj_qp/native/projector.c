@@ -452,3 +452,178 @@ int gproj_wrench_qp(const gproj_wrench_args *a) {
     }
     return 0;
 }
+
+/* Cholesky solve of a small SPD system A x = b (A n x n); L: n n work; returns -1 if not PD */
+static int spd_solve(const double *A, const double *b, int n, double *L, double *x) {
+    memset(L, 0, sizeof(double) * (size_t)n * n);
+    for (int j = 0; j < n; ++j) {
+        double d = A[(size_t)j * n + j];
+        for (int k = 0; k < j; ++k) d -= L[(size_t)j * n + k] * L[(size_t)j * n + k];
+        if (!(d > 0.0)) return -1;
+        double ljj = sqrt(d);
+        L[(size_t)j * n + j] = ljj;
+        for (int i = j + 1; i < n; ++i) {
+            double s = A[(size_t)i * n + j];
+            for (int k = 0; k < j; ++k) s -= L[(size_t)i * n + k] * L[(size_t)j * n + k];
+            L[(size_t)i * n + j] = s / ljj;
+        }
+    }
+    for (int i = 0; i < n; ++i) {
+        double s = b[i];
+        for (int k = 0; k < i; ++k) s -= L[(size_t)i * n + k] * x[k];
+        x[i] = s / L[(size_t)i * n + i];
+    }
+    for (int i = n - 1; i >= 0; --i) {
+        double s = x[i];
+        for (int k = i + 1; k < n; ++k) s -= L[(size_t)k * n + i] * x[k];
+        x[i] = s / L[(size_t)i * n + i];
+    }
+    return 0;
+}
+
+typedef struct {
+    int n, m, nt, build, has_tau_lim, has_bounds;
+    const int *block_start;
+    const double *J, *P, *B, *w_task, *Mt, *bias, *tau_lim, *lo, *hi;
+    double ns_reg, band, rtol, zero_tol, slack_weight;
+    /* outputs */
+    double *Hblk, *fblk, *y0, *ddq0, *tau0, *H, *gq, *C, *l, *u;
+    int *feasible;
+    double *work; /* 2 m n + 4 n n + 2 n doubles */
+    int *rows;    /* m ints */
+} gproj_dynamics_args;
+
+/*
+ * The dynamics formulation: per task, H_i = w_i (J_i^T J_i + sum_near (eps^2 - s^2) v v^T)
+ * + ns_reg * (w_i tr(J_i^T J_i) / m_i) N_i and f_i = -w_i J_i^T b_i (b_i = a_i* - dJ_i dq),
+ * y_i = H_i^-1 (-f_i); ddq0 = sum P_i y_i, tau0 = Mt ddq0 + bias; feasibility; and, if
+ * infeasible or build != 0, the QP over x = [y; s]. Hblk (nt n n) and fblk (nt n) hold the
+ * blocks. Returns 0, or -1 if a block Hessian is not positive definite.
+ */
+int gproj_dynamics_qp(const gproj_dynamics_args *a) {
+    const int n = a->n, m = a->m, nt = a->nt;
+    double *Jn = a->work;                      /* m n */
+    double *R = Jn + (size_t)m * n;            /* m n */
+    double *Pi = R + (size_t)m * n;            /* n n */
+    double *L = Pi + (size_t)n * n;            /* n n */
+    double *tmp = L + (size_t)n * n;           /* n */
+    normalise_rows(a->J, Jn, m, n, nt, a->block_start, a->zero_tol);
+    memset(a->ddq0, 0, sizeof(double) * (size_t)n);
+    for (int i = 0; i < nt; ++i) {
+        int r0 = a->block_start[i], r1 = a->block_start[i + 1], d = r1 - r0;
+        double w = a->w_task[i];
+        double *Hi = a->Hblk + (size_t)i * n * n;
+        double *fi = a->fblk + (size_t)i * n;
+        const double *Ji = a->J + (size_t)r0 * n;
+        /* w J^T J and its trace */
+        double tr = 0.0;
+        for (int p = 0; p < n; ++p)
+            for (int q = 0; q < n; ++q) {
+                double s = 0.0;
+                for (int r = 0; r < d; ++r) s += Ji[(size_t)r * n + p] * Ji[(size_t)r * n + q];
+                Hi[(size_t)p * n + q] = w * s;
+                if (p == q) tr += w * s;
+            }
+        /* N_i = I - Pi(normalised rows of the block), hard rank decision */
+        for (int r = 0; r < d; ++r) a->rows[r] = r0 + r;
+        span_projector(Jn, n, a->rows, d, a->rtol, 0.0, R, Pi);
+        double scale = tr / d;
+        if (scale < 1e-12) scale = 1e-12;
+        double c = a->ns_reg * scale;
+        for (int p = 0; p < n; ++p)
+            for (int q = 0; q < n; ++q) Hi[(size_t)p * n + q] += c * ((p == q ? 1.0 : 0.0) - Pi[(size_t)p * n + q]);
+        /* selective damping of near-singular directions (singular values of the block) */
+        if (a->band > 0.0) {
+            memcpy(R, Ji, sizeof(double) * (size_t)d * n);
+            double bt = 0.0;
+            for (int r = 0; r < d; ++r) {
+                double nr = dot(R + (size_t)r * n, R + (size_t)r * n, n);
+                if (nr > bt) bt = nr;
+            }
+            double sc = bt > 0.0 ? 1.0 / sqrt(bt) : 0.0;
+            for (int e = 0; e < d * n; ++e) R[e] *= sc;
+            jacobi_rows(R, d, n);
+            double smax = 0.0;
+            for (int r = 0; r < d; ++r) {
+                double s2 = dot(R + (size_t)r * n, R + (size_t)r * n, n);
+                double s = (s2 <= 1e-28 || sc == 0.0) ? 0.0 : sqrt(s2) / sc;
+                if (s > smax) smax = s;
+            }
+            double eps = a->band * smax;
+            for (int r = 0; r < d; ++r) {
+                double *v = R + (size_t)r * n;
+                double s2 = dot(v, v, n);
+                if (s2 <= 1e-28 || sc == 0.0) continue;
+                double s = sqrt(s2) / sc;
+                if (!(s > 0.0 && s < eps)) continue;
+                double lam2 = (eps * eps - s * s) * w / s2; /* v is not unit: divide by |v|^2 */
+                for (int p = 0; p < n; ++p)
+                    for (int q = 0; q < n; ++q) Hi[(size_t)p * n + q] += lam2 * v[p] * v[q];
+            }
+        }
+        /* f_i = -w J^T b */
+        const double *bi = a->B + r0;
+        for (int p = 0; p < n; ++p) {
+            double s = 0.0;
+            for (int r = 0; r < d; ++r) s += Ji[(size_t)r * n + p] * bi[r];
+            fi[p] = -w * s;
+            tmp[p] = -fi[p];
+        }
+        double *yi = a->y0 + (size_t)i * n;
+        if (spd_solve(Hi, tmp, n, L, yi) != 0) return -1;
+        const double *Pk = a->P + (size_t)i * n * n;
+        for (int p = 0; p < n; ++p) a->ddq0[p] += dot(Pk + (size_t)p * n, yi, n);
+    }
+    for (int p = 0; p < n; ++p) a->tau0[p] = dot(a->Mt + (size_t)p * n, a->ddq0, n) + a->bias[p];
+    int ok = 1;
+    if (a->has_tau_lim)
+        for (int p = 0; p < n; ++p)
+            if (fabs(a->tau0[p]) > a->tau_lim[p]) ok = 0;
+    if (a->has_bounds)
+        for (int p = 0; p < n; ++p)
+            if (a->ddq0[p] < a->lo[p] || a->ddq0[p] > a->hi[p]) ok = 0;
+    *a->feasible = ok;
+    if (ok && !a->build) return 0;
+    const int ny = nt * n, ns = a->has_bounds ? n : 0, nx = ny + ns;
+    memset(a->H, 0, sizeof(double) * (size_t)nx * nx);
+    double hmax = 0.0;
+    for (int i = 0; i < nt; ++i) {
+        const double *Hi = a->Hblk + (size_t)i * n * n;
+        for (int p = 0; p < n; ++p) {
+            memcpy(a->H + (size_t)(i * n + p) * nx + i * n, Hi + (size_t)p * n, sizeof(double) * (size_t)n);
+            if (Hi[(size_t)p * n + p] > hmax) hmax = Hi[(size_t)p * n + p];
+            a->gq[i * n + p] = a->fblk[(size_t)i * n + p];
+        }
+    }
+    for (int k = 0; k < ns; ++k) {
+        a->H[(size_t)(ny + k) * nx + ny + k] = a->slack_weight * hmax;
+        a->gq[ny + k] = 0.0;
+    }
+    int nc = (a->has_tau_lim ? n : 0) + ns;
+    memset(a->C, 0, sizeof(double) * (size_t)nc * nx);
+    int row0 = 0;
+    if (a->has_tau_lim) {
+        for (int p = 0; p < n; ++p) { /* row p of Mt S: sum_k Mt[p][k] P_i[k][:] */
+            for (int i = 0; i < nt; ++i) {
+                const double *Pk = a->P + (size_t)i * n * n;
+                for (int q = 0; q < n; ++q) {
+                    double s = 0.0;
+                    for (int k = 0; k < n; ++k) s += a->Mt[(size_t)p * n + k] * Pk[(size_t)k * n + q];
+                    a->C[(size_t)p * nx + i * n + q] = s;
+                }
+            }
+            a->l[p] = -a->tau_lim[p] - a->bias[p];
+            a->u[p] = a->tau_lim[p] - a->bias[p];
+        }
+        row0 = n;
+    }
+    for (int p = 0; p < ns; ++p) {
+        double *Cr = a->C + (size_t)(row0 + p) * nx;
+        for (int i = 0; i < nt; ++i)
+            memcpy(Cr + i * n, a->P + (size_t)i * n * n + (size_t)p * n, sizeof(double) * (size_t)n);
+        Cr[ny + p] = 1.0;
+        a->l[row0 + p] = a->lo[p];
+        a->u[row0 + p] = a->hi[p];
+    }
+    return 0;
+}

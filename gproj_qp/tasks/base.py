@@ -161,7 +161,10 @@ class Task(ABC):
 
     def wrench(self, terms: TaskTerms) -> np.ndarray:
         """``w = Kp e + Kd de (+ w_ff)`` in task units (N, N m)."""
-        w = self.kp @ terms.error + self.kd @ terms.error_rate
+        if self.kp.is_scalar and self.kd.is_scalar:  # the common case, without method calls
+            w = self.kp.value * terms.error + self.kd.value * terms.error_rate
+        else:
+            w = self.kp @ terms.error + self.kd @ terms.error_rate
         if self.wrench_feedforward is not None:
             w = w + self.wrench_feedforward
         return w
