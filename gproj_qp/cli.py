@@ -164,6 +164,18 @@ def _cmd_soak(args: argparse.Namespace) -> int:
     return 1 if bad else 0
 
 
+def _cmd_urdf(args: argparse.Namespace) -> int:
+    from .robot import load_robot
+    from .urdf import mjcf_to_urdf, write_urdf
+
+    robot = load_robot(args.robot)
+    if args.out:
+        print(f"wrote {write_urdf(robot, args.out)}")
+    else:
+        print(mjcf_to_urdf(robot), end="")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from . import bench
 
@@ -214,6 +226,11 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--height", type=int, default=720)
     render.add_argument("--camera", default=None, help="a camera of the model (default: overview)")
     render.set_defaults(func=_cmd_render)
+
+    urdf = sub.add_parser("urdf", help="write a URDF of a robot generated from its MJCF")
+    urdf.add_argument("robot", help="a shipped robot name (lwr4) or an MJCF path")
+    urdf.add_argument("--out", default=None, help="output file (default: standard output)")
+    urdf.set_defaults(func=_cmd_urdf)
 
     run = sub.add_parser("run", help="simulate a scenario; write log, metrics, Table I and figures")
     run.add_argument("scenario", help="a shipped scenario (icra2015-static, icra2015-lemniscate) or a TOML path")

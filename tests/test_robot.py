@@ -206,3 +206,33 @@ def test_model_file_states_damping_and_armature_choice(robot):
     np.testing.assert_array_equal(robot.damping, robot.model.damping)
     assert np.all(robot.damping > 0)
     assert np.all(pin.neutral(robot.model) == 0.0)
+
+
+def test_generated_urdf_gives_the_same_pinocchio_model(robot, rng, tmp_path):
+    from gproj_qp.urdf import mjcf_to_urdf
+
+    text = mjcf_to_urdf(robot)
+    shipped = Path(robot.path).with_suffix(".urdf")
+    assert shipped.read_text() == text, (
+        "robots/lwr4/lwr4.urdf is stale: run gproj-qp urdf lwr4 --out robots/lwr4/lwr4.urdf"
+    )
+    path = tmp_path / "lwr4.urdf"
+    path.write_text(text)
+    mu = pin.buildModelFromUrdf(str(path))
+    assert [mu.names[i] for i in range(1, mu.njoints)] == list(robot.joint_names)
+    np.testing.assert_array_equal(mu.lowerPositionLimit, robot.q_min)
+    np.testing.assert_array_equal(mu.upperPositionLimit, robot.q_max)
+    np.testing.assert_array_equal(mu.effortLimit, robot.tau_max)
+    np.testing.assert_array_equal(mu.velocityLimit, robot.v_max)
+    np.testing.assert_array_equal(mu.damping, robot.damping)
+    du, dm = mu.createData(), robot.model.createData()
+    for q in random_configurations(robot, rng, 20):
+        v, a = rng.normal(size=7), rng.normal(size=7)
+        np.testing.assert_allclose(pin.crba(mu, du, q), pin.crba(robot.model, dm, q), atol=1e-12)
+        np.testing.assert_allclose(pin.rnea(mu, du, q, v, a), pin.rnea(robot.model, dm, q, v, a), atol=1e-11)
+        pin.framesForwardKinematics(mu, du, q)
+        pin.framesForwardKinematics(robot.model, dm, q)
+        for f in ("ee", "elbow"):
+            np.testing.assert_allclose(
+                du.oMf[mu.getFrameId(f)].homogeneous, dm.oMf[robot.model.getFrameId(f)].homogeneous, atol=1e-12
+            )
