@@ -131,6 +131,8 @@ def _replay_states(sc: Scenario, seconds: float) -> list[tuple[np.ndarray, np.nd
     """States of a closed-loop run (analytical backend) covering strict and soft phases."""
     ctrl = sc.controller("analytical")
     log = Simulation(ctrl).run(seconds).log
+    if log is None:  # pragma: no cover - run() returns the log unless told not to
+        raise RuntimeError("the replay run kept no log")
     return [(log["q"][k], log["dq"][k], float(log["t"][k])) for k in range(log["t"].size)]
 
 
@@ -215,7 +217,7 @@ def run_benchmark(
         for form in ("wrench", "dynamics"):
             c = make_controller("qp", sc.robot, sc.stack, formulation=form, solver=s)
             row = add(f"qp/{form} ({s})", c.compute, states)
-            row["solved_fraction"] = c.solves / max(c.cycles, 1)
+            row["solved_fraction"] = getattr(c, "solves", 0) / max(c.cycles, 1)
             c2 = make_controller("qp", sc.robot, sc.stack, formulation=form, solver=s, skip_solve_when_feasible=False)
             add(f"qp/{form} ({s}, always solve)", c2.compute, states)
     naive = NaiveAnalytical(sc.robot, sc.stack)

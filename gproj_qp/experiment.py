@@ -231,8 +231,8 @@ def write_video(
         for i in idx:
             d.qpos[:] = log["q"][i]
             mujoco.mj_forward(m, d)
-            markers = [
+            markers: list[tuple[Any, Any]] = [
                 (log["desired"][i, offsets[k] : offsets[k] + 3], colors[c % 3]) for c, (k, _) in enumerate(pos_tasks)
             ]
-            w.append_data(r.render(d, markers))
+            w.append_data(r.render(d, markers))  # type: ignore[attr-defined]
     return path

@@ -88,7 +88,7 @@ class RunLogWriter:
         self._fh.close()
         data = _read_bin(self.bin_path, self.columns)
         tmp = self.folder / "log.tmp.npz"
-        np.savez_compressed(tmp, **data)
+        np.savez_compressed(tmp, **data)  # type: ignore[arg-type]  # numpy's stub types the first kwarg
         os.replace(tmp, self.npz_path)
         self.bin_path.unlink()
         self.closed = True

@@ -444,11 +444,11 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
     if unknown:
         raise ctx.fail("", f"unknown table(s) {unknown}; allowed are {sorted(top_allowed)}")
     sc = dict(ctx.table(data, "scenario", "scenario"))
-    for k, v in overrides.items():
-        if k not in _SCENARIO_KEYS:
-            raise ScenarioError(f"cannot override {k!r}; allowed are {sorted(_SCENARIO_KEYS)}", path=path)
+    for key, v in overrides.items():
+        if key not in _SCENARIO_KEYS:
+            raise ScenarioError(f"cannot override {key!r}; allowed are {sorted(_SCENARIO_KEYS)}", path=path)
         if v is not None:
-            sc[k] = v
+            sc[key] = v
     ctx.check_keys(sc, _SCENARIO_KEYS, "scenario")
     name = ctx.string(sc, "name", "scenario")
     robot_name = ctx.string(sc, "robot", "scenario", default="lwr4")

@@ -208,7 +208,7 @@ def soak(
         simulated_s=res.duration,
         cycles=res.cycles,
         wall_s=time.perf_counter() - t0,
-        non_finite_torques=stats["nonfinite"],
+        non_finite_torques=int(stats["nonfinite"]),
         fallback_cycles=res.fallback_cycles,
         max_torque_ratio=stats["ratio"],
         max_joint_excursion=max(0.0, stats["excursion"]),

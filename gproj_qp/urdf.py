@@ -23,9 +23,9 @@ __all__ = ["mjcf_to_urdf", "write_urdf"]
 
 
 def _rpy(quat_wxyz: np.ndarray) -> tuple[float, float, float]:
-    R = np.zeros(9)
-    mujoco.mju_quat2Mat(R, np.asarray(quat_wxyz, dtype=float))
-    R = R.reshape(3, 3)
+    flat = np.zeros(9)
+    mujoco.mju_quat2Mat(flat, np.asarray(quat_wxyz, dtype=float))
+    R = flat.reshape(3, 3)
     # URDF rpy: R = Rz(y) Ry(p) Rx(r)
     p = float(np.arcsin(-np.clip(R[2, 0], -1.0, 1.0)))
     if abs(np.cos(p)) > 1e-12:

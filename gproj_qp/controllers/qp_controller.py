@@ -397,14 +397,14 @@ class QPController(Controller):
             return False
         return self.wrench_metric == "acceleration" if self.formulation == "wrench" else True
 
-    def _setup_native_wrench(self) -> None:
+    def _setup_native_wrench(self) -> dict[str, np.ndarray]:
         from .. import native
 
         n, m, nt = self.nv, self.stack.dim, len(self.stack)
         ns = n if self.joint_bounds is not None else 0
         nx = m + ns
         p = self._problem(nx, ns, self.joint_bounds is not None, self._wrench_vars[:nx])
-        b = {
+        b: dict[str, np.ndarray] = {
             "W": np.empty(m),
             "g": np.empty(n),
             "Mt": np.empty((n, n)),
@@ -458,13 +458,16 @@ class QPController(Controller):
             setattr(a, name, b[name].ctypes.data)
         a.H, a.gq, a.C, a.l, a.u = (x.ctypes.data for x in (p.H, p.g, p.C, p.l, p.u))
         self._nw_args = a
-        self._nw_fn = self.projector._lib.gproj_wrench_qp
+        lib = self.projector._lib
+        if lib is None:  # pragma: no cover - guarded by _native_wrench_ready
+            raise RuntimeError("native kernels not loaded")
+        self._nw_fn = lib.gproj_wrench_qp
         self._nw_addr = ctypes.addressof(a)
+        return b
 
     def _command_wrench_native(self, inputs: CycleInputs) -> ControlResult:
-        if self._nw is None:
-            self._setup_native_wrench()
-        b, a = self._nw, self._nw_args
+        b = self._nw if self._nw is not None else self._setup_native_wrench()
+        a = self._nw_args
         st, terms = inputs.state, inputs.terms
         rows = self._rows
         W = b["W"]
@@ -629,14 +632,14 @@ class QPController(Controller):
             out.append((Hi, -(JW @ b)))
         return out, commands
 
-    def _setup_native_dynamics(self) -> None:
+    def _setup_native_dynamics(self) -> dict[str, np.ndarray]:
         from .. import native
 
         n, m, nt = self.nv, self.stack.dim, len(self.stack)
         ns = n if self.joint_bounds is not None else 0
         nx = nt * n + ns
         p = self._problem(nx, ns, self.joint_bounds is not None, self._dynamics_vars[:nx])
-        b = {
+        b: dict[str, np.ndarray] = {
             "B": np.empty(m),
             "w_task": np.ones(nt),
             "Mt": np.empty((n, n)),
@@ -690,13 +693,16 @@ class QPController(Controller):
             setattr(a, name, b[name].ctypes.data)
         a.H, a.gq, a.C, a.l, a.u = (x.ctypes.data for x in (p.H, p.g, p.C, p.l, p.u))
         self._nd_args = a
-        self._nd_fn = self.projector._lib.gproj_dynamics_qp
+        lib = self.projector._lib
+        if lib is None:  # pragma: no cover - guarded by _native_wrench_ready
+            raise RuntimeError("native kernels not loaded")
+        self._nd_fn = lib.gproj_dynamics_qp
         self._nd_addr = ctypes.addressof(a)
+        return b
 
     def _command_dynamics_native(self, inputs: CycleInputs) -> ControlResult:
-        if self._nd is None:
-            self._setup_native_dynamics()
-        b, a = self._nd, self._nd_args
+        b = self._nd if self._nd is not None else self._setup_native_dynamics()
+        a = self._nd_args
         st, terms, P = inputs.state, inputs.terms, inputs.projectors
         n, nt = self.nv, len(self.stack)
         B = b["B"]

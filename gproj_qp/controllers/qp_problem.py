@@ -94,6 +94,8 @@ class QPProblem:
     def save(self, path: str | Path) -> Path:
         """Write the problem to an ``.npz`` file (for bug reports and offline checks)."""
         path = Path(path)
+        A = self.A if self.A is not None else np.zeros((0, self.nx))
+        b = self.b if self.b is not None else np.zeros(0)
         np.savez(
             path,
             H=self.H,
@@ -101,8 +103,8 @@ class QPProblem:
             C=self.C,
             l=self.l,
             u=self.u,
-            A=self.A,
-            b=self.b,
+            A=A,
+            b=b,
             row_labels=np.array(self.row_labels, dtype=str),
             var_labels=np.array(self.var_labels, dtype=str),
         )

@@ -220,7 +220,7 @@ class QpsolversSolver(QPSolver):
             sol = qpsolvers.solve_problem(qp, solver=self.solver, initvals=x0, **self._settings())
         except Exception as exc:  # solver libraries raise their own types
             return QPSolution(None, False, f"error: {exc}", time.perf_counter() - t0)
-        found = bool(sol.found) and sol.x is not None and np.all(np.isfinite(sol.x))
+        found = bool(sol.found) and sol.x is not None and bool(np.all(np.isfinite(sol.x)))
         return QPSolution(
             np.array(sol.x) if found else None, found, "solved" if found else "failed", time.perf_counter() - t0
         )
@@ -280,7 +280,7 @@ class CasadiSolver(QPSolver):
         out = self._fn(**args)
         stats = self._fn.stats()
         x = np.array(out["x"], dtype=float).ravel()
-        found = bool(stats.get("success", False)) and np.all(np.isfinite(x))
+        found = bool(stats.get("success", False)) and bool(np.all(np.isfinite(x)))
         return QPSolution(
             x if found else None,
             found,

@@ -50,6 +50,11 @@ class Gain:
     """
 
     __slots__ = ("dim", "is_scalar", "matrix", "name", "value")
+    value: float
+    matrix: np.ndarray
+    is_scalar: bool
+    dim: int
+    name: str
 
     def __init__(self, value: Any, dim: int, name: str, *, definite: bool) -> None:
         self.dim = dim
