@@ -224,15 +224,13 @@ def write_video(
     pos_tasks = [(k, t_) for k, t_ in enumerate(scenario.stack.tasks) if isinstance(t_, PositionTask) and t_.dim == 3]
     offsets = np.concatenate([[0], np.cumsum(scenario.stack.block_sizes)])
     colors = [(0.9, 0.1, 0.1, 0.8), (0.1, 0.4, 0.95, 0.8), (0.1, 0.7, 0.2, 0.8)]
-    with (
-        Renderer(m, width, height) as r,
-        imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w,
-    ):
+    writer: Any = imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8)
+    with Renderer(m, width, height) as r, writer as w:
         for i in idx:
             d.qpos[:] = log["q"][i]
             mujoco.mj_forward(m, d)
             markers: list[tuple[Any, Any]] = [
                 (log["desired"][i, offsets[k] : offsets[k] + 3], colors[c % 3]) for c, (k, _) in enumerate(pos_tasks)
             ]
-            w.append_data(r.render(d, markers))  # type: ignore[attr-defined]
+            w.append_data(r.render(d, markers))
     return path
