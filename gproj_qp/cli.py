@@ -65,11 +65,16 @@ def _print_outcome(outcome) -> None:
 
 
 def _install_sigterm() -> None:
+    """Ctrl-C (SIGINT) and SIGTERM end a run, which keeps its log and partial metrics.
+
+    SIGINT gets Python's default handler back explicitly: a process started in the
+    background by a non-interactive shell inherits SIGINT ignored, and would not stop."""
     import signal
 
-    def _raise(signum, frame):  # SIGTERM ends a run like Ctrl-C: the log and metrics are kept
+    def _raise(signum, frame):
         raise KeyboardInterrupt
 
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, _raise)
 
 
