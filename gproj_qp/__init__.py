@@ -20,6 +20,7 @@ if (
 ):
     _os.environ["MUJOCO_GL"] = "egl"
 
+from .controllers import AnalyticalController, ControlResult, QPController, make_controller
 from .errors import (
     ControlFault,
     DuplicateNameError,
@@ -46,6 +47,8 @@ from .errors import (
 from .priority import PriorityMatrix
 from .projector import StackProjector, generalized_projector, task_projectors
 from .robot import Robot, available_robots, load_robot
+from .scenario import Scenario, available_scenarios, load_scenario
+from .simulation import PlantMismatch, Simulation
 from .stack import TaskStack
 from .state import RobotState
 from .tasks import Gain, OrientationTask, PoseTask, PositionTask, PostureTask, Task, TaskTerms
@@ -53,12 +56,13 @@ from .trajectories import ConstantTarget, Lemniscate, MinimumJerk, Trajectory
 from .transitions import Phase, PrioritySchedule, PriorityTransition, transition_profile
 
 __all__ = [
+    "AnalyticalController",
     "ConstantTarget",
     "ControlFault",
+    "ControlResult",
     "DuplicateNameError",
     "Gain",
     "GainError",
-    # errors
     "GprojError",
     "InputError",
     "Lemniscate",
@@ -67,6 +71,7 @@ __all__ = [
     "NonFiniteError",
     "OrientationTask",
     "Phase",
+    "PlantMismatch",
     "PoseTask",
     "PositionTask",
     "PostureTask",
@@ -75,17 +80,18 @@ __all__ = [
     "PriorityMatrix",
     "PrioritySchedule",
     "PriorityTransition",
+    "QPController",
     "RangeError",
-    # robot and state
     "Robot",
     "RobotState",
+    "Scenario",
     "ScenarioError",
     "ScheduleError",
     "ShapeError",
+    "Simulation",
     "SolverError",
     "SolverNotFoundError",
     "StackProjector",
-    # tasks
     "Task",
     "TaskStack",
     "TaskTerms",
@@ -98,9 +104,11 @@ __all__ = [
     "UnknownTaskError",
     "__version__",
     "available_robots",
-    # projector and priorities
+    "available_scenarios",
     "generalized_projector",
     "load_robot",
+    "load_scenario",
+    "make_controller",
     "task_projectors",
     "transition_profile",
 ]
