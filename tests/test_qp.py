@@ -401,3 +401,58 @@ def test_compiled_analytical_torque_is_eq5(scenario, robot, rng):
             finally:
                 ctrl._native = native
             np.testing.assert_allclose(a, b, atol=1e-12)
+
+
+def test_position_limit_approach_bound_has_a_small_noise_gain():
+    from gproj_qp.controllers import JointLimitBounds
+
+    n, dt, T = 3, 1e-3, 0.05
+    q_min, q_max = -np.ones(n), np.ones(n)
+    args = (q_min, q_max, np.full(n, 2.0), np.full(n, 10.0), dt)
+    hard = JointLimitBounds(*args)
+    smooth = JointLimitBounds(*args, position_time_constant=T)
+    dq = np.zeros(n)
+    eps = 1e-6
+    for d in (1e-5, 1e-4, 1e-3):  # at rest, d [rad] inside the upper limit
+        q = q_max - d
+        gains = []
+        for b in (hard, smooth):
+            hi0 = b.acceleration_bounds(q, dq)[1][0]
+            hi1 = b.acceleration_bounds(q + eps, dq)[1][0]
+            gains.append(abs(hi1 - hi0) / eps)
+        assert gains[1] == pytest.approx(1.0 / T**2, rel=1e-6)  # omega^2, rad/s^2 per rad
+        assert gains[0] > 100.0 * gains[1]
+    # moving fast towards the limit: never asks more than a_max of braking, and the
+    # viability bound stays in force (never looser than the hard one)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        q = rng.uniform(-1.0, 1.0, n)
+        v = rng.uniform(-2.0, 2.0, n)
+        lo_h, hi_h = hard.acceleration_bounds(q, v)
+        lo_s, hi_s = smooth.acceleration_bounds(q, v)
+        assert np.all(hi_s <= hi_h + 1e-12) and np.all(lo_s >= lo_h - 1e-12)
+        viable = (v <= hard.viability_bounds(q)[1]) & (v >= hard.viability_bounds(q)[0])
+        # from a viable state, braking at a_max (or better) stays admissible
+        assert np.all(hi_s[viable & (v > 0)] >= -10.0 - 1e-9)
+        assert np.all(lo_s[viable & (v < 0)] <= 10.0 + 1e-9)
+    with pytest.raises(g.InputError, match="position_time_constant"):
+        JointLimitBounds(*args, position_time_constant=-1.0)
+
+
+@pytest.mark.slow
+def test_joint_resting_on_its_limit_with_position_noise_does_not_chatter():
+    """Elbow pushed against its limit, 1e-4 rad noise on the measured positions."""
+    sc = load_scenario("joint-limit")
+    robot = sc.robot
+    out = {}
+    for T in (None, 0.05):
+        ctrl = sc.controller("qp", position_limit_time_constant=T)
+        sim = sc.simulation(ctrl, mismatch=g.PlantMismatch(q_noise_std=1e-4, seed=1))
+        log = sim.run(5.0).log
+        late = log["t"][1:] > 3.0  # settled on the limit
+        jump = np.abs(np.diff(log["tau_cmd"], axis=0)).max(axis=1)[late].max()  # N m per cycle
+        excursion = max(np.max(log["q"] - robot.q_max), np.max(robot.q_min - log["q"]), 0.0)
+        out[T] = (jump, excursion)
+    assert out[0.05][0] < 1.0  # N m per 1 ms cycle
+    assert out[0.05][1] < 1e-4  # rad
+    assert out[None][0] > 5.0 * out[0.05][0]  # the one-step bound alone chatters

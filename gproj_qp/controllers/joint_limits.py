@@ -27,6 +27,20 @@ joint reaches it exponentially instead of hitting it, which avoids a torque step
 cycle it arrives. The viability bound stays a one-step bound: its curve moves as the
 joint approaches its limit, and a velocity that only converged to it would lag behind
 and overshoot the position limit.
+
+Smooth approach to the position limit (``position_time_constant`` :math:`T`): near its
+limit, at rest, the one-step bound is :math:`\approx (q_{max} - q)/dt^2`, so a position
+noise :math:`\sigma` moves it by :math:`\sigma/dt^2` (100 rad/s^2 for 1e-4 rad at 1 kHz)
+and a joint resting on its limit makes the torque chatter. The bound
+
+.. math:: \ddot q \le \max\big(\omega^2 (q_{max} - q) - 2\omega\dot q,\; -a_{max}\big),
+          \qquad \omega = 1/T
+
+(and its mirror) lets the joint approach its limit critically damped, so a joint that
+rests on it sees a noise gain of :math:`\omega^2` (400 rad/s^2 per rad for 50 ms, 2500
+times less than :math:`1/dt^2`). The clip at :math:`-a_{max}` keeps it compatible with
+the viability bound, which stays in force as the hard guarantee: a joint arriving too
+fast for the critically damped curve brakes at :math:`a_{max}` as before.
 """
 
 from __future__ import annotations
@@ -47,7 +61,10 @@ class JointLimitBounds:
         v_max: velocity limits [rad/s] (``inf`` for none).
         a_max: deceleration available to stop a joint [rad/s^2] (per joint, > 0).
         dt: control period [s].
-        time_constant: approach time constant [s] (>= dt; default dt, the hard bound).
+        time_constant: velocity-limit approach time constant [s] (>= dt; default dt, the
+            hard bound).
+        position_time_constant: position-limit approach time constant [s] (> 0; default
+            ``None``: the viability bound alone).
     """
 
     def __init__(
@@ -62,6 +79,7 @@ class JointLimitBounds:
         position: bool = True,
         velocity: bool = True,
         time_constant: float | None = None,
+        position_time_constant: float | None = None,
     ) -> None:
         n = len(q_min)
         self.q_min = readonly(as_vector(q_min, n, "q_min", finite=False) + margin)
@@ -79,6 +97,14 @@ class JointLimitBounds:
         if not tau >= self.dt:
             raise InputError(f"time_constant must be >= dt = {self.dt} s, got {tau}")
         self.time_constant = tau
+        if position_time_constant is None:
+            self.position_time_constant: float | None = None
+        else:
+            T = float(position_time_constant)
+            if not (np.isfinite(T) and T > 0.0):
+                raise InputError(f"position_time_constant must be a positive time [s], got {position_time_constant!r}")
+            self.position_time_constant = T
+            self._w = 1.0 / T
         self.position = bool(position)
         self.velocity = bool(velocity)
         # constants of the viability bound (joints without a finite limit get +-inf)
@@ -111,6 +137,16 @@ class JointLimitBounds:
         lo_v, hi_v = self.viability_bounds(q)
         lo = (lo_v - dq) / self.dt
         hi = (hi_v - dq) / self.dt
+        if self.position and self.position_time_constant is not None:
+            w = self._w
+            damp = 2.0 * w * dq
+            hi_s = np.maximum(w * w * (self._qmax - q) - damp, -self.a_max)
+            lo_s = np.minimum(w * w * (self._qmin - q) - damp, self.a_max)
+            if not self._all_finite:
+                hi_s[~self._finite_hi] = np.inf
+                lo_s[~self._finite_lo] = -np.inf
+            hi = np.minimum(hi, hi_s)
+            lo = np.maximum(lo, lo_s)
         if self.velocity:
             tau = self.time_constant
             hi = np.minimum(hi, (self.v_max - dq) / tau)

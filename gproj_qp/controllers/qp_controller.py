@@ -130,6 +130,9 @@ class QPController(Controller):
         joint_bound_time_constant: time constant [s] with which a joint may approach its
             velocity limit or braking curve (see ``JointLimitBounds``; the control period
             gives the hard one-step bound).
+        position_limit_time_constant: time constant [s] of the critically damped approach
+            to a position limit (``None``: the one-step viability bound alone, whose
+            sensitivity to position noise is ``1/dt^2``).
         priority_weight_ratio: weight ratio between consecutive strict levels (>= 1).
         nullspace_regularisation: ``epsilon`` of the dynamics formulation, relative to each
             task's curvature ``trace(J_i^T W_i J_i) / m_i``.
@@ -174,6 +177,7 @@ class QPController(Controller):
         joint_deceleration: Any = None,
         joint_limit_margin: float = 0.0,
         joint_bound_time_constant: float = 0.02,
+        position_limit_time_constant: float | None = 0.05,
         implicit_damping: bool = True,
         priority_weight_ratio: float = 10.0,
         nullspace_regularisation: float = 1.0,
@@ -214,6 +218,9 @@ class QPController(Controller):
                 position=position_limits,
                 velocity=velocity_limits,
                 time_constant=max(as_float(joint_bound_time_constant, "joint_bound_time_constant", low=0.0), self.dt),
+                position_time_constant=None
+                if position_limit_time_constant is None
+                else as_float(position_limit_time_constant, "position_limit_time_constant", low=0.0, low_open=True),
             )
         self.constraints = tuple(constraints)
         for c in self.constraints:
