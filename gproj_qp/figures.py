@@ -145,20 +145,23 @@ def plot_task_path(
     idx = {"x": 0, "y": 1, "z": 2}
     a, b = idx[axes_names[0]], idx[axes_names[1]]
     fig, ax = plt.subplots(figsize=(6.5, 5.2))
-    sel = np.zeros(ref.t.shape, bool)
-    for w0, w1 in windows:
-        sel |= (ref.t >= w0) & (ref.t < w1)
-    des = ref.log["desired"][:, off : off + 3]
-    ax.plot(des[sel, a], des[sel, b], color="k", lw=2.2, alpha=0.35, label="desired")
-    for r_i, run in enumerate(runs):
-        s = np.zeros(run.t.shape, bool)
+
+    def pieces(t: np.ndarray, X: np.ndarray) -> np.ndarray:
+        # one piece per window, separated by a NaN row: windows are not joined by a line
+        rows = []
         for w0, w1 in windows:
-            s |= (run.t >= w0) & (run.t < w1)
+            rows.append(X[(t >= w0) & (t < w1)])
+            rows.append(np.full((1, X.shape[1]), np.nan))
+        return np.vstack(rows)
+
+    des = pieces(ref.t, ref.log["desired"][:, off : off + 3])
+    ax.plot(des[:, a], des[:, b], color="k", lw=2.2, alpha=0.35, label="desired")
+    for r_i, run in enumerate(runs):
         d = run.log["desired"][:, off : off + 3]
-        act = d - run.log["err"][:, off : off + 3]
+        act = pieces(run.t, d - run.log["err"][:, off : off + 3])
         ax.plot(
-            act[s, a],
-            act[s, b],
+            act[:, a],
+            act[:, b],
             color=_COLORS[r_i % len(_COLORS)],
             lw=1.0,
             ls=_STYLES[r_i % 4],
