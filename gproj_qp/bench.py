@@ -27,12 +27,21 @@ import numpy as np
 
 from . import __version__, native
 from .controllers import make_controller
+from .controllers.base import CycleInputs
 from .controllers.solvers import available_solvers
 from .projector import StackProjector
 from .scenario import Scenario, load_scenario
 from .simulation import Simulation
 
-__all__ = ["NaiveAnalytical", "format_table", "machine_info", "naive_projector", "run_benchmark", "scaling_benchmark"]
+__all__ = [
+    "NaiveAnalytical",
+    "format_table",
+    "machine_info",
+    "naive_projector",
+    "run_benchmark",
+    "scaling_benchmark",
+    "stage_breakdown",
+]
 
 
 # --------------------------------------------------------------------------- baseline
@@ -152,6 +161,44 @@ def _stats(us: np.ndarray) -> dict[str, float]:
     return {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)), "mean_us": float(np.mean(us))}
 
 
+def stage_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray, float]]) -> list[dict[str, Any]]:
+    """Median time of each stage of ``ctrl``'s cycle over ``states`` (where the time goes).
+
+    The stages are those of ``Controller.compute``, run one after the other on the
+    controller's own objects: the model update (Pinocchio: M, g, h, frame placements and
+    Jacobians), the priority schedule ``alpha(t)``, the task terms (errors, rates,
+    Jacobians), the projectors, and the backend's command; what is left of the full cycle
+    (input checks, the result object) is ``overhead``.
+    """
+    clock = time.perf_counter
+    st, stack, rows = ctrl.state, ctrl.stack, ctrl._rows
+    names = ("model update (Pinocchio)", "priority schedule alpha(t)", "task terms", "projectors", "command")
+    us = np.empty((len(states), len(names)))
+    full = _time_cycles(ctrl.compute, states)
+    for k, (q, dq, t) in enumerate(states):
+        t0 = clock()
+        st.update(q, dq, t, check=False)
+        t1 = clock()
+        alpha = stack.alpha_at(t)
+        t2 = clock()
+        terms = stack.evaluate(st, t, with_drift=ctrl.needs_drift)
+        t3 = clock()
+        J = ctrl._J
+        for sl, tt in zip(rows, terms):
+            J[sl] = tt.jacobian
+        P = ctrl.projector.compute(J, alpha, out=ctrl._P)
+        t4 = clock()
+        ctrl._command(CycleInputs(st, t, alpha, terms, J, P))
+        t5 = clock()
+        us[k] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)
+    us *= 1e6
+    med = np.median(us, axis=0)
+    out = [{"stage": n, "median_us": float(m)} for n, m in zip(names, med)]
+    out.append({"stage": "overhead (checks, result)", "median_us": max(0.0, float(np.median(full) - med.sum()))})
+    out.append({"stage": "full cycle", "median_us": float(np.median(full))})
+    return out
+
+
 def run_benchmark(
     cycles: int = 4000, *, solvers: Sequence[str] | None = None, naive_cycles: int = 400
 ) -> dict[str, Any]:
@@ -219,7 +266,8 @@ def run_benchmark(
             row = add(f"qp/{form} ({s})", c.compute, states)
             row["solved_fraction"] = getattr(c, "solves", 0) / max(c.cycles, 1)
             c2 = make_controller("qp", sc.robot, sc.stack, formulation=form, solver=s, skip_solve_when_feasible=False)
-            add(f"qp/{form} ({s}, always solve)", c2.compute, states)
+            row2 = add(f"qp/{form} ({s}, always solve)", c2.compute, states)
+            row2["solved_fraction"] = getattr(c2, "solves", 0) / max(c2.cycles, 1)
     naive = NaiveAnalytical(sc.robot, sc.stack)
     add("naive baseline: literal Alg. 1-2 + plain eq. 5", naive.compute, states[:naive_cycles])
     for p in phases:
@@ -228,6 +276,14 @@ def run_benchmark(
             ("qp/wrench (proxqp)", make_controller("qp", sc.robot, sc.stack)),
         ):
             add(f"{c_name} [{p} phases only]", ctrl.compute, phases[p])
+    record["breakdown"] = {
+        name: stage_breakdown(make_controller(backend, sc.robot, sc.stack, **opts), states)
+        for name, backend, opts in (
+            ("analytical", "analytical", {}),
+            ("qp/wrench (proxqp)", "qp", {"formulation": "wrench"}),
+            ("qp/dynamics (proxqp)", "qp", {"formulation": "dynamics"}),
+        )
+    }
     base = {r["name"]: r for r in record["rows"]}
     nb = base["naive baseline: literal Alg. 1-2 + plain eq. 5"]["median_us"]
     npj = base["projectors (naive baseline)"]["median_us"]
@@ -250,6 +306,13 @@ def format_table(record: dict[str, Any]) -> str:
     for r in record["rows"]:
         extra = f"  (solved {100 * r['solved_fraction']:.0f} % of cycles)" if "solved_fraction" in r else ""
         lines.append(f"{r['name']:<58} {r['median_us']:>9.1f} {r['p99_us']:>9.1f} {r['speedup_vs_naive']:>9.1f}{extra}")
+    breakdown = record.get("breakdown")
+    if breakdown:
+        cols = list(breakdown)
+        lines += ["", f"{'where the time goes (median us per stage)':<44}" + "".join(f"{c:>22}" for c in cols)]
+        for k, entry in enumerate(breakdown[cols[0]]):
+            vals = "".join(f"{breakdown[c][k]['median_us']:>22.1f}" for c in cols)
+            lines.append(f"{'  ' + entry['stage']:<44}{vals}")
     return "\n".join(lines)
 
 

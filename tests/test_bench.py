@@ -1,0 +1,114 @@
+"""The benchmark command works and reports every figure it promises.
+
+Timing is never asserted here (the machines are shared and noisy): these tests check
+that the benchmark runs, measures what it says, and reports it in a usable form.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from gproj_qp import bench
+from gproj_qp.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def record():
+    return bench.run_benchmark(120, solvers=["proxqp"], naive_cycles=10)
+
+
+def test_every_backend_and_the_baseline_are_timed(record):
+    names = {r["name"] for r in record["rows"]}
+    for expected in (
+        "projectors (numpy)",
+        "projectors (naive baseline)",
+        "analytical",
+        "qp/wrench (proxqp)",
+        "qp/wrench (proxqp, always solve)",
+        "qp/dynamics (proxqp)",
+        "qp/dynamics (proxqp, always solve)",
+        "naive baseline: literal Alg. 1-2 + plain eq. 5",
+        "analytical [strict phases only]",
+        "analytical [soft phases only]",
+    ):
+        assert expected in names, expected
+    for r in record["rows"]:
+        assert 0.0 < r["median_us"] <= r["p99_us"], r
+        assert math.isfinite(r["speedup_vs_naive"]) and r["speedup_vs_naive"] > 0.0
+    baseline = next(r for r in record["rows"] if r["name"].startswith("naive baseline"))
+    assert baseline["speedup_vs_naive"] == pytest.approx(1.0)
+    # the replayed states cover both kinds of phase
+    assert any(r["name"].endswith("[soft phases only]") and r["cycles"] > 0 for r in record["rows"])
+
+
+def test_the_always_solve_rows_really_solve(record):
+    rows = {r["name"]: r for r in record["rows"]}
+    # the paper stack at nominal limits: the unconstrained optimum is feasible
+    assert rows["qp/wrench (proxqp)"]["solved_fraction"] == pytest.approx(0.0)
+    assert rows["qp/wrench (proxqp, always solve)"]["solved_fraction"] == pytest.approx(1.0)
+
+
+def test_machine_record_names_cpu_versions_and_threads(record):
+    m = record["machine"]
+    assert m["cores"] >= 1 and m["cpu"]
+    for mod in ("numpy", "pinocchio", "mujoco", "proxsuite"):
+        assert m["versions"][mod] not in ("", "n/a")
+    assert set(m["blas_threads"]) == {"OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"}
+
+
+def test_breakdown_stages_account_for_the_cycle(record):
+    for backend, stages in record["breakdown"].items():
+        by = {s["stage"]: s["median_us"] for s in stages}
+        assert set(by) >= {"model update (Pinocchio)", "task terms", "projectors", "command", "full cycle"}
+        assert all(v >= 0.0 for v in by.values()), backend
+        assert by["full cycle"] > 0.0
+    table = bench.format_table(record)
+    assert "where the time goes" in table and "model update (Pinocchio)" in table
+
+
+def test_breakdown_drives_the_real_command():
+    """The staged cycle gives the controller's own torque (it times the real work)."""
+    sc = load_scenario("icra2015-static")
+    ctrl = sc.controller("analytical")
+    q, dq = sc.robot.q0 + 0.05, np.full(7, 0.1)
+    tau = ctrl.compute(q, dq, 6.0).tau.copy()
+    stages = bench.stage_breakdown(ctrl, [(q, dq, 6.0)])
+    assert len(stages) == 7
+    assert np.allclose(ctrl.compute(q, dq, 6.0).tau, tau, atol=1e-12)
+
+
+def test_scaling_fits_exponents_and_plots(tmp_path):
+    res = bench.scaling_benchmark(ns=(7, 14), nts=(3,), cycles=6)
+    assert [(r["n"], r["nt"]) for r in res["rows"]] == [(7, 3), (14, 3)]
+    for r in res["rows"]:
+        assert r["qp_wrench"] > 0.0 and r["qp_dynamics"] > 0.0 and r["projectors_numpy"] > 0.0
+    assert "qp_wrench@nt=3" in res["exponents_in_n"]
+    assert all(math.isfinite(v) for v in res["exponents_in_n"].values())
+    path = bench.plot_scaling(res, tmp_path / "scaling.png")
+    assert path.stat().st_size > 1000
+
+
+def test_cli_json_record():
+    out = subprocess.run(
+        [sys.executable, "-m", "gproj_qp.cli", "bench", "--cycles", "60", "--solvers", "proxqp", "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=600,
+    )
+    rec = json.loads(out.stdout)
+    assert rec["cycles"] > 0 and rec["rows"] and rec["breakdown"]
+
+
+def test_naive_projector_is_the_literal_algorithm():
+    """The baseline computes what it claims (the classical projector for binary weights)."""
+    rng = np.random.default_rng(3)
+    J = rng.normal(size=(3, 7))
+    P = np.array(bench.naive_projector(J.tolist(), [1.0, 1.0, 1.0]))
+    assert np.allclose(P, np.eye(7) - np.linalg.pinv(J) @ J, atol=1e-9)
