@@ -456,3 +456,19 @@ def test_joint_resting_on_its_limit_with_position_noise_does_not_chatter():
     assert out[0.05][0] < 1.0  # N m per 1 ms cycle
     assert out[0.05][1] < 1e-4  # rad
     assert out[None][0] > 5.0 * out[0.05][0]  # the one-step bound alone chatters
+
+
+@pytest.mark.parametrize("backend", ["analytical", "qp"])
+def test_kernels_option_selects_the_numpy_path_with_the_same_torque(scenario, robot, rng, backend):
+    """``kernels="numpy"`` runs the whole cycle in numpy and gives the compiled path's torque."""
+    slow = make_controller(backend, robot, scenario.stack, kernels="numpy", torque_limit_scale=0.15)
+    fast = make_controller(backend, robot, scenario.stack, torque_limit_scale=0.15)
+    assert slow.projector.backend == "numpy" and slow.projector._lib is None
+    for q, dq in _states(robot, rng, 6):
+        for t in (0.0, 6.5, 36.0):
+            np.testing.assert_allclose(slow.compute(q, dq, t).tau, fast.compute(q, dq, t).tau, atol=1e-8)
+
+
+def test_kernels_option_is_validated(scenario, robot):
+    with pytest.raises(g.UnknownNameError, match="numpy"):
+        make_controller("qp", robot, scenario.stack, kernels="fortran")

@@ -84,6 +84,11 @@ class Controller(ABC):
             weight is ramped to 0 (continuity through singularities; 0 = the paper's
             hard rank decision). See :func:`~gproj_qp.projector.generalized_projector`.
         on_fault: ``"fallback"`` (safe torque, flagged) or ``"raise"``.
+        kernels: ``"auto"`` (the compiled kernels if they could be built, else numpy),
+            ``"native"`` (require them) or ``"numpy"`` (the numpy path, also for the QP
+            assembly). Both give the same numbers (tested). The compiled projector's
+            one-sided Jacobi SVD wins on arm-sized stacks; with many tasks on long
+            chains LAPACK's SVD wins (``gproj-qp bench --scaling`` measures the crossover).
     """
 
     backend = "base"
@@ -99,6 +104,7 @@ class Controller(ABC):
         projector_rtol: float = DEFAULT_RTOL,
         singular_band: float = DEFAULT_SINGULAR_BAND,
         on_fault: str = "fallback",
+        kernels: str = "auto",
     ) -> None:
         if not isinstance(robot, Robot):
             raise InputError(f"robot must be a gproj_qp.Robot, got {robot!r}")
@@ -113,7 +119,9 @@ class Controller(ABC):
         self.torque_limit_scale = as_float(torque_limit_scale, "torque_limit_scale", low=0.0, high=10.0, low_open=True)
         self.tau_limit = readonly(robot.tau_max * self.torque_limit_scale)
         self.state = RobotState(robot)
-        self.projector = StackProjector(stack.block_sizes, robot.nv, rtol=projector_rtol, singular_band=singular_band)
+        self.projector = StackProjector(
+            stack.block_sizes, robot.nv, rtol=projector_rtol, singular_band=singular_band, backend=kernels
+        )
         self._P = np.empty((len(stack), robot.nv, robot.nv))
         self._J = np.empty((stack.dim, robot.nv))
         self._rows = []
