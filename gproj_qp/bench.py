@@ -29,7 +29,7 @@ from . import __version__, native
 from .controllers import make_controller
 from .controllers.base import CycleInputs
 from .controllers.solvers import available_solvers
-from .projector import StackProjector
+from .projector import StackProjector, generalized_projector
 from .scenario import Scenario, load_scenario
 from .simulation import Simulation
 
@@ -256,6 +256,21 @@ def run_benchmark(
             naive_projector(J, [A[i, j] for j, d in enumerate(dims) for _ in range(d)])
         us[k] = time.perf_counter() - t0
     record["rows"].append({"name": "projectors (naive baseline)", **_stats(us * 1e6), "cycles": len(lit)})
+    # one P_i (the ee task's: its weights are row 1 of alpha) through the public function
+    one_w = [np.repeat(A[1], dims) for _, A in proj_inputs]
+    us = np.empty(len(proj_inputs))
+    for k, ((J, _), w) in enumerate(zip(proj_inputs, one_w)):
+        t0 = time.perf_counter()
+        generalized_projector(J, w, singular_band=1e-3)
+        us[k] = time.perf_counter() - t0
+    record["rows"].append({"name": "one projector P_i (generalized_projector)", **_stats(us * 1e6), "cycles": len(us)})
+    us = np.empty(len(lit))
+    for k, ((J, _), w) in enumerate(zip(lit, one_w)):
+        wl = w.tolist()
+        t0 = time.perf_counter()
+        naive_projector(J, wl)
+        us[k] = time.perf_counter() - t0
+    record["rows"].append({"name": "one projector P_i (naive baseline)", **_stats(us * 1e6), "cycles": len(lit)})
 
     # controllers
     ana = make_controller("analytical", sc.robot, sc.stack)
@@ -287,8 +302,10 @@ def run_benchmark(
     base = {r["name"]: r for r in record["rows"]}
     nb = base["naive baseline: literal Alg. 1-2 + plain eq. 5"]["median_us"]
     npj = base["projectors (naive baseline)"]["median_us"]
+    n1 = base["one projector P_i (naive baseline)"]["median_us"]
     for r in record["rows"]:
-        ref = npj if r["name"].startswith("projectors") else nb
+        name = r["name"]
+        ref = npj if name.startswith("projectors") else n1 if name.startswith("one projector") else nb
         r["speedup_vs_naive"] = ref / r["median_us"] if r["median_us"] > 0 else float("nan")
     return record
 
@@ -338,7 +355,7 @@ def chain_mjcf(n: int) -> str:
 
 
 def scaling_benchmark(
-    ns: Sequence[int] = (7, 14, 30, 60), nts: Sequence[int] = (3, 6, 12), cycles: int = 300
+    ns: Sequence[int] = (7, 14, 30, 60), nts: Sequence[int] = (3, 6, 12), cycles: int = 300, naive_cycles: int = 3
 ) -> dict[str, Any]:
     """Projector and QP cycle times on synthetic chains; growth exponents fitted on log-log."""
     from .priority import PriorityMatrix
@@ -381,6 +398,15 @@ def scaling_benchmark(
                 for J in Js:
                     sp.compute(J, A, out)
                 entry[label] = (time.perf_counter() - t0) / len(Js) * 1e6
+            # the literal Algorithms 1-2 for every task (slow: a few cycles suffice)
+            lists = [J.tolist() for J in Js[: max(1, min(len(Js), naive_cycles))]]
+            sizes = list(stack.block_sizes)
+            weights = [[float(A[i, j]) for j, d in enumerate(sizes) for _ in range(d)] for i in range(nt)]
+            t0 = time.perf_counter()
+            for Jl in lists:
+                for w in weights:
+                    naive_projector(Jl, w)
+            entry["projectors_naive"] = (time.perf_counter() - t0) / len(lists) * 1e6
             for form in ("wrench", "dynamics"):
                 c = make_controller("qp", robot, stack, formulation=form, skip_solve_when_feasible=False)
                 for q, dq, t in states[:10]:
@@ -390,7 +416,7 @@ def scaling_benchmark(
             rows.append(entry)
     tmp.cleanup()
     fits = {}
-    for key in ("projectors_native", "projectors_numpy", "qp_wrench", "qp_dynamics"):
+    for key in ("projectors_native", "projectors_numpy", "projectors_naive", "qp_wrench", "qp_dynamics"):
         for nt in nts:
             pts = [(r["n"], r[key]) for r in rows if r["nt"] == nt and key in r]
             if len(pts) >= 2:
@@ -409,7 +435,9 @@ def plot_scaling(result: dict[str, Any], path: str | Path) -> Path:
     rows = result["rows"]
     nts = sorted({r["nt"] for r in rows})
     keys = [
-        k for k in ("projectors_native", "projectors_numpy", "qp_wrench", "qp_dynamics") if any(k in r for r in rows)
+        k
+        for k in ("projectors_native", "projectors_numpy", "projectors_naive", "qp_wrench", "qp_dynamics")
+        if any(k in r for r in rows)
     ]
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.8), squeeze=False)
     for ax, key in zip(axes[0], keys):

@@ -197,13 +197,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.scaling:
         print("\nscaling (median us per cycle; QP rows always solve):")
         print(
-            f"  {'n':>3} {'nt':>3} {'m':>4} {'proj native':>12} {'proj numpy':>11} "
-            f"{'qp wrench':>10} {'qp dynamics':>12}"
+            f"  {'n':>3} {'nt':>3} {'m':>4} {'proj native':>12} {'proj numpy':>11} {'proj naive':>11} "
+            f"{'naive/best':>10} {'qp wrench':>10} {'qp dynamics':>12}"
         )
         for r in record["scaling"]["rows"]:
+            best = min(r.get("projectors_native", float("inf")), r["projectors_numpy"])
             print(
                 f"  {r['n']:>3} {r['nt']:>3} {r['m']:>4} {r.get('projectors_native', float('nan')):>12.1f} "
-                f"{r['projectors_numpy']:>11.1f} {r['qp_wrench']:>10.1f} {r['qp_dynamics']:>12.1f}"
+                f"{r['projectors_numpy']:>11.1f} {r['projectors_naive']:>11.1f} {r['projectors_naive'] / best:>9.1f}x "
+                f"{r['qp_wrench']:>10.1f} {r['qp_dynamics']:>12.1f}"
             )
         print("  growth exponents in n (log-log slope):")
         for k, v in record["scaling"]["exponents_in_n"].items():

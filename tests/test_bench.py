@@ -28,6 +28,8 @@ def test_every_backend_and_the_baseline_are_timed(record):
     for expected in (
         "projectors (numpy)",
         "projectors (naive baseline)",
+        "one projector P_i (generalized_projector)",
+        "one projector P_i (naive baseline)",
         "analytical",
         "qp/wrench (proxqp)",
         "qp/wrench (proxqp, always solve)",
@@ -41,8 +43,9 @@ def test_every_backend_and_the_baseline_are_timed(record):
     for r in record["rows"]:
         assert 0.0 < r["median_us"] <= r["p99_us"], r
         assert math.isfinite(r["speedup_vs_naive"]) and r["speedup_vs_naive"] > 0.0
-    baseline = next(r for r in record["rows"] if r["name"].startswith("naive baseline"))
-    assert baseline["speedup_vs_naive"] == pytest.approx(1.0)
+    for name in ("naive baseline: literal Alg. 1-2 + plain eq. 5", "one projector P_i (naive baseline)"):
+        baseline = next(r for r in record["rows"] if r["name"] == name)
+        assert baseline["speedup_vs_naive"] == pytest.approx(1.0)
     # the replayed states cover both kinds of phase
     assert any(r["name"].endswith("[soft phases only]") and r["cycles"] > 0 for r in record["rows"])
 
@@ -84,11 +87,12 @@ def test_breakdown_drives_the_real_command():
 
 
 def test_scaling_fits_exponents_and_plots(tmp_path):
-    res = bench.scaling_benchmark(ns=(7, 14), nts=(3,), cycles=6)
+    res = bench.scaling_benchmark(ns=(7, 14), nts=(3,), cycles=6, naive_cycles=2)
     assert [(r["n"], r["nt"]) for r in res["rows"]] == [(7, 3), (14, 3)]
     for r in res["rows"]:
         assert r["qp_wrench"] > 0.0 and r["qp_dynamics"] > 0.0 and r["projectors_numpy"] > 0.0
-    assert "qp_wrench@nt=3" in res["exponents_in_n"]
+        assert r["projectors_naive"] > 0.0
+    assert {"qp_wrench@nt=3", "projectors_naive@nt=3"} <= set(res["exponents_in_n"])
     assert all(math.isfinite(v) for v in res["exponents_in_n"].values())
     path = bench.plot_scaling(res, tmp_path / "scaling.png")
     assert path.stat().st_size > 1000
