@@ -148,6 +148,14 @@ def generalized_projector(
         raise RangeError(f"weights must lie in [0, 1], got min {w.min()} and max {w.max()}")
     rtol = _check_rtol(rtol)
     band = _check_band(singular_band, rtol)
+    single = _single_row_projector(m, n, rtol, float(zero_tol), band)
+    if single is not None:
+        return single(J, w)
+    return _generalized_projector_numpy(J, w, rtol, float(zero_tol), band)
+
+
+def _generalized_projector_numpy(J: np.ndarray, w: np.ndarray, rtol: float, zero_tol: float, band: float) -> np.ndarray:
+    m, n = J.shape
     Jn = _normalise_rows(J, [slice(0, m)], zero_tol)
     levels = np.unique(w[w > 0.0])[::-1]  # a_1 > a_2 > ... > a_L
     P = np.eye(n)
@@ -155,6 +163,43 @@ def generalized_projector(
         c = a_l - (levels[l + 1] if l + 1 < len(levels) else 0.0)
         P -= c * span_projector(Jn[w >= a_l], rtol, band)
     return P
+
+
+class _SingleProjector:
+    """One task's projector through the compiled stack kernel: every row of ``J`` is a
+    one-row block and the task's weights are row 0 of the priority matrix."""
+
+    def __init__(self, m: int, n: int, rtol: float, zero_tol: float, band: float) -> None:
+        self.sp = StackProjector([1] * m, n, rtol=rtol, zero_tol=zero_tol, singular_band=band, backend="native")
+        self.zero_tol = zero_tol
+        self.alpha = np.zeros((m, m))
+        self.out = np.empty((m, n, n))
+        self.J = np.empty((m, n))
+
+    def __call__(self, J: np.ndarray, w: np.ndarray) -> np.ndarray:
+        # rows negligible against the longest row of J are zero (the one-block rule of
+        # the numpy path); the kernel then normalises each remaining row
+        norms = np.sqrt(np.einsum("ij,ij->i", J, J))
+        np.multiply(J, (norms > self.zero_tol * norms.max())[:, None], out=self.J)
+        self.alpha[0] = w
+        self.sp.compute(self.J, self.alpha, self.out)
+        return self.out[0].copy()
+
+
+_SINGLE_CACHE: dict[tuple[int, int, float, float, float], _SingleProjector | None] = {}
+
+
+def _single_row_projector(m: int, n: int, rtol: float, zero_tol: float, band: float) -> _SingleProjector | None:
+    """The cached compiled path for one task's projector, or None (no kernel, m > 64)."""
+    key = (m, n, rtol, zero_tol, band)
+    if key not in _SINGLE_CACHE:
+        from . import native
+
+        ok = 0 < m <= 64 and native.load() is not None
+        if len(_SINGLE_CACHE) > 64:
+            _SINGLE_CACHE.clear()
+        _SINGLE_CACHE[key] = _SingleProjector(m, n, rtol, zero_tol, band) if ok else None
+    return _SINGLE_CACHE[key]
 
 
 def hierarchy_rank(alpha: np.ndarray) -> np.ndarray:

@@ -279,3 +279,27 @@ def test_bad_input_gets_clear_errors():
         g.task_projectors([np.ones((1, 3)), np.ones((2, 3))], np.zeros((3, 3)))
     with pytest.raises(g.RangeError, match=r"alpha entries must lie in \[0, 1\]"):
         g.task_projectors([np.ones((1, 3)), np.ones((2, 3))], [[0, -0.1], [0, 0]])
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    m=st.integers(1, 16),
+    n=st.integers(1, 9),
+    band=st.sampled_from([0.0, 1e-3, 1e-2]),
+)
+def test_compiled_single_projector_equals_the_numpy_path(seed, m, n, band):
+    """generalized_projector's compiled path (rows as one-row blocks of the stack kernel)
+    gives the numpy path's P, also with zero, tiny, duplicated rows and tied weights."""
+    from gproj_qp import projector as pj
+
+    if pj._single_row_projector(m, n, pj.DEFAULT_RTOL, pj.DEFAULT_ZERO_TOL, band) is None:
+        pytest.skip("no C compiler: the native kernels are not built")
+    rng = np.random.default_rng(seed)
+    J = rng.normal(size=(m, n)) * rng.choice([1e-14, 1e-3, 1.0, 50.0], size=(m, 1))
+    if m > 1:
+        J[-1] = 2.0 * J[0]
+    w = rng.choice([0.0, 0.25, 0.5, 1.0], size=m)
+    P = g.generalized_projector(J, w, singular_band=band)
+    ref = pj._generalized_projector_numpy(J, w, pj.DEFAULT_RTOL, pj.DEFAULT_ZERO_TOL, band)
+    np.testing.assert_allclose(P, ref, atol=1e-12)
