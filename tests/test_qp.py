@@ -472,3 +472,37 @@ def test_kernels_option_selects_the_numpy_path_with_the_same_torque(scenario, ro
 def test_kernels_option_is_validated(scenario, robot):
     with pytest.raises(g.UnknownNameError, match="numpy"):
         make_controller("qp", robot, scenario.stack, kernels="fortran")
+
+
+@pytest.mark.parametrize("position", [True, False])
+@pytest.mark.parametrize("velocity", [True, False])
+@pytest.mark.parametrize("T", [None, 0.05])
+def test_signed_joint_bounds_equal_the_term_by_term_formulas(rng, position, velocity, T):
+    """The vectorised (signed) joint bounds give the term-by-term formulas' numbers,
+    also with joints that have no position or velocity limit."""
+    from gproj_qp.controllers.joint_limits import JointLimitBounds
+
+    n = 7
+    q_min, q_max = -rng.uniform(1.0, 3.0, n), rng.uniform(1.0, 3.0, n)
+    q_min[2], q_max[5] = -np.inf, np.inf
+    v_max = rng.uniform(1.0, 2.0, n)
+    v_max[4] = np.inf
+    jb = JointLimitBounds(
+        q_min,
+        q_max,
+        v_max,
+        rng.uniform(5.0, 20.0, n),
+        1e-3,
+        position=position,
+        velocity=velocity,
+        time_constant=0.02,
+        position_time_constant=T,
+    )
+    for _ in range(200):
+        q = rng.uniform(q_min.clip(-4), q_max.clip(None, 4))
+        q[rng.integers(0, n)] = q_max[0] if rng.random() < 0.3 else q[0]
+        dq = rng.normal(scale=2.0, size=n)
+        lo, hi = jb.acceleration_bounds(q, dq)
+        lo_r, hi_r = jb._acceleration_bounds_reference(q, dq)
+        np.testing.assert_allclose(lo, lo_r, rtol=1e-14, atol=1e-9)
+        np.testing.assert_allclose(hi, hi_r, rtol=1e-14, atol=1e-9)

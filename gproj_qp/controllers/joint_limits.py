@@ -117,23 +117,15 @@ class JointLimitBounds:
         self._qmax = np.where(self._finite_hi, self.q_max, 0.0)
         self._qmin = np.where(self._finite_lo, self.q_min, 0.0)
         self._all_finite = bool(self._finite_hi.all() and self._finite_lo.all())
+        # signed form for acceleration_bounds: row 0 is the lower limit, row 1 the upper;
+        # with s = -1, +1 every bound reads s * ddq <= b (one array op per step for both)
+        self._sign = np.array([[-1.0], [1.0]])
+        self._L = np.vstack([self._qmin, self._qmax])
+        self._inf_rows = ~np.vstack([self._finite_lo, self._finite_hi])
+        self._vmax2 = np.vstack([self.v_max, self.v_max])
 
-    def viability_bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds on the next velocity [rad/s] from the position limits (viability):
-        ``u_max = -a dt + sqrt(a^2 dt^2 + 2 a (q_max - q))`` and its mirror at ``q_min``."""
-        if not self.position:
-            return np.full_like(q, -np.inf), np.full_like(q, np.inf)
-        d_hi = np.maximum(self._qmax - q, 0.0)
-        d_lo = np.maximum(q - self._qmin, 0.0)
-        hi = np.sqrt(self._adt2 + self._two_a * d_hi) - self._adt
-        lo = self._adt - np.sqrt(self._adt2 + self._two_a * d_lo)
-        if not self._all_finite:
-            hi[~self._finite_hi] = np.inf
-            lo[~self._finite_lo] = -np.inf
-        return lo, hi
-
-    def acceleration_bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(ddq_lo, ddq_hi)`` [rad/s^2] for the next control period."""
+    def _acceleration_bounds_reference(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds written term by term (the reference of the signed form, for tests)."""
         lo_v, hi_v = self.viability_bounds(q)
         lo = (lo_v - dq) / self.dt
         hi = (hi_v - dq) / self.dt
@@ -152,3 +144,42 @@ class JointLimitBounds:
             hi = np.minimum(hi, (self.v_max - dq) / tau)
             lo = np.maximum(lo, (-self.v_max - dq) / tau)
         return lo, hi
+
+    def viability_bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds on the next velocity [rad/s] from the position limits (viability):
+        ``u_max = -a dt + sqrt(a^2 dt^2 + 2 a (q_max - q))`` and its mirror at ``q_min``."""
+        if not self.position:
+            return np.full_like(q, -np.inf), np.full_like(q, np.inf)
+        d_hi = np.maximum(self._qmax - q, 0.0)
+        d_lo = np.maximum(q - self._qmin, 0.0)
+        hi = np.sqrt(self._adt2 + self._two_a * d_hi) - self._adt
+        lo = self._adt - np.sqrt(self._adt2 + self._two_a * d_lo)
+        if not self._all_finite:
+            hi[~self._finite_hi] = np.inf
+            lo[~self._finite_lo] = -np.inf
+        return lo, hi
+
+    def acceleration_bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(ddq_lo, ddq_hi)`` [rad/s^2] for the next control period.
+
+        Computed in signed form (``s * ddq <= b`` with ``s = -1`` for the lower limit and
+        ``+1`` for the upper), the same numbers as :meth:`viability_bounds` and the
+        formulas of the module docstring, with half the array operations.
+        """
+        s = self._sign
+        sdq = s * dq  # velocity towards each limit [rad/s]
+        b = None
+        if self.position:
+            D = s * (self._L - q)  # distance to each limit [rad], >= 0 inside
+            b = (np.sqrt(self._adt2 + self._two_a * np.maximum(D, 0.0)) - self._adt - sdq) / self.dt
+            if self.position_time_constant is not None:
+                w = self._w
+                np.minimum(b, np.maximum(w * w * D - 2.0 * w * sdq, -self.a_max), out=b)
+            if not self._all_finite:
+                b[self._inf_rows] = np.inf
+        if self.velocity:
+            bv = (self._vmax2 - sdq) / self.time_constant
+            b = bv if b is None else np.minimum(b, bv, out=b)
+        if b is None:
+            return np.full_like(q, -np.inf), np.full_like(q, np.inf)
+        return -b[0], b[1]
