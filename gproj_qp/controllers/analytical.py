@@ -12,6 +12,8 @@ torque limits (the plant saturates) -- that is what the QP backend adds.
 
 from __future__ import annotations
 
+import ctypes
+
 import numpy as np
 
 from .base import Controller, ControlResult, CycleInputs
@@ -27,20 +29,28 @@ class AnalyticalController(Controller):
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         lib = self.projector._lib  # the native kernels, if the projector uses them
-        self._native = lib.gproj_analytical_torque if lib is not None else None
+        self._native = lib.gproj_analytical_torque_s if lib is not None else None
         if self._native is not None:
+            from .. import native
+
             self._W = np.empty(self.stack.dim)
             self._v = np.empty(self.nv)
             self._g = np.empty(self.nv)
+            self._tau = np.empty(self.nv)
             self._bs = self.projector._block_start
-            self._ptrs = (
-                self._bs.ctypes.data,
-                self._P.ctypes.data,
-                self._J.ctypes.data,
-                self._W.ctypes.data,
-                self._g.ctypes.data,
-                self._v.ctypes.data,
+            # one prebuilt argument struct: the call converts one pointer, not nine
+            self._args = native.AnalyticalArgs(
+                n=self.nv,
+                nt=len(self.stack),
+                block_start=self._bs.ctypes.data,
+                P=self._P.ctypes.data,
+                J=self._J.ctypes.data,
+                W=self._W.ctypes.data,
+                g=self._g.ctypes.data,
+                v=self._v.ctypes.data,
+                tau=self._tau.ctypes.data,
             )
+            self._args_addr = ctypes.addressof(self._args)
 
     def _command(self, inputs: CycleInputs) -> ControlResult:
         P = inputs.projectors
@@ -50,10 +60,8 @@ class AnalyticalController(Controller):
             for sl, w in zip(self._rows, wrenches):
                 W[sl] = w
             self._g[:] = inputs.state.gravity
-            tau = np.empty(self.nv)
-            bs, Pp, Jp, Wp, gp, vp = self._ptrs
-            self._native(self.nv, len(self.stack), bs, Pp, Jp, Wp, gp, vp, tau.ctypes.data)
-            return ControlResult(tau, status="ok", task_commands=wrenches)
+            self._native(self._args_addr)
+            return ControlResult(self._tau.copy(), status="ok", task_commands=wrenches)
         tau = inputs.state.gravity.copy()
         for i, (w, terms) in enumerate(zip(wrenches, inputs.terms)):
             tau += P[i] @ (terms.jacobian.T @ w)

@@ -99,6 +99,16 @@ class WrenchArgs(ctypes.Structure):
     ]
 
 
+class AnalyticalArgs(ctypes.Structure):
+    """Mirror of ``gproj_analytical_args`` in projector.c."""
+
+    _fields_ = [
+        ("n", ctypes.c_int),
+        ("nt", ctypes.c_int),
+        *[(name, ctypes.c_void_p) for name in ("block_start", "P", "J", "W", "g", "v", "tau")],
+    ]
+
+
 class DynamicsArgs(ctypes.Structure):
     """Mirror of ``gproj_dynamics_args`` in projector.c."""
 
@@ -133,6 +143,8 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.gproj_block_nullspaces.restype = ci
     lib.gproj_analytical_torque.argtypes = [ci, ci, vp, vp, vp, vp, vp, vp, vp]
     lib.gproj_analytical_torque.restype = ci
+    lib.gproj_analytical_torque_s.argtypes = [vp]
+    lib.gproj_analytical_torque_s.restype = ci
     lib.gproj_wrench_qp.argtypes = [vp]
     lib.gproj_wrench_qp.restype = ci
     lib.gproj_dynamics_qp.argtypes = [vp]

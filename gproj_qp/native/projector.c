@@ -320,6 +320,18 @@ int gproj_analytical_torque(int n, int nt, const int *block_start, const double 
     return 0;
 }
 
+typedef struct {
+    int n, nt;
+    const int *block_start;
+    const double *P, *J, *W, *g;
+    double *v, *tau;
+} gproj_analytical_args;
+
+/* the same, one pointer to a prebuilt argument struct (one ctypes conversion per call) */
+int gproj_analytical_torque_s(const gproj_analytical_args *a) {
+    return gproj_analytical_torque(a->n, a->nt, a->block_start, a->P, a->J, a->W, a->g, a->v, a->tau);
+}
+
 /* inverse of a symmetric positive definite n x n matrix (Cholesky); L: n n work */
 static int spd_inverse(const double *A, int n, double *L, double *Ainv) {
     memset(L, 0, sizeof(double) * (size_t)n * n);
