@@ -197,8 +197,13 @@ class PrioritySchedule:
         # Each transition interpolates its own entries between its exact start and end
         # values, so a finished transition leaves exactly its target (no rounding drift:
         # summing deltas, 1 - 0.98 - 0.02 != 0).
-        A = self.initial.values.copy()
-        for tr, mask in zip(self.transitions, self._masks):
+        # Every transition of the leading m (in start order) has ended by t: the matrix
+        # they leave is the m-th transition's target (it starts from the matrix the
+        # earlier ones reach and changes only its own entries), so the loop starts there
+        # and costs the transitions still under way, not the whole history.
+        m = bisect.bisect_right(self._ends_max, t)
+        A = (self.transitions[m - 1].end.values if m else self.initial.values).copy()
+        for tr, mask in zip(self.transitions[m:], self._masks[m:]):
             if t <= tr.t1:
                 break
             if t >= tr.t2:

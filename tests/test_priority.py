@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import gproj_qp as g
-from gproj_qp.transitions import transition_profile_rate
+from gproj_qp.transitions import transition_profile, transition_profile_rate
 
 NAMES = ["posture", "ee", "elbow"]
 
@@ -208,3 +208,33 @@ def test_any_sequence_of_operations_leaves_a_valid_matrix_or_raises_our_error(se
     for tt in np.linspace(0.0, t + 1.0, 37):
         A = sch.at(tt)  # constructing validates: in [0, 1], no strict cycle, removal semantics
         assert A.values.shape == (4, 4)
+
+
+def test_schedule_cost_does_not_grow_with_its_history_and_values_are_unchanged():
+    """A long schedule (many swaps, some overlapping on disjoint entries) gives, at any
+    time, exactly what replaying every transition from the start gives."""
+    from gproj_qp.transitions import PrioritySchedule
+
+    names = ["a", "b", "c", "d"]
+    orders = ["a > b > c > d", "b > a > c > d", "b > a > d > c", "a > b > d > c"]
+    sched = PrioritySchedule(g.PriorityMatrix.from_order(orders[0], names=names))
+    t = 1.0
+    for k in range(120):
+        sched.add(g.PriorityMatrix.from_order(orders[(k + 1) % 4], names=names), t, t + 0.8)
+        t += 0.5 if k % 2 else 1.3  # every other transition overlaps the previous one
+
+    def replay(t: float) -> np.ndarray:
+        A = sched.initial.values.copy()
+        for tr, mask in zip(sched.transitions, sched._masks):
+            if t <= tr.t1:
+                break
+            if t >= tr.t2:
+                A[mask] = tr.end.values[mask]
+            else:
+                s = transition_profile(t, tr.t1, tr.t2)
+                a0 = tr.start.values[mask]
+                A[mask] = a0 + s * (tr.end.values[mask] - a0)
+        return A
+
+    for tq in np.linspace(0.0, t + 2.0, 3001):
+        np.testing.assert_array_equal(sched.values_at(float(tq)), replay(float(tq)))
