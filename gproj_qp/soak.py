@@ -8,7 +8,9 @@ random place, or a soft priority; the end-effector and elbow targets move to new
 reachable points (forward kinematics of one random configuration for both, so that they
 can be reached together inside the joint ranges) with minimum-jerk moves.
 Every cycle checks: a finite torque, the QP within its torque limits, the joints inside
-their ranges. Per simulated minute: the median cycle time and the process's memory.
+their ranges. Per simulated minute: the median and the 99th percentile of the cycle
+time (the tail shows a cost that grows only in some cycles, e.g. during transitions)
+and the process's memory.
 """
 
 from __future__ import annotations
@@ -143,6 +145,7 @@ class SoakReport:
     events: int
     skipped_events: int
     minute_median_us: list[float] = field(default_factory=list)
+    minute_p99_us: list[float] = field(default_factory=list)
     minute_rss_mb: list[float] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
@@ -154,7 +157,8 @@ class SoakReport:
             f"soak {self.backend}: {self.simulated_s:.0f} s simulated in {self.wall_s:.0f} s, {self.cycles} cycles, "
             f"{self.events} priority events; non-finite torques {self.non_finite_torques}, fallback cycles "
             f"{self.fallback_cycles}, max torque/limit {self.max_torque_ratio:.3f}, max joint-limit excursion "
-            f"{self.max_joint_excursion:.2e} rad; cycle time median first/last minute {first:.0f}/{last:.0f} us; "
+            f"{self.max_joint_excursion:.2e} rad; cycle time median first/last minute {first:.0f}/{last:.0f} us, "
+            f"p99 {self.minute_p99_us[0]:.0f}/{self.minute_p99_us[-1]:.0f} us; "
             f"memory first/last minute {self.minute_rss_mb[0]:.0f}/{self.minute_rss_mb[-1]:.0f} MB"
         )
 
@@ -181,6 +185,7 @@ def soak(
     stats = {"nonfinite": 0, "ratio": 0.0, "excursion": 0.0}
     minute: list[float] = []
     medians: list[float] = []
+    p99s: list[float] = []
     rss: list[float] = []
     data = sim.data
 
@@ -195,6 +200,7 @@ def soak(
         minute.append(res.compute_time)
         if len(minute) >= 60_000 or math.isclose(t + sim.control_dt, seconds, abs_tol=1e-9):
             medians.append(float(np.median(minute)) * 1e6)
+            p99s.append(float(np.percentile(minute, 99)) * 1e6)
             rss.append(_rss_mb())
             minute.clear()
 
@@ -202,6 +208,7 @@ def soak(
     res = sim.run(seconds, log=False, keep_log=False, on_cycle=check, progress=progress)
     if minute:
         medians.append(float(np.median(minute)) * 1e6)
+        p99s.append(float(np.percentile(minute, 99)) * 1e6)
         rss.append(_rss_mb())
     return SoakReport(
         backend=backend + (f"/{formulation}" if backend == "qp" else ""),
@@ -215,5 +222,6 @@ def soak(
         events=len(stack.schedule.transitions),
         skipped_events=len(skipped),
         minute_median_us=medians,
+        minute_p99_us=p99s,
         minute_rss_mb=rss,
     )

@@ -211,6 +211,9 @@ def test_short_soak(backend, formulation):
         assert rep.max_joint_excursion <= 1e-8
     assert rep.max_joint_excursion < 1e-3
     assert len(rep.minute_rss_mb) >= 1
+    assert len(rep.minute_p99_us) == len(rep.minute_median_us) >= 1
+    assert all(p >= m > 0.0 for p, m in zip(rep.minute_p99_us, rep.minute_median_us))
+    assert "p99" in rep.summary()
 
 
 # --------------------------------------------------------------------------- bad input
