@@ -502,7 +502,10 @@ def test_signed_joint_bounds_equal_the_term_by_term_formulas(rng, position, velo
         q = rng.uniform(q_min.clip(-4), q_max.clip(None, 4))
         q[rng.integers(0, n)] = q_max[0] if rng.random() < 0.3 else q[0]
         dq = rng.normal(scale=2.0, size=n)
-        lo, hi = jb.acceleration_bounds(q, dq)
+        lo, hi = jb.acceleration_bounds(q, dq)  # compiled where the kernels are built
         lo_r, hi_r = jb._acceleration_bounds_reference(q, dq)
+        lo_n, hi_n = jb._acceleration_bounds_numpy(q, dq)
         np.testing.assert_allclose(lo, lo_r, rtol=1e-14, atol=1e-9)
         np.testing.assert_allclose(hi, hi_r, rtol=1e-14, atol=1e-9)
+        np.testing.assert_array_equal(lo, lo_n)  # the kernel is the signed form, op for op
+        np.testing.assert_array_equal(hi, hi_n)

@@ -221,6 +221,7 @@ class QPController(Controller):
                 position_time_constant=None
                 if position_limit_time_constant is None
                 else as_float(position_limit_time_constant, "position_limit_time_constant", low=0.0, low_open=True),
+                native=None if self.projector._lib is not None else False,
             )
         self.constraints = tuple(constraints)
         for c in self.constraints:

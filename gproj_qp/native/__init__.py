@@ -109,6 +109,26 @@ class AnalyticalArgs(ctypes.Structure):
     ]
 
 
+class BoundsArgs(ctypes.Structure):
+    """Mirror of ``gproj_bounds_args`` in projector.c."""
+
+    _fields_ = [
+        ("n", ctypes.c_int),
+        ("position", ctypes.c_int),
+        ("velocity", ctypes.c_int),
+        ("damped", ctypes.c_int),
+        *[
+            (name, ctypes.c_void_p)
+            for name in ("q", "dq", "qmin", "qmax", "a", "adt", "adt2", "two_a", "vmax", "finite_lo", "finite_hi")
+        ],
+        ("dt", ctypes.c_double),
+        ("w", ctypes.c_double),
+        ("tau_v", ctypes.c_double),
+        ("lo", ctypes.c_void_p),
+        ("hi", ctypes.c_void_p),
+    ]
+
+
 class DynamicsArgs(ctypes.Structure):
     """Mirror of ``gproj_dynamics_args`` in projector.c."""
 
@@ -143,6 +163,8 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.gproj_block_nullspaces.restype = ci
     lib.gproj_analytical_torque.argtypes = [ci, ci, vp, vp, vp, vp, vp, vp, vp]
     lib.gproj_analytical_torque.restype = ci
+    lib.gproj_joint_bounds.argtypes = [vp]
+    lib.gproj_joint_bounds.restype = ci
     lib.gproj_analytical_torque_s.argtypes = [vp]
     lib.gproj_analytical_torque_s.restype = ci
     lib.gproj_wrench_qp.argtypes = [vp]

@@ -332,6 +332,50 @@ int gproj_analytical_torque_s(const gproj_analytical_args *a) {
     return gproj_analytical_torque(a->n, a->nt, a->block_start, a->P, a->J, a->W, a->g, a->v, a->tau);
 }
 
+typedef struct {
+    int n, position, velocity, damped;
+    const double *q, *dq, *qmin, *qmax, *a, *adt, *adt2, *two_a, *vmax;
+    const int *finite_lo, *finite_hi;
+    double dt, w, tau_v;
+    double *lo, *hi;
+} gproj_bounds_args;
+
+/*
+ * Joint acceleration bounds, the signed form of JointLimitBounds.acceleration_bounds
+ * written operation for operation (same rounding): for the lower (s = -1) and the upper
+ * (s = +1) limit, s ddq <= b with b the minimum of the viability bound, the damped
+ * approach bound (if damped) and the velocity bound.
+ */
+int gproj_joint_bounds(const gproj_bounds_args *p) {
+    for (int j = 0; j < p->n; ++j) {
+        for (int r = 0; r < 2; ++r) {
+            const double s = r ? 1.0 : -1.0;
+            const double sdq = s * p->dq[j];
+            double b = INFINITY;
+            if (p->position) {
+                if (r ? p->finite_hi[j] : p->finite_lo[j]) {
+                    const double D = s * ((r ? p->qmax[j] : p->qmin[j]) - p->q[j]);
+                    b = (sqrt(p->adt2[j] + p->two_a[j] * (D > 0.0 ? D : 0.0)) - p->adt[j] - sdq) / p->dt;
+                    if (p->damped) {
+                        double bd = p->w * p->w * D - 2.0 * p->w * sdq;
+                        if (bd < -p->a[j]) bd = -p->a[j];
+                        if (bd < b) b = bd;
+                    }
+                }
+            }
+            if (p->velocity) {
+                const double bv = (p->vmax[j] - sdq) / p->tau_v;
+                if (bv < b) b = bv;
+            }
+            if (r)
+                p->hi[j] = b;
+            else
+                p->lo[j] = -b;
+        }
+    }
+    return 0;
+}
+
 /* inverse of a symmetric positive definite n x n matrix (Cholesky); L: n n work */
 static int spd_inverse(const double *A, int n, double *L, double *Ainv) {
     memset(L, 0, sizeof(double) * (size_t)n * n);
