@@ -203,7 +203,9 @@ class PrioritySchedule:
         # and costs the transitions still under way, not the whole history.
         m = bisect.bisect_right(self._ends_max, t)
         A = (self.transitions[m - 1].end.values if m else self.initial.values).copy()
-        for tr, mask in zip(self.transitions[m:], self._masks[m:]):
+        transitions, masks = self.transitions, self._masks
+        for k in range(m, len(transitions)):  # indices, not slices: no copy of the history
+            tr, mask = transitions[k], masks[k]
             if t <= tr.t1:
                 break
             if t >= tr.t2:

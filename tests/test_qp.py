@@ -474,6 +474,26 @@ def test_kernels_option_is_validated(scenario, robot):
         make_controller("qp", robot, scenario.stack, kernels="fortran")
 
 
+def term_by_term_bounds(jb, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The joint bounds written term by term from the module docstring's formulas: the
+    viability bound, the critically damped approach, the velocity approach (the oracle)."""
+    lo_v, hi_v = jb.viability_bounds(q)
+    lo = (lo_v - dq) / jb.dt
+    hi = (hi_v - dq) / jb.dt
+    if jb.position and jb.position_time_constant is not None:
+        w = 1.0 / jb.position_time_constant
+        hi_s = np.maximum(w * w * (jb.q_max - q) - 2.0 * w * dq, -jb.a_max)
+        lo_s = np.minimum(w * w * (jb.q_min - q) - 2.0 * w * dq, jb.a_max)
+        hi_s[~np.isfinite(jb.q_max)] = np.inf
+        lo_s[~np.isfinite(jb.q_min)] = -np.inf
+        hi = np.minimum(hi, hi_s)
+        lo = np.maximum(lo, lo_s)
+    if jb.velocity:
+        hi = np.minimum(hi, (jb.v_max - dq) / jb.time_constant)
+        lo = np.maximum(lo, (-jb.v_max - dq) / jb.time_constant)
+    return lo, hi
+
+
 @pytest.mark.parametrize("position", [True, False])
 @pytest.mark.parametrize("velocity", [True, False])
 @pytest.mark.parametrize("T", [None, 0.05])
@@ -503,7 +523,7 @@ def test_signed_joint_bounds_equal_the_term_by_term_formulas(rng, position, velo
         q[rng.integers(0, n)] = q_max[0] if rng.random() < 0.3 else q[0]
         dq = rng.normal(scale=2.0, size=n)
         lo, hi = jb.acceleration_bounds(q, dq)  # compiled where the kernels are built
-        lo_r, hi_r = jb._acceleration_bounds_reference(q, dq)
+        lo_r, hi_r = term_by_term_bounds(jb, q, dq)
         lo_n, hi_n = jb._acceleration_bounds_numpy(q, dq)
         np.testing.assert_allclose(lo, lo_r, rtol=1e-14, atol=1e-9)
         np.testing.assert_allclose(hi, hi_r, rtol=1e-14, atol=1e-9)

@@ -177,27 +177,6 @@ class JointLimitBounds:
         """Whether the bounds are computed by the compiled kernel."""
         return self._native_fn is not None
 
-    def _acceleration_bounds_reference(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The bounds written term by term (the reference of the signed form, for tests)."""
-        lo_v, hi_v = self.viability_bounds(q)
-        lo = (lo_v - dq) / self.dt
-        hi = (hi_v - dq) / self.dt
-        if self.position and self.position_time_constant is not None:
-            w = self._w
-            damp = 2.0 * w * dq
-            hi_s = np.maximum(w * w * (self._qmax - q) - damp, -self.a_max)
-            lo_s = np.minimum(w * w * (self._qmin - q) - damp, self.a_max)
-            if not self._all_finite:
-                hi_s[~self._finite_hi] = np.inf
-                lo_s[~self._finite_lo] = -np.inf
-            hi = np.minimum(hi, hi_s)
-            lo = np.maximum(lo, lo_s)
-        if self.velocity:
-            tau = self.time_constant
-            hi = np.minimum(hi, (self.v_max - dq) / tau)
-            lo = np.maximum(lo, (-self.v_max - dq) / tau)
-        return lo, hi
-
     def viability_bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on the next velocity [rad/s] from the position limits (viability):
         ``u_max = -a dt + sqrt(a^2 dt^2 + 2 a (q_max - q))`` and its mirror at ``q_min``."""

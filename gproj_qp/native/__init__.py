@@ -161,8 +161,6 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.gproj_projectors.restype = ci
     lib.gproj_block_nullspaces.argtypes = [ci, ci, vp, ci, vp, cd, cd, vp, vp, vp]
     lib.gproj_block_nullspaces.restype = ci
-    lib.gproj_analytical_torque.argtypes = [ci, ci, vp, vp, vp, vp, vp, vp, vp]
-    lib.gproj_analytical_torque.restype = ci
     lib.gproj_joint_bounds.argtypes = [vp]
     lib.gproj_joint_bounds.restype = ci
     lib.gproj_analytical_torque_s.argtypes = [vp]
