@@ -6,7 +6,10 @@ quantities that tasks ask for. Tasks read it; they never call Pinocchio themselv
 Valid after :meth:`RobotState.update`:
     q [rad], dq [rad/s], M(q) [kg m^2], h(q, dq) = C(q, dq) dq + g(q) [N m], g(q) [N m],
     joint Jacobians, frame placements. Frame Jacobians, velocities and drifts are computed
-    on first request and cached until the next update.
+    on first request and cached until the next update. With ``dynamics=False`` the update
+    runs the kinematics only (forward kinematics and joint Jacobians) and M, h and g are
+    computed on first request: a backend that needs only g (the analytical one) does not
+    pay for the mass matrix and the Coriolis terms.
 
 Frames: every frame quantity is expressed in ``LOCAL_WORLD_ALIGNED`` (origin at the
 frame, axes of the world): linear rows first, angular rows second.
@@ -32,8 +35,10 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 class RobotState:
     """Kinematics and dynamics of a robot at one ``(q, dq)``, computed once per cycle."""
 
-    def __init__(self, robot: Robot) -> None:
+    def __init__(self, robot: Robot, *, dynamics: bool = True) -> None:
         self.robot = robot
+        #: compute M, h and g in :meth:`update` (one pass); False: on first request
+        self.eager_dynamics = bool(dynamics)
         self.model = robot.model
         self.data = robot.model.createData()
         self.nv = robot.nv
@@ -45,6 +50,8 @@ class RobotState:
         self._pose: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._drift: dict[int, np.ndarray] = {}
         self._dj_valid = False
+        self._dyn_valid = False  # M, h, g of the current q, dq
+        self._g_valid = False  # g of the current q
 
     def update(self, q: np.ndarray, dq: np.ndarray, t: float = 0.0, *, check: bool = True) -> None:
         """Recompute everything at joint positions ``q`` [rad] and velocities ``dq`` [rad/s]."""
@@ -54,29 +61,46 @@ class RobotState:
         self.q[:] = q
         self.dq[:] = dq
         self.t = float(t)
-        # One pass: FK (positions, velocities), joint Jacobians, M, h = C dq + g, g.
-        pin.computeAllTerms(self.model, self.data, self.q, self.dq)
+        if self.eager_dynamics:
+            # One pass: FK (positions, velocities), joint Jacobians, M, h = C dq + g, g.
+            pin.computeAllTerms(self.model, self.data, self.q, self.dq)
+        else:
+            pin.computeJointJacobians(self.model, self.data, self.q)  # FK and joint Jacobians
         pin.updateFramePlacements(self.model, self.data)
+        self._dyn_valid = self._g_valid = self.eager_dynamics
         self._jac.clear()
         self._pose.clear()
         self._drift.clear()
         self._dj_valid = False
         self._valid = True
 
+    def _dynamics(self) -> None:
+        # the same pass as the eager update (it recomputes the kinematics of the same q:
+        # the frame placements and joint Jacobians it leaves are the ones already there)
+        pin.computeAllTerms(self.model, self.data, self.q, self.dq)
+        self._dyn_valid = self._g_valid = True
+
     # --------------------------------------------------------------- joint space
     @property
     def mass_matrix(self) -> np.ndarray:
         """M(q) [kg m^2], symmetric positive definite."""
+        if not self._dyn_valid:
+            self._dynamics()
         return self.data.M
 
     @property
     def nonlinear_effects(self) -> np.ndarray:
         """h(q, dq) = C(q, dq) dq + g(q) [N m]."""
+        if not self._dyn_valid:
+            self._dynamics()
         return self.data.nle
 
     @property
     def gravity(self) -> np.ndarray:
         """g(q) [N m], the torque that holds the arm still against gravity."""
+        if not self._g_valid:
+            pin.computeGeneralizedGravity(self.model, self.data, self.q)
+            self._g_valid = True
         return self.data.g
 
     # --------------------------------------------------------------- frames

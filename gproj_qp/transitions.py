@@ -109,6 +109,8 @@ class PrioritySchedule:
         self.transitions: list[PriorityTransition] = []
         # per transition: the mask of the entries it changes
         self._masks: list[np.ndarray] = []
+        # per transition: end - start on its entries, 0 elsewhere (the one-transition path)
+        self._deltas: list[np.ndarray] = []
         self._final = initial
         self._starts: list[float] = []
         self._ends_max: list[float] = []
@@ -158,6 +160,7 @@ class PrioritySchedule:
                 )
         self.transitions.append(tr)
         self._masks.append(mask)
+        self._deltas.append(np.where(mask, tr.end.values - tr.start.values, 0.0))
         self._final = target
         self._starts = [x.t1 for x in self.transitions]
         self._ends_max = list(np.maximum.accumulate(np.array([x.t2 for x in self.transitions])))
@@ -202,8 +205,16 @@ class PrioritySchedule:
         # earlier ones reach and changes only its own entries), so the loop starts there
         # and costs the transitions still under way, not the whole history.
         m = bisect.bisect_right(self._ends_max, t)
+        transitions = self.transitions
+        if m < len(transitions):
+            tr = transitions[m]
+            if tr.t1 < t < tr.t2 and (m + 1 == len(transitions) or t <= transitions[m + 1].t1):
+                # the common case, one transition under way after every earlier one ended:
+                # its start is the matrix they leave, and start + s (end - start) on its
+                # entries is what the loop below computes, op for op (0 elsewhere: exact)
+                return tr.start.values + transition_profile(t, tr.t1, tr.t2) * self._deltas[m]
         A = (self.transitions[m - 1].end.values if m else self.initial.values).copy()
-        transitions, masks = self.transitions, self._masks
+        masks = self._masks
         for k in range(m, len(transitions)):  # indices, not slices: no copy of the history
             tr, mask = transitions[k], masks[k]
             if t <= tr.t1:

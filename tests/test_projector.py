@@ -303,3 +303,28 @@ def test_compiled_single_projector_equals_the_numpy_path(seed, m, n, band):
     P = g.generalized_projector(J, w, singular_band=band)
     ref = pj._generalized_projector_numpy(J, w, pj.DEFAULT_RTOL, pj.DEFAULT_ZERO_TOL, band)
     np.testing.assert_allclose(P, ref, atol=1e-12)
+
+
+@settings(max_examples=120, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(1, 9),
+    nt=st.integers(1, 5),
+    band=st.sampled_from([0.0, 1e-3, 1e-2]),
+)
+def test_compiled_stack_projectors_equal_the_numpy_path(seed, n, nt, band):
+    """StackProjector's kernel (row sets reduced by Householder QR when they have more
+    rows than columns, then Jacobi) gives the numpy path's projectors for random blocks,
+    soft and tied priorities, zero and dependent rows."""
+    rng = np.random.default_rng(seed)
+    sizes = [int(s) for s in rng.integers(1, 7, size=nt)]
+    fast = StackProjector(sizes, n, singular_band=band)
+    if fast.backend != "native":
+        pytest.skip("no C compiler: the native kernels are not built")
+    slow = StackProjector(sizes, n, singular_band=band, backend="numpy")
+    J = rng.normal(size=(sum(sizes), n)) * rng.choice([1e-14, 1e-3, 1.0, 50.0], size=(sum(sizes), 1))
+    if sum(sizes) > 1:
+        J[-1] = -3.0 * J[0]  # an exactly dependent row across blocks
+    A = rng.choice([0.0, 0.3, 0.5, 1.0], size=(nt, nt))
+    np.fill_diagonal(A, 0.0)
+    np.testing.assert_allclose(fast.compute(J, A), slow.compute(J, A), atol=1e-12)

@@ -93,6 +93,31 @@ def test_mass_matrix_symmetric_positive_definite(robot, rng):
         assert np.linalg.eigvalsh(M).min() > 0.0
 
 
+@pytest.mark.parametrize("order", ["g first", "M first", "frames only, then h"])
+def test_lazy_dynamics_state_equals_the_eager_one(robot, rng, order):
+    """RobotState(dynamics=False) runs the kinematics in update() and M, h, g on request:
+    whatever is asked first, every quantity equals the one-pass state's, cycle after cycle."""
+    from gproj_qp.state import RobotState
+
+    eager, lazy = RobotState(robot), RobotState(robot, dynamics=False)
+    fid = robot.frame_id("ee")
+    for q in random_configurations(robot, rng, 6):
+        v = rng.normal(size=robot.nv)
+        eager.update(q, v)
+        lazy.update(q, v)
+        np.testing.assert_array_equal(lazy.frame_jacobian(fid), eager.frame_jacobian(fid))
+        np.testing.assert_array_equal(lazy.frame_position(fid), eager.frame_position(fid))
+        if order == "g first":
+            np.testing.assert_allclose(lazy.gravity, eager.gravity, rtol=0, atol=1e-12)
+        if order == "M first":
+            np.testing.assert_array_equal(lazy.mass_matrix, eager.mass_matrix)
+        np.testing.assert_array_equal(lazy.nonlinear_effects, eager.nonlinear_effects)
+        np.testing.assert_array_equal(lazy.mass_matrix, eager.mass_matrix)
+        np.testing.assert_allclose(lazy.gravity, eager.gravity, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(lazy.frame_jacobian(fid), eager.frame_jacobian(fid))
+        np.testing.assert_array_equal(lazy.frame_drift(fid), eager.frame_drift(fid))
+
+
 def test_coriolis_term_is_velocity_quadratic(robot, rng):
     # C(q, v) v - g is quadratic in v: doubling v multiplies it by 4
     q = random_configurations(robot, rng, 1)[0]

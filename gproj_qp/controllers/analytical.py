@@ -25,6 +25,7 @@ class AnalyticalController(Controller):
     """``tau = g + sum_i P_i J_i^T w_i`` (paper eq. 5)."""
 
     backend = "analytical"
+    needs_dynamics = False  # g only: no M, no h
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)

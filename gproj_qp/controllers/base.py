@@ -94,6 +94,9 @@ class Controller(ABC):
     backend = "base"
     #: Whether the backend needs the tasks' drifts dJ dq.
     needs_drift = False
+    #: Whether the backend needs M and h every cycle (else only g: the model update
+    #: runs the kinematics and the gravity pass, not the whole dynamics).
+    needs_dynamics = True
 
     def __init__(
         self,
@@ -118,7 +121,7 @@ class Controller(ABC):
         self.on_fault = on_fault
         self.torque_limit_scale = as_float(torque_limit_scale, "torque_limit_scale", low=0.0, high=10.0, low_open=True)
         self.tau_limit = readonly(robot.tau_max * self.torque_limit_scale)
-        self.state = RobotState(robot)
+        self.state = RobotState(robot, dynamics=self.needs_dynamics)
         self.projector = StackProjector(
             stack.block_sizes, robot.nv, rtol=projector_rtol, singular_band=singular_band, backend=kernels
         )

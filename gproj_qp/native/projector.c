@@ -37,14 +37,18 @@ static double dot(const double *a, const double *b, int n) {
  * orthogonality would never converge). */
 static void jacobi_rows(double *R, int k, int n) {
     const double eps = 1e-15, noise2 = 1e-28;
+    double nrm[k > 0 ? k : 1]; /* squared row norms: recomputed each sweep, updated by each rotation */
     for (int sweep = 0; sweep < 60; ++sweep) {
         int rotated = 0;
+        for (int p = 0; p < k; ++p) nrm[p] = dot(R + (size_t)p * n, R + (size_t)p * n, n);
         for (int p = 0; p < k - 1; ++p) {
             double *rp = R + (size_t)p * n;
             for (int q = p + 1; q < k; ++q) {
                 double *rq = R + (size_t)q * n;
-                double a = dot(rp, rp, n), b = dot(rq, rq, n), c = dot(rp, rq, n);
-                if (a <= noise2 || b <= noise2 || fabs(c) <= eps * sqrt(a * b)) continue;
+                double a = nrm[p], b = nrm[q];
+                if (a <= noise2 || b <= noise2) continue;
+                double c = dot(rp, rq, n);
+                if (fabs(c) <= eps * sqrt(a * b)) continue;
                 double zeta = (b - a) / (2.0 * c);
                 double t = (zeta >= 0.0 ? 1.0 : -1.0) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
                 double cs = 1.0 / sqrt(1.0 + t * t), sn = cs * t;
@@ -53,11 +57,46 @@ static void jacobi_rows(double *R, int k, int n) {
                     rp[j] = cs * x - sn * y;
                     rq[j] = sn * x + cs * y;
                 }
+                /* the rotation that zeroes c moves t c of squared norm from row p to row q */
+                nrm[p] = a - t * c;
+                nrm[q] = b + t * c;
                 rotated = 1;
             }
         }
         if (!rotated) break;
     }
+}
+
+/* More rows than columns (k > n): replace the k x n rows R by the n x n triangular factor
+ * of R = Q T (Householder QR, from the left). The rows of T span the rows of R and have
+ * the same singular values, so the Jacobi sweeps that follow rotate n rows, not k
+ * (k (k-1) / 2 pairs per sweep down to n (n-1) / 2). Returns the new row count n. */
+static int householder_rows(double *R, int k, int n) {
+    for (int j = 0; j < n; ++j) {
+        double nx = 0.0;
+        for (int i = j; i < k; ++i) nx += R[(size_t)i * n + j] * R[(size_t)i * n + j];
+        if (nx == 0.0) continue; /* column already zero below the diagonal and on it */
+        nx = sqrt(nx);
+        double x0 = R[(size_t)j * n + j];
+        double alpha = x0 >= 0.0 ? -nx : nx; /* v = x - alpha e1, no cancellation */
+        double v0 = x0 - alpha;
+        double vtv = v0 * v0 + (nx * nx - x0 * x0);
+        if (vtv <= 0.0) continue;
+        double beta = 2.0 / vtv;
+        R[(size_t)j * n + j] = alpha;
+        for (int c = j + 1; c < n; ++c) {
+            double s = v0 * R[(size_t)j * n + c];
+            for (int i = j + 1; i < k; ++i) s += R[(size_t)i * n + j] * R[(size_t)i * n + c];
+            s *= beta;
+            R[(size_t)j * n + c] -= s * v0;
+            for (int i = j + 1; i < k; ++i) R[(size_t)i * n + c] -= s * R[(size_t)i * n + j];
+        }
+        for (int i = j + 1; i < k; ++i) R[(size_t)i * n + j] = 0.0;
+    }
+    /* rows n..k-1 are now zero */
+    for (int i = 1; i < n; ++i)
+        for (int c = 0; c < i; ++c) R[(size_t)i * n + c] = 0.0;
+    return n;
 }
 
 /* unit rows, negligible rows of a block set to zero (norm <= zero_tol * block's max) */
@@ -92,6 +131,7 @@ static void span_projector(const double *Jn, int n, const int *rows, int k, doub
     }
     memset(Pi, 0, sizeof(double) * (size_t)n * n);
     if (kk == 0) return;
+    if (kk > n) kk = householder_rows(R, kk, n);
     jacobi_rows(R, kk, n);
     for (int i = 0; i < kk; ++i) {
         const double *r = R + (size_t)i * n;
