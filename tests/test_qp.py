@@ -362,7 +362,12 @@ def test_compiled_qp_assembly_gives_the_python_numbers(scenario, robot, rng, for
     """The native kernels and the Python path build the same QP and give the same torque."""
     for scale, skip in ((1.0, True), (0.15, True), (0.15, False)):
         fast = QPController(
-            robot, scenario.stack, formulation=formulation, torque_limit_scale=scale, skip_solve_when_feasible=skip
+            robot,
+            scenario.stack,
+            formulation=formulation,
+            torque_limit_scale=scale,
+            skip_solve_when_feasible=skip,
+            compiled_cycle=False,  # the command kernels on the Python front end
         )
         ref = QPController(
             robot,
@@ -389,7 +394,7 @@ def test_compiled_qp_assembly_gives_the_python_numbers(scenario, robot, rng, for
 
 
 def test_compiled_analytical_torque_is_eq5(scenario, robot, rng):
-    ctrl = make_controller("analytical", robot, scenario.stack)
+    ctrl = make_controller("analytical", robot, scenario.stack, compiled_cycle=False)
     if ctrl._native is None:
         pytest.skip("no C compiler: the native kernels are not built")
     for q, dq in _states(robot, rng, 4):

@@ -52,6 +52,23 @@ class AnalyticalController(Controller):
                 tau=self._tau.ctypes.data,
             )
             self._args_addr = ctypes.addressof(self._args)
+        self._setup_compiled_cycle("analytical" if self._native is not None else None)
+
+    def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
+        alpha = self.stack.alpha_at(t)
+        cyc = self._cycle
+        if cyc.run(q, dq, t, alpha) != 0:
+            return None  # a non-finite state or torque: the Python path diagnoses it
+        tau = self._tau
+        E, W = cyc.E.copy(), self._W.copy()
+        rows = self._rows
+        return ControlResult(
+            tau.copy(),
+            status="ok",
+            task_commands=[W[r] for r in rows],
+            task_errors=[E[r] for r in rows],
+            alpha=alpha,
+        )
 
     def _command(self, inputs: CycleInputs) -> ControlResult:
         P = inputs.projectors

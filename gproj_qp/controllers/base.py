@@ -19,6 +19,7 @@ import math
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -89,6 +90,11 @@ class Controller(ABC):
             assembly). Both give the same numbers (tested). The compiled projector's
             one-sided Jacobi SVD wins on arm-sized stacks; with many tasks on long
             chains LAPACK's SVD wins (``gproj-qp bench --scaling`` measures the crossover).
+        compiled_cycle: run the whole cycle (model, tasks, projectors, command) in one
+            compiled call (:mod:`gproj_qp.controllers.compiled`): ``None`` (default)
+            where the robot, the stack and the backend allow it, ``True`` (require it:
+            raise if not), ``False`` (never). Same torques as the Python path (tested);
+            :attr:`compiled_cycle` says which runs and :attr:`compiled_cycle_reason` why.
     """
 
     backend = "base"
@@ -108,6 +114,7 @@ class Controller(ABC):
         singular_band: float = DEFAULT_SINGULAR_BAND,
         on_fault: str = "fallback",
         kernels: str = "auto",
+        compiled_cycle: bool | None = None,
     ) -> None:
         if not isinstance(robot, Robot):
             raise InputError(f"robot must be a gproj_qp.Robot, got {robot!r}")
@@ -136,6 +143,41 @@ class Controller(ABC):
         self._safe_state = RobotState(robot)
         self.cycles = 0
         self.fallbacks = 0
+        if compiled_cycle not in (None, True, False):
+            raise InputError(f"compiled_cycle must be None, True or False, got {compiled_cycle!r}")
+        self._cycle_request = compiled_cycle
+        self._cycle: Any = None
+        self.compiled_cycle_reason = "not set up by this backend"
+
+    @property
+    def compiled_cycle(self) -> bool:
+        """Whether :meth:`compute` runs the compiled cycle (else the Python path)."""
+        return self._cycle is not None
+
+    def _setup_compiled_cycle(self, mode: str | None, why_not: str | None = None) -> None:
+        """Build the compiled cycle in ``mode`` unless ``why_not`` or the task stack forbids it."""
+        from . import compiled
+
+        reason = why_not
+        if reason is None and mode is None:
+            reason = "this backend has no compiled cycle"
+        if reason is None and self._cycle_request is False:
+            reason = "disabled (compiled_cycle=False)"
+        if reason is None and self.projector._lib is None:
+            reason = "the native kernels are not in use (kernels='numpy' or no compiler)"
+        if reason is None:
+            reason = compiled.unsupported_reason(self.robot, self.stack)
+        self.compiled_cycle_reason = reason or "in use"
+        lib = self.projector._lib
+        if reason is not None or lib is None:
+            if self._cycle_request is True:
+                raise InputError(f"compiled_cycle=True, but the compiled cycle cannot run: {reason}")
+            return
+        self._cycle = compiled.CompiledCycle(self, str(mode), lib)
+
+    def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
+        """The backend's result of a compiled cycle, or None to run the Python path."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ cycle
     def compute(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult:
@@ -146,6 +188,17 @@ class Controller(ABC):
         dq = np.asarray(dq, dtype=float)
         if q.shape != (self.nv,) or dq.shape != (self.nv,):
             raise InputError(f"q and dq must have shape ({self.nv},), got {q.shape} and {dq.shape}")
+        if self._cycle is not None:  # checks q and dq itself
+            res = self._compiled(q, dq, t)
+            if res is not None:  # else (a non-finite state or torque, a non-PD M) the Python path decides
+                if res.fallback:  # the solver failed
+                    self.fallbacks += 1
+                    if self.on_fault == "raise":
+                        raise ControlFault(f"control cycle at t = {t:.4f} s failed: {res.message}", result=res)
+                else:
+                    self._safe_q[:] = q
+                res.compute_time = time.perf_counter() - t_start
+                return res
         if not math.isfinite(q @ q + dq @ dq):
             return self._fault("non-finite state", "the measured q or dq contains NaN or inf (or is huge)", t_start)
         try:

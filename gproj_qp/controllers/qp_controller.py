@@ -63,6 +63,7 @@ An infeasible or failed QP never ends a run: the cycle returns the safe torque, 
 from __future__ import annotations
 
 import ctypes
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -258,6 +259,43 @@ class QPController(Controller):
         slack_names = tuple(f"slack[{j}]" for j in self.joint_names)
         self._wrench_vars = tuple(f"w_{t.name}[{k}]" for t in stack.tasks for k in range(t.dim)) + slack_names
         self._dynamics_vars = tuple(f"ddq_{t.name}[{j}]" for t in stack.tasks for j in self.joint_names) + slack_names
+        why_not = None
+        if self.formulation != "wrench":
+            why_not = "the dynamics formulation runs the Python front end"
+        elif self.projector._lib is not None and not self._use_native:
+            why_not = (
+                "the native wrench kernel does not apply (matrix task weights, user constraints, "
+                "another wrench metric, or native_command=False)"
+            )
+        self._setup_compiled_cycle("wrench", why_not)
+
+    def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
+        alpha = self.stack.alpha_at(t)
+        b = self._nw
+        if b is None:  # pragma: no cover - set up with the compiled cycle
+            return None
+        a = self._nw_args
+        always = not self.skip_solve_when_feasible
+        if always:  # the kernel builds the QP: it needs the priority factors
+            b["factors"][:] = self.priority_factors(alpha)
+        a.build = int(always)
+        cyc = self._cycle
+        if cyc.run(q, dq, t, alpha) != 0:
+            return None  # a non-finite state or torque, M~ not PD: the Python path reports it
+        if not always and not b["feasible"][0]:
+            # the QP is needed: its weights, then the same kernel again with build = 1
+            b["factors"][:] = self.priority_factors(alpha)
+            a.build = 1
+            if self._nw_fn(self._nw_addr) != 0:  # pragma: no cover - it just succeeded
+                return None
+        W, rows = b["W"].copy(), self._rows
+        res = self._wrench_native_result(b, [W[r] for r in rows])
+        if not math.isfinite(res.tau @ res.tau):
+            return None
+        E = cyc.E.copy()
+        res.task_errors = [E[r] for r in rows]
+        res.alpha = alpha
+        return res
 
     def describe(self) -> str:
         return (
@@ -493,7 +531,12 @@ class QPController(Controller):
         a.build = 0 if self.skip_solve_when_feasible else 1
         if self._nw_fn(self._nw_addr) != 0:
             return self._command_wrench(inputs)  # M~ not positive definite: the Python path reports it
-        commands = [W[r].copy() for r in rows]
+        return self._wrench_native_result(b, [W[r].copy() for r in rows])
+
+    def _wrench_native_result(self, b: dict[str, np.ndarray], commands: list[np.ndarray]) -> ControlResult:
+        """The result once the wrench kernel has run: its optimum if feasible, else the QP's."""
+        rows = self._rows
+        W = b["W"]
         if b["feasible"][0] and self.skip_solve_when_feasible:
             return ControlResult(b["tau0"].copy(), status="unconstrained", task_commands=commands, ddq=b["ddq0"].copy())
         p = self._nw_problem

@@ -1,7 +1,10 @@
 """The native (C) kernels, compiled at first use with the machine's C compiler.
 
 ``projector.c`` computes every projector of a stack in one call (the algorithm of
-:mod:`gproj_qp.projector`, with a one-sided Jacobi SVD). It is compiled once per machine
+:mod:`gproj_qp.projector`, with a one-sided Jacobi SVD) and the backends' commands;
+``cycle.c`` (the root of the build: it includes ``projector.c``) adds the serial-chain
+model (kinematics, g, M, h), the task terms and the whole control cycle in one call
+(:mod:`gproj_qp.controllers.compiled`). The library is compiled once per machine
 into a cache folder (``$GPROJ_QP_CACHE``, else ``$XDG_CACHE_HOME/gproj_qp``, else
 ``~/.cache/gproj_qp``) and loaded with ctypes; nothing is downloaded. Where no compiler
 works, or with ``GPROJ_QP_NATIVE=0``, gproj_qp uses its numpy implementation (same
@@ -21,11 +24,12 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["KernelArgs", "available", "load", "status"]
+__all__ = ["CycleArgs", "KernelArgs", "ModelArgs", "TaskArgs", "available", "load", "status"]
 
 logger = logging.getLogger(__name__)
 
-_SOURCE = Path(__file__).with_name("projector.c")
+_SOURCE = Path(__file__).with_name("cycle.c")  # includes projector.c
+_SOURCES = (_SOURCE, Path(__file__).with_name("projector.c"))
 _LIB: ctypes.CDLL | None = None
 _TRIED = False
 _STATUS = "not loaded yet"
@@ -155,6 +159,47 @@ class DynamicsArgs(ctypes.Structure):
     ]
 
 
+class ModelArgs(ctypes.Structure):
+    """Mirror of ``gproj_model_args`` in cycle.c."""
+
+    _fields_ = [
+        ("n", ctypes.c_int),
+        ("dynamics", ctypes.c_int),
+        *[
+            (name, ctypes.c_void_p)
+            for name in (
+                "jtype", "Rp", "pp", "axis", "mass", "lever", "Icom", "armature", "gravity", "q", "dq",
+                "R", "o", "z", "S", "g", "M", "h", "work",
+            )
+        ],
+    ]  # fmt: skip
+
+
+class TaskArgs(ctypes.Structure):
+    """Mirror of ``gproj_task_args`` in cycle.c."""
+
+    _fields_ = [
+        ("ntask", ctypes.c_int),
+        ("m", ctypes.c_int),
+        ("n", ctypes.c_int),
+        *[
+            (name, ctypes.c_void_p)
+            for name in (
+                "ttype", "row0", "sel_ptr", "sel", "fjoint", "fR", "fp", "tgt_ptr", "target", "gain_ptr",
+                "kp", "kd", "ff", "q", "dq", "R", "o", "z", "jtype", "E", "dE", "J", "W", "x",
+            )
+        ],
+    ]  # fmt: skip
+
+
+class CycleArgs(ctypes.Structure):
+    """Mirror of ``gproj_cycle_args`` in cycle.c."""
+
+    _fields_ = [
+        (name, ctypes.c_void_p) for name in ("model", "tasks", "proj", "ana", "bounds", "wrench", "dtD", "damping")
+    ]
+
+
 def _declare(lib: ctypes.CDLL) -> None:
     vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
     lib.gproj_projectors.argtypes = [ci, ci, vp, ci, vp, cd, ci, vp, vp, ci, vp, cd, cd, vp, vp]
@@ -171,6 +216,10 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.gproj_dynamics_qp.restype = ci
     lib.gproj_block_svd.argtypes = [ci, ci, vp, ci, vp, vp, vp, vp]
     lib.gproj_block_svd.restype = ci
+    for name in ("gproj_model", "gproj_tasks", "gproj_cycle"):
+        fn = getattr(lib, name)
+        fn.argtypes = [vp]
+        fn.restype = ci
     for name in ("gproj_projectors_s", "gproj_block_nullspaces_s", "gproj_stack_projectors_s"):
         fn = getattr(lib, name)
         fn.argtypes = [vp]  # the address of a KernelArgs
@@ -206,7 +255,7 @@ def load() -> ctypes.CDLL | None:
         _STATUS = "no C compiler found (cc, gcc, clang or $CC): numpy implementation"
         logger.info("gproj_qp native kernels: %s", _STATUS)
         return None
-    src = _SOURCE.read_bytes()
+    src = b"".join(p.read_bytes() for p in _SOURCES)
     key = hashlib.sha256(src + cc.encode() + platform.machine().encode() + sys.version.encode()).hexdigest()[:16]
     target = _cache_dir() / f"libgproj_qp_{key}.so"
     try:
