@@ -199,6 +199,32 @@ def stage_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray, fl
     return out
 
 
+def compiled_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray, float]]) -> list[dict[str, Any]]:
+    """Median time of each part of a compiled cycle over ``states``: the priority schedule,
+    the Python preparation (state, targets, gains), the C kernel (model, tasks, projectors,
+    command) and, as the rest of the full cycle, the input checks and the result."""
+    clock = time.perf_counter
+    cyc, stack = ctrl._cycle, ctrl.stack
+    names = ("priority schedule alpha(t)", "Python: state, targets, gains", "C kernel: model+tasks+P+command")
+    us = np.empty((len(states), len(names)))
+    full = _time_cycles(ctrl.compute, states)
+    for k, (q, dq, t) in enumerate(states):
+        t0 = clock()
+        alpha = stack.alpha_at(t)
+        t1 = clock()
+        cyc.prepare(q, dq, t, alpha)
+        t2 = clock()
+        cyc.kernel()
+        t3 = clock()
+        us[k] = (t1 - t0, t2 - t1, t3 - t2)
+    us *= 1e6
+    med = np.median(us, axis=0)
+    out = [{"stage": n, "median_us": float(m)} for n, m in zip(names, med)]
+    out.append({"stage": "Python: checks, result", "median_us": max(0.0, float(np.median(full) - med.sum()))})
+    out.append({"stage": "full cycle", "median_us": float(np.median(full))})
+    return out
+
+
 def run_benchmark(
     cycles: int = 4000, *, solvers: Sequence[str] | None = None, naive_cycles: int = 400
 ) -> dict[str, Any]:
@@ -272,13 +298,18 @@ def run_benchmark(
         us[k] = time.perf_counter() - t0
     record["rows"].append({"name": "one projector P_i (naive baseline)", **_stats(us * 1e6), "cycles": len(lit)})
 
-    # controllers
+    # controllers (the default: the compiled cycle where it runs, see compiled_cycle)
     ana = make_controller("analytical", sc.robot, sc.stack)
-    add("analytical", ana.compute, states)
+    add("analytical", ana.compute, states, compiled_cycle=ana.compiled_cycle)
+    ana_py = make_controller("analytical", sc.robot, sc.stack, compiled_cycle=False)
+    add("analytical (Python front end)", ana_py.compute, states, compiled_cycle=False)
+    wr_py = make_controller("qp", sc.robot, sc.stack, compiled_cycle=False)
+    row = add("qp/wrench (proxqp, Python front end)", wr_py.compute, states, compiled_cycle=False)
+    row["solved_fraction"] = getattr(wr_py, "solves", 0) / max(wr_py.cycles, 1)
     for s in solver_list:
         for form in ("wrench", "dynamics"):
             c = make_controller("qp", sc.robot, sc.stack, formulation=form, solver=s)
-            row = add(f"qp/{form} ({s})", c.compute, states)
+            row = add(f"qp/{form} ({s})", c.compute, states, compiled_cycle=c.compiled_cycle)
             row["solved_fraction"] = getattr(c, "solves", 0) / max(c.cycles, 1)
             c2 = make_controller("qp", sc.robot, sc.stack, formulation=form, solver=s, skip_solve_when_feasible=False)
             row2 = add(f"qp/{form} ({s}, always solve)", c2.compute, states)
@@ -292,13 +323,23 @@ def run_benchmark(
         ):
             add(f"{c_name} [{p} phases only]", ctrl.compute, phases[p])
     record["breakdown"] = {
-        name: stage_breakdown(make_controller(backend, sc.robot, sc.stack, **opts), states)
+        name: stage_breakdown(make_controller(backend, sc.robot, sc.stack, compiled_cycle=False, **opts), states)
         for name, backend, opts in (
             ("analytical", "analytical", {}),
             ("qp/wrench (proxqp)", "qp", {"formulation": "wrench"}),
             ("qp/dynamics (proxqp)", "qp", {"formulation": "dynamics"}),
         )
     }
+    compiled_ctrls = [
+        (name, c)
+        for name, c in (
+            ("analytical", make_controller("analytical", sc.robot, sc.stack)),
+            ("qp/wrench (proxqp)", make_controller("qp", sc.robot, sc.stack)),
+        )
+        if c.compiled_cycle
+    ]
+    if compiled_ctrls:
+        record["compiled_breakdown"] = {name: compiled_breakdown(c, states) for name, c in compiled_ctrls}
     base = {r["name"]: r for r in record["rows"]}
     nb = base["naive baseline: literal Alg. 1-2 + plain eq. 5"]["median_us"]
     npj = base["projectors (naive baseline)"]["median_us"]
@@ -326,9 +367,16 @@ def format_table(record: dict[str, Any]) -> str:
     breakdown = record.get("breakdown")
     if breakdown:
         cols = list(breakdown)
-        lines += ["", f"{'where the time goes (median us per stage)':<44}" + "".join(f"{c:>22}" for c in cols)]
+        lines += ["", f"{'Python front end, where the time goes [us]':<44}" + "".join(f"{c:>22}" for c in cols)]
         for k, entry in enumerate(breakdown[cols[0]]):
             vals = "".join(f"{breakdown[c][k]['median_us']:>22.1f}" for c in cols)
+            lines.append(f"{'  ' + entry['stage']:<44}{vals}")
+    cb = record.get("compiled_breakdown")
+    if cb:
+        cols = list(cb)
+        lines += ["", f"{'compiled cycle, where the time goes [us]':<44}" + "".join(f"{c:>22}" for c in cols)]
+        for k, entry in enumerate(cb[cols[0]]):
+            vals = "".join(f"{cb[c][k]['median_us']:>22.1f}" for c in cols)
             lines.append(f"{'  ' + entry['stage']:<44}{vals}")
     return "\n".join(lines)
 

@@ -11,6 +11,7 @@ from conftest import random_configurations
 import gproj_qp as g
 from gproj_qp import native
 from gproj_qp.controllers.compiled import CompiledModel, model_unsupported_reason, unsupported_reason
+from gproj_qp.controllers.qp_controller import LinearConstraint
 from gproj_qp.scenario import load_scenario
 
 pytestmark = pytest.mark.skipif(not native.available(), reason="no C compiler: the native kernels are not built")
@@ -125,6 +126,9 @@ def _assert_same(a: g.ControlResult, b: g.ControlResult, atol: float = 1e-10) ->
         ("icra2015-tight-limits", "qp", {}),  # torque limits bind: the QP is solved
         ("icra2015-tight-limits", "qp", {"skip_solve_when_feasible": False}),
         ("joint-limit", "qp", {}),  # the joint bounds bind
+        ("icra2015-lemniscate", "qp", {"formulation": "dynamics"}),  # target acceleration, drifts
+        ("icra2015-tight-limits", "qp", {"formulation": "dynamics"}),
+        ("joint-limit", "qp", {"formulation": "dynamics"}),
     ],
 )
 def test_compiled_cycle_gives_the_python_path_along_a_closed_loop_run(scenario, backend, opts):
@@ -137,7 +141,7 @@ def test_compiled_cycle_gives_the_python_path_along_a_closed_loop_run(scenario, 
         a, b = fast.compute(q, dq, float(t)), ref.compute(q, dq, float(t))
         _assert_same(a, b, atol=1e-8 if a.status == "ok" and backend == "qp" else 1e-10)
         solved += a.status == "ok" and backend == "qp"
-    if scenario != "icra2015-static" and backend == "qp":
+    if scenario in ("icra2015-tight-limits", "joint-limit"):
         assert solved > 0  # the constrained cycles were exercised
     if backend == "qp":
         assert fast.solves == ref.solves
@@ -199,8 +203,13 @@ def test_compiled_cycle_says_why_it_does_not_run(robot, scenario):
     assert "OrientationTask" in unsupported_reason(robot, stack)
     with pytest.raises(g.InputError, match=r"compiled_cycle=True.*OrientationTask"):
         g.AnalyticalController(robot, stack, compiled_cycle=True)
-    dyn = g.QPController(robot, scenario.stack, formulation="dynamics")
-    assert not dyn.compiled_cycle and "dynamics" in dyn.compiled_cycle_reason
+    damped = g.QPController(robot, scenario.stack, formulation="dynamics", task_damping=0.5)
+    assert not damped.compiled_cycle and "task_damping" in damped.compiled_cycle_reason
+    assert g.QPController(robot, scenario.stack, formulation="dynamics").compiled_cycle
+    constrained = g.QPController(
+        robot, scenario.stack, constraints=[LinearConstraint.make("cap", "tau", np.eye(7)[[3]], -np.inf, 5.0, 7)]
+    )
+    assert not constrained.compiled_cycle and "user constraints" in constrained.compiled_cycle_reason
     numpy_path = g.QPController(robot, scenario.stack, kernels="numpy")
     assert not numpy_path.compiled_cycle and "native kernels" in numpy_path.compiled_cycle_reason
     with pytest.raises(g.InputError, match="compiled_cycle must be"):

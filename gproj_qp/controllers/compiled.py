@@ -99,7 +99,7 @@ class CompiledModel:
     ``h`` = C dq + g [N m]; joint frames ``R``, ``o`` [m] and world axes ``z``.
     """
 
-    def __init__(self, model: Any, lib: ctypes.CDLL, *, dynamics: bool) -> None:
+    def __init__(self, model: Any, lib: ctypes.CDLL, *, dynamics: bool, drift: bool = False) -> None:
         from .. import native
 
         reason = model_unsupported_reason(model)
@@ -144,12 +144,16 @@ class CompiledModel:
             "M": np.zeros((n, n)),
             "h": np.zeros(n),
             "work": np.zeros(18 * n),
+            "V": np.zeros((n, 6)),
+            "Ab": np.zeros((n, 6)),
         }
         b = self.buf
         self.q, self.dq = b["q"], b["dq"]  #: the state the model was computed at [rad], [rad/s]
         self.R, self.o, self.z = b["R"], b["o"], b["z"]  #: joint frames (world) [-], [m]; joint axes
         self.g, self.M, self.h = b["g"], b["M"], b["h"]  #: g [N m], M [kg m^2], h [N m]
         self.args = native.ModelArgs(n=n, dynamics=int(dynamics), **{k: _ptr(v) for k, v in self.buf.items()})
+        if not (dynamics and drift):  # the twists and drifts: for the dynamics formulation only
+            self.args.V = self.args.Ab = None
         self._fn = lib.gproj_model
         self._addr = ctypes.addressof(self.args)
 
@@ -186,7 +190,7 @@ class CompiledCycle:
         self.stack = stack
         self.tasks = stack.tasks
         n, m, nt = robot.nv, stack.dim, len(stack)
-        self.model = CompiledModel(robot.model, lib, dynamics=(mode == "wrench"))
+        self.model = CompiledModel(robot.model, lib, dynamics=(mode != "analytical"), drift=(mode == "dynamics"))
         mb = self.model.buf
         rows = ctrl._rows
         ttype: list[int] = []
@@ -202,7 +206,7 @@ class CompiledCycle:
                 fjoint.append(-1)
                 fR.append(np.eye(3).ravel())
                 fp.append(np.zeros(3))
-                tgt_ptr.append(tgt_ptr[-1] + 2 * task.dim)
+                tgt_ptr.append(tgt_ptr[-1] + 3 * task.dim)
             else:
                 ttype.append(1)
                 sel.extend(int(i) for i in task.rows)
@@ -210,7 +214,7 @@ class CompiledCycle:
                 fjoint.append(parent)
                 fR.append(R.ravel())
                 fp.append(p)
-                tgt_ptr.append(tgt_ptr[-1] + 6)
+                tgt_ptr.append(tgt_ptr[-1] + 9)
             sel_ptr.append(len(sel))
             gain_ptr.append(gain_ptr[-1] + task.dim * task.dim)
         i32 = np.int32
@@ -227,7 +231,10 @@ class CompiledCycle:
             "gain_ptr": np.array(gain_ptr, dtype=i32),
             "kp": np.zeros(gain_ptr[-1]),
             "kd": np.zeros(gain_ptr[-1]),
+            "kpa": np.zeros(gain_ptr[-1]),
+            "kda": np.zeros(gain_ptr[-1]),
             "ff": np.zeros(m),
+            "A": np.zeros(m),
             "E": np.zeros(m),
             "dE": np.zeros(m),
             "x": np.zeros((nt, 3)),
@@ -237,19 +244,27 @@ class CompiledCycle:
         # the stacked Jacobian and the wrenches are the controller's own buffers, so that
         # its projector and command kernels (bound to them) read what the tasks wrote
         self.J = ctrl._J
+        self.accel = mode == "dynamics"
+        self.W = np.zeros(m)
+        mb_g = self.model.g
+        B = np.zeros(m)
         if mode == "analytical":
             self.W = ctrl._W
             mb_g = ctrl._g
-        else:
+        elif mode == "wrench":
             nw = ctrl._nw if ctrl._nw is not None else ctrl._setup_native_wrench()
             self.W = nw["W"]
             mb_g = nw["g"]
+        else:
+            nw = ctrl._nd if ctrl._nd is not None else ctrl._setup_native_dynamics()
+            B = nw["B"]
+        self.A = b["A"]
         # the model writes g where the command kernel reads it
         self.model.g = mb_g
         self.model.args.g = _ptr(mb_g)
         self.targets = [slice(tgt_ptr[i], tgt_ptr[i + 1]) for i in range(nt)]
         self.gains = [slice(gain_ptr[i], gain_ptr[i + 1]) for i in range(nt)]
-        self._bound: list[tuple[Any, Any, Any, Any] | None] = [None] * nt
+        self._bound: list[tuple[Any, ...] | None] = [None] * nt
         self.task_args = native.TaskArgs(
             ntask=nt,
             m=m,
@@ -262,6 +277,10 @@ class CompiledCycle:
             jtype=_ptr(mb["jtype"]),
             J=_ptr(self.J),
             W=_ptr(self.W),
+            V=_ptr(mb["V"]),
+            Ab=_ptr(mb["Ab"]),
+            B=_ptr(B),
+            accel=int(self.accel),
             **{k: _ptr(v) for k, v in b.items()},
         )
         proj = ctrl.projector
@@ -276,7 +295,10 @@ class CompiledCycle:
         if mode == "analytical":
             self.cycle_args.ana = ctrl._args_addr
         else:
-            self.cycle_args.wrench = ctrl._nw_addr
+            if mode == "wrench":
+                self.cycle_args.wrench = ctrl._nw_addr
+            else:
+                self.cycle_args.dynamics = ctrl._nd_addr
             self._dtD = np.ascontiguousarray(ctrl._dt_D if ctrl.implicit_damping else np.zeros((n, n)))
             self._damping = np.ascontiguousarray(ctrl.damping, dtype=float)
             self.cycle_args.dtD = _ptr(self._dtD)
@@ -297,28 +319,44 @@ class CompiledCycle:
         self._addr = ctypes.addressof(self.cycle_args)
         self._alpha_id = 0
 
-    def _bind_task(self, i: int, task: Any) -> tuple[Any, Any, Any, Any]:
+    def _bind_task(self, i: int, task: Any) -> tuple[Any, ...]:
         """Write a task's gains (dim x dim) and feed-forward into the kernel's buffers."""
         b = self.buf
         b["kp"][self.gains[i]] = task.kp.matrix.ravel()
         b["kd"][self.gains[i]] = task.kd.matrix.ravel()
+        if self.accel:
+            if task.accel_kp is None or task.accel_kd is None:
+                task.acceleration(None)  # raises the GainError that names the task
+            b["kpa"][self.gains[i]] = task.accel_kp.matrix.ravel()
+            b["kda"][self.gains[i]] = task.accel_kd.matrix.ravel()
         sl = slice(self.buf["row0"][i], self.buf["row0"][i + 1])
         b["ff"][sl] = 0.0 if task.wrench_feedforward is None else task.wrench_feedforward
-        key = (task.kp, task.kd, task.wrench_feedforward, task.target)
+        key = (task.kp, task.kd, task.wrench_feedforward, task.target, task.accel_kp, task.accel_kd)
         if isinstance(task.target, ConstantTarget):
             self._write_target(i, task.target, 0.0)
         self._bound[i] = key
         return key
 
     def _write_target(self, i: int, trajectory: Any, t: float) -> None:
-        p, v, _ = trajectory.sample(t)
+        p, v, a = trajectory.sample(t)
         tg = self.buf["target"][self.targets[i]]
-        k = tg.shape[0] // 2
+        k = tg.shape[0] // 3
         tg[:k] = p
-        tg[k:] = v
+        tg[k : 2 * k] = v
+        tg[2 * k :] = a
 
     def run(self, q: np.ndarray, dq: np.ndarray, t: float, alpha: np.ndarray) -> int:
-        """One cycle at ``q`` [rad], ``dq`` [rad/s], ``t`` [s] with priority matrix ``alpha``."""
+        """One cycle at ``q`` [rad], ``dq`` [rad/s], ``t`` [s] with priority matrix ``alpha``:
+        :meth:`prepare`, then :meth:`kernel` (the kernel's return code)."""
+        self.prepare(q, dq, t, alpha)
+        return self._fn(self._addr)
+
+    def kernel(self) -> int:
+        """The compiled part alone, on the inputs :meth:`prepare` wrote (for the benchmark)."""
+        return self._fn(self._addr)
+
+    def prepare(self, q: np.ndarray, dq: np.ndarray, t: float, alpha: np.ndarray) -> None:
+        """The Python part: state, targets at ``t``, replaced gains or targets, alpha."""
         mq = self.model.q
         mq[:] = q
         self.model.dq[:] = dq
@@ -332,6 +370,8 @@ class CompiledCycle:
                 or key[1] is not task.kd
                 or key[2] is not task.wrench_feedforward
                 or key[3] is not target
+                or key[4] is not task.accel_kp
+                or key[5] is not task.accel_kd
             ):
                 self._bind_task(i, task)
             if type(target) is not ConstantTarget:
@@ -345,4 +385,3 @@ class CompiledCycle:
             self._proj_args.alpha = alpha.ctypes.data
             proj._alpha_ptr = (0, 0)  # the projector's own cache no longer describes its args
         proj._last_alpha = alpha
-        return self._fn(self._addr)

@@ -260,16 +260,18 @@ class QPController(Controller):
         self._wrench_vars = tuple(f"w_{t.name}[{k}]" for t in stack.tasks for k in range(t.dim)) + slack_names
         self._dynamics_vars = tuple(f"ddq_{t.name}[{j}]" for t in stack.tasks for j in self.joint_names) + slack_names
         why_not = None
-        if self.formulation != "wrench":
-            why_not = "the dynamics formulation runs the Python front end"
-        elif self.projector._lib is not None and not self._use_native:
+        if self.projector._lib is not None and not self._use_native:
             why_not = (
-                "the native wrench kernel does not apply (matrix task weights, user constraints, "
+                "the native QP kernel does not apply (matrix task weights, user constraints, "
                 "another wrench metric, or native_command=False)"
             )
-        self._setup_compiled_cycle("wrench", why_not)
+        elif self.formulation == "dynamics" and self.task_damping != 0.0:
+            why_not = "task_damping != 0 runs the Python path"
+        self._setup_compiled_cycle(self.formulation, why_not)
 
     def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
+        if self.formulation == "dynamics":
+            return self._compiled_dynamics(q, dq, t)
         alpha = self.stack.alpha_at(t)
         b = self._nw
         if b is None:  # pragma: no cover - set up with the compiled cycle
@@ -751,11 +753,29 @@ class QPController(Controller):
         self._nd_addr = ctypes.addressof(a)
         return b
 
+    def _compiled_dynamics(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
+        alpha = self.stack.alpha_at(t)
+        b = self._nd
+        if b is None:  # pragma: no cover - set up with the compiled cycle
+            return None
+        np.multiply(self.priority_factors(alpha), self._nd_user_w, out=b["w_task"])
+        self._nd_args.build = 0 if self.skip_solve_when_feasible else 1
+        cyc = self._cycle
+        if cyc.run(q, dq, t, alpha) != 0:
+            return None  # a non-finite state or torque, a block not PD: the Python path reports it
+        A, rows = cyc.A.copy(), self._rows
+        res = self._dynamics_native_result(b, [A[r] for r in rows], self._P)
+        if not math.isfinite(res.tau @ res.tau):
+            return None
+        E = cyc.E.copy()
+        res.task_errors = [E[r] for r in rows]
+        res.alpha = alpha
+        return res
+
     def _command_dynamics_native(self, inputs: CycleInputs) -> ControlResult:
         b = self._nd if self._nd is not None else self._setup_native_dynamics()
         a = self._nd_args
         st, terms, P = inputs.state, inputs.terms, inputs.projectors
-        n, nt = self.nv, len(self.stack)
         B = b["B"]
         commands = []
         for task, tt, r in zip(self.stack.tasks, terms, self._rows):
@@ -773,6 +793,13 @@ class QPController(Controller):
         a.build = 0 if self.skip_solve_when_feasible else 1
         if self._nd_fn(self._nd_addr) != 0:
             return self._command_dynamics(inputs)  # a block not positive definite: the Python path reports it
+        return self._dynamics_native_result(b, commands, P)
+
+    def _dynamics_native_result(
+        self, b: dict[str, np.ndarray], commands: list[np.ndarray], P: np.ndarray
+    ) -> ControlResult:
+        """The result once the dynamics kernel has run: its optimum if feasible, else the QP's."""
+        n, nt = self.nv, len(self.stack)
         y0 = b["y0"]
         if b["feasible"][0] and self.skip_solve_when_feasible:
             return ControlResult(

@@ -169,7 +169,7 @@ class ModelArgs(ctypes.Structure):
             (name, ctypes.c_void_p)
             for name in (
                 "jtype", "Rp", "pp", "axis", "mass", "lever", "Icom", "armature", "gravity", "q", "dq",
-                "R", "o", "z", "S", "g", "M", "h", "work",
+                "R", "o", "z", "S", "g", "M", "h", "work", "V", "Ab",
             )
         ],
     ]  # fmt: skip
@@ -187,8 +187,10 @@ class TaskArgs(ctypes.Structure):
             for name in (
                 "ttype", "row0", "sel_ptr", "sel", "fjoint", "fR", "fp", "tgt_ptr", "target", "gain_ptr",
                 "kp", "kd", "ff", "q", "dq", "R", "o", "z", "jtype", "E", "dE", "J", "W", "x",
+                "kpa", "kda", "V", "Ab", "A", "B",
             )
         ],
+        ("accel", ctypes.c_int),
     ]  # fmt: skip
 
 
@@ -196,7 +198,8 @@ class CycleArgs(ctypes.Structure):
     """Mirror of ``gproj_cycle_args`` in cycle.c."""
 
     _fields_ = [
-        (name, ctypes.c_void_p) for name in ("model", "tasks", "proj", "ana", "bounds", "wrench", "dtD", "damping")
+        (name, ctypes.c_void_p)
+        for name in ("model", "tasks", "proj", "ana", "bounds", "wrench", "dtD", "damping", "dynamics")
     ]
 
 

@@ -11,11 +11,13 @@
  *                 origin: composite-rigid-body M, recursive Newton-Euler h, a first-moment
  *                 sum for g). The parameters are read from the Pinocchio model, and the
  *                 results equal Pinocchio's to rounding (tested).
- *   gproj_tasks:  errors, rates, Jacobians (LOCAL_WORLD_ALIGNED) and PD wrenches of
+ *   gproj_tasks:  errors, rates, Jacobians (LOCAL_WORLD_ALIGNED), PD wrenches and (for
+ *                 the dynamics formulation) desired accelerations and drifts dJ dq of
  *                 joint-posture and frame-position tasks.
  *   gproj_cycle:  model -> tasks -> gproj_stack_projectors -> the analytical torque, or
- *                 the joint bounds and the wrench formulation's unconstrained optimum
- *                 and feasibility test (the QP itself, when needed, stays with the solver).
+ *                 the joint bounds and the wrench (or dynamics) formulation's
+ *                 unconstrained optimum, feasibility test and, if needed, its QP (which
+ *                 the solver then solves).
  *
  * Row-major doubles throughout; 3 x 3 rotations as 9 doubles.
  */
@@ -63,6 +65,8 @@ typedef struct {
     double *R, *o, *z, *S; /* out: joint frames (n x 9, n x 3), world axes (n x 3), motion subspaces (n x 6) */
     double *g, *M, *h;     /* out: g (n), M (n x n), h (n) */
     double *work;          /* 18 n doubles */
+    double *V, *Ab;        /* out if not NULL (dynamics only): body twists and, with ddq = 0 and no
+                              gravity, spatial accelerations (n x 6, world axes, at the origin) */
 } gproj_model_args;
 
 int gproj_model(const gproj_model_args *a) {
@@ -154,6 +158,7 @@ int gproj_model(const gproj_model_args *a) {
     /* h by recursive Newton-Euler with ddq = 0, the base accelerating at -gravity */
     {
         double V[6] = {0, 0, 0, 0, 0, 0}, A[6] = {0, 0, 0, -a->gravity[0], -a->gravity[1], -a->gravity[2]};
+        double Ab[6] = {0, 0, 0, 0, 0, 0}; /* the same without gravity: the drift of the frames */
         for (int k = 0; k < n; ++k) {
             const double *S = a->S + 6 * k, qd = a->dq[k], m = a->mass[k], *c = com + 3 * k, *I = Io + 9 * k;
             for (int i = 0; i < 6; ++i) V[i] += S[i] * qd;
@@ -164,6 +169,14 @@ int gproj_model(const gproj_model_args *a) {
             cross3(V, S + 3, t1);
             cross3(V + 3, S, t2);
             for (int i = 0; i < 3; ++i) A[3 + i] += (t1[i] + t2[i]) * qd;
+            if (a->V) {
+                cross3(V, S, t1);
+                for (int i = 0; i < 3; ++i) Ab[i] += t1[i] * qd;
+                cross3(V, S + 3, t1);
+                for (int i = 0; i < 3; ++i) Ab[3 + i] += (t1[i] + t2[i]) * qd;
+                memcpy(a->V + 6 * k, V, sizeof V);
+                memcpy(a->Ab + 6 * k, Ab, sizeof Ab);
+            }
             /* F = I A + V x* (I V), with I (w, v) = (Io w + h x v, m v - h x w), h = m c */
             double hcm[3] = {m * c[0], m * c[1], m * c[2]}, KA[3], LA[3], KV[3], LV[3];
             m3vec(I, A, KA);
@@ -203,8 +216,8 @@ typedef struct {
     const int *sel;       /* posture: joint indices; position: world axes 0..2 */
     const int *fjoint;    /* position: the frame's parent joint (0..n-1; -1: the world) */
     const double *fR, *fp; /* position: the frame's placement in that joint (ntask x 9, ntask x 3) */
-    const int *tgt_ptr;   /* ntask + 1: the target block of each task: position then velocity */
-    const double *target; /* posture: q_d, dq_d of the selected joints; position: p_d, v_d (3 + 3) */
+    const int *tgt_ptr;   /* ntask + 1: the target block of each task: position, velocity, acceleration */
+    const double *target; /* posture: q_d, dq_d, ddq_d of the selected joints; position: p_d, v_d, a_d (3 x 3) */
     const int *gain_ptr;  /* ntask + 1: offsets of dim x dim gain matrices */
     const double *kp, *kd, *ff; /* gains; feed-forward wrench (m) */
     const double *q, *dq;
@@ -212,6 +225,10 @@ typedef struct {
     const int *jtype;
     double *E, *dE, *J, *W; /* out: m, m, m x n, m */
     double *x;              /* out: the position tasks' frame positions (ntask x 3) */
+    /* the dynamics formulation (accel != 0): a* = xdd_d + Kp^a e + Kd^a de, B = a* - dJ dq */
+    const double *kpa, *kda, *V, *Ab; /* acceleration gains; the model's twists and drifts */
+    double *A, *B;                    /* out: a* (m), B (m) */
+    int accel;
 } gproj_task_args;
 
 int gproj_tasks(const gproj_task_args *a) {
@@ -227,6 +244,9 @@ int gproj_tasks(const gproj_task_args *a) {
                 E[r] = tg[r] - a->q[j];
                 dE[r] = tg[d + r] - a->dq[j];
                 J[(size_t)r * n + j] = 1.0;
+            }
+            if (a->accel) {
+                for (int r = 0; r < d; ++r) a->B[r0 + r] = 0.0; /* the drift; a* is added below */
             }
         } else {
             const int f = a->fjoint[t];
@@ -258,6 +278,21 @@ int gproj_tasks(const gproj_task_args *a) {
                 E[r] = tg[ax] - p[ax];
                 dE[r] = tg[3 + ax] - dot(Jr, a->dq, n);
             }
+            if (a->accel) {
+                /* classical acceleration of the frame origin at ddq = 0:
+                 * a_p = Ab_lin + Ab_ang x p + w x (v_O + w x p) (body f's twist (w, v_O)) */
+                double ap[3] = {0, 0, 0};
+                if (f >= 0) {
+                    const double *V = a->V + 6 * f, *Ab = a->Ab + 6 * f;
+                    double t1[3], vp[3], t2[3];
+                    cross3(V, p, t1);
+                    for (int i = 0; i < 3; ++i) vp[i] = V[3 + i] + t1[i];
+                    cross3(Ab, p, t1);
+                    cross3(V, vp, t2);
+                    for (int i = 0; i < 3; ++i) ap[i] = Ab[3 + i] + t1[i] + t2[i];
+                }
+                for (int r = 0; r < d; ++r) a->B[r0 + r] = ap[sel[r]];
+            }
         }
         /* w = Kp e + Kd de + w_ff */
         const double *kp = a->kp + a->gain_ptr[t], *kd = a->kd + a->gain_ptr[t];
@@ -268,6 +303,21 @@ int gproj_tasks(const gproj_task_args *a) {
                 s2 += kd[r * d + c] * dE[c];
             }
             a->W[r0 + r] = s1 + s2 + a->ff[r0 + r];
+        }
+        if (a->accel) {
+            const double *kpa = a->kpa + a->gain_ptr[t], *kda = a->kda + a->gain_ptr[t];
+            const int acc = a->ttype[t] == 0 ? 2 * d : 6; /* the target's acceleration block */
+            for (int r = 0; r < d; ++r) {
+                double s1 = 0.0, s2 = 0.0;
+                for (int c = 0; c < d; ++c) {
+                    s1 += kpa[r * d + c] * E[c];
+                    s2 += kda[r * d + c] * dE[c];
+                }
+                const double ad = tg[acc + (a->ttype[t] == 0 ? r : sel[r])];
+                const double astar = ad + s1 + s2;
+                a->A[r0 + r] = astar;
+                a->B[r0 + r] = astar - a->B[r0 + r];
+            }
         }
     }
     return 0;
@@ -281,7 +331,8 @@ typedef struct {
     const gproj_analytical_args *ana;     /* or NULL */
     const gproj_bounds_args *bounds;      /* or NULL */
     const gproj_wrench_args *wrench;      /* or NULL */
-    const double *dtD, *damping;          /* wrench: Mt = M + dtD (n x n), bias = h + damping * dq */
+    const double *dtD, *damping;          /* QP: Mt = M + dtD (n x n), bias = h + damping * dq */
+    const gproj_dynamics_args *dynamics;  /* or NULL */
 } gproj_cycle_args;
 
 static int all_finite(const double *x, const double *y, int n) { /* sum of squares finite (huge counts too) */
@@ -306,17 +357,17 @@ int gproj_cycle(const gproj_cycle_args *c) {
         if (code != 0) return code;
         return all_finite(c->ana->tau, NULL, c->ana->n) ? 0 : 2;
     }
-    if (c->wrench) {
+    if (c->wrench || c->dynamics) {
         const gproj_model_args *m = c->model;
-        const gproj_wrench_args *w = c->wrench;
         const int n = m->n;
-        double *Mt = (double *)w->Mt, *bias = (double *)w->bias;
+        double *Mt = (double *)(c->wrench ? c->wrench->Mt : c->dynamics->Mt);
+        double *bias = (double *)(c->wrench ? c->wrench->bias : c->dynamics->bias);
         for (int i = 0; i < n * n; ++i) Mt[i] = m->M[i] + c->dtD[i];
         for (int i = 0; i < n; ++i) bias[i] = c->damping[i] * m->dq[i] + m->h[i];
         if (c->bounds) gproj_joint_bounds(c->bounds);
-        code = gproj_wrench_qp(w);
+        code = c->wrench ? gproj_wrench_qp(c->wrench) : gproj_dynamics_qp(c->dynamics);
         if (code != 0) return code;
-        return all_finite(w->tau0, NULL, n) ? 0 : 2;
+        return all_finite(c->wrench ? c->wrench->tau0 : c->dynamics->tau0, NULL, n) ? 0 : 2;
     }
     return 0;
 }
