@@ -303,9 +303,10 @@ def run_benchmark(
     add("analytical", ana.compute, states, compiled_cycle=ana.compiled_cycle)
     ana_py = make_controller("analytical", sc.robot, sc.stack, compiled_cycle=False)
     add("analytical (Python front end)", ana_py.compute, states, compiled_cycle=False)
-    wr_py = make_controller("qp", sc.robot, sc.stack, compiled_cycle=False)
-    row = add("qp/wrench (proxqp, Python front end)", wr_py.compute, states, compiled_cycle=False)
-    row["solved_fraction"] = getattr(wr_py, "solves", 0) / max(wr_py.cycles, 1)
+    for form in ("wrench", "dynamics"):
+        py = make_controller("qp", sc.robot, sc.stack, formulation=form, compiled_cycle=False)
+        row = add(f"qp/{form} (proxqp, Python front end)", py.compute, states, compiled_cycle=False)
+        row["solved_fraction"] = getattr(py, "solves", 0) / max(py.cycles, 1)
     for s in solver_list:
         for form in ("wrench", "dynamics"):
             c = make_controller("qp", sc.robot, sc.stack, formulation=form, solver=s)
@@ -335,6 +336,7 @@ def run_benchmark(
         for name, c in (
             ("analytical", make_controller("analytical", sc.robot, sc.stack)),
             ("qp/wrench (proxqp)", make_controller("qp", sc.robot, sc.stack)),
+            ("qp/dynamics (proxqp)", make_controller("qp", sc.robot, sc.stack, formulation="dynamics")),
         )
         if c.compiled_cycle
     ]
