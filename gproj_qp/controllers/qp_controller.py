@@ -253,6 +253,7 @@ class QPController(Controller):
         self._use_native = self._native_wrench_ready() and native_command
         self._nw: dict[str, np.ndarray] | None = None
         self._nd: dict[str, np.ndarray] | None = None
+        self._nd_factors: np.ndarray | None = None  # the factors w_task was computed from
         self._factors_key: bytes | None = None
         self._factors = np.ones(len(stack))
         self._problems: dict[tuple[int, bool], QPProblem] = {}
@@ -280,7 +281,8 @@ class QPController(Controller):
         always = not self.skip_solve_when_feasible
         if always:  # the kernel builds the QP: it needs the priority factors
             b["factors"][:] = self.priority_factors(alpha)
-        a.build = int(always)
+        if a.build != always:
+            a.build = int(always)
         cyc = self._cycle
         if cyc.run(q, dq, t, alpha) != 0:
             return None  # a non-finite state or torque, M~ not PD: the Python path reports it
@@ -292,7 +294,7 @@ class QPController(Controller):
                 return None
         W, rows = b["W"].copy(), self._rows
         res = self._wrench_native_result(b, [W[r] for r in rows])
-        if not math.isfinite(res.tau @ res.tau):
+        if res.status != "unconstrained" and not math.isfinite(res.tau @ res.tau):  # (tau0: checked in C)
             return None
         E = cyc.E.copy()
         res.task_errors = [E[r] for r in rows]
@@ -758,14 +760,19 @@ class QPController(Controller):
         b = self._nd
         if b is None:  # pragma: no cover - set up with the compiled cycle
             return None
-        np.multiply(self.priority_factors(alpha), self._nd_user_w, out=b["w_task"])
-        self._nd_args.build = 0 if self.skip_solve_when_feasible else 1
+        factors = self.priority_factors(alpha)  # the same object while alpha holds
+        if factors is not self._nd_factors:
+            np.multiply(factors, self._nd_user_w, out=b["w_task"])
+            self._nd_factors = factors
+        build = 0 if self.skip_solve_when_feasible else 1
+        if self._nd_args.build != build:
+            self._nd_args.build = build
         cyc = self._cycle
         if cyc.run(q, dq, t, alpha) != 0:
             return None  # a non-finite state or torque, a block not PD: the Python path reports it
         A, rows = cyc.A.copy(), self._rows
         res = self._dynamics_native_result(b, [A[r] for r in rows], self._P)
-        if not math.isfinite(res.tau @ res.tau):
+        if res.status != "unconstrained" and not math.isfinite(res.tau @ res.tau):  # (tau0: checked in C)
             return None
         E = cyc.E.copy()
         res.task_errors = [E[r] for r in rows]
@@ -802,12 +809,13 @@ class QPController(Controller):
         n, nt = self.nv, len(self.stack)
         y0 = b["y0"]
         if b["feasible"][0] and self.skip_solve_when_feasible:
+            y = y0.copy()
             return ControlResult(
                 b["tau0"].copy(),
                 status="unconstrained",
                 task_commands=commands,
                 ddq=b["ddq0"].copy(),
-                task_accelerations=[y0[i * n : (i + 1) * n].copy() for i in range(nt)],
+                task_accelerations=[y[i * n : (i + 1) * n] for i in range(nt)],
             )
         p = self._nd_problem
         ny = nt * n
