@@ -96,6 +96,31 @@ def test_matrix_gains_and_feedforward(robot):
     np.testing.assert_allclose(task.wrench(t), Kp @ t.error + [0, 0, 5.0], atol=1e-12)
 
 
+def test_gains_are_replaced_validated_and_never_mutated(robot):
+    task = g.PositionTask("ee", robot, "ee", [0.6, 0.1, 0.3], kp=100.0, kd=10.0)
+    first = task.kp
+    task.kp = 250.0  # a number, a diagonal or a matrix: validated into a new Gain
+    assert task.kp is not first and task.kp.value == 250.0 and first.value == 100.0
+    task.kd = [1.0, 2.0, 3.0]
+    np.testing.assert_array_equal(task.kd.matrix, np.diag([1.0, 2.0, 3.0]))
+    task.wrench_feedforward = [0.0, 0.0, 2.0]
+    t = task.compute(robot.state(), 0.0)
+    np.testing.assert_allclose(task.wrench(t), 250.0 * t.error + task.kd.matrix @ t.error_rate + [0, 0, 2.0])
+    with pytest.raises(g.GainError, match="task 'ee': kp must be > 0"):
+        task.kp = -1.0
+    with pytest.raises(g.GainError, match="immutable; assign a new gain"):
+        task.kp.value = 5.0
+    with pytest.raises(g.ShapeError, match="wrench_feedforward"):
+        task.wrench_feedforward = [1.0, 2.0]
+    assert task.kp.value == 250.0
+    task.target = [0.5, 0.0, 0.4]  # a point becomes a ConstantTarget
+    assert isinstance(task.target, g.ConstantTarget)
+    with pytest.raises(g.ShapeError, match="task 'ee': target"):
+        task.target = [0.5, 0.0]
+    with pytest.raises(g.RangeError, match="the trajectory has dimension 2, the task needs 3"):
+        task.target = g.MinimumJerk([0.0, 0.0], [1.0, 1.0], 0.0, 1.0)
+
+
 @pytest.mark.parametrize(
     ("kp", "message"),
     [

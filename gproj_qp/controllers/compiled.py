@@ -1,23 +1,25 @@
 """The compiled control cycle: model, tasks, projectors and command in one C call.
 
-On the Python path a cycle makes some thirty Python-level calls (Pinocchio, every task,
-the projector kernel, the command kernel, the result), and at 1 kHz their overhead is
-most of the time. Where the robot and the stack allow it, the controllers run the whole
+On the Python path a cycle makes some fifty Python-level calls (Pinocchio, every task,
+the projector kernel, the command kernel, the result), and their overhead is most of
+the time. Where the robot and the stack allow it, the controllers run the whole
 cycle in ``gproj_qp/native/cycle.c`` instead:
 
 * the model: forward kinematics, g(q) and (for the QP) M(q) and h(q, dq) of a serial
   chain of 1-DoF revolute or prismatic joints, from the Pinocchio model's joint
   placements, axes, inertias, armature and gravity (equal to Pinocchio to rounding,
   tested);
-* the terms and PD wrenches of :class:`~gproj_qp.PostureTask` and
-  :class:`~gproj_qp.PositionTask` (exact classes: a subclass may change ``compute``);
-* the stack's projectors, then the analytical torque, or the joint bounds and the
-  wrench formulation's unconstrained optimum and feasibility test.
+* the terms and PD laws (wrenches; desired accelerations and drifts for the dynamics
+  formulation) of :class:`~gproj_qp.PostureTask` and :class:`~gproj_qp.PositionTask`
+  (exact classes: a subclass may change ``compute``);
+* the stack's projectors, then the analytical torque, or the joint bounds and the QP
+  formulation's unconstrained optimum, feasibility test and (if infeasible) its QP
+  matrices, which the solver then solves.
 
 Python keeps what may change between cycles: the priority matrix alpha(t), the targets
 sampled at t, and the gains and targets a user may replace on a task (checked by
 identity every cycle). Anything else -- other task types, branched or multi-DoF joints,
-the dynamics formulation, user constraints -- runs the Python path; ``compiled_cycle``
+user constraints, matrix task weights, ``task_damping`` -- runs the Python path; ``compiled_cycle``
 on a controller says which one runs, and :func:`unsupported_reason` why not. Both paths
 give the same torques (tested to 1e-10 N m along closed-loop runs).
 
@@ -177,9 +179,10 @@ class CompiledCycle:
     """The whole cycle of one controller in one C call (see the module docstring).
 
     Built by :class:`~gproj_qp.controllers.base.Controller` when ``kernels`` allows it and
-    :func:`unsupported_reason` returns None. ``mode`` is ``"analytical"`` or ``"wrench"``;
-    the analytical mode writes the controller's torque buffer, the wrench mode the
-    buffers of its native wrench kernel (``QPController._nw``).
+    :func:`unsupported_reason` returns None. ``mode`` is ``"analytical"``, ``"wrench"`` or
+    ``"dynamics"``: the analytical mode writes the controller's torque buffer, the QP
+    modes the buffers of its native wrench or dynamics kernel (``QPController._nw``,
+    ``_nd``).
     """
 
     def __init__(self, ctrl: Any, mode: str, lib: ctypes.CDLL) -> None:

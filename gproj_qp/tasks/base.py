@@ -46,10 +46,11 @@ class Gain:
     """A scalar or a symmetric matrix gain of a ``dim``-dimensional task.
 
     ``definite=True`` requires positive definiteness (stiffness), else semi-definiteness
-    (damping). Scalars are kept as scalars (fast path).
+    (damping). Scalars are kept as scalars (fast path). Immutable: to change a task's
+    gain, assign a new one (``task.kp = Gain(...)`` or ``task.kp = 200.0``).
     """
 
-    __slots__ = ("dim", "is_scalar", "matrix", "name", "value")
+    __slots__ = ("_frozen", "dim", "is_scalar", "matrix", "name", "value")
     value: float
     matrix: np.ndarray
     is_scalar: bool
@@ -79,6 +80,7 @@ class Gain:
             self.is_scalar = True
             self.value = g
             self.matrix = readonly(np.eye(dim) * g)
+            self._frozen = True
             return
         if arr.ndim == 1 and arr.shape == (dim,):
             arr = np.diag(arr)
@@ -96,6 +98,13 @@ class Gain:
         self.is_scalar = False
         self.value = float("nan")
         self.matrix = readonly(arr)
+        self._frozen = True
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        # immutable once built: a controller may have compiled it (replace the task's gain)
+        if getattr(self, "_frozen", False):
+            raise GainError(f"{self.name} is immutable; assign a new gain to the task instead (task.kp = ...)")
+        object.__setattr__(self, name, value)
 
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
         return self.value * x if self.is_scalar else self.matrix @ x
@@ -136,25 +145,71 @@ class Task(ABC):
             raise InputError(f"a task name must be a non-empty string, got {name!r}")
         self.name = name
         self.dim = int(dim)
-        self.kp = Gain(kp, self.dim, f"task {name!r}: kp", definite=True)
-        self.kd = Gain(kd, self.dim, f"task {name!r}: kd", definite=False)
         if (accel_kp is None) != (accel_kd is None):
             raise GainError(f"task {name!r}: give both accel_kp and accel_kd, or neither")
-        self.accel_kp = (
-            None if accel_kp is None else Gain(accel_kp, self.dim, f"task {name!r}: accel_kp", definite=True)
-        )
-        self.accel_kd = (
-            None if accel_kd is None else Gain(accel_kd, self.dim, f"task {name!r}: accel_kd", definite=False)
-        )
+        self.kp = kp
+        self.kd = kd
+        self.accel_kp = accel_kp
+        self.accel_kd = accel_kd
         self.weight = Gain(weight, self.dim, f"task {name!r}: weight", definite=True)
-        if wrench_feedforward is None:
-            self.wrench_feedforward = None
-        else:
-            from ..validation import as_vector
+        self.wrench_feedforward = wrench_feedforward
 
-            self.wrench_feedforward = readonly(
-                as_vector(wrench_feedforward, self.dim, f"task {name!r}: wrench_feedforward")
-            )
+    # Gains and the feed-forward may be replaced between cycles (each assignment is
+    # validated and makes a new object, which the compiled cycle notices); a Gain itself
+    # is immutable.
+    @property
+    def kp(self) -> Gain:
+        """Stiffness of the wrench law (N/m, N m/rad), positive definite."""
+        return self._kp
+
+    @kp.setter
+    def kp(self, value: Any) -> None:
+        self._kp = Gain(value, self.dim, f"task {self.name!r}: kp", definite=True)
+
+    @property
+    def kd(self) -> Gain:
+        """Damping of the wrench law (N s/m, N m s/rad), positive semi-definite."""
+        return self._kd
+
+    @kd.setter
+    def kd(self, value: Any) -> None:
+        self._kd = Gain(value, self.dim, f"task {self.name!r}: kd", definite=False)
+
+    @property
+    def accel_kp(self) -> Gain | None:
+        """Stiffness of the acceleration law [1/s^2] (``dynamics``), or None."""
+        return self._accel_kp
+
+    @accel_kp.setter
+    def accel_kp(self, value: Any) -> None:
+        self._accel_kp = (
+            None if value is None else Gain(value, self.dim, f"task {self.name!r}: accel_kp", definite=True)
+        )
+
+    @property
+    def accel_kd(self) -> Gain | None:
+        """Damping of the acceleration law [1/s] (``dynamics``), or None."""
+        return self._accel_kd
+
+    @accel_kd.setter
+    def accel_kd(self, value: Any) -> None:
+        self._accel_kd = (
+            None if value is None else Gain(value, self.dim, f"task {self.name!r}: accel_kd", definite=False)
+        )
+
+    @property
+    def wrench_feedforward(self) -> np.ndarray | None:
+        """Constant feed-forward wrench ``w_ff`` (task units), or None."""
+        return self._wrench_feedforward
+
+    @wrench_feedforward.setter
+    def wrench_feedforward(self, value: Any) -> None:
+        if value is None:
+            self._wrench_feedforward = None
+            return
+        from ..validation import as_vector
+
+        self._wrench_feedforward = readonly(as_vector(value, self.dim, f"task {self.name!r}: wrench_feedforward"))
 
     @abstractmethod
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:

@@ -31,9 +31,18 @@ class PoseTask(Task):
         self.frame = frame
         self.frame_id = robot.frame_id(frame)
         super().__init__(name, 6, **gains)
-        self.target: Trajectory = as_trajectory(position, 3, f"task {name!r}: position")
+        self.target = position
         self.target_rotation = readonly(as_rotation(rotation, f"task {name!r}: rotation"))
         self._zero3 = np.zeros(3)
+
+    @property
+    def target(self) -> Trajectory:
+        """The position target (a :class:`~gproj_qp.Trajectory`); assign a point or a trajectory to replace it."""
+        return self._target
+
+    @target.setter
+    def target(self, value: Any) -> None:
+        self._target = as_trajectory(value, 3, f"task {self.name!r}: position")
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
         pd, vd, ad = self.target.sample(t)

@@ -44,8 +44,17 @@ class PositionTask(Task):
         self.axes = axes
         self.rows = parse_axes(axes, name)
         super().__init__(name, len(self.rows), **gains)
-        self.target: Trajectory = as_trajectory(target, 3, f"task {name!r}: target")
+        self.target = target
         self._full = len(self.rows) == 3
+
+    @property
+    def target(self) -> Trajectory:
+        """The target (a :class:`~gproj_qp.Trajectory`); assign a point or a trajectory to replace it."""
+        return self._target
+
+    @target.setter
+    def target(self, value: Any) -> None:
+        self._target = as_trajectory(value, 3, f"task {self.name!r}: target")
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
         pd, vd, ad = self.target.sample(t)

@@ -49,12 +49,21 @@ class PostureTask(Task):
         super().__init__(name, len(names), **gains)
         if target is None:
             target = robot.q0[self.indices]
-        self.target: Trajectory = as_trajectory(target, self.dim, f"task {name!r}: target")
+        self.target = target
         J = np.zeros((self.dim, robot.nv))
         J[np.arange(self.dim), self.indices] = 1.0
         self._J = readonly(J)
         self._zero = readonly(np.zeros(self.dim))
         self._all = self.dim == robot.nv and np.array_equal(self.indices, np.arange(robot.nv))
+
+    @property
+    def target(self) -> Trajectory:
+        """The target (a :class:`~gproj_qp.Trajectory`); assign a point or a trajectory to replace it."""
+        return self._target
+
+    @target.setter
+    def target(self, value: Any) -> None:
+        self._target = as_trajectory(value, self.dim, f"task {self.name!r}: target")
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
         qd, vd, ad = self.target.sample(t)
