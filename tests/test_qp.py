@@ -534,3 +534,43 @@ def test_signed_joint_bounds_equal_the_term_by_term_formulas(rng, position, velo
         np.testing.assert_allclose(hi, hi_r, rtol=1e-14, atol=1e-9)
         np.testing.assert_array_equal(lo, lo_n)  # the kernel is the signed form, op for op
         np.testing.assert_array_equal(hi, hi_n)
+
+
+def test_without_the_native_kernels_everything_runs_on_numpy(scenario, robot, rng):
+    """GPROJ_QP_NATIVE=0 (as on a machine without a C compiler): the numpy path, the
+    reason stated, the same torques as this process's default path."""
+    import json
+    import os
+    import subprocess
+
+    states = _states(robot, rng, 3)
+    code = (
+        "import json, sys, numpy as np, gproj_qp as g\n"
+        "sc = g.load_scenario('icra2015-static')\n"
+        "states = json.loads(sys.stdin.read())\n"
+        "out = []\n"
+        "for be, opts in (('analytical', {}), ('qp', {}), ('qp', {'formulation': 'dynamics'})):\n"
+        "    c = g.make_controller(be, sc.robot, sc.stack, **opts)\n"
+        "    taus = [c.compute(np.array(q), np.array(dq), 6.5).tau.tolist() for q, dq in states]\n"
+        "    out.append([c.compiled_cycle, c.compiled_cycle_reason, c.projector.backend, taus])\n"
+        "print(json.dumps(out))\n"
+    )
+    env = dict(os.environ, GPROJ_QP_NATIVE="0")
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        input=json.dumps([[q.tolist(), dq.tolist()] for q, dq in states]),
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads(proc.stdout)
+    for (be, opts), (compiled, reason, proj_backend, taus) in zip(
+        (("analytical", {}), ("qp", {}), ("qp", {"formulation": "dynamics"})), results, strict=True
+    ):
+        assert not compiled and "native kernels are not in use" in reason and proj_backend == "numpy"
+        ctrl = make_controller(be, robot, scenario.stack, **opts)
+        for (q, dq), tau in zip(states, taus, strict=True):
+            np.testing.assert_allclose(tau, ctrl.compute(q, dq, 6.5).tau, atol=1e-8)

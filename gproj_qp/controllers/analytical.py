@@ -52,7 +52,7 @@ class AnalyticalController(Controller):
                 tau=self._tau.ctypes.data,
             )
             self._args_addr = ctypes.addressof(self._args)
-        self._setup_compiled_cycle("analytical" if self._native is not None else None)
+        self._setup_compiled_cycle("analytical")
 
     def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
         alpha = self.stack.alpha_at(t)
