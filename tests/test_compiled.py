@@ -190,18 +190,60 @@ def test_compiled_cycle_faults_like_the_python_path(scenario, robot):
     assert np.all(np.isfinite(a.tau))
 
 
+def _frame_stack(robot):
+    """Pose, orientation and position tasks (a moving target, an axis subset), a posture."""
+    gains = {"accel_kp": 25.0, "accel_kd": 10.0}
+    R0 = robot.state().frame_rotation(robot.frame_id("ee"))
+    Rd = pin.exp3(np.array([0.3, -0.2, 0.1])) @ R0
+    move = g.MinimumJerk([0.5, 0.0, 0.5], [0.45, 0.1, 0.55], 0.0, 1.5)
+    stack = g.TaskStack(
+        [
+            g.PoseTask("pose", robot, "ee", move, Rd, kp=[300] * 3 + [20] * 3, kd=[60] * 3 + [2] * 3, **gains),
+            g.OrientationTask("tilt", robot, "link6", pin.exp3(np.array([0.0, 0.4, 0.0])), kp=10.0, kd=1.0, **gains),
+            g.PositionTask("elbow", robot, "elbow", [0.05, 0.05, 0.65], axes="xz", kp=200.0, kd=30.0, **gains),
+            g.PostureTask("posture", robot, kp=5.0, kd=0.5, **gains),
+        ],
+        priority="pose > tilt > elbow > posture",
+    )
+    stack.transition_to("tilt > pose > elbow > posture", start=1.0, duration=0.5)
+    return stack
+
+
+@pytest.mark.parametrize(("backend", "opts"), [("analytical", {}), ("qp", {}), ("qp", {"formulation": "dynamics"})])
+def test_compiled_cycle_with_pose_and_orientation_tasks_gives_the_python_path(robot, backend, opts):
+    stack = _frame_stack(robot)
+    fast = g.make_controller(backend, robot, stack, **opts)
+    ref = g.make_controller(backend, robot, stack, compiled_cycle=False, **opts)
+    assert fast.compiled_cycle, fast.compiled_cycle_reason
+    log = g.Simulation(g.make_controller(backend, robot, stack, **opts)).run(2.0).log
+    for q, dq, t in zip(log["q"][::10], log["dq"][::10], log["t"][::10], strict=True):
+        a, b = fast.compute(q, dq, float(t)), ref.compute(q, dq, float(t))
+        # where a limit binds, both solve a QP (equal to rounding) to the solver's tolerance
+        _assert_same(a, b, atol=1e-6 if a.status == "ok" and backend == "qp" else 1e-10)
+    # an orientation error near pi takes the diagonal branch of the logarithm
+    R6 = robot.state().frame_rotation(robot.frame_id("link6"))
+    stack["tilt"].target_rotation = pin.exp3(np.array([0.0, 0.0, np.pi - 1e-3])) @ R6
+    q0, dq0 = robot.q0.copy(), np.zeros(robot.nv)
+    a, b = fast.compute(q0, dq0, 0.5), ref.compute(q0, dq0, 0.5)
+    _assert_same(a, b, atol=1e-8)
+    assert abs(np.linalg.norm(a.task_errors[1]) - (np.pi - 1e-3)) < 1e-9
+
+
 def test_compiled_cycle_says_why_it_does_not_run(robot, scenario):
+    class Custom(g.PositionTask):  # a subclass may compute anything: the Python path runs it
+        pass
+
     stack = g.TaskStack(
         [
             g.PostureTask("posture", robot, kp=5.0, kd=0.5),
-            g.OrientationTask("tool", robot, "ee", np.eye(3), kp=5, kd=1),
+            Custom("tool", robot, "ee", [0.5, 0.0, 0.5], kp=5.0, kd=1.0),
         ],
         priority="tool > posture",
     )
     ctrl = g.AnalyticalController(robot, stack)
-    assert not ctrl.compiled_cycle and "OrientationTask" in ctrl.compiled_cycle_reason
-    assert "OrientationTask" in unsupported_reason(robot, stack)
-    with pytest.raises(g.InputError, match=r"compiled_cycle=True.*OrientationTask"):
+    assert not ctrl.compiled_cycle and "is a Custom" in ctrl.compiled_cycle_reason
+    assert "Custom" in unsupported_reason(robot, stack)
+    with pytest.raises(g.InputError, match=r"compiled_cycle=True.*Custom"):
         g.AnalyticalController(robot, stack, compiled_cycle=True)
     damped = g.QPController(robot, scenario.stack, formulation="dynamics", task_damping=0.5)
     assert not damped.compiled_cycle and "task_damping" in damped.compiled_cycle_reason

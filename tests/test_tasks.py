@@ -119,6 +119,11 @@ def test_gains_are_replaced_validated_and_never_mutated(robot):
         task.target = [0.5, 0.0]
     with pytest.raises(g.RangeError, match="the trajectory has dimension 2, the task needs 3"):
         task.target = g.MinimumJerk([0.0, 0.0], [1.0, 1.0], 0.0, 1.0)
+    tool = g.OrientationTask("tool", robot, "ee", np.eye(3), kp=1.0, kd=0.1)
+    tool.target_rotation = [1.0, 0.0, 0.0, 0.0]  # a unit quaternion (w, x, y, z)
+    np.testing.assert_array_equal(tool.target_rotation, np.eye(3))
+    with pytest.raises(g.InputError, match="task 'tool': target: the matrix is not a rotation"):
+        tool.target_rotation = 2.0 * np.eye(3)
 
 
 @pytest.mark.parametrize(

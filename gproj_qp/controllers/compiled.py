@@ -10,15 +10,16 @@ cycle in ``gproj_qp/native/cycle.c`` instead:
   placements, axes, inertias, armature and gravity (equal to Pinocchio to rounding,
   tested);
 * the terms and PD laws (wrenches; desired accelerations and drifts for the dynamics
-  formulation) of :class:`~gproj_qp.PostureTask` and :class:`~gproj_qp.PositionTask`
-  (exact classes: a subclass may change ``compute``);
+  formulation) of :class:`~gproj_qp.PostureTask`, :class:`~gproj_qp.PositionTask`,
+  :class:`~gproj_qp.OrientationTask` and :class:`~gproj_qp.PoseTask` (exact classes: a
+  subclass may change ``compute``);
 * the stack's projectors, then the analytical torque, or the joint bounds and the QP
   formulation's unconstrained optimum, feasibility test and (if infeasible) its QP
   matrices, which the solver then solves.
 
 Python keeps what may change between cycles: the priority matrix alpha(t), the targets
 sampled at t, and the gains and targets a user may replace on a task (checked by
-identity every cycle). Anything else -- other task types, branched or multi-DoF joints,
+identity every cycle). Anything else -- user-defined task classes, branched or multi-DoF joints,
 user constraints, matrix task weights, ``task_damping`` -- runs the Python path; ``compiled_cycle``
 on a controller says which one runs, and :func:`unsupported_reason` why not. Both paths
 give the same torques (tested to 1e-10 N m along closed-loop runs).
@@ -34,6 +35,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..tasks.orientation_task import OrientationTask
+from ..tasks.pose_task import PoseTask
 from ..tasks.position_task import PositionTask
 from ..tasks.posture_task import PostureTask
 from ..trajectories import ConstantTarget
@@ -77,6 +80,9 @@ def model_unsupported_reason(model: Any) -> str | None:
     return None
 
 
+_COMPILED_TASKS = (PostureTask, PositionTask, OrientationTask, PoseTask)
+
+
 def unsupported_reason(robot: Robot, stack: TaskStack) -> str | None:
     """Why a robot and stack cannot run the compiled cycle (None: they can)."""
     reason = model_unsupported_reason(robot.model)
@@ -85,8 +91,11 @@ def unsupported_reason(robot: Robot, stack: TaskStack) -> str | None:
     if robot.nv > 64:
         return "more than 64 joints"
     for task in stack.tasks:
-        if type(task) not in (PostureTask, PositionTask):
-            return f"task {task.name!r} is a {type(task).__name__} (compiled: PostureTask and PositionTask)"
+        if type(task) not in _COMPILED_TASKS:
+            return (
+                f"task {task.name!r} is a {type(task).__name__} "
+                "(compiled: PostureTask, PositionTask, OrientationTask, PoseTask)"
+            )
     return None
 
 
@@ -210,14 +219,18 @@ class CompiledCycle:
                 fR.append(np.eye(3).ravel())
                 fp.append(np.zeros(3))
                 tgt_ptr.append(tgt_ptr[-1] + 3 * task.dim)
-            else:
-                ttype.append(1)
-                sel.extend(int(i) for i in task.rows)
+            else:  # frame tasks: rows of [position; orientation]
+                if isinstance(task, PositionTask):
+                    ttype.append(1)
+                    sel.extend(int(i) for i in task.rows)
+                else:
+                    ttype.append(2)
+                    sel.extend([3, 4, 5] if isinstance(task, OrientationTask) else range(6))
                 parent, R, p = pinocchio_frame(robot, task.frame_id)
                 fjoint.append(parent)
                 fR.append(R.ravel())
                 fp.append(p)
-                tgt_ptr.append(tgt_ptr[-1] + 9)
+                tgt_ptr.append(tgt_ptr[-1] + 18)  # p_d, v_d, a_d, R_d
             sel_ptr.append(len(sel))
             gain_ptr.append(gain_ptr[-1] + task.dim * task.dim)
         i32 = np.int32
@@ -268,6 +281,8 @@ class CompiledCycle:
         self.targets = [slice(tgt_ptr[i], tgt_ptr[i + 1]) for i in range(nt)]
         self.gains = [slice(gain_ptr[i], gain_ptr[i + 1]) for i in range(nt)]
         self._bound: list[tuple[Any, ...] | None] = [None] * nt
+        self._has_target = [not isinstance(task, OrientationTask) for task in self.tasks]
+        self._has_rotation = [isinstance(task, (OrientationTask, PoseTask)) for task in self.tasks]
         self.task_args = native.TaskArgs(
             ntask=nt,
             m=m,
@@ -334,19 +349,26 @@ class CompiledCycle:
             b["kda"][self.gains[i]] = task.accel_kd.matrix.ravel()
         sl = slice(self.buf["row0"][i], self.buf["row0"][i + 1])
         b["ff"][sl] = 0.0 if task.wrench_feedforward is None else task.wrench_feedforward
-        key = (task.kp, task.kd, task.wrench_feedforward, task.target, task.accel_kp, task.accel_kd)
-        if isinstance(task.target, ConstantTarget):
-            self._write_target(i, task.target, 0.0)
+        target = task.target if self._has_target[i] else None
+        rotation = task.target_rotation if self._has_rotation[i] else None
+        key = (task.kp, task.kd, task.wrench_feedforward, target, task.accel_kp, task.accel_kd, rotation)
+        tg = b["target"][self.targets[i]]
+        if rotation is not None:
+            tg[9:18] = np.asarray(rotation, dtype=float).ravel()
+        if target is None:  # an orientation task: its rotation is fixed
+            tg[:9] = 0.0
+        elif isinstance(target, ConstantTarget):
+            self._write_target(i, target, 0.0)
         self._bound[i] = key
         return key
 
     def _write_target(self, i: int, trajectory: Any, t: float) -> None:
         p, v, a = trajectory.sample(t)
         tg = self.buf["target"][self.targets[i]]
-        k = tg.shape[0] // 3
+        k = p.shape[0]
         tg[:k] = p
         tg[k : 2 * k] = v
-        tg[2 * k :] = a
+        tg[2 * k : 3 * k] = a
 
     def run(self, q: np.ndarray, dq: np.ndarray, t: float, alpha: np.ndarray) -> int:
         """One cycle at ``q`` [rad], ``dq`` [rad/s], ``t`` [s] with priority matrix ``alpha``:
@@ -363,10 +385,10 @@ class CompiledCycle:
         mq = self.model.q
         mq[:] = q
         self.model.dq[:] = dq
-        bound = self._bound
+        bound, has_target, has_rotation = self._bound, self._has_target, self._has_rotation
         for i, task in enumerate(self.tasks):
             key = bound[i]
-            target = task.target
+            target = task.target if has_target[i] else None
             if (
                 key is None
                 or key[0] is not task.kp
@@ -375,9 +397,10 @@ class CompiledCycle:
                 or key[3] is not target
                 or key[4] is not task.accel_kp
                 or key[5] is not task.accel_kd
+                or (has_rotation[i] and key[6] is not task.target_rotation)
             ):
                 self._bind_task(i, task)
-            if type(target) is not ConstantTarget:
+            if target is not None and type(target) is not ConstantTarget:
                 self._write_target(i, target, t)
         proj = self._proj
         if id(alpha) != self._alpha_id:

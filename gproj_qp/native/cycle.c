@@ -13,7 +13,7 @@
  *                 results equal Pinocchio's to rounding (tested).
  *   gproj_tasks:  errors, rates, Jacobians (LOCAL_WORLD_ALIGNED), PD wrenches and (for
  *                 the dynamics formulation) desired accelerations and drifts dJ dq of
- *                 joint-posture and frame-position tasks.
+ *                 joint-posture tasks and frame tasks (position, orientation, pose).
  *   gproj_cycle:  model -> tasks -> gproj_stack_projectors -> the analytical torque, or
  *                 the joint bounds and the wrench (or dynamics) formulation's
  *                 unconstrained optimum, feasibility test and, if needed, its QP (which
@@ -208,16 +208,46 @@ int gproj_model(const gproj_model_args *a) {
 }
 
 /* ------------------------------------------------------------------------- tasks */
+/* w = log(R) in R^3 (rotation vector, |w| <= pi) of a rotation matrix R: the angle from
+ * the trace, the axis from the antisymmetric part; near pi (where sin -> 0) from the
+ * diagonal, R_ii = cos(th) + (1 - cos(th)) u_i^2, with the signs of the antisymmetric part. */
+static void so3_log(const double *R, double *w) {
+    const double pi = 3.14159265358979323846;
+    double tr = R[0] + R[4] + R[8];
+    double th;
+    if (tr >= 3.0) {
+        tr = 3.0;
+        th = 0.0;
+    } else if (tr <= -1.0) {
+        tr = -1.0;
+        th = pi;
+    } else {
+        th = acos(0.5 * (tr - 1.0));
+    }
+    const double ax[3] = {R[7] - R[5], R[2] - R[6], R[3] - R[1]}; /* 2 sin(th) u */
+    if (th >= pi - 1e-2) {
+        const double c = 0.5 * (tr - 1.0), k = th * th / (1.0 - c);
+        for (int i = 0; i < 3; ++i) {
+            const double u2 = (R[4 * i] - c) * k; /* th^2 u_i^2 */
+            w[i] = (ax[i] > 0.0 ? 1.0 : -1.0) * (u2 > 0.0 ? sqrt(u2) : 0.0);
+        }
+    } else {
+        /* th / (2 sin th), with its series below 1e-4 rad */
+        const double h = th > 1e-4 ? 0.5 * th / sin(th) : 0.5 * (1.0 + th * th / 6.0);
+        for (int i = 0; i < 3; ++i) w[i] = h * ax[i];
+    }
+}
+
 typedef struct {
     int ntask, m, n;
-    const int *ttype;     /* 0 joint posture, 1 frame position */
+    const int *ttype;     /* 0 joint posture, 1 frame position, 2 frame with orientation rows */
     const int *row0;      /* ntask + 1: first row of each task in the stack */
     const int *sel_ptr;   /* ntask + 1 */
-    const int *sel;       /* posture: joint indices; position: world axes 0..2 */
+    const int *sel;       /* posture: joint indices; frame: rows of [position; orientation], 0..5 */
     const int *fjoint;    /* position: the frame's parent joint (0..n-1; -1: the world) */
     const double *fR, *fp; /* position: the frame's placement in that joint (ntask x 9, ntask x 3) */
-    const int *tgt_ptr;   /* ntask + 1: the target block of each task: position, velocity, acceleration */
-    const double *target; /* posture: q_d, dq_d, ddq_d of the selected joints; position: p_d, v_d, a_d (3 x 3) */
+    const int *tgt_ptr;   /* ntask + 1: the target block of each task */
+    const double *target; /* posture: q_d, dq_d, ddq_d of the selected joints; frame: p_d, v_d, a_d, R_d (3 x 3 + 9) */
     const int *gain_ptr;  /* ntask + 1: offsets of dim x dim gain matrices */
     const double *kp, *kd, *ff; /* gains; feed-forward wrench (m) */
     const double *q, *dq;
@@ -249,39 +279,58 @@ int gproj_tasks(const gproj_task_args *a) {
                 for (int r = 0; r < d; ++r) a->B[r0 + r] = 0.0; /* the drift; a* is added below */
             }
         } else {
+            /* a frame task: rows sel[r] of the 6-D [position; orientation] terms */
             const int f = a->fjoint[t];
-            double p[3], J3[3 * 64], tmp[3];
+            double p[3], Rf[9], J6[6 * 64], tmp[3], e6[6], de6[6];
             if (n > 64) return -3;
             if (f < 0) {
                 memcpy(p, a->fp + 3 * t, sizeof p);
+                memcpy(Rf, a->fR + 9 * t, sizeof Rf);
             } else {
                 m3vec(a->R + 9 * f, a->fp + 3 * t, tmp);
                 for (int i = 0; i < 3; ++i) p[i] = a->o[3 * f + i] + tmp[i];
+                m3mul(a->R + 9 * f, a->fR + 9 * t, Rf);
             }
             memcpy(a->x + 3 * t, p, sizeof p);
-            for (int i = 0; i < 3 * n; ++i) J3[i] = 0.0;
+            for (int i = 0; i < 6 * n; ++i) J6[i] = 0.0;
             for (int j = 0; j <= f; ++j) {
                 const double *zj = a->z + 3 * j;
                 double col[3];
                 if (a->jtype[j] == 0) {
                     double rr[3] = {p[0] - a->o[3 * j], p[1] - a->o[3 * j + 1], p[2] - a->o[3 * j + 2]};
                     cross3(zj, rr, col);
+                    for (int i = 0; i < 3; ++i) J6[(3 + i) * n + j] = zj[i];
                 } else {
                     col[0] = zj[0], col[1] = zj[1], col[2] = zj[2];
                 }
-                for (int i = 0; i < 3; ++i) J3[i * n + j] = col[i];
+                for (int i = 0; i < 3; ++i) J6[i * n + j] = col[i];
+            }
+            /* errors: p_d - p; log(R_d R^T) (world axes); rates: v_d - v, -w (the target rotation is fixed) */
+            const int angular = a->ttype[t] == 2;
+            for (int i = 0; i < 3; ++i) {
+                e6[i] = tg[i] - p[i];
+                de6[i] = tg[3 + i] - dot(J6 + i * n, a->dq, n);
+                de6[3 + i] = -dot(J6 + (3 + i) * n, a->dq, n);
+            }
+            if (angular) {
+                double Rt[9], Re[9];
+                for (int r = 0; r < 3; ++r)
+                    for (int c = 0; c < 3; ++c) Rt[3 * r + c] = Rf[3 * c + r];
+                m3mul(tg + 9, Rt, Re);
+                so3_log(Re, e6 + 3);
+            } else {
+                e6[3] = e6[4] = e6[5] = 0.0;
             }
             for (int r = 0; r < d; ++r) {
                 const int ax = sel[r];
-                const double *Jr = J3 + ax * n;
-                memcpy(J + (size_t)r * n, Jr, sizeof(double) * (size_t)n);
-                E[r] = tg[ax] - p[ax];
-                dE[r] = tg[3 + ax] - dot(Jr, a->dq, n);
+                memcpy(J + (size_t)r * n, J6 + ax * n, sizeof(double) * (size_t)n);
+                E[r] = e6[ax];
+                dE[r] = de6[ax];
             }
             if (a->accel) {
-                /* classical acceleration of the frame origin at ddq = 0:
-                 * a_p = Ab_lin + Ab_ang x p + w x (v_O + w x p) (body f's twist (w, v_O)) */
-                double ap[3] = {0, 0, 0};
+                /* the frame's classical acceleration at ddq = 0 (body f's twist (w, v_O), drift Ab):
+                 * linear a_p = Ab_lin + Ab_ang x p + w x (v_O + w x p), angular Ab_ang */
+                double a6[6] = {0, 0, 0, 0, 0, 0};
                 if (f >= 0) {
                     const double *V = a->V + 6 * f, *Ab = a->Ab + 6 * f;
                     double t1[3], vp[3], t2[3];
@@ -289,9 +338,12 @@ int gproj_tasks(const gproj_task_args *a) {
                     for (int i = 0; i < 3; ++i) vp[i] = V[3 + i] + t1[i];
                     cross3(Ab, p, t1);
                     cross3(V, vp, t2);
-                    for (int i = 0; i < 3; ++i) ap[i] = Ab[3 + i] + t1[i] + t2[i];
+                    for (int i = 0; i < 3; ++i) {
+                        a6[i] = Ab[3 + i] + t1[i] + t2[i];
+                        a6[3 + i] = Ab[i];
+                    }
                 }
-                for (int r = 0; r < d; ++r) a->B[r0 + r] = ap[sel[r]];
+                for (int r = 0; r < d; ++r) a->B[r0 + r] = a6[sel[r]];
             }
         }
         /* w = Kp e + Kd de + w_ff */
@@ -306,14 +358,14 @@ int gproj_tasks(const gproj_task_args *a) {
         }
         if (a->accel) {
             const double *kpa = a->kpa + a->gain_ptr[t], *kda = a->kda + a->gain_ptr[t];
-            const int acc = a->ttype[t] == 0 ? 2 * d : 6; /* the target's acceleration block */
             for (int r = 0; r < d; ++r) {
                 double s1 = 0.0, s2 = 0.0;
                 for (int c = 0; c < d; ++c) {
                     s1 += kpa[r * d + c] * E[c];
                     s2 += kda[r * d + c] * dE[c];
                 }
-                const double ad = tg[acc + (a->ttype[t] == 0 ? r : sel[r])];
+                /* the target's acceleration: posture block 2, frame block 2 (linear rows; 0 for angular) */
+                const double ad = a->ttype[t] == 0 ? tg[2 * d + r] : (sel[r] < 3 ? tg[6 + sel[r]] : 0.0);
                 const double astar = ad + s1 + s2;
                 a->A[r0 + r] = astar;
                 a->B[r0 + r] = astar - a->B[r0 + r];

@@ -47,8 +47,17 @@ class OrientationTask(Task):
         self.frame = frame
         self.frame_id = robot.frame_id(frame)
         super().__init__(name, 3, **gains)
-        self.target_rotation = readonly(as_rotation(target, f"task {name!r}: target"))
+        self.target_rotation = target
         self._zero = readonly(np.zeros(3))
+
+    @property
+    def target_rotation(self) -> np.ndarray:
+        """The target rotation (3 x 3, frame to world); assign a matrix or a quaternion (w, x, y, z)."""
+        return self._target_rotation
+
+    @target_rotation.setter
+    def target_rotation(self, value: Any) -> None:
+        self._target_rotation = readonly(as_rotation(value, f"task {self.name!r}: target"))
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
         fid = self.frame_id

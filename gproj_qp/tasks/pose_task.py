@@ -32,7 +32,7 @@ class PoseTask(Task):
         self.frame_id = robot.frame_id(frame)
         super().__init__(name, 6, **gains)
         self.target = position
-        self.target_rotation = readonly(as_rotation(rotation, f"task {name!r}: rotation"))
+        self.target_rotation = rotation
         self._zero3 = np.zeros(3)
 
     @property
@@ -43,6 +43,15 @@ class PoseTask(Task):
     @target.setter
     def target(self, value: Any) -> None:
         self._target = as_trajectory(value, 3, f"task {self.name!r}: position")
+
+    @property
+    def target_rotation(self) -> np.ndarray:
+        """The target rotation (3 x 3, frame to world); assign a matrix or a quaternion (w, x, y, z)."""
+        return self._target_rotation
+
+    @target_rotation.setter
+    def target_rotation(self, value: Any) -> None:
+        self._target_rotation = readonly(as_rotation(value, f"task {self.name!r}: rotation"))
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
         pd, vd, ad = self.target.sample(t)
