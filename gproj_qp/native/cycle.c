@@ -310,7 +310,7 @@ int gproj_tasks(const gproj_task_args *a) {
             for (int i = 0; i < 3; ++i) {
                 e6[i] = tg[i] - p[i];
                 de6[i] = tg[3 + i] - dot(J6 + i * n, a->dq, n);
-                de6[3 + i] = -dot(J6 + (3 + i) * n, a->dq, n);
+                de6[3 + i] = angular ? -dot(J6 + (3 + i) * n, a->dq, n) : 0.0;
             }
             if (angular) {
                 double Rt[9], Re[9];
