@@ -19,10 +19,11 @@ cycle in ``gproj_qp/native/cycle.c`` instead:
 
 Python keeps what may change between cycles: the priority matrix alpha(t), the targets
 sampled at t, and the gains and targets a user may replace on a task (checked by
-identity every cycle). Anything else -- user-defined task classes, branched or multi-DoF joints,
-user constraints, matrix task weights, ``task_damping`` -- runs the Python path; ``compiled_cycle``
-on a controller says which one runs, and :func:`unsupported_reason` why not. Both paths
-give the same torques (tested to 1e-10 N m along closed-loop runs).
+identity every cycle). Anything else -- user-defined task classes, branched or
+multi-DoF joints, user constraints, matrix task weights, ``task_damping`` -- runs the
+Python path; ``compiled_cycle`` on a controller says which one runs, and
+``compiled_cycle_reason`` (or :func:`unsupported_reason`) why not. Both paths give the
+same torques (tested to 1e-10 N m along closed-loop runs).
 
 While the compiled cycle runs, ``controller.state`` (a :class:`~gproj_qp.RobotState`) is
 not updated: read the model at a state through ``robot.state(q, dq)``.
