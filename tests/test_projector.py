@@ -328,3 +328,32 @@ def test_compiled_stack_projectors_equal_the_numpy_path(seed, n, nt, band):
     A = rng.choice([0.0, 0.3, 0.5, 1.0], size=(nt, nt))
     np.fill_diagonal(A, 0.0)
     np.testing.assert_allclose(fast.compute(J, A), slow.compute(J, A), atol=1e-12)
+
+
+@pytest.mark.parametrize("sigma", [5e-4, 9.99e-4, 1.001e-3, 2e-3, 0.5])
+def test_compiled_tall_sets_match_numpy_around_the_singular_band(sigma):
+    """A tall row set (the 10 rows of two blocks, 7 columns) whose smallest singular value
+    sits below, at or above the singular band: the kernel's QR shortcut (Pi = I once every
+    singular value is provably above the band) and its Jacobi path give the numpy numbers."""
+    from gproj_qp import projector as pj
+
+    rng = np.random.default_rng(7)
+    U, _ = np.linalg.qr(rng.normal(size=(10, 7)))
+    V, _ = np.linalg.qr(rng.normal(size=(7, 7)))
+    J10 = (U * np.array([1.0, 0.9, 0.8, 0.7, 0.6, 0.4, sigma])) @ V.T
+    J = np.vstack([J10, rng.normal(size=(1, 7))])  # a third task, below the other two
+    sizes = [4, 6, 1]
+    fast = StackProjector(sizes, 7, singular_band=1e-3)
+    if fast.backend != "native":
+        pytest.skip("no C compiler: the native kernels are not built")
+    slow = StackProjector(sizes, 7, singular_band=1e-3, backend="numpy")
+    alpha = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
+    P = fast.compute(J, alpha)
+    np.testing.assert_allclose(P, slow.compute(J, alpha), atol=1e-12)
+    # P_3 = I - Pi_f(span of the 10 rows): the band's smoothstep of the smallest direction
+    ref = pj._generalized_projector_numpy(J10, np.ones(10), pj.DEFAULT_RTOL, pj.DEFAULT_ZERO_TOL, 1e-3)
+    np.testing.assert_allclose(P[2], ref, atol=1e-12)
+    if sigma == 0.5:  # well conditioned: the 10 rows span R^7, nothing is left to task 3
+        assert np.abs(P[2]).max() < 1e-12
+    if sigma == 5e-4:  # inside the band (after row normalisation too): a direction partly kept
+        assert np.abs(P[2]).max() > 1e-3

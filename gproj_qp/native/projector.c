@@ -99,6 +99,28 @@ static int householder_rows(double *R, int k, int n) {
     return n;
 }
 
+/* Whether the smallest singular value of the n x n upper-triangular T exceeds thr, by the
+ * bound s_min = 1 / ||T^-1||_2 >= 1 / ||T^-1||_F (T^-1 by back substitution, column by
+ * column; stops as soon as the bound fails). A false answer only means "not proven". */
+static int well_conditioned(const double *T, int n, double thr) {
+    double col[64];
+    if (n > 64 || !(thr > 0.0)) return 0;
+    const double limit = 1.0 / (thr * thr); /* ||T^-1||_F^2 must stay below */
+    double fro = 0.0;
+    for (int j = 0; j < n; ++j) { /* column j of T^-1: T x = e_j, x_i = 0 for i > j */
+        for (int i = j; i >= 0; --i) {
+            double s = (i == j) ? 1.0 : 0.0;
+            for (int k = i + 1; k <= j; ++k) s -= T[(size_t)i * n + k] * col[k];
+            const double d = T[(size_t)i * n + i];
+            if (d == 0.0) return 0;
+            col[i] = s / d;
+            fro += col[i] * col[i];
+        }
+        if (!(fro < limit)) return 0;
+    }
+    return 1;
+}
+
 /* unit rows, negligible rows of a block set to zero (norm <= zero_tol * block's max) */
 static void normalise_rows(const double *J, double *Jn, int m, int n, int nblocks, const int *block_start, double zero_tol) {
     for (int b = 0; b < nblocks; ++b) {
@@ -131,7 +153,14 @@ static void span_projector(const double *Jn, int n, const int *rows, int k, doub
     }
     memset(Pi, 0, sizeof(double) * (size_t)n * n);
     if (kk == 0) return;
-    if (kk > n) kk = householder_rows(R, kk, n);
+    if (kk > n) {
+        kk = householder_rows(R, kk, n);
+        if (well_conditioned(R, n, band > rtol ? band : rtol)) {
+            /* every singular value is above the band: f = 1 on all of R^n, Pi = I */
+            for (int a = 0; a < n; ++a) Pi[(size_t)a * n + a] = 1.0;
+            return;
+        }
+    }
     jacobi_rows(R, kk, n);
     for (int i = 0; i < kk; ++i) {
         const double *r = R + (size_t)i * n;
