@@ -366,19 +366,17 @@ def format_table(record: dict[str, Any]) -> str:
     for r in record["rows"]:
         extra = f"  (solved {100 * r['solved_fraction']:.0f} % of cycles)" if "solved_fraction" in r else ""
         lines.append(f"{r['name']:<58} {r['median_us']:>9.1f} {r['p99_us']:>9.1f} {r['speedup_vs_naive']:>9.1f}{extra}")
-    breakdown = record.get("breakdown")
-    if breakdown:
-        cols = list(breakdown)
-        lines += ["", f"{'Python front end, where the time goes [us]':<44}" + "".join(f"{c:>22}" for c in cols)]
-        for k, entry in enumerate(breakdown[cols[0]]):
-            vals = "".join(f"{breakdown[c][k]['median_us']:>22.1f}" for c in cols)
-            lines.append(f"{'  ' + entry['stage']:<44}{vals}")
-    cb = record.get("compiled_breakdown")
-    if cb:
-        cols = list(cb)
-        lines += ["", f"{'compiled cycle, where the time goes [us]':<44}" + "".join(f"{c:>22}" for c in cols)]
-        for k, entry in enumerate(cb[cols[0]]):
-            vals = "".join(f"{cb[c][k]['median_us']:>22.1f}" for c in cols)
+    for key, title in (
+        ("breakdown", "Python front end, where the time goes [us]"),
+        ("compiled_breakdown", "compiled cycle, where the time goes [us]"),
+    ):
+        table = record.get(key)
+        if not table:
+            continue
+        cols = list(table)
+        lines += ["", f"{title:<44}" + "".join(f"{c:>22}" for c in cols)]
+        for k, entry in enumerate(table[cols[0]]):
+            vals = "".join(f"{table[c][k]['median_us']:>22.1f}" for c in cols)
             lines.append(f"{'  ' + entry['stage']:<44}{vals}")
     return "\n".join(lines)
 

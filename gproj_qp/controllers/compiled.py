@@ -254,7 +254,6 @@ class CompiledCycle:
             "A": np.zeros(m),
             "E": np.zeros(m),
             "dE": np.zeros(m),
-            "x": np.zeros((nt, 3)),
         }
         b = self.buf
         self.E, self.dE = b["E"], b["dE"]
@@ -276,6 +275,7 @@ class CompiledCycle:
             nw = ctrl._nd if ctrl._nd is not None else ctrl._setup_native_dynamics()
             B = nw["B"]
         self.A = b["A"]
+        self._B = B  # kept alive: the task kernel holds its address
         # the model writes g where the command kernel reads it
         self.model.g = mb_g
         self.model.args.g = _ptr(mb_g)

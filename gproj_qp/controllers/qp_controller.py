@@ -293,11 +293,15 @@ class QPController(Controller):
             if self._nw_fn(self._nw_addr) != 0:  # pragma: no cover - it just succeeded
                 return None
         W, rows = b["W"].copy(), self._rows
-        res = self._wrench_native_result(b, [W[r] for r in rows])
-        if res.status != "unconstrained" and not math.isfinite(res.tau @ res.tau):  # (tau0: checked in C)
+        return self._compiled_result(self._wrench_native_result(b, [W[r] for r in rows]), alpha)
+
+    def _compiled_result(self, res: ControlResult, alpha: np.ndarray) -> ControlResult | None:
+        """A compiled QP cycle's result with its task errors, or None if a solved torque is
+        not finite (the unconstrained tau0 was checked in C): the Python path then reports it."""
+        if res.status != "unconstrained" and not math.isfinite(res.tau @ res.tau):
             return None
-        E = cyc.E.copy()
-        res.task_errors = [E[r] for r in rows]
+        E = self._cycle.E.copy()
+        res.task_errors = [E[r] for r in self._rows]
         res.alpha = alpha
         return res
 
@@ -771,13 +775,7 @@ class QPController(Controller):
         if cyc.run(q, dq, t, alpha) != 0:
             return None  # a non-finite state or torque, a block not PD: the Python path reports it
         A, rows = cyc.A.copy(), self._rows
-        res = self._dynamics_native_result(b, [A[r] for r in rows], self._P)
-        if res.status != "unconstrained" and not math.isfinite(res.tau @ res.tau):  # (tau0: checked in C)
-            return None
-        E = cyc.E.copy()
-        res.task_errors = [E[r] for r in rows]
-        res.alpha = alpha
-        return res
+        return self._compiled_result(self._dynamics_native_result(b, [A[r] for r in rows], self._P), alpha)
 
     def _command_dynamics_native(self, inputs: CycleInputs) -> ControlResult:
         b = self._nd if self._nd is not None else self._setup_native_dynamics()

@@ -186,7 +186,7 @@ class TaskArgs(ctypes.Structure):
             (name, ctypes.c_void_p)
             for name in (
                 "ttype", "row0", "sel_ptr", "sel", "fjoint", "fR", "fp", "tgt_ptr", "target", "gain_ptr",
-                "kp", "kd", "ff", "q", "dq", "R", "o", "z", "jtype", "E", "dE", "J", "W", "x",
+                "kp", "kd", "ff", "q", "dq", "R", "o", "z", "jtype", "E", "dE", "J", "W",
                 "kpa", "kda", "V", "Ab", "A", "B",
             )
         ],

@@ -162,18 +162,16 @@ int gproj_model(const gproj_model_args *a) {
         for (int k = 0; k < n; ++k) {
             const double *S = a->S + 6 * k, qd = a->dq[k], m = a->mass[k], *c = com + 3 * k, *I = Io + 9 * k;
             for (int i = 0; i < 6; ++i) V[i] += S[i] * qd;
-            /* A += (V x S) qd: (w x Sw, w x Sv + v x Sw) */
-            double t1[3], t2[3];
+            /* A += (V x S) qd: (w x Sw, w x Sv + v x Sw); the same increment for Ab */
+            double t1[3], t2[3], dA[6];
             cross3(V, S, t1);
-            for (int i = 0; i < 3; ++i) A[i] += t1[i] * qd;
+            for (int i = 0; i < 3; ++i) dA[i] = t1[i] * qd;
             cross3(V, S + 3, t1);
             cross3(V + 3, S, t2);
-            for (int i = 0; i < 3; ++i) A[3 + i] += (t1[i] + t2[i]) * qd;
+            for (int i = 0; i < 3; ++i) dA[3 + i] = (t1[i] + t2[i]) * qd;
+            for (int i = 0; i < 6; ++i) A[i] += dA[i];
             if (a->V) {
-                cross3(V, S, t1);
-                for (int i = 0; i < 3; ++i) Ab[i] += t1[i] * qd;
-                cross3(V, S + 3, t1);
-                for (int i = 0; i < 3; ++i) Ab[3 + i] += (t1[i] + t2[i]) * qd;
+                for (int i = 0; i < 6; ++i) Ab[i] += dA[i];
                 memcpy(a->V + 6 * k, V, sizeof V);
                 memcpy(a->Ab + 6 * k, Ab, sizeof Ab);
             }
@@ -208,6 +206,18 @@ int gproj_model(const gproj_model_args *a) {
 }
 
 /* ------------------------------------------------------------------------- tasks */
+/* row r of a PD law: s1 = (Kp e)_r, s2 = (Kd de)_r, gains d x d row-major */
+static void pd_row(const double *Kp, const double *Kd, const double *e, const double *de, int d, int r, double *s1,
+                   double *s2) {
+    double p = 0.0, q = 0.0;
+    for (int c = 0; c < d; ++c) {
+        p += Kp[r * d + c] * e[c];
+        q += Kd[r * d + c] * de[c];
+    }
+    *s1 = p;
+    *s2 = q;
+}
+
 /* w = log(R) in R^3 (rotation vector, |w| <= pi) of a rotation matrix R: the angle from
  * the trace, the axis from the antisymmetric part; near pi (where sin -> 0) from the
  * diagonal, R_ii = cos(th) + (1 - cos(th)) u_i^2, with the signs of the antisymmetric part. */
@@ -254,7 +264,6 @@ typedef struct {
     const double *R, *o, *z; /* the model's joint frames and world axes */
     const int *jtype;
     double *E, *dE, *J, *W; /* out: m, m, m x n, m */
-    double *x;              /* out: the position tasks' frame positions (ntask x 3) */
     /* the dynamics formulation (accel != 0): a* = xdd_d + Kp^a e + Kd^a de, B = a* - dJ dq */
     const double *kpa, *kda, *V, *Ab; /* acceleration gains; the model's twists and drifts */
     double *A, *B;                    /* out: a* (m), B (m) */
@@ -291,7 +300,6 @@ int gproj_tasks(const gproj_task_args *a) {
                 for (int i = 0; i < 3; ++i) p[i] = a->o[3 * f + i] + tmp[i];
                 m3mul(a->R + 9 * f, a->fR + 9 * t, Rf);
             }
-            memcpy(a->x + 3 * t, p, sizeof p);
             for (int i = 0; i < 6 * n; ++i) J6[i] = 0.0;
             for (int j = 0; j <= f; ++j) {
                 const double *zj = a->z + 3 * j;
@@ -349,21 +357,15 @@ int gproj_tasks(const gproj_task_args *a) {
         /* w = Kp e + Kd de + w_ff */
         const double *kp = a->kp + a->gain_ptr[t], *kd = a->kd + a->gain_ptr[t];
         for (int r = 0; r < d; ++r) {
-            double s1 = 0.0, s2 = 0.0;
-            for (int c = 0; c < d; ++c) {
-                s1 += kp[r * d + c] * E[c];
-                s2 += kd[r * d + c] * dE[c];
-            }
+            double s1, s2;
+            pd_row(kp, kd, E, dE, d, r, &s1, &s2);
             a->W[r0 + r] = s1 + s2 + a->ff[r0 + r];
         }
         if (a->accel) {
             const double *kpa = a->kpa + a->gain_ptr[t], *kda = a->kda + a->gain_ptr[t];
             for (int r = 0; r < d; ++r) {
-                double s1 = 0.0, s2 = 0.0;
-                for (int c = 0; c < d; ++c) {
-                    s1 += kpa[r * d + c] * E[c];
-                    s2 += kda[r * d + c] * dE[c];
-                }
+                double s1, s2;
+                pd_row(kpa, kda, E, dE, d, r, &s1, &s2);
                 /* the target's acceleration: posture block 2, frame block 2 (linear rows; 0 for angular) */
                 const double ad = a->ttype[t] == 0 ? tg[2 * d + r] : (sel[r] < 3 ? tg[6 + sel[r]] : 0.0);
                 const double astar = ad + s1 + s2;
