@@ -5,7 +5,7 @@ Strict and soft priorities, continuous priority transitions and priority network
 respect torque and joint limits.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 import os as _os
 import sys as _sys

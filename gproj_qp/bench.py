@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__, native
+from . import __version__, core
 from .controllers import make_controller
 from .controllers.base import CycleInputs
 from .controllers.solvers import available_solvers
@@ -131,7 +131,7 @@ def machine_info() -> dict[str, Any]:
         "gproj_qp": __version__,
         "versions": versions,
         "blas_threads": blas,
-        "projector_kernel": native.status(),
+        "projector_kernel": core.status(),
     }
 
 
@@ -186,7 +186,7 @@ def stage_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray, fl
         J = ctrl._J
         for sl, tt in zip(rows, terms):
             J[sl] = tt.jacobian
-        P = ctrl.projector.compute(J, alpha, out=ctrl._P)
+        P = ctrl.projector.compute_unchecked(J, alpha, out=ctrl._P)
         t4 = clock()
         ctrl._command(CycleInputs(st, t, alpha, terms, J, P))
         t5 = clock()
@@ -201,20 +201,21 @@ def stage_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray, fl
 
 def compiled_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray, float]]) -> list[dict[str, Any]]:
     """Median time of each part of a compiled cycle over ``states``: the priority schedule,
-    the Python preparation (state, targets, gains), the C kernel (model, tasks, projectors,
-    command) and, as the rest of the full cycle, the input checks and the result."""
+    the Python preparation (replaced gains, moving targets), the compiled core's step
+    (model, tasks, projectors, command and solve) and, as the rest of the full cycle, the
+    input checks and the result."""
     clock = time.perf_counter
     cyc, stack = ctrl._cycle, ctrl.stack
-    names = ("priority schedule alpha(t)", "Python: state, targets, gains", "C kernel: model+tasks+P+command")
+    names = ("priority schedule alpha(t)", "Python: targets, gains", "C++ core: model+tasks+P+command")
     us = np.empty((len(states), len(names)))
     full = _time_cycles(ctrl.compute, states)
     for k, (q, dq, t) in enumerate(states):
         t0 = clock()
         alpha = stack.alpha_at(t)
         t1 = clock()
-        cyc.prepare(q, dq, t, alpha)
+        cyc.prepare(t)
         t2 = clock()
-        cyc.kernel()
+        cyc.kernel(q, dq, alpha)
         t3 = clock()
         us[k] = (t1 - t0, t2 - t1, t3 - t2)
     us *= 1e6
@@ -270,7 +271,7 @@ def run_benchmark(
         us = np.empty(len(proj_inputs))
         for k, (J, A) in enumerate(proj_inputs):
             t0 = time.perf_counter()
-            sp.compute(J, A, out)
+            sp.compute_unchecked(J, A, out)
             us[k] = time.perf_counter() - t0
         record["rows"].append({"name": name, **_stats(us * 1e6), "cycles": len(proj_inputs)})
     lit = [(J.tolist(), A) for J, A in proj_inputs[:naive_cycles]]
@@ -444,7 +445,7 @@ def scaling_benchmark(
                 sp.compute(Js[0], A, out)
                 t0 = time.perf_counter()
                 for J in Js:
-                    sp.compute(J, A, out)
+                    sp.compute_unchecked(J, A, out)
                 entry[label] = (time.perf_counter() - t0) / len(Js) * 1e6
             # the literal Algorithms 1-2 for every task (slow: a few cycles suffice)
             lists = [J.tolist() for J in Js[: max(1, min(len(Js), naive_cycles))]]

@@ -37,8 +37,8 @@ Why this form (and not a literal Gram-Schmidt over sorted rows):
 
 from __future__ import annotations
 
-import ctypes
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -89,8 +89,16 @@ def band_factor(sigma: np.ndarray, rtol: float, band: float) -> np.ndarray:
     return x * x * (3.0 - 2.0 * x)
 
 
-def _normalise_rows(J: np.ndarray, blocks: Sequence[slice], zero_tol: float) -> np.ndarray:
-    """Unit rows; rows negligible with respect to their block become exactly zero."""
+def _normalise_rows(J: np.ndarray, blocks: Sequence[slice], zero_tol: float, band: float = 0.0) -> np.ndarray:
+    """Rows divided by ``max(|row|, band * top)``, ``top`` the longest row of the block;
+    rows at or below ``zero_tol * top`` are exactly zero.
+
+    With ``band = 0`` every other row is a unit row (the paper's hard rank decision). With
+    ``band > 0`` a row that vanishes relative to its block (an axis the task loses at a
+    singularity) keeps a length ``|row| / (band * top) < 1``: its direction's singular value
+    falls with it and the band ramps its weight to 0 continuously, instead of the row
+    counting fully until it drops under ``zero_tol`` and vanishing at once.
+    """
     norms = np.sqrt(np.einsum("ij,ij->i", J, J))
     Jn = np.zeros_like(J)
     for sl in blocks:
@@ -102,7 +110,8 @@ def _normalise_rows(J: np.ndarray, blocks: Sequence[slice], zero_tol: float) -> 
             continue
         keep = nb > zero_tol * top
         rows = np.arange(sl.start, sl.stop)[keep]
-        Jn[rows] = J[rows] / norms[rows, None]
+        d = np.maximum(norms[rows], band * top) if band > 0.0 else norms[rows]
+        Jn[rows] = J[rows] / d[:, None]
     return Jn
 
 
@@ -148,58 +157,29 @@ def generalized_projector(
         raise RangeError(f"weights must lie in [0, 1], got min {w.min()} and max {w.max()}")
     rtol = _check_rtol(rtol)
     band = _check_band(singular_band, rtol)
-    single = _single_row_projector(m, n, rtol, float(zero_tol), band)
-    if single is not None:
-        return single(J, w)
+    core = _core_module()
+    if core is not None and m > 0:
+        P = np.empty((n, n))
+        core.generalized_projector(np.ascontiguousarray(J), w, rtol, float(zero_tol), band, P)
+        return P
     return _generalized_projector_numpy(J, w, rtol, float(zero_tol), band)
+
+
+def _core_module():
+    from . import core
+
+    return core.load()
 
 
 def _generalized_projector_numpy(J: np.ndarray, w: np.ndarray, rtol: float, zero_tol: float, band: float) -> np.ndarray:
     m, n = J.shape
-    Jn = _normalise_rows(J, [slice(0, m)], zero_tol)
+    Jn = _normalise_rows(J, [slice(0, m)], zero_tol, band)
     levels = np.unique(w[w > 0.0])[::-1]  # a_1 > a_2 > ... > a_L
     P = np.eye(n)
     for l, a_l in enumerate(levels):
         c = a_l - (levels[l + 1] if l + 1 < len(levels) else 0.0)
         P -= c * span_projector(Jn[w >= a_l], rtol, band)
     return P
-
-
-class _SingleProjector:
-    """One task's projector through the compiled stack kernel: every row of ``J`` is a
-    one-row block and the task's weights are row 0 of the priority matrix."""
-
-    def __init__(self, m: int, n: int, rtol: float, zero_tol: float, band: float) -> None:
-        self.sp = StackProjector([1] * m, n, rtol=rtol, zero_tol=zero_tol, singular_band=band, backend="native")
-        self.zero_tol = zero_tol
-        self.alpha = np.zeros((m, m))
-        self.out = np.empty((m, n, n))
-        self.J = np.empty((m, n))
-
-    def __call__(self, J: np.ndarray, w: np.ndarray) -> np.ndarray:
-        # rows negligible against the longest row of J are zero (the one-block rule of
-        # the numpy path); the kernel then normalises each remaining row
-        norms = np.sqrt(np.einsum("ij,ij->i", J, J))
-        np.multiply(J, (norms > self.zero_tol * norms.max())[:, None], out=self.J)
-        self.alpha[0] = w
-        self.sp.compute(self.J, self.alpha, self.out)
-        return self.out[0].copy()
-
-
-_SINGLE_CACHE: dict[tuple[int, int, float, float, float], _SingleProjector | None] = {}
-
-
-def _single_row_projector(m: int, n: int, rtol: float, zero_tol: float, band: float) -> _SingleProjector | None:
-    """The cached compiled path for one task's projector, or None (no kernel, m > 64)."""
-    key = (m, n, rtol, zero_tol, band)
-    if key not in _SINGLE_CACHE:
-        from . import native
-
-        ok = 0 < m <= 64 and native.load() is not None
-        if len(_SINGLE_CACHE) > 64:
-            _SINGLE_CACHE.clear()
-        _SINGLE_CACHE[key] = _SingleProjector(m, n, rtol, zero_tol, band) if ok else None
-    return _SINGLE_CACHE[key]
 
 
 def hierarchy_rank(alpha: np.ndarray) -> np.ndarray:
@@ -216,12 +196,16 @@ class StackProjector:
     Args:
         block_sizes: the task dimensions ``m_j``, in stack order.
         n: number of joints (columns of each Jacobian).
-        rtol, zero_tol, singular_band: see :func:`generalized_projector`.
-        backend: ``"auto"`` (native kernel if available, else numpy), ``"native"``, ``"numpy"``.
+        rtol, zero_tol, singular_band: see :func:`generalized_projector` (``zero_tol`` and
+            the band's row rule are relative to each block's longest row).
+        backend: ``"auto"`` (the compiled core if it is in use, else numpy), ``"native"``
+            (require the compiled core) or ``"numpy"``.
 
-    The plan (which cumulative sets of blocks each task needs, with which coefficients)
-    depends only on the priority matrix and is cached while it does not change; the
-    projectors onto the distinct sets are recomputed at every call, once per set.
+    :meth:`compute` checks its inputs (shapes, finiteness, ``alpha`` in [0, 1]);
+    :meth:`compute_unchecked` is the controllers' entry, whose inputs are built by the
+    package itself. The numpy path caches the plan (which cumulative sets of blocks each
+    task needs, with which coefficients) while the priority matrix does not change; the
+    compiled kernel plans from ``alpha`` at every call (it costs less than the check).
     """
 
     def __init__(
@@ -234,9 +218,14 @@ class StackProjector:
         singular_band: float = 0.0,
         backend: str = "auto",
     ) -> None:
-        sizes = [int(s) for s in block_sizes]
+        try:
+            sizes = [int(s) for s in block_sizes]
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"block sizes must be positive integers, got {block_sizes!r}") from exc
         if not sizes or any(s <= 0 for s in sizes):
             raise InputError(f"block sizes must be positive integers, got {list(block_sizes)}")
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or int(n) <= 0:
+            raise InputError(f"n (the number of joints) must be a positive integer, got {n!r}")
         self.block_sizes = tuple(sizes)
         self.nt = len(sizes)
         self.n = int(n)
@@ -245,6 +234,8 @@ class StackProjector:
         self.blocks = [slice(int(offsets[j]), int(offsets[j + 1])) for j in range(self.nt)]
         self.rtol = _check_rtol(rtol)
         self.zero_tol = float(zero_tol)
+        if not (0.0 <= self.zero_tol < 1.0):
+            raise RangeError(f"zero_tol must be in [0, 1), got {zero_tol}")
         self.singular_band = _check_band(singular_band, self.rtol)
         self._plan_key: bytes | None = None
         self._sets: list[tuple[int, ...]] = []
@@ -255,49 +246,23 @@ class StackProjector:
             from .errors import UnknownNameError
 
             raise UnknownNameError(backend, ("auto", "native", "numpy"), what="projector backend")
-        from . import native
+        from . import core
 
-        self._lib = None if backend == "numpy" else native.load()
-        if backend == "native" and self._lib is None:
+        mod = None if backend == "numpy" else core.load()
+        if backend == "native" and mod is None:
             from .errors import GprojError
 
-            raise GprojError(f"the native projector kernel is not available: {native.status()}")
-        self.backend = "native" if self._lib is not None else "numpy"
-        if self._lib is not None:
-            # one prebuilt argument struct per kernel: a call passes one pointer (ctypes
-            # converts each argument at ~0.5 us; 15 of them cost more than the maths)
-            self._block_start = np.array([sl.start for sl in self.blocks] + [self.m], dtype=np.int32)
-            self._work = np.empty(2 * self.m * self.n + self.n * self.n)
-            self._rows_work = np.empty(max(sizes), dtype=np.int32)
-            self._set_ptr = np.zeros(1, dtype=np.int32)
-            self._set_rows = np.zeros(1, dtype=np.int32)
-            self._coef_c = np.zeros((self.nt, 1))
-            self._args = native.KernelArgs(
-                m=self.m,
-                n=self.n,
-                nblocks=self.nt,
-                nsets=0,
-                nt=self.nt,
-                zero_tol=self.zero_tol,
-                rtol=self.rtol,
-                band=self.singular_band,
-                block_start=self._block_start.ctypes.data,
-                work=self._work.ctypes.data,
-                rows=self._rows_work.ctypes.data,
-            )
-            if self.nt > 64:
-                raise InputError(f"the native kernel handles at most 64 tasks, got {self.nt}; use backend='numpy'")
-            self._iwork = np.zeros(3 * self.nt * self.nt + self.m + self.nt, dtype=np.int32)
-            self._dwork = np.zeros(2 * self.nt * self.nt)
-            self._args.iwork = self._iwork.ctypes.data
-            self._args.dwork = self._dwork.ctypes.data
-            self._alpha_ptr: tuple[int, int] = (0, 0)
-            self._args_addr = ctypes.addressof(self._args)
-            self._fn_stack = self._lib.gproj_stack_projectors_s
-            self._fn = self._lib.gproj_projectors_s
-            self._fn_null = self._lib.gproj_block_nullspaces_s
-            self._J_ptr: tuple[int, int] = (0, 0)  # (id of the last J, its address)
-            self._out_ptr: tuple[int, int] = (0, 0)
+            raise GprojError(f"the compiled projector kernel is not available: {core.status()}")
+        if mod is not None and self.nt > 64:
+            if backend == "native":
+                raise InputError(f"the compiled kernel handles at most 64 tasks, got {self.nt}; use backend='numpy'")
+            mod = None
+        self._kernel = (
+            None
+            if mod is None
+            else mod.ProjectorKernel(list(sizes), self.n, self.rtol, self.zero_tol, self.singular_band)
+        )
+        self.backend = "native" if self._kernel is not None else "numpy"
 
     def _make_plan(self, alpha: np.ndarray) -> None:
         """The distinct cumulative sets and, per task, the coefficient of each set."""
@@ -319,17 +284,6 @@ class StackProjector:
         for i, k, c in entries:
             coef[i, k] += c
         self._coef = coef
-        if self._lib is not None:
-            ptr = np.cumsum([0] + [len(r) for r in self._rows])
-            self._set_ptr = np.ascontiguousarray(ptr, dtype=np.int32)
-            flat = np.concatenate(self._rows) if self._rows else np.zeros(1)
-            self._set_rows = np.ascontiguousarray(flat, dtype=np.int32)
-            self._coef_c = np.ascontiguousarray(coef, dtype=float)
-            a = self._args
-            a.nsets = len(self._sets)
-            a.set_ptr = self._set_ptr.ctypes.data
-            a.set_rows = self._set_rows.ctypes.data
-            a.coef = self._coef_c.ctypes.data
 
     @property
     def sets(self) -> list[tuple[int, ...]]:
@@ -340,34 +294,49 @@ class StackProjector:
             self._plan_key = self._last_alpha.tobytes()
         return list(self._sets)
 
-    def check_alpha(self, alpha: np.ndarray) -> np.ndarray:
+    def check_alpha(self, alpha: Any) -> np.ndarray:
+        """``alpha`` as a float ``(nt, nt)`` array with entries in [0, 1], or an error."""
         alpha = as_matrix(alpha, (self.nt, self.nt), "alpha")
         if np.any(alpha < 0.0) or np.any(alpha > 1.0):
             raise RangeError(f"alpha entries must lie in [0, 1], got min {alpha.min()} and max {alpha.max()}")
         return alpha
 
-    def compute(self, J: np.ndarray, alpha: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def check_jacobian(self, J: Any) -> np.ndarray:
+        """``J`` as a finite float ``(m, n)`` array, or an error naming the expected shape."""
+        return as_matrix(J, (self.m, self.n), f"J (the {self.nt} stacked task Jacobians, {self.m} rows)")
+
+    def compute(self, J: Any, alpha: Any, out: np.ndarray | None = None) -> np.ndarray:
         """All projectors: an array ``(nt, n, n)`` whose ``[i]`` is ``P_i``.
 
         ``J`` is the stacked Jacobian (``m x n``), ``alpha`` the ``nt x nt`` priority
-        matrix (``alpha[i, j]``: priority of task ``j`` with respect to task ``i``). Inputs
-        are trusted (validated by the callers); :func:`task_projectors` checks them.
+        matrix (``alpha[i, j]``: priority of task ``j`` with respect to task ``i``, in
+        [0, 1]); ``out``, if given, a C-contiguous float64 ``(nt, n, n)`` array. Wrong
+        shapes, non-finite entries or weights outside [0, 1] raise an
+        :class:`~gproj_qp.errors.InputError` subclass.
         """
+        J = np.ascontiguousarray(self.check_jacobian(J))
+        alpha = np.ascontiguousarray(self.check_alpha(alpha))
+        if out is not None and not (
+            isinstance(out, np.ndarray)
+            and out.dtype == np.float64
+            and out.shape == (self.nt, self.n, self.n)
+            and out.flags.c_contiguous
+            and out.flags.writeable
+        ):
+            raise ShapeError(
+                f"out must be a writeable C-contiguous float64 array of shape ({self.nt}, {self.n}, {self.n})"
+            )
+        return self.compute_unchecked(J, alpha, out)
+
+    def compute_unchecked(self, J: np.ndarray, alpha: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`compute` without the checks: for inputs the package built itself (float64
+        arrays of the right shapes, ``alpha`` a valid priority matrix)."""
         n = self.n
         if out is None:
             out = np.empty((self.nt, n, n))
         self._last_alpha = alpha
-        if self._lib is not None:  # the kernel plans from alpha itself: no Python planning
-            self._bind(J, out)
-            if not (alpha.flags.c_contiguous and alpha.dtype == np.float64):
-                alpha = np.ascontiguousarray(alpha, dtype=float)
-            if self._alpha_ptr[0] != id(alpha):
-                self._alpha_ptr = (id(alpha), alpha.ctypes.data)
-                self._alpha_ref = alpha
-                self._args.alpha = self._alpha_ptr[1]
-            code = self._fn_stack(self._args_addr)
-            if code != 0:  # pragma: no cover - sizes are checked at construction
-                raise InputError(f"native projector kernel failed with code {code}")
+        if self._kernel is not None:
+            self._kernel.stack_projectors(J, alpha, out)
             return out
         key = alpha.tobytes()
         if key != self._plan_key:
@@ -376,26 +345,10 @@ class StackProjector:
         out[:] = np.eye(n)
         if not self._sets:
             return out
-        Jn = _normalise_rows(J, self.blocks, self.zero_tol)
+        Jn = _normalise_rows(J, self.blocks, self.zero_tol, self.singular_band)
         projs = np.stack([span_projector(Jn[rows], self.rtol, self.singular_band) for rows in self._rows])
         out -= (self._coef @ projs.reshape(len(self._sets), n * n)).reshape(self.nt, n, n)
         return out
-
-    def _bind(self, J: np.ndarray, out: np.ndarray) -> None:
-        """Point the kernel's arguments at J and out (addresses cached per array object)."""
-        if not (J.flags.c_contiguous and J.dtype == np.float64 and J.shape == (self.m, self.n)):
-            J = np.ascontiguousarray(J, dtype=float)
-            self._J_keep = J
-        if not (out.flags.c_contiguous and out.dtype == np.float64 and out.shape == (self.nt, self.n, self.n)):
-            raise InputError(f"out must be a C-contiguous float64 array of shape ({self.nt}, {self.n}, {self.n})")
-        if self._J_ptr[0] != id(J):
-            self._J_ptr = (id(J), J.ctypes.data)
-            self._J_ref = J
-            self._args.J = self._J_ptr[1]
-        if self._out_ptr[0] != id(out):
-            self._out_ptr = (id(out), out.ctypes.data)
-            self._out_ref = out
-            self._args.out = self._out_ptr[1]
 
     def block_svd(self, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Singular values ``S`` (m,) and unit right singular vectors ``V`` (m x n) of each
@@ -404,18 +357,8 @@ class StackProjector:
         m, n = self.m, self.n
         S = np.zeros(m)
         V = np.zeros((m, n))
-        if self._lib is not None:
-            Jc = J if (J.flags.c_contiguous and J.dtype == np.float64) else np.ascontiguousarray(J, dtype=float)
-            self._lib.gproj_block_svd(
-                m,
-                n,
-                Jc.ctypes.data,
-                self.nt,
-                self._block_start.ctypes.data,
-                self._work.ctypes.data,
-                S.ctypes.data,
-                V.ctypes.data,
-            )
+        if self._kernel is not None:
+            self._kernel.block_svd(np.ascontiguousarray(J, dtype=float), S, V)
             return S, V
         for sl in self.blocks:
             _, s, Vt = np.linalg.svd(J[sl], full_matrices=False)
@@ -426,14 +369,13 @@ class StackProjector:
         return S, V
 
     def block_nullspaces(self, J: np.ndarray) -> np.ndarray:
-        """``N_j = I - Pi(rows of J_j)`` for each block alone, with the same rank
-        decisions as the projectors (hard, at ``rtol``): ``(nt, n, n)``."""
-        if self._lib is not None:
+        """``N_j = I - Pi(rows of J_j)`` for each block alone (rows normalised as for the
+        projectors, hard rank decision at ``rtol``): ``(nt, n, n)``."""
+        if self._kernel is not None:
             out = np.empty((self.nt, self.n, self.n))
-            self._bind(J, out)
-            self._fn_null(self._args_addr)
+            self._kernel.block_nullspaces(np.ascontiguousarray(J, dtype=float), out)
             return out
-        Jn = _normalise_rows(J, self.blocks, self.zero_tol)
+        Jn = _normalise_rows(J, self.blocks, self.zero_tol, self.singular_band)
         eye = np.eye(self.n)
         return np.stack([eye - span_projector(Jn[sl], self.rtol) for sl in self.blocks])
 
@@ -476,6 +418,5 @@ def task_projectors(
     sp = StackProjector(
         [Jj.shape[0] for Jj in mats], n, rtol=rtol, zero_tol=zero_tol, singular_band=singular_band, backend=backend
     )
-    alpha = sp.check_alpha(alpha)
     P = sp.compute(np.vstack(mats), alpha)
     return [P[i].copy() for i in range(sp.nt)]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
@@ -94,6 +94,8 @@ class Robot:
         self.data = self.model.createData()
         self._read_limits()
         self._frames = self._collect_frames()
+        #: (Pinocchio model, the compiled core's copy of it), made on first use
+        self._core_model: tuple[Any, Any] | None = None
 
     @classmethod
     def from_mjcf(cls, path: str | Path, *, name: str | None = None) -> Robot:

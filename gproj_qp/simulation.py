@@ -206,6 +206,8 @@ class Simulation:
         self.reset()
 
     def reset(self) -> None:
+        """Back to the initial state at t = 0 (the stack's clock is rewound too)."""
+        self.controller.stack.rewind()
         mujoco.mj_resetData(self.plant, self.data)
         self.data.qpos[:] = self.q0
         self.data.qvel[:] = self.dq0

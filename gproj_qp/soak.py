@@ -173,12 +173,21 @@ def _rss_mb() -> float:
 
 
 def soak(
-    backend: str = "qp", seconds: float = 600.0, *, seed: int = 0, formulation: str = "wrench", progress: bool = False
+    backend: str = "qp",
+    seconds: float = 600.0,
+    *,
+    seed: int = 0,
+    formulation: str = "wrench",
+    progress: bool = False,
+    controller_options: dict[str, Any] | None = None,
 ) -> SoakReport:
-    """Run the random schedule for ``seconds`` simulated seconds; check every cycle."""
+    """Run the random schedule for ``seconds`` simulated seconds; check every cycle.
+
+    ``controller_options`` go to the controller (e.g. ``{"solver_budget": None}``)."""
     robot = load_robot("lwr4")
     stack, skipped = random_stack(robot, seconds, seed)
     opts = {"formulation": formulation} if backend == "qp" else {}
+    opts.update(controller_options or {})
     ctrl = make_controller(backend, robot, stack, **opts)
     sim = Simulation(ctrl)
     lim = ctrl.tau_limit

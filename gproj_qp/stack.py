@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import DuplicateNameError, InputError, PriorityError, UnknownTaskError
+from .errors import DuplicateNameError, InputError, PriorityError, ScheduleError, UnknownTaskError
 from .priority import PriorityMatrix, parse_chains
 from .tasks.base import Task, TaskTerms
 from .transitions import Phase, PrioritySchedule
@@ -55,6 +55,7 @@ class TaskStack:
         self._schedule: PrioritySchedule | None = None
         self._initial_spec: str | PriorityMatrix | None = None
         self._initial_label = label
+        self._clock: float | None = None  # time [s] of the last computed control cycle
         for t in tasks:
             self.add(t)
         if priority is not None:
@@ -174,15 +175,45 @@ class TaskStack:
         """The matrix at the end of every scheduled transition."""
         return self.schedule.final
 
-    def _check_window(self, start: float, duration: float) -> tuple[float, float]:
-        t1 = as_float(start, "start", low=0.0)
-        T = as_float(duration, "duration", low=0.0, low_open=True)
+    # ----------------------------------------------------------------- clock
+    def note_cycle(self, t: float) -> None:
+        """Record that a controller computed a cycle at ``t`` [s] (called by controllers)."""
+        if self._clock is None or t > self._clock:
+            self._clock = t
+
+    @property
+    def clock(self) -> float | None:
+        """Time [s] of the last control cycle computed with this stack (None before any)."""
+        return self._clock
+
+    def rewind(self) -> None:
+        """Forget the clock (a new run from t = 0 with the same stack; called by
+        :meth:`~gproj_qp.Simulation.reset`)."""
+        self._clock = None
+
+    def _check_window(self, start: float | str, duration: float) -> tuple[float, float]:
+        """``(t1, t2)`` of a transition. ``start="now"`` is the last computed cycle (the
+        transition's first effect is at the next one); a numeric start before the last
+        computed cycle is refused: the matrix would jump to the middle of the profile."""
+        if isinstance(start, str):
+            if start != "now":
+                raise ScheduleError(f"start must be a time [s] or 'now', got {start!r}")
+            t1 = self._clock if self._clock is not None else 0.0
+        else:
+            t1 = as_float(start, "start [s]", low=0.0)
+            if self._clock is not None and t1 < self._clock - 1e-12:
+                raise ScheduleError(
+                    f"a transition cannot start in the past: start = {t1:g} s, but the last control cycle "
+                    f"was computed at t = {self._clock:g} s (a past start would make the priority matrix, "
+                    "and the torque, jump); use start='now' or a time >= the last cycle"
+                )
+        T = as_float(duration, "duration [s]", low=0.0, low_open=True)
         return t1, t1 + T
 
     def transition_to(
         self,
         priority: str | Sequence[Sequence[str]] | PriorityMatrix,
-        start: float,
+        start: float | str,
         duration: float,
         *,
         remove: Iterable[str] = (),
@@ -239,7 +270,7 @@ class TaskStack:
         self.schedule.add(target, t1, t2, label=label or text)
         return target
 
-    def swap(self, a: str, b: str, start: float, duration: float, *, label: str | None = None) -> PriorityMatrix:
+    def swap(self, a: str, b: str, start: float | str, duration: float, *, label: str | None = None) -> PriorityMatrix:
         """Exchange the priorities of two tasks (``alpha_ab <-> alpha_ba``), eq. 7."""
         t1, t2 = self._check_window(start, duration)
         target = self.current.swapped(a, b)
@@ -251,7 +282,7 @@ class TaskStack:
         i: str,
         j: str,
         value: float,
-        start: float,
+        start: float | str,
         duration: float,
         *,
         complementary: bool = True,
@@ -264,7 +295,7 @@ class TaskStack:
         self.schedule.add(target, t1, t2, label=label or f"alpha[{i},{j}] = {v:g}")
         return target
 
-    def remove(self, name: str, start: float, duration: float, *, label: str | None = None) -> PriorityMatrix:
+    def remove(self, name: str, start: float | str, duration: float, *, label: str | None = None) -> PriorityMatrix:
         """Remove a task smoothly: ramp ``alpha_ii`` to 1 and release the tasks that yielded to it."""
         t1, t2 = self._check_window(start, duration)
         target = self.current.removed(name)
@@ -274,7 +305,7 @@ class TaskStack:
     def insert(
         self,
         name: str,
-        start: float,
+        start: float | str,
         duration: float,
         *,
         above: Iterable[str] = (),

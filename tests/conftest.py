@@ -27,3 +27,49 @@ def random_configurations(robot: g.Robot, rng: np.random.Generator, count: int, 
     lo = robot.q_min + margin
     hi = robot.q_max - margin
     return lo + (hi - lo) * rng.random((count, robot.nv))
+
+
+def _cxx_compiler_works() -> bool:
+    """Whether a C++ compiler works here ($CXX or c++), by compiling a one-line program."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    cxx = os.environ.get("CXX") or "c++"
+    exe = shutil.which(cxx.split()[0]) if cxx else None
+    if exe is None:
+        return False
+    with tempfile.TemporaryDirectory() as d:
+        src = os.path.join(d, "probe.cpp")
+        with open(src, "w") as fh:
+            fh.write("int main() { return 0; }\n")
+        try:
+            out = subprocess.run([*cxx.split(), "-o", os.path.join(d, "probe"), src], capture_output=True, timeout=60)
+        except (OSError, subprocess.SubprocessError):
+            return False
+        return out.returncode == 0
+
+
+def core_expected() -> str | None:
+    """Why the compiled core must be in use here (CI, or a working C++ compiler), or None."""
+    if os.environ.get("GPROJ_QP_NATIVE", "1").strip().lower() in ("0", "false", "off", "no"):
+        return None
+    if os.environ.get("CI", "").strip().lower() in ("1", "true", "yes"):
+        return "CI=true"
+    if _cxx_compiler_works():
+        return "a C++ compiler works on this machine"
+    return None
+
+
+def require_core():
+    """The compiled core for a test of it: a failure where it should have been built (CI, or
+    a working compiler), else a skip; both say why it is missing (core.status())."""
+    from gproj_qp import core
+
+    mod = core.load()
+    if mod is not None:
+        return mod
+    why = core_expected()
+    if why is not None:
+        pytest.fail(f"the compiled core should be in use ({why}) but is not: {core.status()}")
+    pytest.skip(f"the compiled core is not in use: {core.status()}")

@@ -13,6 +13,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import require_core
 
 from gproj_qp import bench
 from gproj_qp.scenario import load_scenario
@@ -120,21 +121,21 @@ def test_naive_projector_is_the_literal_algorithm():
 
 def test_compiled_breakdown_times_the_real_kernel(record):
     """The compiled cycle's parts: the kernel it times writes the controller's own torque."""
+    require_core()
     sc = load_scenario("icra2015-static")
     ctrl = sc.controller("analytical")
-    if not ctrl.compiled_cycle:
-        pytest.skip(f"no compiled cycle here: {ctrl.compiled_cycle_reason}")
+    assert ctrl.compiled_cycle, ctrl.compiled_cycle_reason
     q, dq = sc.robot.q0 + 0.05, np.full(7, 0.1)
     res = ctrl.compute(q, dq, 2.0)
     stages = bench.compiled_breakdown(ctrl, [(q, dq, 2.0)])
     by = {s["stage"]: s["median_us"] for s in stages}
     assert set(by) == {
         "priority schedule alpha(t)",
-        "Python: state, targets, gains",
-        "C kernel: model+tasks+P+command",
+        "Python: targets, gains",
+        "C++ core: model+tasks+P+command",
         "Python: checks, result",
         "full cycle",
     }
-    np.testing.assert_array_equal(ctrl._tau, res.tau)  # what the timed kernel computed
+    np.testing.assert_array_equal(ctrl._cycle.tau, res.tau)  # what the timed kernel computed
     assert set(record["compiled_breakdown"]) <= {"analytical", "qp/wrench (proxqp)", "qp/dynamics (proxqp)"}
     assert "compiled cycle, where the time goes" in bench.format_table(record)

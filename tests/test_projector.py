@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import random_configurations
+from conftest import random_configurations, require_core
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from literal_projector import literal_projector
@@ -289,12 +289,11 @@ def test_bad_input_gets_clear_errors():
     band=st.sampled_from([0.0, 1e-3, 1e-2]),
 )
 def test_compiled_single_projector_equals_the_numpy_path(seed, m, n, band):
-    """generalized_projector's compiled path (rows as one-row blocks of the stack kernel)
-    gives the numpy path's P, also with zero, tiny, duplicated rows and tied weights."""
+    """generalized_projector's compiled path (the rows as one normalisation block) gives the
+    numpy path's P, also with zero, tiny, duplicated rows and tied weights."""
     from gproj_qp import projector as pj
 
-    if pj._single_row_projector(m, n, pj.DEFAULT_RTOL, pj.DEFAULT_ZERO_TOL, band) is None:
-        pytest.skip("no C compiler: the native kernels are not built")
+    require_core()
     rng = np.random.default_rng(seed)
     J = rng.normal(size=(m, n)) * rng.choice([1e-14, 1e-3, 1.0, 50.0], size=(m, 1))
     if m > 1:
@@ -318,9 +317,9 @@ def test_compiled_stack_projectors_equal_the_numpy_path(seed, n, nt, band):
     soft and tied priorities, zero and dependent rows."""
     rng = np.random.default_rng(seed)
     sizes = [int(s) for s in rng.integers(1, 7, size=nt)]
+    require_core()
     fast = StackProjector(sizes, n, singular_band=band)
-    if fast.backend != "native":
-        pytest.skip("no C compiler: the native kernels are not built")
+    assert fast.backend == "native"
     slow = StackProjector(sizes, n, singular_band=band, backend="numpy")
     J = rng.normal(size=(sum(sizes), n)) * rng.choice([1e-14, 1e-3, 1.0, 50.0], size=(sum(sizes), 1))
     if sum(sizes) > 1:
@@ -343,9 +342,9 @@ def test_compiled_tall_sets_match_numpy_around_the_singular_band(sigma):
     J10 = (U * np.array([1.0, 0.9, 0.8, 0.7, 0.6, 0.4, sigma])) @ V.T
     J = np.vstack([J10, rng.normal(size=(1, 7))])  # a third task, below the other two
     sizes = [4, 6, 1]
+    require_core()
     fast = StackProjector(sizes, 7, singular_band=1e-3)
-    if fast.backend != "native":
-        pytest.skip("no C compiler: the native kernels are not built")
+    assert fast.backend == "native"
     slow = StackProjector(sizes, 7, singular_band=1e-3, backend="numpy")
     alpha = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
     P = fast.compute(J, alpha)

@@ -206,7 +206,8 @@ def _oracle_dynamics(ctrl, q, dq, t):
 
 @pytest.mark.parametrize("formulation", ["wrench", "dynamics"])
 def test_casadi_oracle_and_proxqp_agree_on_random_constrained_instances(scenario, robot, rng, formulation):
-    ctrl = QPController(robot, scenario.stack, formulation=formulation, torque_limit_scale=0.15)
+    # no solver budget: the subject is the maths (random states are cold, hard solves)
+    ctrl = QPController(robot, scenario.stack, formulation=formulation, torque_limit_scale=0.15, solver_budget=None)
     oracle = _oracle_wrench if formulation == "wrench" else _oracle_dynamics
     constrained = 0
     for q, dq in _states(robot, rng, 6):
@@ -222,8 +223,8 @@ def test_casadi_oracle_and_proxqp_agree_on_random_constrained_instances(scenario
 
 @pytest.mark.parametrize("solver", ["daqp", "quadprog", "casadi:qpoases"])
 def test_other_solvers_give_the_same_torque(scenario, robot, rng, solver):
-    ref = QPController(robot, scenario.stack, torque_limit_scale=0.15)
-    other = QPController(robot, scenario.stack, torque_limit_scale=0.15, solver=solver)
+    ref = QPController(robot, scenario.stack, torque_limit_scale=0.15, solver_budget=None)
+    other = QPController(robot, scenario.stack, torque_limit_scale=0.15, solver=solver, solver_budget=None)
     for q, dq in _states(robot, rng, 4):
         a, b = ref.compute(q, dq, 12.0), other.compute(q, dq, 12.0)
         np.testing.assert_allclose(b.tau, a.tau, atol=1e-6)
@@ -244,23 +245,28 @@ def test_unknown_solver_lists_the_installed_ones(scenario, robot):
 def test_infeasible_qp_falls_back_to_the_safe_torque_or_raises(scenario, robot):
     # a user constraint that contradicts the torque limits: tau_1 >= 2 tau_max,1
     impossible = LinearConstraint.make("impossible", "tau", np.eye(1, 7), 2 * robot.tau_max[0], np.inf, 7)
-    ctrl = QPController(robot, scenario.stack, constraints=[impossible])
+    ctrl = QPController(robot, scenario.stack, constraints=[impossible], solver_budget=None)
     res = ctrl.compute(robot.q0, np.zeros(7), 0.0)
     assert res.fallback
-    assert res.status.startswith("qp failed")
-    assert "proxqp returned" in res.message
+    assert res.status == "qp failed (infeasible)"
+    assert "the constraints cannot all hold" in res.message
+    assert "tau[j1]" in res.message and "impossible[0]" in res.message  # the two rows that conflict
     np.testing.assert_allclose(res.tau, np.clip(robot.state().gravity, -robot.tau_max, robot.tau_max))
     assert ctrl.fallbacks == 1
-    strict = QPController(robot, scenario.stack, constraints=[impossible], on_fault="raise")
-    with pytest.raises(g.ControlFault, match="proxqp returned"):
+    strict = QPController(robot, scenario.stack, constraints=[impossible], on_fault="raise", solver_budget=None)
+    with pytest.raises(g.ControlFault, match=r"qp failed \(infeasible\)"):
         strict.compute(robot.q0, np.zeros(7), 0.0)
+    # within the default budget the reference path stops in time; it may not get to decide
+    budgeted = QPController(robot, scenario.stack, constraints=[impossible])
+    res = budgeted.compute(robot.q0, np.zeros(7), 0.0)
+    assert res.fallback and res.status in ("qp failed (infeasible)", "qp failed (budget exceeded)")
 
 
 def test_user_constraints_are_enforced(scenario, robot, rng):
     cap = LinearConstraint.make("cap_j4", "tau", np.eye(7)[[3]], -np.inf, 5.0, 7)
     slow = LinearConstraint.make("slow_j1", "ddq", np.eye(7)[[0]], -0.5, 0.5, 7)
     for form in ("wrench", "dynamics"):
-        ctrl = QPController(robot, scenario.stack, formulation=form, constraints=[cap, slow])
+        ctrl = QPController(robot, scenario.stack, formulation=form, constraints=[cap, slow], solver_budget=None)
         for q, dq in _states(robot, rng, 3):
             res = ctrl.compute(q, dq, 12.0)
             assert not res.fallback
@@ -288,7 +294,9 @@ def test_closed_loop_with_binding_torque_limits(formulation):
     """Over the whole (fast) paper sequence the QP never exceeds the scaled torque limits
     nor a joint limit, and still reaches every top task; the analytical command exceeds."""
     sc = _fast_paper_sequence()
-    qp = sc.controller("qp", formulation=formulation)
+    # no solver budget: a pause of the shared machine must not count as a failure here
+    # (tests/test_faults.py holds the budget itself)
+    qp = sc.controller("qp", formulation=formulation, solver_budget=None)
     log = sc.simulation(qp).run(sc.duration).log
     m = scenario_metrics(sc, log, qp, {})
     assert m["max_torque_ratio"] <= 1.0 + 1e-6
@@ -357,57 +365,6 @@ def test_cli_qp_options(tmp_path):
     np.testing.assert_allclose(m["torque_limits"], 0.5 * np.array([176, 176, 100, 100, 100, 38, 38]))
 
 
-@pytest.mark.parametrize("formulation", ["wrench", "dynamics"])
-def test_compiled_qp_assembly_gives_the_python_numbers(scenario, robot, rng, formulation):
-    """The native kernels and the Python path build the same QP and give the same torque."""
-    for scale, skip in ((1.0, True), (0.15, True), (0.15, False)):
-        fast = QPController(
-            robot,
-            scenario.stack,
-            formulation=formulation,
-            torque_limit_scale=scale,
-            skip_solve_when_feasible=skip,
-            compiled_cycle=False,  # the command kernels on the Python front end
-        )
-        ref = QPController(
-            robot,
-            scenario.stack,
-            formulation=formulation,
-            torque_limit_scale=scale,
-            skip_solve_when_feasible=skip,
-            native_command=False,
-        )
-        if fast.projector.backend != "native":
-            pytest.skip("no C compiler: the native kernels are not built")
-        assert fast._use_native
-        solved = 0
-        for q, dq in _states(robot, rng, 12):
-            t = float(rng.choice([0.0, 6.5, 12.0, 36.0, 45.0, 51.0]))
-            a, b = fast.compute(q, dq, t), ref.compute(q, dq, t)
-            assert a.status == b.status
-            np.testing.assert_allclose(a.tau, b.tau, atol=1e-8)
-            if a.status == "ok":
-                np.testing.assert_allclose(fast.last_problem.H, ref.last_problem.H, rtol=1e-10, atol=1e-10)
-                np.testing.assert_allclose(fast.last_problem.C, ref.last_problem.C, rtol=1e-10, atol=1e-10)
-                solved += 1
-        assert solved or skip
-
-
-def test_compiled_analytical_torque_is_eq5(scenario, robot, rng):
-    ctrl = make_controller("analytical", robot, scenario.stack, compiled_cycle=False)
-    if ctrl._native is None:
-        pytest.skip("no C compiler: the native kernels are not built")
-    for q, dq in _states(robot, rng, 4):
-        for t in TIMES:
-            a = ctrl.compute(q, dq, t).tau
-            native, ctrl._native = ctrl._native, None
-            try:
-                b = ctrl.compute(q, dq, t).tau
-            finally:
-                ctrl._native = native
-            np.testing.assert_allclose(a, b, atol=1e-12)
-
-
 def test_position_limit_approach_bound_has_a_small_noise_gain():
     from gproj_qp.controllers import JointLimitBounds
 
@@ -466,9 +423,10 @@ def test_joint_resting_on_its_limit_with_position_noise_does_not_chatter():
 @pytest.mark.parametrize("backend", ["analytical", "qp"])
 def test_kernels_option_selects_the_numpy_path_with_the_same_torque(scenario, robot, rng, backend):
     """``kernels="numpy"`` runs the whole cycle in numpy and gives the compiled path's torque."""
-    slow = make_controller(backend, robot, scenario.stack, kernels="numpy", torque_limit_scale=0.15)
-    fast = make_controller(backend, robot, scenario.stack, torque_limit_scale=0.15)
-    assert slow.projector.backend == "numpy" and slow.projector._lib is None
+    opts = {"solver_budget": None} if backend == "qp" else {}
+    slow = make_controller(backend, robot, scenario.stack, kernels="numpy", torque_limit_scale=0.15, **opts)
+    fast = make_controller(backend, robot, scenario.stack, torque_limit_scale=0.15, **opts)
+    assert slow.projector.backend == "numpy" and not slow.compiled_cycle
     for q, dq in _states(robot, rng, 6):
         for t in (0.0, 6.5, 36.0):
             np.testing.assert_allclose(slow.compute(q, dq, t).tau, fast.compute(q, dq, t).tau, atol=1e-8)
@@ -504,7 +462,8 @@ def term_by_term_bounds(jb, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, 
 @pytest.mark.parametrize("T", [None, 0.05])
 def test_signed_joint_bounds_equal_the_term_by_term_formulas(rng, position, velocity, T):
     """The vectorised (signed) joint bounds give the term-by-term formulas' numbers,
-    also with joints that have no position or velocity limit."""
+    also with joints that have no position or velocity limit (the compiled core's bounds
+    equal these along the joint-limit runs of tests/test_core.py)."""
     from gproj_qp.controllers.joint_limits import JointLimitBounds
 
     n = 7
@@ -527,50 +486,7 @@ def test_signed_joint_bounds_equal_the_term_by_term_formulas(rng, position, velo
         q = rng.uniform(q_min.clip(-4), q_max.clip(None, 4))
         q[rng.integers(0, n)] = q_max[0] if rng.random() < 0.3 else q[0]
         dq = rng.normal(scale=2.0, size=n)
-        lo, hi = jb.acceleration_bounds(q, dq)  # compiled where the kernels are built
+        lo, hi = jb.acceleration_bounds(q, dq)
         lo_r, hi_r = term_by_term_bounds(jb, q, dq)
-        lo_n, hi_n = jb._acceleration_bounds_numpy(q, dq)
         np.testing.assert_allclose(lo, lo_r, rtol=1e-14, atol=1e-9)
         np.testing.assert_allclose(hi, hi_r, rtol=1e-14, atol=1e-9)
-        np.testing.assert_array_equal(lo, lo_n)  # the kernel is the signed form, op for op
-        np.testing.assert_array_equal(hi, hi_n)
-
-
-def test_without_the_native_kernels_everything_runs_on_numpy(scenario, robot, rng):
-    """GPROJ_QP_NATIVE=0 (as on a machine without a C compiler): the numpy path, the
-    reason stated, the same torques as this process's default path."""
-    import json
-    import os
-    import subprocess
-
-    states = _states(robot, rng, 3)
-    code = (
-        "import json, sys, numpy as np, gproj_qp as g\n"
-        "sc = g.load_scenario('icra2015-static')\n"
-        "states = json.loads(sys.stdin.read())\n"
-        "out = []\n"
-        "for be, opts in (('analytical', {}), ('qp', {}), ('qp', {'formulation': 'dynamics'})):\n"
-        "    c = g.make_controller(be, sc.robot, sc.stack, **opts)\n"
-        "    taus = [c.compute(np.array(q), np.array(dq), 6.5).tau.tolist() for q, dq in states]\n"
-        "    out.append([c.compiled_cycle, c.compiled_cycle_reason, c.projector.backend, taus])\n"
-        "print(json.dumps(out))\n"
-    )
-    env = dict(os.environ, GPROJ_QP_NATIVE="0")
-    proc = subprocess.run(
-        [sys.executable, "-c", code],
-        input=json.dumps([[q.tolist(), dq.tolist()] for q, dq in states]),
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-        check=False,
-    )
-    assert proc.returncode == 0, proc.stderr
-    results = json.loads(proc.stdout)
-    for (be, opts), (compiled, reason, proj_backend, taus) in zip(
-        (("analytical", {}), ("qp", {}), ("qp", {"formulation": "dynamics"})), results, strict=True
-    ):
-        assert not compiled and "native kernels are not in use" in reason and proj_backend == "numpy"
-        ctrl = make_controller(be, robot, scenario.stack, **opts)
-        for (q, dq), tau in zip(states, taus, strict=True):
-            np.testing.assert_allclose(tau, ctrl.compute(q, dq, 6.5).tau, atol=1e-8)

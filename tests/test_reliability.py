@@ -46,10 +46,19 @@ def test_non_finite_state_falls_back_and_never_sends_nan(robot, backend, opts):
     assert res.fallback
     assert res.status == "non-finite state"
     assert np.all(np.isfinite(res.tau))
-    np.testing.assert_allclose(res.tau, np.clip(robot.state().gravity, -robot.tau_max, robot.tau_max))
+    np.testing.assert_array_equal(res.tau, ok.tau)  # the last valid torque: one bad cycle, no jump
     res = ctrl.compute(robot.q0, np.full(7, np.inf), 0.002)
     assert res.fallback
     assert not ctrl.compute(robot.q0, np.zeros(7), 0.003).fallback  # recovers at once
+    # after fault_hold_cycles failures in a row: gravity compensation at the last valid q
+    gravity = np.clip(robot.state().gravity, -robot.tau_max, robot.tau_max)
+    taus = [ctrl.compute(q, np.zeros(7), 0.004 + 0.001 * k).tau for k in range(ctrl.fault_hold_cycles + 1)]
+    for tau in taus[:-1]:
+        assert np.abs(tau - gravity).max() > 1e-3
+    np.testing.assert_allclose(taus[-1], gravity)
+    at_once = make_controller(backend, robot, _paper_stack(robot), fault_hold_cycles=0, **opts)
+    at_once.compute(robot.q0, np.zeros(7), 0.0)
+    np.testing.assert_allclose(at_once.compute(q, np.zeros(7), 0.001).tau, gravity)
     strict = make_controller(backend, robot, _paper_stack(robot), on_fault="raise", **opts)
     with pytest.raises(g.ControlFault, match="non-finite state"):
         strict.compute(q, np.zeros(7), 0.0)
@@ -167,6 +176,7 @@ def test_trajectories_through_singularities_keep_torques_finite_bounded_and_smoo
 def test_model_mismatch_and_noise_stay_stable_through_the_paper_sequence(tmp_path, backend, opts):
     sc = load_scenario("icra2015-static")
     sc.mismatch = PlantMismatch(mass_scale=1.2, payload_mass=1.0, q_noise_std=1e-4, seed=3)
+    opts = dict(opts, solver_budget=None) if backend == "qp" else opts  # no pause counts as a failure
     m = run_scenario(sc, backend, tmp_path, figures=False, controller_options=opts).metrics
     assert m["fallback_cycles"] == 0
     log = load_log(tmp_path)
@@ -201,7 +211,14 @@ def test_mismatch_changes_the_plant_not_the_model(robot):
 # --------------------------------------------------------------------------- long runs
 @pytest.mark.parametrize(("backend", "formulation"), [("analytical", "wrench"), ("qp", "wrench"), ("qp", "dynamics")])
 def test_short_soak(backend, formulation):
-    rep = soak(backend, 30.0, seed=1, formulation=formulation)
+    # no solver budget: a pause of the shared machine must not count as a fallback here
+    rep = soak(
+        backend,
+        30.0,
+        seed=1,
+        formulation=formulation,
+        controller_options={"solver_budget": None} if backend == "qp" else None,
+    )
     assert rep.cycles == 30000
     assert rep.events >= 4
     assert rep.non_finite_torques == 0

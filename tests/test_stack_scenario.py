@@ -81,7 +81,7 @@ def test_stack_errors(robot):
         stack.add(g.PostureTask("p2", robot, kp=1.0, kd=0.1))
     with pytest.raises(g.ScheduleError, match="time cannot go back"):
         stack.swap("ee", "elbow", 0.5, 1.0)
-    with pytest.raises(g.RangeError, match="duration must be > 0"):
+    with pytest.raises(g.RangeError, match=r"duration \[s\] must be > 0"):
         stack.swap("ee", "elbow", 3.0, 0.0)
     with pytest.raises(g.InputError, match="a stack holds Task objects"):
         stack.add("ee")

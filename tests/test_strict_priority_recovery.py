@@ -112,8 +112,8 @@ def test_lower_tasks_never_act_on_higher_ones_at_any_cycle(backend, options, ban
         if res.fallback:
             raise AssertionError(f"fallback at t = {t}")
         alpha = res.alpha
-        J = ctrl._J
-        P = ctrl._P
+        J = ctrl.last_jacobian
+        P = ctrl.last_projectors
         for h, l in strict_pairs(alpha):
             Jh, Jl = J[rows[h]], J[rows[l]]
             if backend == "qp" and options["formulation"] == "dynamics":

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ControlFault, InputError
+from ..errors import ControlFault, InputError, NonFiniteError, ShapeError
 from ..projector import DEFAULT_RTOL, DEFAULT_SINGULAR_BAND, StackProjector
 from ..robot import Robot
 from ..stack import TaskStack
@@ -34,6 +34,18 @@ from ..validation import as_float, readonly
 __all__ = ["ControlResult", "Controller", "CycleInputs"]
 
 logger = logging.getLogger(__name__)
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    v = a.view()
+    v.setflags(write=False)
+    return v
+
+
+def _as_time(t: Any) -> float:
+    if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)):
+        raise InputError(f"t must be a time in seconds (a number), got {t!r}")
+    return float(t)
 
 
 @dataclass
@@ -85,16 +97,19 @@ class Controller(ABC):
             weight is ramped to 0 (continuity through singularities; 0 = the paper's
             hard rank decision). See :func:`~gproj_qp.projector.generalized_projector`.
         on_fault: ``"fallback"`` (safe torque, flagged) or ``"raise"``.
-        kernels: ``"auto"`` (the compiled kernels if they could be built, else numpy),
-            ``"native"`` (require them) or ``"numpy"`` (the numpy path, also for the QP
-            assembly). Both give the same numbers (tested). The compiled projector's
+        fault_hold_cycles: consecutive failed cycles that repeat the last valid torque
+            before the safe torque becomes gravity compensation (see :meth:`safe_torque`).
+        kernels: ``"auto"`` (the compiled core if it is installed, else numpy),
+            ``"native"`` (require it) or ``"numpy"`` (the reference implementation
+            throughout). Both give the same numbers (tested). The compiled projector's
             one-sided Jacobi SVD wins on arm-sized stacks; with many tasks on long
             chains LAPACK's SVD wins (``gproj-qp bench --scaling`` measures the crossover).
-        compiled_cycle: run the whole cycle (model, tasks, projectors, command) in one
-            compiled call (:mod:`gproj_qp.controllers.compiled`): ``None`` (default)
-            where the robot, the stack and the backend allow it, ``True`` (require it:
-            raise if not), ``False`` (never). Same torques as the Python path (tested);
-            :attr:`compiled_cycle` says which runs and :attr:`compiled_cycle_reason` why.
+        compiled_cycle: run the whole cycle (model, tasks, projectors, command, QP solve)
+            in one call into the compiled core (:mod:`gproj_qp.controllers.compiled`):
+            ``None`` (default) where the robot, the stack and the backend allow it,
+            ``True`` (require it: raise if not), ``False`` (never). Same torques as the
+            Python path (tested); :attr:`compiled_cycle` says which runs and
+            :attr:`compiled_cycle_reason` why.
     """
 
     backend = "base"
@@ -115,6 +130,7 @@ class Controller(ABC):
         on_fault: str = "fallback",
         kernels: str = "auto",
         compiled_cycle: bool | None = None,
+        fault_hold_cycles: int = 3,
     ) -> None:
         if not isinstance(robot, Robot):
             raise InputError(f"robot must be a gproj_qp.Robot, got {robot!r}")
@@ -122,6 +138,20 @@ class Controller(ABC):
             raise InputError(f"stack must be a non-empty gproj_qp.TaskStack, got {stack!r}")
         if on_fault not in ("fallback", "raise"):
             raise InputError(f"on_fault must be 'fallback' or 'raise', got {on_fault!r}")
+        if kernels not in ("auto", "native", "numpy"):
+            from ..errors import UnknownNameError
+
+            raise UnknownNameError(kernels, ("auto", "native", "numpy"), what="kernels option")
+        self.kernels = kernels
+        if (
+            isinstance(fault_hold_cycles, bool)
+            or not isinstance(fault_hold_cycles, (int, np.integer))
+            or not (0 <= fault_hold_cycles <= 1000)
+        ):
+            raise InputError(f"fault_hold_cycles must be an integer in [0, 1000], got {fault_hold_cycles!r}")
+        self.fault_hold_cycles = int(fault_hold_cycles)
+        self._last_good_tau: np.ndarray | None = None
+        self._fault_streak = 0
         self.robot = robot
         self.stack = stack
         self.nv = robot.nv
@@ -147,15 +177,31 @@ class Controller(ABC):
             raise InputError(f"compiled_cycle must be None, True or False, got {compiled_cycle!r}")
         self._cycle_request = compiled_cycle
         self._cycle: Any = None
+        self._last_compiled = False
         self.compiled_cycle_reason = "not set up by this backend"
+
+    @property
+    def last_jacobian(self) -> np.ndarray:
+        """The stacked task Jacobian of the last cycle (``m x n``, read-only view)."""
+        J = self._cycle.c.jacobian if self._last_compiled else self._J
+        return _ro(J)
+
+    @property
+    def last_projectors(self) -> np.ndarray:
+        """Every task's projector of the last cycle (``(nt, n, n)``, read-only view)."""
+        P = self._cycle.c.projectors if self._last_compiled else self._P
+        return _ro(P)
 
     @property
     def compiled_cycle(self) -> bool:
         """Whether :meth:`compute` runs the compiled cycle (else the Python path)."""
         return self._cycle is not None
 
-    def _setup_compiled_cycle(self, mode: str | None, why_not: str | None = None) -> None:
-        """Build the compiled cycle in ``mode`` unless ``why_not`` or the task stack forbids it."""
+    def _setup_compiled_cycle(self, mode: int | None, why_not: str | None = None) -> None:
+        """Build the compiled cycle in ``mode`` (0 analytical, 1 wrench, 2 dynamics) unless
+        ``why_not``, the request, the installation or the robot and stack forbid it (the
+        reason is kept in :attr:`compiled_cycle_reason`)."""
+        from .. import core
         from . import compiled
 
         reason = why_not
@@ -163,17 +209,32 @@ class Controller(ABC):
             reason = "this backend has no compiled cycle"
         if reason is None and self._cycle_request is False:
             reason = "disabled (compiled_cycle=False)"
-        if reason is None and self.projector._lib is None:
-            reason = "the native kernels are not in use (kernels='numpy' or no compiler)"
+        if reason is None and self.kernels == "numpy":
+            reason = "kernels='numpy': the reference implementation runs"
+        if reason is None and not core.available():
+            reason = core.status()
         if reason is None:
             reason = compiled.unsupported_reason(self.robot, self.stack)
         self.compiled_cycle_reason = reason or "in use"
-        lib = self.projector._lib
-        if reason is not None or lib is None:
+        if reason is not None:
             if self._cycle_request is True:
                 raise InputError(f"compiled_cycle=True, but the compiled cycle cannot run: {reason}")
             return
-        self._cycle = compiled.CompiledCycle(self, str(mode), lib)
+        self._cycle = compiled.CoreCycle(self, self._core_options(int(mode)))  # type: ignore[arg-type]
+
+    def _core_options(self, mode: int) -> Any:
+        """The core's options shared by every backend (mode: 0 analytical, 1 wrench, 2 dynamics)."""
+        from .. import core
+
+        mod = core.require()
+        o = mod.Options()
+        o.mode = mode
+        o.rtol = self.projector.rtol
+        o.zero_tol = self.projector.zero_tol
+        o.band = self.projector.singular_band
+        o.tau_limit = np.array(self.tau_limit, dtype=float)
+        o.budget = -1.0
+        return o
 
     def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
         """The backend's result of a compiled cycle, or None to run the Python path."""
@@ -181,46 +242,73 @@ class Controller(ABC):
 
     # ------------------------------------------------------------------ cycle
     def compute(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult:
-        """One control cycle at measured ``q`` [rad], ``dq`` [rad/s] and time ``t`` [s]."""
+        """One control cycle at measured ``q`` [rad], ``dq`` [rad/s] and time ``t`` [s].
+
+        Wrong shapes or a non-finite or non-numeric ``t`` raise an
+        :class:`~gproj_qp.errors.InputError`; a non-finite state, a failed solve or any
+        numerical fault returns the safe torque, flagged (``fallback=True``) with its reason.
+        """
         t_start = time.perf_counter()
-        self.cycles += 1
+        if type(t) is not float:
+            t = _as_time(t)
+        if not math.isfinite(t):
+            raise NonFiniteError(f"t must be a finite time [s], got {t}")
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
         if q.shape != (self.nv,) or dq.shape != (self.nv,):
-            raise InputError(f"q and dq must have shape ({self.nv},), got {q.shape} and {dq.shape}")
+            raise ShapeError(f"q and dq must have shape ({self.nv},), got {q.shape} and {dq.shape}")
+        self.cycles += 1
+        self.stack.note_cycle(t)
+        self._last_compiled = False
+        res: ControlResult | None = None
         if self._cycle is not None:  # checks q and dq itself
             res = self._compiled(q, dq, t)
-            if res is not None:  # else (a non-finite state or torque, a non-PD M) the Python path decides
-                if res.fallback:  # the solver failed
-                    self.fallbacks += 1
-                    if self.on_fault == "raise":
-                        raise ControlFault(f"control cycle at t = {t:.4f} s failed: {res.message}", result=res)
-                else:
-                    self._safe_q[:] = q
-                res.compute_time = time.perf_counter() - t_start
-                return res
-        if not math.isfinite(q @ q + dq @ dq):
-            return self._fault("non-finite state", "the measured q or dq contains NaN or inf (or is huge)", t_start)
+            self._last_compiled = res is not None
+            # None: a non-finite state or torque, a non-PD M: the Python path diagnoses it
+        if res is None:
+            res = self._python_cycle(q, dq, t)
+        return self._finish(res, q, t, t_start)
+
+    def _python_cycle(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult:
+        """The reference implementation of one cycle."""
+        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
+            return self._fault("non-finite state", "the measured q or dq contains NaN or inf")
         try:
             inputs = self._front_end(q, dq, t)
-            result = self._command(inputs)
+            for tt in inputs.terms:  # a non-finite target or term: say which task, compute nothing
+                if not (np.isfinite(tt.error).all() and np.isfinite(tt.error_rate).all()):
+                    status, message = self._diagnose(inputs)
+                    return self._fault(status, message, inputs)
+            with np.errstate(all="ignore"):  # an overflow shows as a non-finite torque below
+                result = self._command(inputs)
         except FloatingPointError as exc:  # pragma: no cover - numpy set to raise by a user
-            return self._fault("numerical error", str(exc), t_start)
+            return self._fault("numerical error", str(exc))
+        except np.linalg.LinAlgError as exc:
+            return self._fault("numerical error", f"a mass or task matrix is not positive definite ({exc})")
         # NaN or inf anywhere upstream (a target, a gain, a Jacobian) reaches the torque;
         # one check on the way out, and a diagnosis only when it fails
-        if not result.fallback and not math.isfinite(result.tau @ result.tau):
+        if not result.fallback and not np.isfinite(result.tau).all():
             status, message = self._diagnose(inputs)
-            return self._fault(status, message, t_start, inputs)
-        if result.fallback:
-            self.fallbacks += 1
-            if self.on_fault == "raise":
-                raise ControlFault(f"control cycle at t = {t:.4f} s failed: {result.message}", result=result)
-        else:
-            self._safe_q[:] = q
+            return self._fault(status, message, inputs)
         result.task_errors = [tt.error for tt in inputs.terms]
         result.alpha = inputs.alpha
-        result.compute_time = time.perf_counter() - t_start
         return result
+
+    def _finish(self, res: ControlResult, q: np.ndarray, t: float, t_start: float) -> ControlResult:
+        """The fault policy, applied to every cycle's outcome whichever path produced it."""
+        if res.fallback:
+            self.fallbacks += 1
+            res.tau = self.safe_torque()
+            self._fault_streak += 1
+            if self.on_fault == "raise":
+                res.compute_time = time.perf_counter() - t_start
+                raise ControlFault(f"control cycle at t = {t:.4f} s failed ({res.status}): {res.message}", result=res)
+        else:
+            self._safe_q[:] = q
+            self._last_good_tau = res.tau.copy()
+            self._fault_streak = 0
+        res.compute_time = time.perf_counter() - t_start
+        return res
 
     def _diagnose(self, inputs: CycleInputs) -> tuple[str, str]:
         """Which input made the torque non-finite."""
@@ -239,7 +327,7 @@ class Controller(ABC):
         J = self._J
         for sl, tt in zip(self._rows, terms):
             J[sl] = tt.jacobian
-        P = self.projector.compute(J, alpha, out=self._P)
+        P = self.projector.compute_unchecked(J, alpha, out=self._P)
         return CycleInputs(st, t, alpha, terms, J, P)
 
     @abstractmethod
@@ -248,28 +336,35 @@ class Controller(ABC):
 
     # ------------------------------------------------------------------ faults
     def safe_torque(self) -> np.ndarray:
-        """Gravity compensation at the last valid configuration, clipped to the limits [N m]."""
+        """The torque a failed cycle sends [N m].
+
+        For the first ``fault_hold_cycles`` consecutive failed cycles, the last valid
+        cycle's torque (it was within every limit one period ago, and a single late or
+        failed cycle then causes no jump); after that, gravity compensation at the last
+        valid configuration, clipped to the torque limits (the plant's joint damping then
+        brings the arm to rest). Before any valid cycle: gravity compensation at ``q0``.
+        """
+        if self._last_good_tau is not None and self._fault_streak < self.fault_hold_cycles:
+            return self._last_good_tau.copy()
         st = self._safe_state
         st.update(self._safe_q, np.zeros(self.nv), check=False)
         return np.clip(st.gravity, -self.tau_limit, self.tau_limit)
 
-    def _fault(self, status: str, message: str, t_start: float, inputs: CycleInputs | None = None) -> ControlResult:
+    def _fault(self, status: str, message: str, inputs: CycleInputs | None = None) -> ControlResult:
         logger.warning("control fault (%s): %s; sending the safe torque", status, message)
-        res = ControlResult(self.safe_torque(), status=status, fallback=True, message=message)
-        self.fallbacks += 1
+        res = ControlResult(np.zeros(self.nv), status=status, fallback=True, message=message)
         if inputs is not None:
             res.task_errors = [tt.error for tt in inputs.terms]
             res.alpha = inputs.alpha
-        res.compute_time = time.perf_counter() - t_start
-        if self.on_fault == "raise":
-            raise ControlFault(f"control cycle failed ({status}): {message}", result=res)
         return res
 
     def reset(self) -> None:
-        """Forget solver warm starts and counters (the stack is left as is)."""
+        """Forget solver warm starts, counters and the last valid torque (the stack is left as is)."""
         self.cycles = 0
         self.fallbacks = 0
         self._safe_q[:] = self.robot.q0
+        self._last_good_tau = None
+        self._fault_streak = 0
 
     def describe(self) -> str:
         return f"{self.backend} controller, torque limits x{self.torque_limit_scale:g}"

@@ -45,9 +45,6 @@ fast for the critically damped curve brakes at :math:`a_{max}` as before.
 
 from __future__ import annotations
 
-import ctypes
-from typing import Any
-
 import numpy as np
 
 from ..errors import InputError
@@ -83,7 +80,6 @@ class JointLimitBounds:
         velocity: bool = True,
         time_constant: float | None = None,
         position_time_constant: float | None = None,
-        native: bool | None = None,
     ) -> None:
         n = len(q_min)
         self.q_min = readonly(as_vector(q_min, n, "q_min", finite=False) + margin)
@@ -127,55 +123,6 @@ class JointLimitBounds:
         self._L = np.vstack([self._qmin, self._qmax])
         self._inf_rows = ~np.vstack([self._finite_lo, self._finite_hi])
         self._vmax2 = np.vstack([self.v_max, self.v_max])
-        self._native_fn: Any = None
-        if native is not False:
-            self._setup_native(n, require=bool(native))
-
-    def _setup_native(self, n: int, *, require: bool) -> None:
-        """The compiled bounds (one prebuilt argument struct); None without the kernels."""
-        from .. import native
-
-        lib = native.load()
-        if lib is None:
-            if require:
-                from ..errors import GprojError
-
-                raise GprojError(f"the native kernels are not available: {native.status()}")
-            return
-        f64 = np.float64
-        self._nb: dict[str, np.ndarray] = {
-            "q": np.zeros(n),
-            "dq": np.zeros(n),
-            "qmin": np.ascontiguousarray(self._qmin, dtype=f64),
-            "qmax": np.ascontiguousarray(self._qmax, dtype=f64),
-            "a": np.ascontiguousarray(self.a_max, dtype=f64),
-            "adt": np.ascontiguousarray(self._adt, dtype=f64),
-            "adt2": np.ascontiguousarray(self._adt2, dtype=f64),
-            "two_a": np.ascontiguousarray(self._two_a, dtype=f64),
-            "vmax": np.ascontiguousarray(self.v_max, dtype=f64),
-            "finite_lo": np.ascontiguousarray(self._finite_lo, dtype=np.int32),
-            "finite_hi": np.ascontiguousarray(self._finite_hi, dtype=np.int32),
-            "lo": np.zeros(n),
-            "hi": np.zeros(n),
-        }
-        damped = self.position_time_constant is not None
-        self._nb_args = native.BoundsArgs(
-            n=n,
-            position=int(self.position),
-            velocity=int(self.velocity),
-            damped=int(damped),
-            dt=self.dt,
-            w=self._w if damped else 0.0,
-            tau_v=self.time_constant,
-            **{k: v.ctypes.data for k, v in self._nb.items()},
-        )
-        self._nb_addr = ctypes.addressof(self._nb_args)
-        self._native_fn = lib.gproj_joint_bounds
-
-    @property
-    def native(self) -> bool:
-        """Whether the bounds are computed by the compiled kernel."""
-        return self._native_fn is not None
 
     def viability_bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on the next velocity [rad/s] from the position limits (viability):
@@ -196,17 +143,9 @@ class JointLimitBounds:
 
         Computed in signed form (``s * ddq <= b`` with ``s = -1`` for the lower limit and
         ``+1`` for the upper), the same numbers as :meth:`viability_bounds` and the
-        formulas of the module docstring, by the compiled kernel where it is available.
+        formulas of the module docstring (the compiled cycle computes them in C++, the
+        same operations in the same order).
         """
-        if self._native_fn is not None:
-            b = self._nb
-            np.copyto(b["q"], q)
-            np.copyto(b["dq"], dq)
-            self._native_fn(self._nb_addr)
-            return b["lo"].copy(), b["hi"].copy()
-        return self._acceleration_bounds_numpy(q, dq)
-
-    def _acceleration_bounds_numpy(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s = self._sign
         sdq = s * dq  # velocity towards each limit [rad/s]
         b = None

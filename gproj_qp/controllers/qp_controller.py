@@ -62,8 +62,7 @@ An infeasible or failed QP never ends a run: the cycle returns the safe torque, 
 
 from __future__ import annotations
 
-import ctypes
-import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -75,10 +74,15 @@ from ..projector import hierarchy_rank
 from ..validation import as_float, as_matrix, as_vector, readonly
 from .base import Controller, ControlResult, CycleInputs
 from .joint_limits import JointLimitBounds
-from .qp_problem import QPProblem
-from .solvers import QPSolver, make_solver
+from .qp_problem import QPProblem, elastic_check, polish
+from .solvers import ProxQPSolver, QPSolver, make_solver
 
-__all__ = ["FORMULATIONS", "LinearConstraint", "QPController"]
+_SOLVER_FAILED = -4  # the core's code for a failed solve (gproj_qp._core.SOLVER_FAILED)
+
+#: Wall-clock budget of one cycle's QP solve [s]: half of the LWR's 1 ms control period.
+DEFAULT_SOLVER_BUDGET = 5e-4
+
+__all__ = ["DEFAULT_SOLVER_BUDGET", "FORMULATIONS", "LinearConstraint", "QPController"]
 
 FORMULATIONS = ("wrench", "dynamics")
 WRENCH_METRICS = ("acceleration", "torque", "wrench")
@@ -155,10 +159,20 @@ class QPController(Controller):
         skip_solve_when_feasible: if the unconstrained optimum satisfies every
             constraint it is returned without calling the solver (it *is* the QP's
             solution, exactly).
-        native_command: assemble the QP with the compiled kernels where they apply
-            (scalar task weights, no user constraints; the default wrench metric; no
-            uniform task damping); the Python path gives the same numbers (tested) and
-            is used otherwise.
+        solver_max_iter: ProxQP's cap on outer iterations of a cold solve (a warm solve
+            gets ``solver_max_iter // 4``); the inner iterations per outer one are capped
+            too (``ProxQPSolver.max_iter_in``), so a solve's work is bounded.
+        solver_budget: wall-clock budget of the QP solve of one cycle [s] (default 0.5 ms,
+            half of the LWR's control period; ``None``: none). A solve that has not
+            converged when it runs out stops: the cycle sends the safe torque, flagged
+            (status ``"qp failed (budget exceeded)"``), and says why. The solver gets three
+            quarters of it; the rest tells an infeasible problem from a slow one when it
+            fails (status ``"qp failed (infeasible)"``, with the rows that conflict). The
+            rest of the cycle (model, tasks, projectors, assembly) takes a fixed time.
+
+    Other options of every backend (``torque_limit_scale``, ``singular_band``,
+    ``compiled_cycle``, ...) are those of
+    :class:`~gproj_qp.controllers.base.Controller`.
     """
 
     backend = "qp"
@@ -188,8 +202,9 @@ class QPController(Controller):
         wrench_metric: str = "acceleration",
         wrench_regularisation: float = 1e-3,
         solver_eps: float = 1e-9,
+        solver_max_iter: int = 200,
+        solver_budget: float | None = DEFAULT_SOLVER_BUDGET,
         skip_solve_when_feasible: bool = True,
-        native_command: bool = True,
         **kwargs: Any,
     ) -> None:
         super().__init__(robot, stack, **kwargs)
@@ -199,7 +214,24 @@ class QPController(Controller):
             raise UnknownNameError(formulation, FORMULATIONS, what="formulation")
         self.formulation = formulation
         self.needs_drift = formulation == "dynamics"
-        self.solver = solver if isinstance(solver, QPSolver) else make_solver(solver, eps=solver_eps)
+        if (
+            isinstance(solver_max_iter, bool)
+            or not isinstance(solver_max_iter, (int, np.integer))
+            or solver_max_iter < 1
+        ):
+            raise InputError(f"solver_max_iter must be a positive integer, got {solver_max_iter!r}")
+        self.solver = (
+            solver
+            if isinstance(solver, QPSolver)
+            else make_solver(
+                solver, eps=as_float(solver_eps, "solver_eps", low=0.0, low_open=True), max_iter=int(solver_max_iter)
+            )
+        )
+        self.solver_budget = (
+            None
+            if solver_budget is None
+            else as_float(solver_budget, "solver_budget [s]", low=0.0, high=10.0, low_open=True)
+        )
         self.torque_limits = bool(torque_limits)
         self.dt = as_float(robot.dt if control_dt is None else control_dt, "control_dt", low=0.0, low_open=True)
         n = robot.nv
@@ -222,7 +254,6 @@ class QPController(Controller):
                 position_time_constant=None
                 if position_limit_time_constant is None
                 else as_float(position_limit_time_constant, "position_limit_time_constant", low=0.0, low_open=True),
-                native=None if self.projector._lib is not None else False,
             )
         self.constraints = tuple(constraints)
         for c in self.constraints:
@@ -250,10 +281,6 @@ class QPController(Controller):
         self._eye = np.eye(n)
         self._zero_n = np.zeros(n)
         self._dt_D = self.dt * np.diag(self.damping)
-        self._use_native = self._native_wrench_ready() and native_command
-        self._nw: dict[str, np.ndarray] | None = None
-        self._nd: dict[str, np.ndarray] | None = None
-        self._nd_factors: np.ndarray | None = None  # the factors w_task was computed from
         self._factors_key: bytes | None = None
         self._factors = np.ones(len(stack))
         self._problems: dict[tuple[int, bool], QPProblem] = {}
@@ -261,49 +288,106 @@ class QPController(Controller):
         self._wrench_vars = tuple(f"w_{t.name}[{k}]" for t in stack.tasks for k in range(t.dim)) + slack_names
         self._dynamics_vars = tuple(f"ddq_{t.name}[{j}]" for t in stack.tasks for j in self.joint_names) + slack_names
         why_not = None
-        if self.projector._lib is not None and not self._use_native:
-            why_not = (
-                "the native QP kernel does not apply (matrix task weights, user constraints, "
-                "another wrench metric, or native_command=False)"
-            )
+        if self.constraints:
+            why_not = "user constraints run in the Python path"
+        elif self.formulation == "wrench" and self.wrench_metric != "acceleration":
+            why_not = f"wrench_metric={self.wrench_metric!r} runs in the Python path"
         elif self.formulation == "dynamics" and self.task_damping != 0.0:
-            why_not = "task_damping != 0 runs the Python path"
-        self._setup_compiled_cycle(self.formulation, why_not)
+            why_not = "task_damping != 0 runs in the Python path"
+        elif not isinstance(self.solver, ProxQPSolver):
+            why_not = f"the solver {self.solver.name!r} runs in the Python path (the compiled cycle solves with ProxQP)"
+        self._setup_compiled_cycle(1 if self.formulation == "wrench" else 2, why_not)
+        if self._cycle is None:  # the first cycle's solve must not pay for first-use costs
+            m = stack.dim if formulation == "wrench" else len(stack) * n
+            ns = n if self.joint_bounds is not None else 0
+            n_in = (n if self.torque_limits else 0) + ns + sum(c.E.shape[0] for c in self.constraints)
+            self.solver.warm_up(m + ns, n_in)
+
+    def _core_options(self, mode: int) -> Any:
+        o = super()._core_options(mode)
+        o.torque_limits = self.torque_limits
+        jb = self.joint_bounds
+        o.bounds = jb is not None
+        if jb is not None:
+            o.bound_position = jb.position
+            o.bound_velocity = jb.velocity
+            o.bound_damped = jb.position_time_constant is not None
+            o.q_min = np.array(jb.q_min, dtype=float)
+            o.q_max = np.array(jb.q_max, dtype=float)
+            o.v_max = np.array(jb.v_max, dtype=float)
+            o.a_max = np.array(jb.a_max, dtype=float)
+            o.bound_dt = jb.dt
+            o.bound_w = jb._w if jb.position_time_constant is not None else 0.0
+            o.bound_tau_v = jb.time_constant
+        o.damping = np.array(self.damping, dtype=float)
+        o.control_dt = self.dt
+        o.implicit_damping = self.implicit_damping
+        o.priority_weight_ratio = self.priority_weight_ratio
+        o.nullspace_regularisation = self.nullspace_regularisation
+        o.singularity_band = self.singularity_band
+        o.wrench_regularisation = self.wrench_regularisation
+        o.slack_weight = self.slack_weight
+        o.skip_solve_when_feasible = self.skip_solve_when_feasible
+        o.budget = -1.0 if self.solver_budget is None else self.solver_budget
+        sv = self.solver
+        if isinstance(sv, ProxQPSolver):
+            o.eps = sv.eps
+            o.max_iter = sv.max_iter
+            o.warm_max_iter = sv.warm_max_iter
+            o.max_iter_in = sv.max_iter_in
+            o.chunk_iter = sv.chunk_iter
+            o.min_outer = sv.min_outer
+        return o
 
     def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
-        if self.formulation == "dynamics":
-            return self._compiled_dynamics(q, dq, t)
         alpha = self.stack.alpha_at(t)
-        b = self._nw
-        if b is None:  # pragma: no cover - set up with the compiled cycle
-            return None
-        a = self._nw_args
-        always = not self.skip_solve_when_feasible
-        if always:  # the kernel builds the QP: it needs the priority factors
-            b["factors"][:] = self.priority_factors(alpha)
-        if a.build != always:
-            a.build = int(always)
         cyc = self._cycle
-        if cyc.run(q, dq, t, alpha) != 0:
+        code = cyc.run(q, dq, t, alpha)
+        c = cyc.c
+        rows = self._rows
+        n, nt = self.nv, len(self.stack)
+        if code == _SOLVER_FAILED:
+            self.solves += 1
+            W = cyc.W.copy()
+            res = ControlResult(
+                cyc.tau.copy(),
+                status=c.status,
+                fallback=True,
+                solve_time=c.solve_time,
+                iterations=c.iterations,
+                message=c.message,
+                task_commands=[W[r] for r in rows],
+            )
+        elif code < 0:
             return None  # a non-finite state or torque, M~ not PD: the Python path reports it
-        if not always and not b["feasible"][0]:
-            # the QP is needed: its weights, then the same kernel again with build = 1
-            b["factors"][:] = self.priority_factors(alpha)
-            a.build = 1
-            if self._nw_fn(self._nw_addr) != 0:  # pragma: no cover - it just succeeded
-                return None
-        W, rows = b["W"].copy(), self._rows
-        return self._compiled_result(self._wrench_native_result(b, [W[r] for r in rows]), alpha)
-
-    def _compiled_result(self, res: ControlResult, alpha: np.ndarray) -> ControlResult | None:
-        """A compiled QP cycle's result with its task errors, or None if a solved torque is
-        not finite (the unconstrained tau0 was checked in C): the Python path then reports it."""
-        if res.status != "unconstrained" and not math.isfinite(res.tau @ res.tau):
-            return None
-        E = self._cycle.E.copy()
-        res.task_errors = [E[r] for r in self._rows]
+        else:
+            W = cyc.W.copy()
+            dyn = self.formulation == "dynamics"
+            res = ControlResult(
+                cyc.tau.copy(),
+                status="unconstrained" if code == 0 else "ok",
+                task_commands=[W[r] for r in rows],
+                ddq=cyc.ddq.copy(),
+            )
+            if dyn:
+                Y = cyc.Y.copy()
+                res.task_accelerations = [Y[i * n : (i + 1) * n] for i in range(nt)]
+            if code == 1:
+                self.solves += 1
+                res.solve_time = c.solve_time
+                res.iterations = c.iterations
+                res.active = self._active_labels(cyc.active)
+        E = cyc.E.copy()
+        res.task_errors = [E[r] for r in rows]
         res.alpha = alpha
         return res
+
+    def _active_labels(self, flags: np.ndarray) -> tuple[str, ...]:
+        """Labels of the compiled QP's active rows (``flags``: -1 lower, 1 upper, 2 both)."""
+        labels = self._labels(self.torque_limits, self.joint_bounds is not None)
+        lo = [f"{labels[k]}>=" for k in np.flatnonzero((flags == -1) | (flags == 2))]
+        hi = [f"{labels[k]}<=" for k in np.flatnonzero(flags >= 1)]
+        return tuple(lo + hi)
 
     def describe(self) -> str:
         return (
@@ -413,19 +497,53 @@ class QPController(Controller):
     def _solve(self, problem: QPProblem, x0: np.ndarray) -> tuple[np.ndarray | None, Any]:
         self.last_problem = problem
         self.solves += 1
-        sol = self.solver.solve(problem, x0)
+        # the solver gets 3/4 of the budget; the rest is kept to tell an infeasible problem
+        # from a slow one if it fails
+        budget = self.solver_budget
+        start = time.perf_counter()
+        deadline = None if budget is None else start + budget
+        sol = self.solver.solve(problem, x0, deadline=None if budget is None else start + 0.75 * budget)
+        if sol.x is None and sol.failure != "infeasible":
+            infeasible, violation = elastic_check(problem, deadline=deadline)
+            if infeasible:
+                labels = problem.row_labels or tuple(f"row{k}" for k in range(problem.n_in))
+                rows = [f"{labels[k]} (off by {violation[k]:+.3g})" for k in np.flatnonzero(violation)]
+                sol.failure = "infeasible"
+                sol.reason = "the constraints cannot all hold: " + ", ".join(rows)
+            sol.extras["elastic_check"] = infeasible
+        if sol.x is not None:
+            exact = polish(problem, sol.x)  # the exact optimum of the active set it found
+            sol.extras["polished"] = exact is not None
+            if exact is not None:
+                sol.x = exact
         return sol.x, sol
 
-    def _fail(self, sol: Any, commands: list[np.ndarray]) -> ControlResult:
+    def _fail(self, sol: Any, commands: list[np.ndarray], inputs: CycleInputs) -> ControlResult:
+        message = f"{self.solver.name}: {sol.reason or sol.status}"
+        why = self.gravity_diagnosis(inputs.state.gravity)
+        if why:
+            message += f"; {why}"
         return ControlResult(
-            self.safe_torque(),
-            status=f"qp failed ({sol.status})",
+            np.zeros(self.nv),  # the safe torque is set by Controller._finish
+            status=f"qp failed ({sol.failure or sol.status})",
             fallback=True,
             solve_time=sol.solve_time,
             iterations=sol.iterations,
-            message=f"{self.solver.name} returned {sol.status}",
+            message=message,
             task_commands=commands,
         )
+
+    def gravity_diagnosis(self, g: np.ndarray) -> str:
+        """Why the torque limits cannot hold the robot at a configuration, when gravity
+        alone asks more than a joint's limit (``g`` [N m]: the gravity torque there); ''
+        otherwise."""
+        if not self.torque_limits:
+            return ""
+        over = np.flatnonzero(np.abs(g) > self.tau_limit)
+        if over.size == 0:
+            return ""
+        parts = [f"{abs(g[j]):.3g} N m at {self.joint_names[j]} (limit {self.tau_limit[j]:.3g} N m)" for j in over]
+        return "gravity alone needs " + ", ".join(parts) + ": the torque limits cannot hold the robot here"
 
     def _finish_tau(self, tau: np.ndarray) -> np.ndarray:
         if self.torque_limits:
@@ -435,136 +553,9 @@ class QPController(Controller):
 
     # ------------------------------------------------------------------ backends
     def _command(self, inputs: CycleInputs) -> ControlResult:
-        native = self._use_native and inputs.projectors is self._P and inputs.jacobian is self._J
         if self.formulation == "wrench":
-            return self._command_wrench_native(inputs) if native else self._command_wrench(inputs)
-        if native and self.task_damping == 0.0:
-            return self._command_dynamics_native(inputs)
+            return self._command_wrench(inputs)
         return self._command_dynamics(inputs)
-
-    def _native_wrench_ready(self) -> bool:
-        """The compiled paths handle scalar task weights without user constraints (and,
-        for the wrench formulation, the default metric; for the dynamics formulation, no
-        uniform task damping); anything else runs the Python path (the reference)."""
-        lib = self.projector._lib
-        if lib is None or self.constraints or not all(t.weight.is_scalar for t in self.stack.tasks):
-            return False
-        return self.wrench_metric == "acceleration" if self.formulation == "wrench" else True
-
-    def _setup_native_wrench(self) -> dict[str, np.ndarray]:
-        from .. import native
-
-        n, m, nt = self.nv, self.stack.dim, len(self.stack)
-        ns = n if self.joint_bounds is not None else 0
-        nx = m + ns
-        p = self._problem(nx, ns, self.joint_bounds is not None, self._wrench_vars[:nx])
-        b: dict[str, np.ndarray] = {
-            "W": np.empty(m),
-            "g": np.empty(n),
-            "Mt": np.empty((n, n)),
-            "bias": np.empty(n),
-            "lo": np.zeros(n),
-            "hi": np.zeros(n),
-            "factors": np.ones(nt),
-            "user_w": np.array([t.weight.value for t in self.stack.tasks]),
-            "G": np.empty((n, m)),
-            "K": np.empty((n, m)),
-            "Minv": np.empty((n, n)),
-            "tau0": np.empty(n),
-            "ddq0": np.empty(n),
-            "a_free": np.empty(n),
-            "feasible": np.zeros(1, dtype=np.int32),
-            "work": np.empty(n * n + n),
-        }
-        self._nw = b
-        self._nw_problem = p
-        a = native.WrenchArgs(
-            n=n,
-            m=m,
-            nt=nt,
-            build=0,
-            has_tau_lim=int(self.torque_limits),
-            has_bounds=int(self.joint_bounds is not None),
-            reg=self.wrench_regularisation,
-            slack_weight=self.slack_weight,
-        )
-        a.block_start = self.projector._block_start.ctypes.data
-        a.J, a.P = self._J.ctypes.data, self._P.ctypes.data
-        a.tau_lim = self.tau_limit.ctypes.data
-        for name in (
-            "W",
-            "g",
-            "Mt",
-            "bias",
-            "lo",
-            "hi",
-            "factors",
-            "user_w",
-            "G",
-            "K",
-            "Minv",
-            "tau0",
-            "ddq0",
-            "a_free",
-            "feasible",
-            "work",
-        ):
-            setattr(a, name, b[name].ctypes.data)
-        a.H, a.gq, a.C, a.l, a.u = (x.ctypes.data for x in (p.H, p.g, p.C, p.l, p.u))
-        self._nw_args = a
-        lib = self.projector._lib
-        if lib is None:  # pragma: no cover - guarded by _native_wrench_ready
-            raise RuntimeError("native kernels not loaded")
-        self._nw_fn = lib.gproj_wrench_qp
-        self._nw_addr = ctypes.addressof(a)
-        return b
-
-    def _command_wrench_native(self, inputs: CycleInputs) -> ControlResult:
-        b = self._nw if self._nw is not None else self._setup_native_wrench()
-        a = self._nw_args
-        st, terms = inputs.state, inputs.terms
-        rows = self._rows
-        W = b["W"]
-        for task, tt, r in zip(self.stack.tasks, terms, rows):
-            W[r] = task.wrench(tt)
-        b["g"][:] = st.gravity
-        np.add(st.mass_matrix, self._dt_D if self.implicit_damping else 0.0, out=b["Mt"])
-        np.multiply(self.damping, st.dq, out=b["bias"])
-        b["bias"] += st.nonlinear_effects
-        bounds = self._joint_rows(st.q, st.dq)
-        if bounds is not None:
-            b["lo"][:] = bounds[0]
-            b["hi"][:] = bounds[1]
-        b["factors"][:] = self.priority_factors(inputs.alpha)
-        a.build = 0 if self.skip_solve_when_feasible else 1
-        if self._nw_fn(self._nw_addr) != 0:
-            return self._command_wrench(inputs)  # M~ not positive definite: the Python path reports it
-        return self._wrench_native_result(b, [W[r].copy() for r in rows])
-
-    def _wrench_native_result(self, b: dict[str, np.ndarray], commands: list[np.ndarray]) -> ControlResult:
-        """The result once the wrench kernel has run: its optimum if feasible, else the QP's."""
-        rows = self._rows
-        W = b["W"]
-        if b["feasible"][0] and self.skip_solve_when_feasible:
-            return ControlResult(b["tau0"].copy(), status="unconstrained", task_commands=commands, ddq=b["ddq0"].copy())
-        p = self._nw_problem
-        m = self.stack.dim
-        x0 = np.zeros(p.nx)
-        x0[:m] = W
-        x, solution = self._solve(p, x0)
-        if x is None:
-            return self._fail(solution, commands)
-        w = x[:m]
-        tau = self._finish_tau(b["g"] + b["G"] @ w)
-        return ControlResult(
-            tau,
-            status="ok",
-            solve_time=solution.solve_time,
-            iterations=solution.iterations,
-            active=p.active_rows(x),
-            task_commands=[w[r].copy() for r in rows],
-            ddq=b["a_free"] + b["K"] @ w,
-        )
 
     def _command_wrench(self, inputs: CycleInputs) -> ControlResult:
         st, P, terms = inputs.state, inputs.projectors, inputs.terms
@@ -607,7 +598,7 @@ class QPController(Controller):
         x0[:m] = w_star
         x, solution = self._solve(p, x0)
         if x is None:
-            return self._fail(solution, commands)
+            return self._fail(solution, commands, inputs)
         w = x[:m]
         tau = self._finish_tau(g + G @ w)
         return ControlResult(
@@ -691,150 +682,6 @@ class QPController(Controller):
             out.append((Hi, -(JW @ b)))
         return out, commands
 
-    def _setup_native_dynamics(self) -> dict[str, np.ndarray]:
-        from .. import native
-
-        n, m, nt = self.nv, self.stack.dim, len(self.stack)
-        ns = n if self.joint_bounds is not None else 0
-        nx = nt * n + ns
-        p = self._problem(nx, ns, self.joint_bounds is not None, self._dynamics_vars[:nx])
-        b: dict[str, np.ndarray] = {
-            "B": np.empty(m),
-            "w_task": np.ones(nt),
-            "Mt": np.empty((n, n)),
-            "bias": np.empty(n),
-            "lo": np.zeros(n),
-            "hi": np.zeros(n),
-            "Hblk": np.empty((nt, n, n)),
-            "fblk": np.empty((nt, n)),
-            "y0": np.empty(nt * n),
-            "ddq0": np.empty(n),
-            "tau0": np.empty(n),
-            "feasible": np.zeros(1, dtype=np.int32),
-            "work": np.empty(2 * m * n + 2 * n * n + n),
-            "rows": np.empty(m, dtype=np.int32),
-        }
-        self._nd = b
-        self._nd_problem = p
-        self._nd_user_w = np.array([t.weight.value for t in self.stack.tasks])
-        a = native.DynamicsArgs(
-            n=n,
-            m=m,
-            nt=nt,
-            build=0,
-            has_tau_lim=int(self.torque_limits),
-            has_bounds=int(self.joint_bounds is not None),
-            ns_reg=self.nullspace_regularisation,
-            band=self.singularity_band,
-            rtol=self.projector.rtol,
-            zero_tol=self.projector.zero_tol,
-            slack_weight=self.slack_weight,
-        )
-        a.block_start = self.projector._block_start.ctypes.data
-        a.J, a.P = self._J.ctypes.data, self._P.ctypes.data
-        a.tau_lim = self.tau_limit.ctypes.data
-        for name in (
-            "B",
-            "w_task",
-            "Mt",
-            "bias",
-            "lo",
-            "hi",
-            "Hblk",
-            "fblk",
-            "y0",
-            "ddq0",
-            "tau0",
-            "feasible",
-            "work",
-            "rows",
-        ):
-            setattr(a, name, b[name].ctypes.data)
-        a.H, a.gq, a.C, a.l, a.u = (x.ctypes.data for x in (p.H, p.g, p.C, p.l, p.u))
-        self._nd_args = a
-        lib = self.projector._lib
-        if lib is None:  # pragma: no cover - guarded by _native_wrench_ready
-            raise RuntimeError("native kernels not loaded")
-        self._nd_fn = lib.gproj_dynamics_qp
-        self._nd_addr = ctypes.addressof(a)
-        return b
-
-    def _compiled_dynamics(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
-        alpha = self.stack.alpha_at(t)
-        b = self._nd
-        if b is None:  # pragma: no cover - set up with the compiled cycle
-            return None
-        factors = self.priority_factors(alpha)  # the same object while alpha holds
-        if factors is not self._nd_factors:
-            np.multiply(factors, self._nd_user_w, out=b["w_task"])
-            self._nd_factors = factors
-        build = 0 if self.skip_solve_when_feasible else 1
-        if self._nd_args.build != build:
-            self._nd_args.build = build
-        cyc = self._cycle
-        if cyc.run(q, dq, t, alpha) != 0:
-            return None  # a non-finite state or torque, a block not PD: the Python path reports it
-        A, rows = cyc.A.copy(), self._rows
-        return self._compiled_result(self._dynamics_native_result(b, [A[r] for r in rows], self._P), alpha)
-
-    def _command_dynamics_native(self, inputs: CycleInputs) -> ControlResult:
-        b = self._nd if self._nd is not None else self._setup_native_dynamics()
-        a = self._nd_args
-        st, terms, P = inputs.state, inputs.terms, inputs.projectors
-        B = b["B"]
-        commands = []
-        for task, tt, r in zip(self.stack.tasks, terms, self._rows):
-            a_star = task.acceleration(tt)
-            commands.append(a_star)
-            B[r] = a_star if tt.drift is None else a_star - tt.drift
-        np.multiply(self.priority_factors(inputs.alpha), self._nd_user_w, out=b["w_task"])
-        np.add(st.mass_matrix, self._dt_D if self.implicit_damping else 0.0, out=b["Mt"])
-        np.multiply(self.damping, st.dq, out=b["bias"])
-        b["bias"] += st.nonlinear_effects
-        bounds = self._joint_rows(st.q, st.dq)
-        if bounds is not None:
-            b["lo"][:] = bounds[0]
-            b["hi"][:] = bounds[1]
-        a.build = 0 if self.skip_solve_when_feasible else 1
-        if self._nd_fn(self._nd_addr) != 0:
-            return self._command_dynamics(inputs)  # a block not positive definite: the Python path reports it
-        return self._dynamics_native_result(b, commands, P)
-
-    def _dynamics_native_result(
-        self, b: dict[str, np.ndarray], commands: list[np.ndarray], P: np.ndarray
-    ) -> ControlResult:
-        """The result once the dynamics kernel has run: its optimum if feasible, else the QP's."""
-        n, nt = self.nv, len(self.stack)
-        y0 = b["y0"]
-        if b["feasible"][0] and self.skip_solve_when_feasible:
-            y = y0.copy()
-            return ControlResult(
-                b["tau0"].copy(),
-                status="unconstrained",
-                task_commands=commands,
-                ddq=b["ddq0"].copy(),
-                task_accelerations=[y[i * n : (i + 1) * n] for i in range(nt)],
-            )
-        p = self._nd_problem
-        ny = nt * n
-        x0 = np.zeros(p.nx)
-        x0[:ny] = y0
-        x, solution = self._solve(p, x0)
-        if x is None:
-            return self._fail(solution, commands)
-        ddq = np.einsum("ijk,ik->j", P, x[:ny].reshape(nt, n))
-        tau = self._finish_tau(b["Mt"] @ ddq + b["bias"])
-        return ControlResult(
-            tau,
-            status="ok",
-            solve_time=solution.solve_time,
-            iterations=solution.iterations,
-            active=p.active_rows(x),
-            task_commands=commands,
-            ddq=ddq,
-            task_accelerations=[x[i * n : (i + 1) * n].copy() for i in range(nt)],
-        )
-
     def _command_dynamics(self, inputs: CycleInputs) -> ControlResult:
         st, P = inputs.state, inputs.projectors
         n = self.nv
@@ -875,7 +722,7 @@ class QPController(Controller):
         x0[:ny] = y0
         x, solution = self._solve(p, x0)
         if x is None:
-            return self._fail(solution, commands)
+            return self._fail(solution, commands, inputs)
         ddq = S @ x[:ny]
         tau = self._finish_tau(Mt @ ddq + bias)
         return ControlResult(

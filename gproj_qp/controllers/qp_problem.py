@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import ShapeError
 
-__all__ = ["QPProblem", "QPSolution"]
+__all__ = ["QPProblem", "QPSolution", "elastic_check", "polish"]
 
 
 @dataclass
@@ -136,3 +136,135 @@ class QPSolution:
     solve_time: float = 0.0  #: [s]
     iterations: int = 0
     extras: dict = field(default_factory=dict)
+    #: why no solution was returned: "budget exceeded", "infeasible", "max iterations", "error"
+    failure: str = ""
+    #: a sentence saying the same, with the numbers
+    reason: str = ""
+
+
+def polish(problem: QPProblem, x: np.ndarray, *, passes: int = 4) -> np.ndarray | None:
+    """The exact optimum on the active set of a solver's answer ``x``, or None.
+
+    A solver's answer is accurate to its tolerance. On the rows it leaves at a finite bound
+    (within ``1e-6 (1 + |bound|)``), the exact optimum solves an equality-constrained QP;
+    it is computed in variables scaled to a unit Hessian diagonal, through the Schur
+    complement of the Cholesky-factored Hessian. Rows the exact point violates (by more
+    than ``1e-9 (1 + |bound|)``) join the set, rows whose multiplier has the wrong sign
+    leave it, for at most ``passes`` rounds; None if that does not settle or a system is
+    singular (the caller then keeps ``x``). Equality rows ``A x = b`` are not supported here
+    (the controllers' problems have none). The compiled core runs the same algorithm.
+    """
+    H, g, C, lo, hi = problem.H, problem.g, problem.C, problem.l, problem.u
+    ni = C.shape[0]
+    if ni == 0 or problem.n_eq:
+        return None
+    D = 1.0 / np.sqrt(np.maximum(np.diagonal(H), 1e-300))
+    try:
+        L = np.linalg.cholesky(H * np.outer(D, D))
+    except np.linalg.LinAlgError:
+        return None
+    Li = np.linalg.inv(L)
+    Hi = Li.T @ Li  # the scaled Hessian's inverse
+    Cs = C * D
+    y0 = Hi @ -(D * g)
+    HiCt = Hi @ Cs.T
+    fin_lo, fin_hi = np.isfinite(lo), np.isfinite(hi)
+    alo = np.where(fin_lo, np.abs(lo), 0.0)
+    ahi = np.where(fin_hi, np.abs(hi), 0.0)
+    cx = C @ x
+    side = np.zeros(ni, dtype=int)
+    side[fin_hi & (hi - cx <= 1e-6 * (1.0 + ahi))] = 1
+    side[fin_lo & (cx - lo <= 1e-6 * (1.0 + alo))] = -1
+    side[fin_lo & fin_hi & (lo == hi)] = 2
+    lo_tol = np.where(fin_lo, lo - 1e-9 * (1.0 + alo), -np.inf)
+    hi_tol = np.where(fin_hi, hi + 1e-9 * (1.0 + ahi), np.inf)
+    for _ in range(passes):
+        idx = np.flatnonzero(side)
+        y = y0
+        lam = np.zeros(0)
+        if idx.size:
+            sa = side[idx]
+            b = np.where(sa == -1, lo[idx], hi[idx])
+            r = Cs[idx] @ y0 - b
+            S = Cs[idx] @ HiCt[:, idx]
+            try:
+                lam = np.linalg.solve(S, r)
+            except np.linalg.LinAlgError:
+                return None
+            if not (np.linalg.norm(S @ lam - r) <= 1e-9 * (1.0 + np.linalg.norm(r))) or not np.all(np.isfinite(lam)):
+                return None
+            y = y0 - HiCt[:, idx] @ lam
+        xp = D * y
+        cp = C @ xp
+        changed = False
+        if idx.size:
+            tol_lam = 1e-9 * (1.0 + np.max(np.abs(lam)))
+            wrong = ((sa == -1) & (lam > tol_lam)) | ((sa == 1) & (lam < -tol_lam))
+            if wrong.any():
+                side[idx[wrong]] = 0
+                changed = True
+        free = side == 0
+        below = free & (cp < lo_tol)
+        above = free & (cp > hi_tol)
+        if below.any() or above.any():
+            side[below] = -1
+            side[above] = 1
+            changed = True
+        if not changed:
+            return xp if np.all(np.isfinite(xp)) else None
+    return None
+
+
+def elastic_check(
+    problem: QPProblem, *, deadline: float | None = None, max_iter: int = 200
+) -> tuple[bool | None, np.ndarray]:
+    """Whether the constraints of ``problem`` can hold at once: ``(infeasible, violation)``.
+
+    Solves the elastic problem ``min 1/2 ||s||^2 + mu/2 ||x||^2`` subject to
+    ``l <= C x + s <= u`` (rows of ``C`` scaled to unit norm, ``mu = 1e-12``; tolerance
+    1e-8 in those units), which is
+    always feasible. The constraints conflict when the least-squares violation ``s`` is
+    not zero: ``infeasible`` is True when ``max |s|`` exceeds ``1e-6 (1 + |bound|)`` on
+    some row, False when it does not, None when the check ran out of time or did not
+    converge. ``violation`` is ``s`` in the rows' own units (0 where they hold). The
+    compiled core runs the same check.
+    """
+    import time
+
+    import proxsuite
+
+    px = proxsuite.proxqp
+    C, lo, hi = problem.C, problem.l, problem.u
+    ni, nx = C.shape
+    if ni == 0:
+        return False, np.zeros(0)
+    norms = np.sqrt(np.einsum("ij,ij->i", C, C))
+    scale = np.where(norms > 0.0, norms, 1.0)
+    Cn = C / scale[:, None]
+    ln, un = lo / scale, hi / scale
+    H = np.diag(np.concatenate([np.full(nx, 1e-12), np.ones(ni)]))
+    Ce = np.hstack([Cn, np.eye(ni)])
+    qp = px.dense.QP(nx + ni, 0, ni)
+    st = qp.settings
+    st.eps_abs = 1e-8
+    st.eps_rel = 0.0
+    st.max_iter_in = 20
+    st.verbose = False
+    st.initial_guess = px.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+    qp.init(H, np.zeros(nx + ni), None, None, Ce, ln, un)
+    outer = 0
+    while True:
+        st.max_iter = min(10, max_iter - outer)
+        qp.solve()
+        info = qp.results.info
+        outer += int(info.iter_ext)
+        if info.status == px.PROXQP_SOLVED:
+            break
+        if info.status != px.PROXQP_MAX_ITER_REACHED or outer >= max_iter or int(info.iter_ext) == 0:
+            return None, np.zeros(ni)
+        if deadline is not None and time.perf_counter() > deadline:
+            return None, np.zeros(ni)
+    sv = np.array(qp.results.x[nx:], dtype=float)
+    bound = np.maximum(np.where(np.isfinite(ln), np.abs(ln), 0.0), np.where(np.isfinite(un), np.abs(un), 0.0))
+    bad = np.abs(sv) > 1e-6 * (1.0 + bound)
+    return bool(np.any(bad)), np.where(bad, sv * scale, 0.0)

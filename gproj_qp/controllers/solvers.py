@@ -10,6 +10,14 @@ Names:
   ``casadi:osqp``, ...), an independent implementation used as an oracle.
 
 Tolerances are always set explicitly (ProxQP's default ``eps_abs`` is 1e-3).
+
+Every solver has a hard iteration cap and honours a wall-clock ``deadline``
+(``time.perf_counter()`` value) passed by the controller: ProxQP runs its iterations in
+batches and stops between two of them once the deadline has passed (a warm solve converges
+within the first batch); the qpsolvers backends get a time limit where their solver has
+one, and a result that arrives after the deadline is reported as such. A solve that
+stops unconverged returns ``found=False`` with ``failure`` (``"budget exceeded"``,
+``"infeasible"``, ``"max iterations"``, ``"error"``) and a ``reason`` sentence.
 """
 
 from __future__ import annotations
@@ -61,22 +69,29 @@ def available_solvers() -> list[str]:
 
 
 def make_solver(name: str, *, eps: float = DEFAULT_EPS, max_iter: int = 200) -> QPSolver:
-    """A solver by name; an unknown name raises an error listing the installed ones."""
+    """A solver by name; an unknown name raises an error listing the installed ones.
+
+    ``max_iter`` caps ProxQP's outer iterations of a cold solve (a warm solve gets a
+    quarter of them) and the iterations of the qpsolvers backends that take a cap."""
+    return _make_solver(name, eps=eps, max_iter=max_iter)
+
+
+def _make_solver(name: str, *, eps: float, max_iter: int) -> QPSolver:
     if not isinstance(name, str):
         raise SolverNotFoundError(repr(name), available_solvers())
     if name == "proxqp":
-        return ProxQPSolver(eps=eps, max_iter=max_iter)
+        return ProxQPSolver(eps=eps, max_iter=max_iter, warm_max_iter=max(1, max_iter // 4))
     if name.startswith("casadi:"):
         plugin = name.split(":", 1)[1]
         if plugin not in _casadi_plugins():
             raise SolverNotFoundError(name, available_solvers())
-        return CasadiSolver(plugin, eps=eps)
+        return CasadiSolver(plugin, eps=eps, max_iter=max_iter)
     import qpsolvers
 
     inner = name.split(":", 1)[1] if name.startswith("qpsolvers:") else name
     if inner not in qpsolvers.available_solvers:
         raise SolverNotFoundError(name, available_solvers())
-    return QpsolversSolver(inner, eps=eps)
+    return QpsolversSolver(inner, eps=eps, max_iter=max_iter)
 
 
 class QPSolver(ABC):
@@ -85,16 +100,33 @@ class QPSolver(ABC):
     name = "solver"
 
     @abstractmethod
-    def solve(self, problem: QPProblem, x0: np.ndarray | None = None) -> QPSolution:
-        """Solve; never raises for a solver failure (``found=False`` instead)."""
+    def solve(self, problem: QPProblem, x0: np.ndarray | None = None, *, deadline: float | None = None) -> QPSolution:
+        """Solve; never raises for a solver failure (``found=False`` instead). ``deadline``:
+        the ``time.perf_counter()`` value by which the solve must stop (None: no limit)."""
 
     def reset(self) -> None:  # noqa: B027 - stateless solvers need not override it
         """Forget warm-start data."""
 
+    def warm_up(self, nx: int, n_in: int) -> None:  # noqa: B027 - optional
+        """Run the solver once on a trivial problem of this size (at set-up, so that the
+        first control cycle does not pay for loading and first-use costs)."""
+
 
 class ProxQPSolver(QPSolver):
     """Dense ProxQP, re-initialised only when the problem's dimensions change, warm
-    started from the previous solution; a failed solve resets it."""
+    started from the previous solution; a failed solve resets it.
+
+    Args:
+        eps: absolute tolerance (``eps_rel`` is 0).
+        max_iter: outer iterations of a cold solve (ProxQP's ``max_iter``).
+        warm_max_iter: outer iterations of a warm solve before the cold retry.
+        max_iter_in: inner iterations per outer iteration (ProxQP's ``max_iter_in``,
+            whose default 1500 let one failing solve run 300 000 iterations).
+        chunk_iter: outer iterations per batch; the deadline is checked between batches
+            (1: every outer iteration, some tens of microseconds apart).
+        min_outer: outer iterations a solve always gets before the deadline can stop it (a
+            pause of the machine then does not fail a solve that converges in a few).
+    """
 
     name = "proxqp"
 
@@ -104,14 +136,26 @@ class ProxQPSolver(QPSolver):
         eps: float = DEFAULT_EPS,
         max_iter: int = 200,
         warm_max_iter: int = 50,
+        max_iter_in: int = 20,
+        chunk_iter: int = 1,
+        min_outer: int = 3,
         update_preconditioner: bool = False,
     ) -> None:
         import proxsuite
 
         self._px = proxsuite.proxqp
         self.eps = float(eps)
+        for label, v in (("max_iter", max_iter), ("warm_max_iter", warm_max_iter), ("max_iter_in", max_iter_in),
+                         ("chunk_iter", chunk_iter)):  # fmt: skip
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                from ..errors import InputError
+
+                raise InputError(f"ProxQPSolver: {label} must be a positive integer, got {v!r}")
         self.max_iter = int(max_iter)
         self.warm_max_iter = int(warm_max_iter)
+        self.max_iter_in = int(max_iter_in)
+        self.chunk_iter = int(chunk_iter)
+        self.min_outer = max(0, int(min_outer))
         # consecutive cycles give close problems: the equilibration of the last cold start
         # is kept (recomputing it costs ~5x the warm solve); if it has gone stale and the
         # warm solve stalls, the cold retry recomputes it
@@ -123,26 +167,55 @@ class ProxQPSolver(QPSolver):
         self._qp = None
         self._dims = None
 
+    def warm_up(self, nx: int, n_in: int) -> None:
+        p = QPProblem(np.eye(nx), np.zeros(nx), np.eye(n_in, nx), -np.ones(n_in), np.ones(n_in))
+        self.solve(p)
+        self.reset()
+
     def _new(self, p: QPProblem) -> Any:
         qp = self._px.dense.QP(p.nx, p.n_eq, p.n_in)
         s = qp.settings
         s.eps_abs = self.eps
         s.eps_rel = 0.0
-        s.max_iter = self.max_iter
+        s.max_iter = self.chunk_iter
+        s.max_iter_in = self.max_iter_in
         s.verbose = False
         s.initial_guess = self._px.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         qp.init(p.H, p.g, p.A if p.n_eq else None, p.b if p.n_eq else None, p.C, p.l, p.u)
         return qp
 
-    def solve(self, problem: QPProblem, x0: np.ndarray | None = None) -> QPSolution:
+    def _run(self, max_outer: int, deadline: float | None) -> tuple[Any, int, bool]:
+        """Solve in batches of ``chunk_iter`` outer iterations until solved, ``max_outer``
+        or the deadline: (ProxQP status, iterations, whether the deadline stopped it)."""
+        qp = self._qp
+        max_it = self._px.PROXQP_MAX_ITER_REACHED
+        outer = iters = 0
+        while True:
+            qp.settings.max_iter = min(self.chunk_iter, max_outer - outer)
+            qp.solve()
+            info = qp.results.info
+            iters += int(info.iter)
+            outer += int(info.iter_ext)
+            if info.status != max_it:
+                return info.status, iters, False
+            if outer >= max_outer or int(info.iter_ext) == 0:
+                return info.status, iters, False
+            # the deadline stops a solve only after its first min_outer iterations, so that
+            # a pause of the machine does not fail a solve that would converge in a few
+            if outer >= self.min_outer and deadline is not None and time.perf_counter() > deadline:
+                return info.status, iters, True
+
+    def solve(self, problem: QPProblem, x0: np.ndarray | None = None, *, deadline: float | None = None) -> QPSolution:
         t0 = time.perf_counter()
         dims = (problem.nx, problem.n_eq, problem.n_in)
         warm = self._qp is not None and dims == self._dims
+        iterations = 0
+        timed_out = False
+        status = None
         if warm:
             # warm start from the previous cycle's solution (closed-loop solves take <= 10
             # iterations); if the problem moved too far for it (warm_max_iter), solve again
-            # from scratch (max_iter): a failing cycle costs a bounded time
-            self._qp.settings.max_iter = self.warm_max_iter
+            # from scratch (max_iter), time permitting
             self._qp.update(
                 update_preconditioner=self.update_preconditioner,
                 H=problem.H,
@@ -153,57 +226,79 @@ class ProxQPSolver(QPSolver):
                 l=problem.l,
                 u=problem.u,
             )
-            self._qp.solve()
-            iterations = int(self._qp.results.info.iter)
-            if self._qp.results.info.status == self._px.PROXQP_SOLVED:
+            status, iterations, timed_out = self._run(self.warm_max_iter, deadline)
+            if status == self._px.PROXQP_SOLVED:
                 return self._result(t0, iterations)
-        else:
-            iterations = 0
-        self._qp = self._new(problem)
-        self._dims = dims
-        self._qp.solve()
-        result = self._result(t0, iterations + int(self._qp.results.info.iter))
+            timed_out = timed_out or (deadline is not None and time.perf_counter() > deadline)
+        if not timed_out:
+            self._qp = self._new(problem)
+            self._dims = dims
+            status, it, timed_out = self._run(self.max_iter, deadline)
+            iterations += it
+        result = self._result(t0, iterations, timed_out=timed_out)
         if not result.found:
             self.reset()  # a failed solve must not poison the next warm start
         result.extras["retried_cold"] = warm
         return result
 
-    def _result(self, t0: float, iterations: int) -> QPSolution:
+    def _result(self, t0: float, iterations: int, *, timed_out: bool = False) -> QPSolution:
         res = self._qp.results
         status = res.info.status
         found = status == self._px.PROXQP_SOLVED
         x = np.array(res.x, dtype=float) if found else None
-        return QPSolution(
+        name = str(status).split(".")[-1]
+        sol = QPSolution(
             x,
             found,
-            str(status).split(".")[-1],
+            name,
             time.perf_counter() - t0,
             iterations,
             {"pri_res": float(res.info.pri_res), "dua_res": float(res.info.dua_res)},
         )
+        if not found:
+            if timed_out:
+                sol.failure = "budget exceeded"
+                sol.reason = f"out of the cycle's time budget after {iterations} iterations (not converged)"
+            elif status in (self._px.PROXQP_PRIMAL_INFEASIBLE, self._px.PROXQP_DUAL_INFEASIBLE):
+                sol.failure = "infeasible"
+                sol.reason = f"the problem is infeasible ({name})"
+            else:
+                sol.failure = "max iterations"
+                sol.reason = f"no convergence within {iterations} iterations"
+        return sol
 
 
 class QpsolversSolver(QPSolver):
     """Any solver of the qpsolvers package (``G x <= h`` form built from ``l <= C x <= u``)."""
 
-    def __init__(self, solver: str, *, eps: float = DEFAULT_EPS) -> None:
+    def __init__(self, solver: str, *, eps: float = DEFAULT_EPS, max_iter: int = 200) -> None:
         self.solver = solver
         self.name = solver
         self.eps = float(eps)
+        self.max_iter = int(max_iter)
 
-    def _settings(self) -> dict[str, Any]:
+    def _settings(self, time_left: float | None) -> dict[str, Any]:
+        """Tolerances, iteration caps and (where the solver has one) a time limit [s]."""
         e = self.eps
-        return {
-            "proxqp": {"eps_abs": e, "eps_rel": 0.0},
-            "osqp": {"eps_abs": e, "eps_rel": 0.0, "polish": True, "max_iter": 20000, "verbose": False},
-            "clarabel": {"tol_feas": e, "tol_gap_abs": e, "tol_gap_rel": e},
-            "daqp": {"primal_tol": e},
+        k = self.max_iter
+        out: dict[str, Any] = {
+            "proxqp": {"eps_abs": e, "eps_rel": 0.0, "max_iter": k, "max_iter_in": 20},
+            "osqp": {"eps_abs": e, "eps_rel": 0.0, "polish": True, "max_iter": 100 * k, "verbose": False},
+            "clarabel": {"tol_feas": e, "tol_gap_abs": e, "tol_gap_rel": e, "max_iter": k},
+            "daqp": {"primal_tol": e, "iter_limit": 10 * k},
+            "highs": {"primal_feasibility_tolerance": e, "dual_feasibility_tolerance": e},
         }.get(self.solver, {})
+        if time_left is not None:
+            t = max(time_left, 1e-6)
+            if self.solver in ("osqp", "clarabel", "highs"):
+                out["time_limit"] = t
+        return out
 
-    def solve(self, problem: QPProblem, x0: np.ndarray | None = None) -> QPSolution:
+    def solve(self, problem: QPProblem, x0: np.ndarray | None = None, *, deadline: float | None = None) -> QPSolution:
         import qpsolvers
 
         t0 = time.perf_counter()
+        time_left = None if deadline is None else deadline - t0
         hi = np.isfinite(problem.u)
         lo = np.isfinite(problem.l)
         G = np.vstack([problem.C[hi], -problem.C[lo]])
@@ -217,25 +312,33 @@ class QpsolversSolver(QPSolver):
             problem.b if problem.n_eq else None,
         )
         try:
-            sol = qpsolvers.solve_problem(qp, solver=self.solver, initvals=x0, **self._settings())
+            sol = qpsolvers.solve_problem(qp, solver=self.solver, initvals=x0, **self._settings(time_left))
         except Exception as exc:  # solver libraries raise their own types
-            return QPSolution(None, False, f"error: {exc}", time.perf_counter() - t0)
+            out = QPSolution(None, False, f"error: {exc}", time.perf_counter() - t0)
+            out.failure, out.reason = "error", f"{self.solver} raised {type(exc).__name__}: {exc}"
+            return out
         found = bool(sol.found) and sol.x is not None and bool(np.all(np.isfinite(sol.x)))
-        return QPSolution(
+        out = QPSolution(
             np.array(sol.x) if found else None, found, "solved" if found else "failed", time.perf_counter() - t0
         )
+        if not found:
+            late = deadline is not None and time.perf_counter() > deadline
+            out.failure = "budget exceeded" if late else "max iterations"
+            out.reason = f"{self.solver} found no solution" + (" within the cycle's time budget" if late else "")
+        return out
 
 
 class CasadiSolver(QPSolver):
     """casadi ``conic`` with a given plugin; the solver function is rebuilt on a size change."""
 
-    def __init__(self, plugin: str, *, eps: float = DEFAULT_EPS) -> None:
+    def __init__(self, plugin: str, *, eps: float = DEFAULT_EPS, max_iter: int = 200) -> None:
         import casadi
 
         self._ca = casadi
         self.plugin = plugin
         self.name = f"casadi:{plugin}"
         self.eps = float(eps)
+        self.max_iter = int(max_iter)
         self._fn: Any = None
         self._dims: tuple[int, int] | None = None
 
@@ -243,9 +346,15 @@ class CasadiSolver(QPSolver):
         e = self.eps
         opts: dict[str, Any] = {"error_on_fail": False}
         if self.plugin == "qpoases":
-            opts.update({"printLevel": "none", "sparse": False, "terminationTolerance": e})
+            opts.update({"printLevel": "none", "sparse": False, "terminationTolerance": e, "nWSR": 50 * self.max_iter})
         elif self.plugin == "osqp":
-            opts["osqp"] = {"eps_abs": e, "eps_rel": 0.0, "verbose": False, "polish": True, "max_iter": 20000}
+            opts["osqp"] = {
+                "eps_abs": e,
+                "eps_rel": 0.0,
+                "verbose": False,
+                "polish": True,
+                "max_iter": 100 * self.max_iter,
+            }
         elif self.plugin == "qrqp":
             opts.update(
                 {
@@ -260,7 +369,7 @@ class CasadiSolver(QPSolver):
             opts["highs"] = {"output_flag": False, "primal_feasibility_tolerance": e, "dual_feasibility_tolerance": e}
         return opts
 
-    def solve(self, problem: QPProblem, x0: np.ndarray | None = None) -> QPSolution:
+    def solve(self, problem: QPProblem, x0: np.ndarray | None = None, *, deadline: float | None = None) -> QPSolution:
         ca = self._ca
         t0 = time.perf_counter()
         nx, nc = problem.nx, problem.n_in + problem.n_eq
@@ -281,10 +390,15 @@ class CasadiSolver(QPSolver):
         stats = self._fn.stats()
         x = np.array(out["x"], dtype=float).ravel()
         found = bool(stats.get("success", False)) and bool(np.all(np.isfinite(x)))
-        return QPSolution(
+        out = QPSolution(
             x if found else None,
             found,
             str(stats.get("return_status", "")),
             time.perf_counter() - t0,
             int(stats.get("iter_count", 0) or 0),
         )
+        if not found:
+            late = deadline is not None and time.perf_counter() > deadline
+            out.failure = "budget exceeded" if late else "max iterations"
+            out.reason = f"casadi {self.plugin}: {out.status}"
+        return out

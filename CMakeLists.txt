@@ -1,0 +1,67 @@
+# gproj_qp's compiled core, built by scikit-build-core when the package is installed.
+#
+# It compiles against the headers and libraries of the Python wheels it runs with:
+# Pinocchio (pin / libpinocchio), ProxSuite (proxsuite), Eigen (cmeel-eigen), found through
+# their CMake package configs under the build environment's cmeel.prefix. The versions the
+# build and the run must share are pinned in pyproject.toml ([build-system] requires and
+# [project] dependencies) and checked at import (gproj_qp/core.py).
+cmake_minimum_required(VERSION 3.18)
+# C is enabled too: a build environment whose C compiler is broken (CC=false) does not
+# build the core either, and says so, like one without a C++ compiler.
+project(gproj_qp_core LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
+
+# the cmeel prefix of the environment running the build (pip's isolated build env)
+execute_process(
+  COMMAND "${Python_EXECUTABLE}" -m cmeel cmake
+  OUTPUT_VARIABLE CMEEL_PREFIX
+  OUTPUT_STRIP_TRAILING_WHITESPACE
+  RESULT_VARIABLE CMEEL_RESULT)
+if(NOT CMEEL_RESULT EQUAL 0 OR NOT CMEEL_PREFIX)
+  message(FATAL_ERROR "gproj_qp core: 'python -m cmeel cmake' failed; the build needs the cmeel wheels of pyproject.toml")
+endif()
+list(APPEND CMAKE_PREFIX_PATH "${CMEEL_PREFIX}")
+
+execute_process(
+  COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
+  OUTPUT_VARIABLE nanobind_ROOT
+  OUTPUT_STRIP_TRAILING_WHITESPACE)
+find_package(nanobind CONFIG REQUIRED)
+
+find_package(pinocchio 4.1.0 EXACT CONFIG REQUIRED)
+find_package(proxsuite 0.8.0 EXACT CONFIG REQUIRED COMPONENTS proxsuite)
+
+nanobind_add_module(_core NB_STATIC NOMINSIZE
+  cpp/bindings/module.cpp
+  cpp/src/projector.cpp
+  cpp/src/controller.cpp
+  cpp/src/model_io.cpp)
+target_include_directories(_core PRIVATE cpp/include)
+target_link_libraries(_core PRIVATE pinocchio::pinocchio_default proxsuite::proxsuite)
+if(DEFINED SKBUILD_PROJECT_VERSION)
+  target_compile_definitions(_core PRIVATE GPROJ_QP_VERSION="${SKBUILD_PROJECT_VERSION}")
+endif()
+target_compile_definitions(_core PRIVATE GPROJ_BUILD_TYPE="${CMAKE_BUILD_TYPE}")
+
+# find the wheels' shared libraries (libpinocchio_default, boost) next to the package at run
+# time, whether or not pinocchio was imported first
+set_target_properties(_core PROPERTIES
+  INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib"
+  BUILD_RPATH "${CMEEL_PREFIX}/lib")
+
+# what the core was built against, read before the core is imported (gproj_qp/core.py)
+if(NOT DEFINED SKBUILD_PROJECT_VERSION)
+  set(SKBUILD_PROJECT_VERSION "unknown")
+endif()
+file(WRITE "${CMAKE_CURRENT_BINARY_DIR}/_core_build.json"
+"{\"gproj_qp\": \"${SKBUILD_PROJECT_VERSION}\", \"pinocchio\": \"${pinocchio_VERSION}\", \"proxsuite\": \"${proxsuite_VERSION}\", \"compiler\": \"${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPILER_VERSION}\", \"build_type\": \"${CMAKE_BUILD_TYPE}\"}\n")
+
+install(TARGETS _core LIBRARY DESTINATION gproj_qp)
+install(FILES "${CMAKE_CURRENT_BINARY_DIR}/_core_build.json" DESTINATION gproj_qp)

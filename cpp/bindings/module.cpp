@@ -1,0 +1,259 @@
+// gproj_qp._core: the thin binding of the compiled core. It converts arrays once and holds
+// no logic; shapes are checked here, values (finiteness, ranges) by the Python callers
+// (gproj_qp/core.py) and by the core itself.
+#include <stdexcept>
+#include <string>
+
+#include <nanobind/eigen/dense.h>
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/shared_ptr.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/vector.h>
+#include <pinocchio/config.hpp>
+#include <pinocchio/multibody.hpp>
+#include <proxsuite/config.hpp>
+
+#include "gproj/controller.hpp"
+#include "gproj/projector.hpp"
+
+namespace nb = nanobind;
+using namespace nb::literals;
+
+namespace {
+
+using In = nb::ndarray<const double, nb::c_contig, nb::device::cpu>;
+using Out = nb::ndarray<double, nb::c_contig, nb::device::cpu>;
+using View = nb::ndarray<nb::numpy, double>;
+using IView = nb::ndarray<nb::numpy, int>;
+
+void need(const In& a, std::initializer_list<size_t> shape, const char* name) {
+  bool ok = a.ndim() == shape.size();
+  size_t k = 0;
+  for (size_t s : shape) ok = ok && a.shape(k++) == s;
+  if (!ok) throw nb::value_error((std::string(name) + ": unexpected shape").c_str());
+}
+
+void need_out(const Out& a, std::initializer_list<size_t> shape, const char* name) {
+  bool ok = a.ndim() == shape.size();
+  size_t k = 0;
+  for (size_t s : shape) ok = ok && a.shape(k++) == s;
+  if (!ok) throw nb::value_error((std::string(name) + ": unexpected shape").c_str());
+}
+
+template <typename T>
+View view(T& self, double* data, std::initializer_list<size_t> shape) {
+  return View(data, shape, nb::find(&self));
+}
+
+}  // namespace
+
+NB_MODULE(_core, m) {
+  m.doc() = "gproj_qp's compiled core (Pinocchio + ProxQP + the generalized projector kernel)";
+  m.attr("PINOCCHIO_VERSION") = PINOCCHIO_VERSION;
+  m.attr("PROXSUITE_VERSION") = PROXSUITE_VERSION;
+#ifdef GPROJ_QP_VERSION
+  m.attr("CORE_VERSION") = GPROJ_QP_VERSION;
+#else
+  m.attr("CORE_VERSION") = "unknown";
+#endif
+  m.attr("BUILD_TYPE") = GPROJ_BUILD_TYPE;
+
+  nb::class_<gproj::Model>(m, "Model")
+      .def_prop_ro("nq", [](const gproj::Model& mo) { return mo.nq; })
+      .def_prop_ro("nv", [](const gproj::Model& mo) { return mo.nv; })
+      .def_prop_ro("nframes", [](const gproj::Model& mo) { return (int)mo.nframes; })
+      .def_prop_ro("gravity", [](const gproj::Model& mo) { return Eigen::Vector3d(mo.gravity.linear()); });
+  m.def("load_model", &gproj::model_from_string, "text"_a, "A model serialised by pinocchio.Model.saveToString().");
+
+  // ---------------------------------------------------------------- projector kernel
+  nb::class_<gproj::ProjectorKernel>(m, "ProjectorKernel")
+      .def(nb::init<const std::vector<int>&, int, double, double, double>(), "block_sizes"_a, "n"_a, "rtol"_a,
+           "zero_tol"_a, "band"_a)
+      .def_prop_ro("m", &gproj::ProjectorKernel::m)
+      .def_prop_ro("n", &gproj::ProjectorKernel::n)
+      .def_prop_ro("nt", &gproj::ProjectorKernel::nt)
+      .def(
+          "stack_projectors",
+          [](gproj::ProjectorKernel& k, const In& J, const In& alpha, Out& P) {
+            need(J, {(size_t)k.m(), (size_t)k.n()}, "J");
+            need(alpha, {(size_t)k.nt(), (size_t)k.nt()}, "alpha");
+            need_out(P, {(size_t)k.nt(), (size_t)k.n(), (size_t)k.n()}, "out");
+            nb::gil_scoped_release release;
+            k.stack_projectors(J.data(), alpha.data(), P.data());
+          },
+          "J"_a, "alpha"_a, "out"_a)
+      .def(
+          "block_nullspaces",
+          [](gproj::ProjectorKernel& k, const In& J, Out& N) {
+            need(J, {(size_t)k.m(), (size_t)k.n()}, "J");
+            need_out(N, {(size_t)k.nt(), (size_t)k.n(), (size_t)k.n()}, "out");
+            k.block_nullspaces(J.data(), N.data());
+          },
+          "J"_a, "out"_a)
+      .def(
+          "block_svd",
+          [](gproj::ProjectorKernel& k, const In& J, Out& S, Out& V) {
+            need(J, {(size_t)k.m(), (size_t)k.n()}, "J");
+            need_out(S, {(size_t)k.m()}, "S");
+            need_out(V, {(size_t)k.m(), (size_t)k.n()}, "V");
+            k.block_svd(J.data(), S.data(), V.data());
+          },
+          "J"_a, "S"_a, "V"_a);
+  m.def(
+      "generalized_projector",
+      [](const In& J, const In& w, double rtol, double zero_tol, double band, Out& P) {
+        if (J.ndim() != 2) throw nb::value_error("J must be 2-D");
+        const size_t mm = J.shape(0), n = J.shape(1);
+        need(w, {mm}, "weights");
+        need_out(P, {n, n}, "out");
+        gproj::generalized_projector(J.data(), w.data(), (int)mm, (int)n, rtol, zero_tol, band, P.data());
+      },
+      "J"_a, "weights"_a, "rtol"_a, "zero_tol"_a, "band"_a, "out"_a);
+
+  // ---------------------------------------------------------------- controller
+  nb::class_<gproj::TaskSpec>(m, "TaskSpec")
+      .def(nb::init<>())
+      .def_rw("type", &gproj::TaskSpec::type)
+      .def_rw("frame", &gproj::TaskSpec::frame)
+      .def_rw("rows", &gproj::TaskSpec::rows)
+      .def_rw("q_rows", &gproj::TaskSpec::q_rows)
+      .def_rw("weight", &gproj::TaskSpec::weight);
+
+  nb::class_<gproj::Options>(m, "Options")
+      .def(nb::init<>())
+      .def_rw("mode", &gproj::Options::mode)
+      .def_rw("rtol", &gproj::Options::rtol)
+      .def_rw("zero_tol", &gproj::Options::zero_tol)
+      .def_rw("band", &gproj::Options::band)
+      .def_rw("torque_limits", &gproj::Options::torque_limits)
+      .def_rw("tau_limit", &gproj::Options::tau_limit)
+      .def_rw("bounds", &gproj::Options::bounds)
+      .def_rw("bound_position", &gproj::Options::bound_position)
+      .def_rw("bound_velocity", &gproj::Options::bound_velocity)
+      .def_rw("bound_damped", &gproj::Options::bound_damped)
+      .def_rw("q_min", &gproj::Options::q_min)
+      .def_rw("q_max", &gproj::Options::q_max)
+      .def_rw("v_max", &gproj::Options::v_max)
+      .def_rw("a_max", &gproj::Options::a_max)
+      .def_rw("bound_dt", &gproj::Options::bound_dt)
+      .def_rw("bound_w", &gproj::Options::bound_w)
+      .def_rw("bound_tau_v", &gproj::Options::bound_tau_v)
+      .def_rw("damping", &gproj::Options::damping)
+      .def_rw("control_dt", &gproj::Options::control_dt)
+      .def_rw("implicit_damping", &gproj::Options::implicit_damping)
+      .def_rw("priority_weight_ratio", &gproj::Options::priority_weight_ratio)
+      .def_rw("nullspace_regularisation", &gproj::Options::nullspace_regularisation)
+      .def_rw("singularity_band", &gproj::Options::singularity_band)
+      .def_rw("wrench_regularisation", &gproj::Options::wrench_regularisation)
+      .def_rw("slack_weight", &gproj::Options::slack_weight)
+      .def_rw("skip_solve_when_feasible", &gproj::Options::skip_solve_when_feasible)
+      .def_rw("eps", &gproj::Options::eps)
+      .def_rw("max_iter", &gproj::Options::max_iter)
+      .def_rw("warm_max_iter", &gproj::Options::warm_max_iter)
+      .def_rw("max_iter_in", &gproj::Options::max_iter_in)
+      .def_rw("chunk_iter", &gproj::Options::chunk_iter)
+      .def_rw("min_outer", &gproj::Options::min_outer)
+      .def_rw("budget", &gproj::Options::budget);
+
+  using C = gproj::Controller;
+  nb::class_<C>(m, "Controller")
+      .def(nb::init<std::shared_ptr<gproj::Model>, std::vector<gproj::TaskSpec>, gproj::Options>(), "model"_a,
+           "tasks"_a, "options"_a)
+      .def_prop_ro("nv", &C::nv)
+      .def_prop_ro("m", &C::m)
+      .def_prop_ro("nt", &C::nt)
+      .def_prop_ro("nx", &C::nx)
+      .def_prop_ro("n_in", &C::n_in)
+      .def(
+          "set_gains",
+          [](C& c, int i, const In& kp, const In& kd, nb::object kpa, nb::object kda, const In& ff) {
+            if (i < 0 || i >= c.nt()) throw nb::index_error("task index out of range");
+            const size_t d = ff.ndim() == 1 ? ff.shape(0) : 0;
+            need(kp, {d, d}, "kp");
+            need(kd, {d, d}, "kd");
+            const bool accel = !kpa.is_none() && !kda.is_none();
+            In a, b;
+            if (accel) {
+              a = nb::cast<In>(kpa);
+              b = nb::cast<In>(kda);
+              need(a, {d, d}, "accel_kp");
+              need(b, {d, d}, "accel_kd");
+            }
+            c.set_gains(i, kp.data(), kd.data(), accel ? a.data() : nullptr, accel ? b.data() : nullptr, ff.data(),
+                        accel);
+          },
+          "i"_a, "kp"_a, "kd"_a, "accel_kp"_a.none(), "accel_kd"_a.none(), "ff"_a)
+      .def(
+          "set_target",
+          [](C& c, int i, const In& p, const In& v, const In& a) {
+            if (i < 0 || i >= c.nt()) throw nb::index_error("task index out of range");
+            if (p.ndim() != 1 || v.ndim() != 1 || a.ndim() != 1 || v.shape(0) != p.shape(0) ||
+                a.shape(0) != p.shape(0))
+              throw nb::value_error("target: p, v, a must be 1-D of one size");
+            c.set_target(i, p.data(), v.data(), a.data());
+          },
+          "i"_a, "p"_a, "v"_a, "a"_a)
+      .def(
+          "set_rotation",
+          [](C& c, int i, const In& R) {
+            if (i < 0 || i >= c.nt()) throw nb::index_error("task index out of range");
+            need(R, {3, 3}, "rotation");
+            c.set_rotation(i, R.data());
+          },
+          "i"_a, "R"_a)
+      .def("reset", &C::reset)
+      .def(
+          "step",
+          [](C& c, const In& q, const In& v, const In& alpha) {
+            need(v, {(size_t)c.nv()}, "dq");
+            need(alpha, {(size_t)c.nt(), (size_t)c.nt()}, "alpha");
+            if (q.ndim() != 1) throw nb::value_error("q: unexpected shape");
+            nb::gil_scoped_release release;
+            return c.step(q.data(), v.data(), alpha.data());
+          },
+          "q"_a, "v"_a, "alpha"_a)
+      .def_prop_ro("tau", [](C& c) { return view(c, c.tau.data(), {(size_t)c.tau.size()}); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("ddq", [](C& c) { return view(c, c.ddq.data(), {(size_t)c.ddq.size()}); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("safe_tau", [](C& c) { return view(c, c.safe_tau.data(), {(size_t)c.safe_tau.size()}); },
+                   nb::rv_policy::reference_internal)
+      .def_prop_ro("gravity", [](C& c) { return view(c, c.gravity.data(), {(size_t)c.gravity.size()}); },
+                   nb::rv_policy::reference_internal)
+      .def_prop_ro("E", [](C& c) { return view(c, c.E.data(), {(size_t)c.E.size()}); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("dE", [](C& c) { return view(c, c.dE.data(), {(size_t)c.dE.size()}); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("W", [](C& c) { return view(c, c.W.data(), {(size_t)c.W.size()}); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("Y", [](C& c) { return view(c, c.Y.data(), {(size_t)c.Y.size()}); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("x", [](C& c) { return view(c, c.x.data(), {(size_t)c.x.size()}); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("active", [](C& c) { return IView(c.active.data(), {(size_t)c.active.size()}, nb::find(&c)); },
+                   nb::rv_policy::reference_internal)
+      .def_prop_ro("projectors",
+                   [](C& c) {
+                     return View(const_cast<double*>(c.projectors().data()),
+                                 {(size_t)c.nt(), (size_t)c.nv(), (size_t)c.nv()}, nb::find(&c));
+                   },
+                   nb::rv_policy::reference_internal)
+      .def_prop_ro("jacobian",
+                   [](C& c) {
+                     return View(const_cast<double*>(c.jacobian().data()), {(size_t)c.m(), (size_t)c.nv()},
+                                 nb::find(&c));
+                   },
+                   nb::rv_policy::reference_internal)
+      .def_prop_ro("qp_H", [](C& c) { return gproj::Mat(c.qp_H()); })
+      .def_prop_ro("qp_g", [](C& c) { return gproj::Vec(c.qp_g()); })
+      .def_prop_ro("qp_C", [](C& c) { return gproj::Mat(c.qp_C()); })
+      .def_prop_ro("qp_l", [](C& c) { return gproj::Vec(c.qp_l()); })
+      .def_prop_ro("qp_u", [](C& c) { return gproj::Vec(c.qp_u()); })
+      .def_ro("iterations", &C::iterations)
+      .def_ro("solves", &C::solves)
+      .def_ro("solve_time", &C::solve_time)
+      .def_ro("cycle_time", &C::cycle_time)
+      .def_ro("status", &C::status)
+      .def_ro("message", &C::message);
+
+  m.attr("UNCONSTRAINED") = (int)gproj::kUnconstrained;
+  m.attr("SOLVED") = (int)gproj::kSolved;
+  m.attr("NON_FINITE_STATE") = (int)gproj::kNonFiniteState;
+  m.attr("NON_FINITE_COMMAND") = (int)gproj::kNonFiniteCommand;
+  m.attr("NOT_POSITIVE_DEFINITE") = (int)gproj::kNotPositiveDefinite;
+  m.attr("SOLVER_FAILED") = (int)gproj::kSolverFailed;
+}

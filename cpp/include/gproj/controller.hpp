@@ -1,0 +1,158 @@
+// The compiled control cycle: Pinocchio model terms, task terms and PD laws, the stack's
+// generalized projectors, and the command -- the analytical torque (paper eq. 5) or one of
+// the two QP formulations assembled and solved with ProxQP's dense solver under a wall-clock
+// budget -- in one call.
+//
+// The Python package holds the reference of every formula here (gproj_qp/controllers/*.py,
+// gproj_qp/tasks/*.py, gproj_qp/state.py); tests hold the two equal along closed-loop runs.
+// Units: q [rad or m], v [rad/s or m/s], torques [N m or N], task errors in task units,
+// frame quantities in LOCAL_WORLD_ALIGNED (origin at the frame, axes of the world), linear
+// rows first.
+#pragma once
+
+#include <chrono>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "gproj/projector.hpp"
+
+#include <pinocchio/multibody/fwd.hpp>
+
+namespace gproj {
+
+using Model = pinocchio::Model;
+using Data = pinocchio::Data;
+using Vec = Eigen::VectorXd;
+using Mat = Eigen::MatrixXd;
+using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+// Load a model serialised by pinocchio.Model.saveToString().
+std::shared_ptr<Model> model_from_string(const std::string& text);
+
+enum TaskType { kPosture = 0, kPosition = 1, kOrientation = 2, kPose = 3 };
+
+struct TaskSpec {
+  int type = kPosture;
+  int frame = -1;           // Pinocchio frame id (frame tasks)
+  std::vector<int> rows;    // position: world axes kept (0, 1, 2); posture: joint velocity indices
+  std::vector<int> q_rows;  // posture: the joints' configuration indices
+  double weight = 1.0;      // scalar task weight of the QP formulations
+};
+
+enum Mode { kAnalytical = 0, kWrench = 1, kDynamics = 2 };
+
+struct Options {
+  int mode = kAnalytical;
+  // projector
+  double rtol = 1e-8, zero_tol = 1e-12, band = 1e-3;
+  // limits (actuated joints, in joint order)
+  bool torque_limits = true;
+  Vec tau_limit;
+  bool bounds = false;  // joint position / velocity bounds on ddq
+  bool bound_position = true, bound_velocity = true, bound_damped = false;
+  Vec q_min, q_max, v_max, a_max;  // q limits with the margin applied; inf where none
+  double bound_dt = 1e-3, bound_w = 0.0, bound_tau_v = 1e-3;
+  // model of the plant's damping
+  Vec damping;
+  double control_dt = 1e-3;
+  bool implicit_damping = true;
+  // formulations
+  double priority_weight_ratio = 10.0, nullspace_regularisation = 1.0, singularity_band = 0.1;
+  double wrench_regularisation = 1e-3, slack_weight = 1e6;
+  bool skip_solve_when_feasible = true;
+  // solver (ProxQP dense) and the cycle's wall-clock budget
+  double eps = 1e-9;
+  int max_iter = 200, warm_max_iter = 50, max_iter_in = 20, chunk_iter = 1, min_outer = 3;
+  double budget = 5e-4;  // [s] of the QP solve (3/4 for the solver, 1/4 to diagnose a failure); <= 0: none
+};
+
+// Outcome codes of step().
+enum Code {
+  kUnconstrained = 0,  // the unconstrained optimum met every limit (or the analytical torque)
+  kSolved = 1,         // the QP was solved
+  kNonFiniteState = -1,
+  kNonFiniteCommand = -2,  // a non-finite task term or torque: the caller diagnoses it
+  kNotPositiveDefinite = -3,
+  kSolverFailed = -4,  // max iterations, infeasible or out of budget: the safe torque was sent
+};
+
+class Controller {
+ public:
+  Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, Options options);
+  ~Controller();
+
+  int nv() const { return nv_; }
+  int m() const { return m_; }
+  int nt() const { return nt_; }
+  int nx() const { return nx_; }
+  int n_in() const { return n_in_; }
+
+  // Gains (dim x dim, row-major) and the wrench feed-forward (dim) of task i.
+  void set_gains(int i, const double* kp, const double* kd, const double* kpa, const double* kda, const double* ff,
+                 bool has_accel);
+  // Target of task i: position, velocity, acceleration (dim for posture, 3 for frame tasks).
+  void set_target(int i, const double* p, const double* v, const double* a);
+  // Target rotation of task i (3 x 3, row-major, frame to world).
+  void set_rotation(int i, const double* R);
+  void reset();
+
+  // One cycle at q (nq), v (nv) with priority matrix alpha (nt x nt, row-major).
+  int step(const double* q, const double* v, const double* alpha);
+
+  // results of the last step (views)
+  Vec tau, ddq, safe_tau;
+  Vec E, dE, W;  // task errors, error rates, commands (wrenches, or desired accelerations)
+  Vec Y;         // dynamics: per-task joint accelerations ddq_i (nt * nv)
+  Vec x;         // the QP solution (when solved)
+  Eigen::VectorXi active;  // per inequality row: -1 at its lower bound, +1 at its upper, 0
+  Vec row_lo, row_hi, row_val;  // the QP's inequality rows at the solution (for diagnostics)
+  Vec gravity;                  // g(q) [N m] of the last step
+  int iterations = 0, solves = 0;
+  bool polished = false;  // the last solution is the exact optimum of its active set
+  double solve_time = 0.0, cycle_time = 0.0;
+  std::string status, message;
+
+  // the stack's projectors of the last step, nt x nv x nv (row-major)
+  const std::vector<double>& projectors() const { return P_; }
+  // the stacked task Jacobian of the last step (m x nv)
+  const RowMat& jacobian() const { return J_; }
+  // the QP of the last solve: H (nx x nx), g, C (n_in x nx), l, u
+  const Mat& qp_H() const { return H_; }
+  const Vec& qp_g() const { return gq_; }
+  const Mat& qp_C() const { return C_; }
+  const Vec& qp_l() const { return l_; }
+  const Vec& qp_u() const { return u_; }
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+  int nv_, m_, nt_, nx_, n_in_, ns_;
+  std::vector<TaskSpec> tasks_;
+  Options o_;
+  std::vector<int> row0_;
+  RowMat J_;
+  std::vector<double> P_;
+  Mat H_, C_;
+  Vec gq_, l_, u_;
+
+  bool update_model(const double* q, const double* v);
+  bool task_terms();
+  void priority_factors(const double* alpha);
+  void joint_bounds(Vec& lo, Vec& hi) const;
+  int command_analytical();
+  int command_wrench();
+  int command_dynamics();
+  int solve_qp(const Vec& x_guess);
+  bool polish();
+  int elastic_check(std::chrono::steady_clock::time_point t0, std::string& rows);
+  std::string row_label(int k) const;
+  int fail(int code, const std::string& st, const std::string& msg);
+  std::string gravity_diagnosis() const;
+  void compute_safe_torque();
+  void mark_active();
+};
+
+}  // namespace gproj

@@ -1,0 +1,319 @@
+// The generalized projector kernel: see projector.hpp.
+//
+// The SVD of a row set is a one-sided Jacobi (Hestenes) orthogonalisation of the rows:
+// rotating pairs of rows until they are orthogonal leaves vectors whose norms are the
+// singular values and whose directions are the right singular vectors. It is accurate to
+// high relative precision and fast at these sizes (tens of rows and columns). A set with
+// more rows than columns is first reduced to its n x n triangular factor by Householder
+// QR; when that factor is provably well conditioned (smallest singular value above the
+// band, by the Frobenius bound of its inverse) the span is everything and no sweep runs.
+#include "gproj/projector.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <stdexcept>
+
+namespace gproj {
+
+namespace {
+
+inline double dot(const double* a, const double* b, int n) {
+  double s = 0.0;
+  for (int k = 0; k < n; ++k) s += a[k] * b[k];
+  return s;
+}
+
+// Rows R (k x n) are overwritten by orthogonal rows spanning the same space. A row whose
+// norm falls below 1e-14 is numerical noise left by an exactly dependent row: it counts as
+// zero and is not rotated any more. nrm: k doubles of work.
+void jacobi_rows(double* R, int k, int n, double* nrm) {
+  const double eps = 1e-15, noise2 = 1e-28;
+  for (int sweep = 0; sweep < 60; ++sweep) {
+    bool rotated = false;
+    for (int p = 0; p < k; ++p) nrm[p] = dot(R + (size_t)p * n, R + (size_t)p * n, n);
+    for (int p = 0; p < k - 1; ++p) {
+      double* rp = R + (size_t)p * n;
+      for (int q = p + 1; q < k; ++q) {
+        double* rq = R + (size_t)q * n;
+        const double a = nrm[p], b = nrm[q];
+        if (a <= noise2 || b <= noise2) continue;
+        const double c = dot(rp, rq, n);
+        if (std::fabs(c) <= eps * std::sqrt(a * b)) continue;
+        const double zeta = (b - a) / (2.0 * c);
+        const double t = (zeta >= 0.0 ? 1.0 : -1.0) / (std::fabs(zeta) + std::sqrt(1.0 + zeta * zeta));
+        const double cs = 1.0 / std::sqrt(1.0 + t * t), sn = cs * t;
+        for (int j = 0; j < n; ++j) {
+          const double x = rp[j], y = rq[j];
+          rp[j] = cs * x - sn * y;
+          rq[j] = sn * x + cs * y;
+        }
+        // the rotation that zeroes c moves t c of squared norm from row p to row q
+        nrm[p] = a - t * c;
+        nrm[q] = b + t * c;
+        rotated = true;
+      }
+    }
+    if (!rotated) break;
+  }
+}
+
+// k > n rows: replace R by the n x n triangular factor of R = Q T (Householder QR). The rows
+// of T span the rows of R and have the same singular values. Returns n.
+int householder_rows(double* R, int k, int n) {
+  for (int j = 0; j < n; ++j) {
+    double nx = 0.0;
+    for (int i = j; i < k; ++i) nx += R[(size_t)i * n + j] * R[(size_t)i * n + j];
+    if (nx == 0.0) continue;
+    nx = std::sqrt(nx);
+    const double x0 = R[(size_t)j * n + j];
+    const double alpha = x0 >= 0.0 ? -nx : nx;
+    const double v0 = x0 - alpha;
+    const double vtv = v0 * v0 + (nx * nx - x0 * x0);
+    if (vtv <= 0.0) continue;
+    const double beta = 2.0 / vtv;
+    R[(size_t)j * n + j] = alpha;
+    for (int c = j + 1; c < n; ++c) {
+      double s = v0 * R[(size_t)j * n + c];
+      for (int i = j + 1; i < k; ++i) s += R[(size_t)i * n + j] * R[(size_t)i * n + c];
+      s *= beta;
+      R[(size_t)j * n + c] -= s * v0;
+      for (int i = j + 1; i < k; ++i) R[(size_t)i * n + c] -= s * R[(size_t)i * n + j];
+    }
+    for (int i = j + 1; i < k; ++i) R[(size_t)i * n + j] = 0.0;
+  }
+  for (int i = 1; i < n; ++i)
+    for (int c = 0; c < i; ++c) R[(size_t)i * n + c] = 0.0;
+  return n;
+}
+
+// Whether the smallest singular value of the n x n upper-triangular T exceeds thr, by
+// s_min = 1 / ||T^-1||_2 >= 1 / ||T^-1||_F. A false answer only means "not proven".
+bool well_conditioned(const double* T, int n, double thr, double* col) {
+  if (!(thr > 0.0)) return false;
+  const double limit = 1.0 / (thr * thr);
+  double fro = 0.0;
+  for (int j = 0; j < n; ++j) {
+    for (int i = j; i >= 0; --i) {
+      double s = (i == j) ? 1.0 : 0.0;
+      for (int k = i + 1; k <= j; ++k) s -= T[(size_t)i * n + k] * col[k];
+      const double d = T[(size_t)i * n + i];
+      if (d == 0.0) return false;
+      col[i] = s / d;
+      fro += col[i] * col[i];
+    }
+    if (!(fro < limit)) return false;
+  }
+  return true;
+}
+
+void normalise_block(const double* J, double* Jn, int r0, int r1, int n, double zero_tol, double band) {
+  double top = 0.0;
+  for (int r = r0; r < r1; ++r) top = std::max(top, std::sqrt(dot(J + (size_t)r * n, J + (size_t)r * n, n)));
+  for (int r = r0; r < r1; ++r) {
+    const double nr = std::sqrt(dot(J + (size_t)r * n, J + (size_t)r * n, n));
+    double* out = Jn + (size_t)r * n;
+    if (top > 0.0 && nr > zero_tol * top) {
+      const double d = band > 0.0 ? std::max(nr, band * top) : nr;
+      for (int j = 0; j < n; ++j) out[j] = J[(size_t)r * n + j] / d;
+    } else {
+      std::memset(out, 0, sizeof(double) * (size_t)n);
+    }
+  }
+}
+
+// Pi_f of rows[0..k) of Jn into Pi; R: k x n work (k <= m), col/nrm: max(n, k) doubles.
+void span_projector_impl(const double* Jn, int n, const int* rows, int k, double rtol, double band, double* R,
+                         double* nrm, double* Pi) {
+  int kk = 0;
+  for (int i = 0; i < k; ++i) {
+    const double* src = Jn + (size_t)rows[i] * n;
+    if (dot(src, src, n) == 0.0) continue;
+    std::memcpy(R + (size_t)kk * n, src, sizeof(double) * (size_t)n);
+    ++kk;
+  }
+  std::memset(Pi, 0, sizeof(double) * (size_t)n * n);
+  if (kk == 0) return;
+  if (kk > n) {
+    kk = householder_rows(R, kk, n);
+    if (well_conditioned(R, n, band > rtol ? band : rtol, nrm)) {
+      for (int a = 0; a < n; ++a) Pi[(size_t)a * n + a] = 1.0;
+      return;
+    }
+  }
+  jacobi_rows(R, kk, n, nrm);
+  for (int i = 0; i < kk; ++i) {
+    const double* r = R + (size_t)i * n;
+    const double s2 = dot(r, r, n);
+    if (s2 <= 1e-28) continue;
+    const double s = std::sqrt(s2);
+    const double f = band_factor(s, rtol, band);
+    if (f == 0.0) continue;
+    const double w = f / s2;
+    for (int a = 0; a < n; ++a) {
+      const double ra = w * r[a];
+      for (int b = 0; b < n; ++b) Pi[(size_t)a * n + b] += ra * r[b];
+    }
+  }
+}
+
+void set_identity(double* P, int n) {
+  std::memset(P, 0, sizeof(double) * (size_t)n * n);
+  for (int a = 0; a < n; ++a) P[(size_t)a * n + a] = 1.0;
+}
+
+}  // namespace
+
+double band_factor(double s, double rtol, double band) {
+  if (band <= rtol) return s > rtol ? 1.0 : 0.0;
+  const double x = (s - rtol) / (band - rtol);
+  if (x <= 0.0) return 0.0;
+  if (x >= 1.0) return 1.0;
+  return x * x * (3.0 - 2.0 * x);
+}
+
+ProjectorKernel::ProjectorKernel(const std::vector<int>& block_sizes, int n, double rtol, double zero_tol, double band)
+    : n_(n), m_(0), nt_((int)block_sizes.size()), rtol_(rtol), zero_tol_(zero_tol), band_(band) {
+  if (nt_ <= 0 || nt_ > 64) throw std::invalid_argument("the projector kernel handles 1 to 64 tasks");
+  if (n <= 0) throw std::invalid_argument("the projector kernel needs n > 0 columns");
+  block_start_.push_back(0);
+  for (int s : block_sizes) {
+    if (s <= 0) throw std::invalid_argument("block sizes must be positive");
+    m_ += s;
+    block_start_.push_back(m_);
+  }
+  const int kmax = std::max(m_, n_);
+  Jn_.resize((size_t)m_ * n_);
+  R_.resize((size_t)kmax * n_);
+  Pi_.resize((size_t)n_ * n_);
+  nrm_.resize((size_t)kmax + 1);
+  rows_.resize(m_);
+  order_.resize(nt_);
+  owner_.resize((size_t)nt_ * nt_);
+  masks_.resize((size_t)nt_ * nt_);
+  coefs_.resize((size_t)nt_ * nt_);
+}
+
+void ProjectorKernel::normalise(const double* J, double* Jn) const {
+  for (int b = 0; b < nt_; ++b) normalise_block(J, Jn, block_start_[b], block_start_[b + 1], n_, zero_tol_, band_);
+}
+
+void ProjectorKernel::span_projector(const double* Jn, const int* rows, int k, double band, double* Pi) {
+  span_projector_impl(Jn, n_, rows, k, rtol_, band, R_.data(), nrm_.data(), Pi);
+}
+
+void ProjectorKernel::stack_projectors(const double* J, const double* alpha, double* P) {
+  const int n = n_, nt = nt_;
+  int nent = 0;
+  for (int i = 0; i < nt; ++i) {
+    set_identity(P + (size_t)i * n * n, n);
+    const double* row = alpha + (size_t)i * nt;
+    int cnt = 0;
+    for (int j = 0; j < nt; ++j)
+      if (row[j] > 0.0) order_[cnt++] = j;
+    for (int x = 1; x < cnt; ++x) {  // insertion sort by decreasing weight (nt is small)
+      const int v = order_[x];
+      int y = x - 1;
+      while (y >= 0 && row[order_[y]] < row[v]) {
+        order_[y + 1] = order_[y];
+        --y;
+      }
+      order_[y + 1] = v;
+    }
+    unsigned long long mask = 0ULL;
+    for (int x = 0; x < cnt; ++x) {
+      mask |= 1ULL << order_[x];
+      const double a_l = row[order_[x]];
+      if (x + 1 < cnt && row[order_[x + 1]] == a_l) continue;  // same level: extend the set
+      const double next = (x + 1 < cnt) ? row[order_[x + 1]] : 0.0;
+      masks_[nent] = mask;
+      coefs_[nent] = a_l - next;
+      owner_[nent] = i;
+      ++nent;
+    }
+  }
+  if (nent == 0) return;
+  normalise(J, Jn_.data());
+  double* Pi = Pi_.data();
+  for (int e = 0; e < nent; ++e) {
+    if (masks_[e] == 0ULL) continue;  // already projected with an equal set
+    const unsigned long long mk = masks_[e];
+    int k = 0;
+    for (int j = 0; j < nt; ++j)
+      if (mk & (1ULL << j))
+        for (int r = block_start_[j]; r < block_start_[j + 1]; ++r) rows_[k++] = r;
+    span_projector_impl(Jn_.data(), n, rows_.data(), k, rtol_, band_, R_.data(), nrm_.data(), Pi);
+    for (int f = e; f < nent; ++f) {
+      if (masks_[f] != mk) continue;
+      double* Pk = P + (size_t)owner_[f] * n * n;
+      const double c = coefs_[f];
+      for (size_t q = 0; q < (size_t)n * n; ++q) Pk[q] -= c * Pi[q];
+      if (f != e) masks_[f] = 0ULL;
+    }
+    masks_[e] = 0ULL;
+  }
+}
+
+void ProjectorKernel::block_nullspaces(const double* J, double* N) {
+  const int n = n_;
+  normalise(J, Jn_.data());
+  double* Pi = Pi_.data();
+  for (int b = 0; b < nt_; ++b) {
+    const int k = block_start_[b + 1] - block_start_[b];
+    for (int i = 0; i < k; ++i) rows_[i] = block_start_[b] + i;
+    span_projector_impl(Jn_.data(), n, rows_.data(), k, rtol_, 0.0, R_.data(), nrm_.data(), Pi);
+    double* Nb = N + (size_t)b * n * n;
+    for (size_t e = 0; e < (size_t)n * n; ++e) Nb[e] = -Pi[e];
+    for (int a = 0; a < n; ++a) Nb[(size_t)a * n + a] += 1.0;
+  }
+}
+
+void ProjectorKernel::block_svd(const double* J, double* S, double* V) {
+  const int n = n_;
+  double* W = R_.data();  // m x n (R_ holds max(m, n) rows)
+  std::memcpy(W, J, sizeof(double) * (size_t)m_ * n);
+  for (int b = 0; b < nt_; ++b) {
+    const int k = block_start_[b + 1] - block_start_[b];
+    double* R = W + (size_t)block_start_[b] * n;
+    double bt = 0.0;  // scale to unit largest row so that the noise threshold is relative
+    for (int i = 0; i < k; ++i) bt = std::max(bt, dot(R + (size_t)i * n, R + (size_t)i * n, n));
+    const double sc = bt > 0.0 ? 1.0 / std::sqrt(bt) : 0.0;
+    for (int i = 0; i < k * n; ++i) R[i] *= sc;
+    jacobi_rows(R, k, n, nrm_.data());
+    for (int i = 0; i < k; ++i) {
+      const int r = block_start_[b] + i;
+      const double s2 = dot(R + (size_t)i * n, R + (size_t)i * n, n);
+      if (s2 <= 1e-28 || sc == 0.0) {
+        S[r] = 0.0;
+        std::memset(V + (size_t)r * n, 0, sizeof(double) * (size_t)n);
+        continue;
+      }
+      const double s = std::sqrt(s2);
+      S[r] = s / sc;
+      for (int j = 0; j < n; ++j) V[(size_t)r * n + j] = R[(size_t)i * n + j] / s;
+    }
+  }
+}
+
+void generalized_projector(const double* J, const double* w, int m, int n, double rtol, double zero_tol, double band,
+                           double* P) {
+  std::vector<double> Jn((size_t)m * n), R((size_t)std::max(m, n) * n), Pi((size_t)n * n), nrm(std::max(m, n) + 1);
+  std::vector<int> rows(m);
+  std::vector<double> levels;
+  normalise_block(J, Jn.data(), 0, m, n, zero_tol, band);
+  set_identity(P, n);
+  for (int r = 0; r < m; ++r)
+    if (w[r] > 0.0) levels.push_back(w[r]);
+  std::sort(levels.begin(), levels.end(), [](double a, double b) { return a > b; });
+  levels.erase(std::unique(levels.begin(), levels.end()), levels.end());
+  for (size_t l = 0; l < levels.size(); ++l) {
+    const double c = levels[l] - (l + 1 < levels.size() ? levels[l + 1] : 0.0);
+    int k = 0;
+    for (int r = 0; r < m; ++r)
+      if (w[r] >= levels[l]) rows[k++] = r;
+    span_projector_impl(Jn.data(), n, rows.data(), k, rtol, band, R.data(), nrm.data(), Pi.data());
+    for (size_t q = 0; q < (size_t)n * n; ++q) P[q] -= c * Pi[q];
+  }
+}
+
+}  // namespace gproj

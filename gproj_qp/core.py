@@ -1,0 +1,121 @@
+"""The compiled core (``gproj_qp._core``): C++ on Pinocchio and ProxQP, built at install.
+
+``pip install .`` compiles ``cpp/`` with CMake (scikit-build-core, nanobind) against the
+``pin``, ``proxsuite`` and ``cmeel-eigen`` wheels' own headers and libraries. Where no C++
+compiler works the install still succeeds, without the core, and gproj_qp runs its
+reference implementation (numpy and Pinocchio's Python bindings: the same numbers, slower).
+Nothing is compiled, downloaded or cached at run time.
+
+:func:`status` says which implementation is in use and why; ``gproj-qp info`` prints it.
+The core is refused (the reference path runs, and :func:`status` says so) when
+
+* ``GPROJ_QP_NATIVE=0`` is set;
+* it was not built (no compiler at install time);
+* the Pinocchio or ProxSuite found at run time is not the version it was built against (a
+  mismatched Pinocchio imports fine and then crashes inside the core, so it is checked
+  before the core is imported).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import json
+import logging
+import os
+from pathlib import Path
+from types import ModuleType
+
+__all__ = ["available", "load", "require", "status"]
+
+logger = logging.getLogger(__name__)
+
+_CORE: ModuleType | None = None
+_TRIED = False
+_STATUS = "not loaded yet"
+
+
+def _disabled() -> bool:
+    return os.environ.get("GPROJ_QP_NATIVE", "1").strip().lower() in ("0", "false", "off", "no")
+
+
+def load() -> ModuleType | None:
+    """The compiled core module, or None (see :func:`status` for why)."""
+    global _CORE, _TRIED, _STATUS
+    if _TRIED:
+        return _CORE
+    _TRIED = True
+    if _disabled():
+        _STATUS = "disabled by GPROJ_QP_NATIVE=0: the reference implementation (numpy + Pinocchio's Python API) runs"
+        return None
+    import pinocchio  # loads the wheel's libpinocchio before the core links to it
+    import proxsuite
+
+    try:
+        spec = importlib.util.find_spec("gproj_qp._core")  # locates the module, runs nothing
+    except (ImportError, ValueError):
+        spec = None
+    origin = getattr(spec, "origin", None)
+    record = Path(origin).with_name("_core_build.json") if origin else Path(__file__).with_name("_core_build.json")
+    if origin is None or not record.is_file():
+        _STATUS = (
+            "the compiled core is not installed: 'pip install .' builds it when a C++ compiler and "
+            "CMake work, and installs without it when the build fails (its log says why): the "
+            "reference implementation runs"
+        )
+        logger.info("gproj_qp: %s", _STATUS)
+        return None
+    try:
+        built_info = json.loads(record.read_text())
+        built = (str(built_info["pinocchio"]), str(built_info["proxsuite"]))
+    except (OSError, ValueError, KeyError) as exc:
+        _STATUS = f"the compiled core's build record {record} is unreadable ({exc}): the reference implementation runs"
+        logger.warning("gproj_qp: %s", _STATUS)
+        return None
+    running = (pinocchio.__version__, proxsuite.__version__)
+    if built != running:
+        # the core's symbols resolve against whatever libpinocchio is loaded; a different
+        # version crashes inside it, so it is not even imported
+        _STATUS = (
+            f"the compiled core was built against pinocchio {built[0]} and proxsuite {built[1]}, but "
+            f"pinocchio {running[0]} and proxsuite {running[1]} are installed: reinstall gproj_qp "
+            "(pip install --force-reinstall .) or the versions it pins; the reference implementation runs"
+        )
+        logger.warning("gproj_qp: %s", _STATUS)
+        return None
+    try:
+        core = importlib.import_module("gproj_qp._core")
+    except ImportError as exc:
+        _STATUS = f"the compiled core is installed but cannot be imported ({exc}): the reference implementation runs"
+        logger.warning("gproj_qp: %s", _STATUS)
+        return None
+    if built != (core.PINOCCHIO_VERSION, core.PROXSUITE_VERSION):  # pragma: no cover - a tampered record
+        _STATUS = "the compiled core does not match its build record: the reference implementation runs"
+        return None
+    _CORE = core
+    _STATUS = (
+        f"compiled core in use ({core.__file__}; gproj_qp {core.CORE_VERSION}, pinocchio {built[0]}, "
+        f"proxsuite {built[1]}, {core.BUILD_TYPE} build)"
+    )
+    return core
+
+
+def available() -> bool:
+    """Whether the compiled core is in use."""
+    return load() is not None
+
+
+def status() -> str:
+    """Which implementation runs the control cycle, and why."""
+    load()
+    return _STATUS
+
+
+def require() -> ModuleType:
+    """The compiled core, or a :class:`~gproj_qp.errors.GprojError` that says why not."""
+    core = load()
+    if core is None:
+        from .errors import GprojError
+
+        raise GprojError(f"the compiled core is required but not available: {_STATUS}")
+    return core

@@ -1,0 +1,349 @@
+"""The compiled core (gproj_qp._core, C++ on Pinocchio and ProxQP, built at install): it
+is built where it should be, refuses a mismatched Pinocchio, and its whole cycle gives the
+reference implementation's torques, errors and statuses along closed-loop runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from conftest import core_expected, require_core
+
+import gproj_qp as g
+from gproj_qp import core
+from gproj_qp.controllers.compiled import unsupported_reason
+from gproj_qp.controllers.qp_controller import LinearConstraint
+from gproj_qp.scenario import load_scenario
+
+DATA = Path(__file__).with_name("data")
+
+
+def test_the_compiled_core_is_built_where_it_should_be():
+    """In CI, or wherever a C++ compiler works, a core that did not build fails the suite
+    (a pure-Python install would otherwise pass every test on the reference path)."""
+    why = core_expected()
+    if why is None:
+        pytest.skip(f"no C++ compiler and not CI: the reference path is expected ({core.status()})")
+    assert core.available(), f"the compiled core should be in use ({why}) but is not: {core.status()}"
+    assert "compiled core in use" in core.status()
+
+
+def test_the_core_reports_the_versions_it_was_built_against():
+    mod = require_core()
+    assert pin.__version__ == mod.PINOCCHIO_VERSION
+    import proxsuite
+
+    assert proxsuite.__version__ == mod.PROXSUITE_VERSION
+    assert g.__version__ == mod.CORE_VERSION
+    assert mod.BUILD_TYPE == "Release"
+
+
+def _run_python(code: str, **env: str) -> subprocess.CompletedProcess:
+    full = dict(os.environ, **env)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=full, timeout=300)
+
+
+def test_a_mismatched_pinocchio_is_refused_before_the_core_is_imported(tmp_path):
+    """A core built against one Pinocchio crashes inside another: it is not imported, the
+    reference path runs, and the status names both versions."""
+    require_core()
+    code = (
+        "import pinocchio\n"
+        "pinocchio.__version__ = '4.0.0'\n"
+        "import sys\n"
+        "from gproj_qp import core\n"
+        "print(core.status())\n"
+        "print('gproj_qp._core' in sys.modules)\n"
+        "import gproj_qp as g\n"
+        "sc = g.load_scenario('icra2015-static')\n"
+        "print(sc.controller('qp').compiled_cycle)\n"
+    )
+    out = _run_python(code)
+    assert out.returncode == 0, out.stderr
+    status, imported, compiled = out.stdout.strip().splitlines()
+    assert "built against pinocchio 4.1.0" in status and "pinocchio 4.0.0" in status
+    assert imported == "False" and compiled == "False"
+
+
+def test_without_the_core_every_backend_runs_on_the_reference_path_with_the_same_torques():
+    """GPROJ_QP_NATIVE=0: numpy and Pinocchio's Python API, the reason stated, the same
+    torques as the compiled core (in a subprocess, so that this process keeps its core)."""
+    require_core()
+    code = (
+        "import json, numpy as np, gproj_qp as g\n"
+        "sc = g.load_scenario('icra2015-tight-limits')\n"
+        "q, dq = sc.robot.q0 + 0.3, np.full(7, 0.2)\n"
+        "out = []\n"
+        "for be, o in (('analytical', {}), ('qp', {'solver_budget': None}),\n"
+        "              ('qp', {'formulation': 'dynamics', 'solver_budget': None})):\n"
+        "    c = sc.controller(be, **o)\n"
+        "    out.append([c.compiled_cycle, c.compiled_cycle_reason, c.projector.backend,\n"
+        "                [c.compute(q, dq, t).tau.tolist() for t in (0.0, 6.5, 25.0)]])\n"
+        "print(json.dumps(out))\n"
+    )
+    out = _run_python(code, GPROJ_QP_NATIVE="0")
+    assert out.returncode == 0, out.stderr
+    sc = load_scenario("icra2015-tight-limits")
+    q, dq = sc.robot.q0 + 0.3, np.full(7, 0.2)
+    for (be, opts), (compiled, reason, proj_backend, taus) in zip(
+        (
+            ("analytical", {}),
+            ("qp", {"solver_budget": None}),
+            ("qp", {"formulation": "dynamics", "solver_budget": None}),
+        ),
+        json.loads(out.stdout),
+        strict=True,
+    ):
+        assert not compiled and "GPROJ_QP_NATIVE=0" in reason and proj_backend == "numpy"
+        fast = sc.controller(be, **opts)
+        assert fast.compiled_cycle
+        for t, tau in zip((0.0, 6.5, 25.0), taus, strict=True):
+            np.testing.assert_allclose(fast.compute(q, dq, t).tau, tau, rtol=0, atol=1e-9)
+
+
+def _exact(backend: str, opts: dict) -> dict:
+    """Equality is about the maths: no solver budget (a shared machine's pauses would stop
+    one path's solve and not the other's)."""
+    return dict(opts, solver_budget=None) if backend == "qp" else opts
+
+
+def _pair(backend: str, sc, **opts):
+    opts = _exact(backend, opts)
+    fast = sc.controller(backend, **opts)  # with the scenario's options (its torque limits)
+    ref = sc.controller(backend, compiled_cycle=False, **opts)
+    assert fast.compiled_cycle, fast.compiled_cycle_reason
+    assert not ref.compiled_cycle
+    return fast, ref
+
+
+def _assert_same(a: g.ControlResult, b: g.ControlResult, atol: float = 1e-9) -> None:
+    assert a.status == b.status and a.fallback == b.fallback, (a.status, b.status, a.message, b.message)
+    np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=atol)
+    for x, y in zip(a.task_errors, b.task_errors, strict=True):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+    for x, y in zip(a.task_commands, b.task_commands, strict=True):
+        np.testing.assert_allclose(x, y, rtol=0, atol=max(atol, 1e-9))
+    np.testing.assert_array_equal(a.alpha, b.alpha)
+    if b.ddq is not None:
+        np.testing.assert_allclose(a.ddq, b.ddq, rtol=0, atol=1e-8)
+    assert set(a.active) == set(b.active)
+
+
+def _replay(sc, backend: str, fast, ref, seconds: float, every: int, **opts):
+    """Drive the plant with a third controller and give both the same recorded states: the
+    compiled and reference results are compared cycle by cycle (1e-9 N m)."""
+    log = sc.simulation(sc.controller(backend, **_exact(backend, opts))).run(seconds).log
+    solved = 0
+    for q, dq, t in zip(log["q"][::every], log["dq"][::every], log["t"][::every], strict=True):
+        a, b = fast.compute(q, dq, float(t)), ref.compute(q, dq, float(t))
+        _assert_same(a, b)
+        solved += a.status == "ok" and backend == "qp"
+    return solved
+
+
+@pytest.mark.parametrize(
+    ("scenario", "backend", "opts"),
+    [
+        ("icra2015-static", "analytical", {}),
+        ("icra2015-static", "qp", {}),
+        ("icra2015-static", "qp", {"formulation": "dynamics"}),
+        ("icra2015-lemniscate", "analytical", {}),  # a moving target, sampled every cycle
+        ("icra2015-lemniscate", "qp", {"formulation": "dynamics"}),  # target acceleration, drifts
+        ("icra2015-fast-swap", "qp", {}),
+        ("icra2015-fast-swap", "qp", {"formulation": "dynamics"}),
+        ("icra2015-tight-limits", "qp", {}),  # torque limits bind: the QP is solved
+        ("icra2015-tight-limits", "qp", {"skip_solve_when_feasible": False}),
+        ("icra2015-tight-limits", "qp", {"formulation": "dynamics"}),
+        ("joint-limit", "qp", {}),  # the joint bounds bind
+        ("joint-limit", "qp", {"formulation": "dynamics"}),
+    ],
+)
+def test_compiled_cycle_gives_the_reference_along_a_closed_loop_run(scenario, backend, opts):
+    sc = load_scenario(scenario)
+    fast, ref = _pair(backend, sc, **opts)
+    seconds = {"icra2015-tight-limits": 25.0, "icra2015-fast-swap": 8.0}.get(scenario, 9.0)
+    solved = _replay(sc, backend, fast, ref, seconds, 5, **opts)
+    if scenario in ("icra2015-tight-limits", "joint-limit"):
+        assert solved > 50  # the constrained cycles were exercised
+    if backend == "qp":
+        assert fast.solves == ref.solves
+
+
+@pytest.mark.parametrize("formulation", ["wrench", "dynamics"])
+def test_compiled_qp_is_the_reference_qp(formulation):
+    """Where a limit binds, the core assembles the reference's QP (H, g, C, l, u) and the
+    polished solutions agree to rounding."""
+    sc = load_scenario("icra2015-tight-limits")
+    fast, ref = _pair("qp", sc, formulation=formulation, skip_solve_when_feasible=False)
+    rng = np.random.default_rng(3)
+    for _ in range(8):
+        q = sc.robot.q0 + rng.normal(0.0, 0.3, 7)
+        dq = rng.normal(0.0, 0.5, 7)
+        t = float(rng.choice([0.0, 6.5, 12.0, 36.0]))
+        a, b = fast.compute(q, dq, t), ref.compute(q, dq, t)
+        _assert_same(a, b)
+        c, p = fast._cycle.c, ref.last_problem
+        scale = np.abs(p.H).max()
+        np.testing.assert_allclose(c.qp_H, p.H, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(c.qp_g, p.g, rtol=0, atol=1e-9 * (1 + np.abs(p.g).max()))
+        np.testing.assert_allclose(c.qp_C, p.C, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(c.qp_l, p.l, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(c.qp_u, p.u, rtol=0, atol=1e-10)
+
+
+def test_compiled_cycle_serves_a_branched_robot():
+    """A tree (a torso carrying two arms): Pinocchio's algorithms in the core serve any model
+    it loads, not only serial chains."""
+    robot = g.Robot.from_mjcf(DATA / "branched_arm.xml")
+    assert list(robot.model.parents)[1:] == [0, 1, 2, 3, 1, 5, 6]  # two branches off the torso
+    gains = {"accel_kp": 100.0, "accel_kd": 20.0}
+    stack = g.TaskStack(
+        [
+            g.PositionTask("left", robot, "left_tool", [0.1, 0.5, 0.6], kp=200.0, kd=30.0, **gains),
+            g.PositionTask("right", robot, "right_tool", [0.1, -0.5, 0.4], kp=200.0, kd=30.0, **gains),
+            g.PostureTask("posture", robot, kp=5.0, kd=0.5, **gains),
+        ],
+        priority="left > right > posture",
+    )
+    stack.swap("left", "right", start=0.5, duration=0.5)
+    for backend, options in (("analytical", {}), ("qp", {}), ("qp", {"formulation": "dynamics"})):
+        opts = _exact(backend, options)
+        fast = g.make_controller(backend, robot, stack, **opts)
+        ref = g.make_controller(backend, robot, stack, compiled_cycle=False, **opts)
+        assert fast.compiled_cycle, fast.compiled_cycle_reason
+        log = g.Simulation(g.make_controller(backend, robot, stack, **opts)).run(1.5).log
+        for q, dq, t in zip(log["q"][::10], log["dq"][::10], log["t"][::10], strict=True):
+            _assert_same(fast.compute(q, dq, float(t)), ref.compute(q, dq, float(t)))
+
+
+def test_compiled_cycle_sees_gains_and_targets_replaced_on_the_tasks(robot):
+    stack = g.TaskStack(
+        [
+            g.PostureTask("posture", robot, kp=5.0, kd=0.5, joints=["j2", "j4", "j6"]),
+            g.PositionTask("ee", robot, "ee", [0.5, 0.1, 0.5], axes="xz", kp=[200.0, 300.0], kd=40.0),
+            g.PositionTask("elbow", robot, "elbow", [0.1, 0.2, 0.6], kp=100.0, kd=10.0, wrench_feedforward=[1, 2, 3]),
+        ],
+        priority="ee > elbow > posture",
+    )
+    fast = g.AnalyticalController(robot, stack)
+    ref = g.AnalyticalController(robot, stack, compiled_cycle=False)
+    assert fast.compiled_cycle
+    q, dq = robot.q0 + 0.2, np.full(robot.nv, 0.1)
+    _assert_same(fast.compute(q, dq, 0.0), ref.compute(q, dq, 0.0))
+    stack["ee"].kp = g.Gain([[250.0, 20.0], [20.0, 120.0]], 2, "kp", definite=True)
+    stack["elbow"].target = g.MinimumJerk([0.1, 0.2, 0.6], [0.2, 0.1, 0.5], 0.0, 2.0)
+    stack["posture"].wrench_feedforward = np.array([0.5, -0.5, 0.25])
+    for t in (0.3, 1.0, 1.7):
+        _assert_same(fast.compute(q, dq, t), ref.compute(q, dq, t))
+    assert np.abs(fast.compute(q, dq, 1.0).tau - fast.compute(q, dq, 0.3).tau).max() > 1e-3
+
+
+def test_compiled_cycle_faults_like_the_reference(robot):
+    sc = load_scenario("icra2015-static")
+    fast, ref = _pair("qp", sc)
+    q = robot.q0.copy()
+    bad = q.copy()
+    bad[2] = np.nan
+    a, b = fast.compute(bad, np.zeros(7), 1.0), ref.compute(bad, np.zeros(7), 1.0)
+    assert a.fallback and a.status == b.status == "non-finite state"
+    np.testing.assert_array_equal(a.tau, b.tau)
+
+    class Unreachable(g.Trajectory):
+        dim = 3
+
+        def sample(self, t):
+            return np.array([np.inf, 0.0, 0.5]), np.zeros(3), np.zeros(3)
+
+    sc.stack["ee"].target = Unreachable()
+    a, b = fast.compute(q, np.zeros(7), 1.0), ref.compute(q, np.zeros(7), 1.0)
+    assert a.fallback and a.status == b.status == "non-finite task" and "'ee'" in a.message
+    assert np.all(np.isfinite(a.tau))
+
+
+def _frame_stack(robot):
+    """Pose, orientation and position tasks (a moving target, an axis subset), a posture."""
+    gains = {"accel_kp": 25.0, "accel_kd": 10.0}
+    R0 = robot.state().frame_rotation(robot.frame_id("ee"))
+    Rd = pin.exp3(np.array([0.3, -0.2, 0.1])) @ R0
+    move = g.MinimumJerk([0.5, 0.0, 0.5], [0.45, 0.1, 0.55], 0.0, 1.5)
+    stack = g.TaskStack(
+        [
+            g.PoseTask("pose", robot, "ee", move, Rd, kp=[300] * 3 + [20] * 3, kd=[60] * 3 + [2] * 3, **gains),
+            g.OrientationTask("tilt", robot, "link6", pin.exp3(np.array([0.0, 0.4, 0.0])), kp=10.0, kd=1.0, **gains),
+            g.PositionTask("elbow", robot, "elbow", [0.05, 0.05, 0.65], axes="xz", kp=200.0, kd=30.0, **gains),
+            g.PostureTask("posture", robot, kp=5.0, kd=0.5, **gains),
+        ],
+        priority="pose > tilt > elbow > posture",
+    )
+    stack.transition_to("tilt > pose > elbow > posture", start=1.0, duration=0.5)
+    return stack
+
+
+@pytest.mark.parametrize(("backend", "opts"), [("analytical", {}), ("qp", {}), ("qp", {"formulation": "dynamics"})])
+def test_compiled_cycle_with_pose_and_orientation_tasks_gives_the_reference(robot, backend, opts):
+    opts = _exact(backend, opts)
+    stack = _frame_stack(robot)
+    fast = g.make_controller(backend, robot, stack, **opts)
+    ref = g.make_controller(backend, robot, stack, compiled_cycle=False, **opts)
+    assert fast.compiled_cycle, fast.compiled_cycle_reason
+    log = g.Simulation(g.make_controller(backend, robot, stack, **opts)).run(2.0).log
+    for q, dq, t in zip(log["q"][::10], log["dq"][::10], log["t"][::10], strict=True):
+        _assert_same(fast.compute(q, dq, float(t)), ref.compute(q, dq, float(t)))
+    # an orientation error near pi takes the diagonal branch of the logarithm
+    R6 = robot.state().frame_rotation(robot.frame_id("link6"))
+    stack["tilt"].target_rotation = pin.exp3(np.array([0.0, 0.0, np.pi - 1e-3])) @ R6
+    q0, dq0 = robot.q0.copy(), np.zeros(robot.nv)
+    a, b = fast.compute(q0, dq0, 0.5), ref.compute(q0, dq0, 0.5)
+    _assert_same(a, b)
+    assert abs(np.linalg.norm(a.task_errors[1]) - (np.pi - 1e-3)) < 1e-9
+
+
+def test_compiled_cycle_says_why_it_does_not_run(robot):
+    scenario = load_scenario("icra2015-static")
+
+    class Custom(g.PositionTask):  # a subclass may compute anything: the Python path runs it
+        pass
+
+    stack = g.TaskStack(
+        [
+            g.PostureTask("posture", robot, kp=5.0, kd=0.5),
+            Custom("tool", robot, "ee", [0.5, 0.0, 0.5], kp=5.0, kd=1.0),
+        ],
+        priority="tool > posture",
+    )
+    ctrl = g.AnalyticalController(robot, stack)
+    assert not ctrl.compiled_cycle and "is a Custom" in ctrl.compiled_cycle_reason
+    assert "Custom" in unsupported_reason(robot, stack)
+    with pytest.raises(g.InputError, match=r"compiled_cycle=True.*Custom"):
+        g.AnalyticalController(robot, stack, compiled_cycle=True)
+    damped = g.QPController(robot, scenario.stack, formulation="dynamics", task_damping=0.5)
+    assert not damped.compiled_cycle and "task_damping" in damped.compiled_cycle_reason
+    require_core()
+    assert g.QPController(robot, scenario.stack, formulation="dynamics").compiled_cycle
+    constrained = g.QPController(
+        robot, scenario.stack, constraints=[LinearConstraint.make("cap", "tau", np.eye(7)[[3]], -np.inf, 5.0, 7)]
+    )
+    assert not constrained.compiled_cycle and "user constraints" in constrained.compiled_cycle_reason
+    other = g.QPController(robot, scenario.stack, solver="daqp")
+    assert not other.compiled_cycle and "daqp" in other.compiled_cycle_reason
+    numpy_path = g.QPController(robot, scenario.stack, kernels="numpy")
+    assert not numpy_path.compiled_cycle and "kernels='numpy'" in numpy_path.compiled_cycle_reason
+    with pytest.raises(g.InputError, match="compiled_cycle must be"):
+        g.AnalyticalController(robot, scenario.stack, compiled_cycle="yes")
+
+
+def test_the_package_has_no_ctypes_and_writes_no_cache():
+    """The run-time build, its cache and the ctypes mirrors are gone: one compiled core,
+    built at install, and the reference."""
+    root = Path(g.__file__).parent
+    for path in root.rglob("*.py"):
+        text = path.read_text()
+        assert "import ctypes" not in text, path
+        assert "XDG_CACHE_HOME" not in text and "GPROJ_QP_CACHE" not in text, path
+    assert not (root / "native").exists()
