@@ -56,12 +56,18 @@ set_target_properties(_core PROPERTIES
   INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib"
   BUILD_RPATH "${CMEEL_PREFIX}/lib")
 
-# what the core was built against, read before the core is imported (gproj_qp/core.py)
+# what the core was built against and a digest of the installed library, read and checked
+# before the core is imported (gproj_qp/core.py): a damaged or replaced library is refused
 if(NOT DEFINED SKBUILD_PROJECT_VERSION)
   set(SKBUILD_PROJECT_VERSION "unknown")
 endif()
-file(WRITE "${CMAKE_CURRENT_BINARY_DIR}/_core_build.json"
-"{\"gproj_qp\": \"${SKBUILD_PROJECT_VERSION}\", \"pinocchio\": \"${pinocchio_VERSION}\", \"proxsuite\": \"${proxsuite_VERSION}\", \"compiler\": \"${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPILER_VERSION}\", \"build_type\": \"${CMAKE_BUILD_TYPE}\"}\n")
-
 install(TARGETS _core LIBRARY DESTINATION gproj_qp)
-install(FILES "${CMAKE_CURRENT_BINARY_DIR}/_core_build.json" DESTINATION gproj_qp)
+install(CODE "
+set(GPROJ_SO \"$<TARGET_FILE_NAME:_core>\")
+set(GPROJ_VERSION \"${SKBUILD_PROJECT_VERSION}\")
+set(GPROJ_PINOCCHIO \"${pinocchio_VERSION}\")
+set(GPROJ_PROXSUITE \"${proxsuite_VERSION}\")
+set(GPROJ_COMPILER \"${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPILER_VERSION}\")
+set(GPROJ_BUILD_TYPE \"${CMAKE_BUILD_TYPE}\")
+")
+install(SCRIPT cpp/build_record.cmake)

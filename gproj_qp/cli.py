@@ -59,6 +59,17 @@ def _print_outcome(outcome) -> None:
             f"joint-limit excursion {m['joint_limit_violation']:.2e} rad, fallback cycles {m['fallback_cycles']}, "
             f"control time median {m['control_time_us']['median']:.0f} us (p99 {m['control_time_us']['p99']:.0f} us)"
         )
+    faults = m.get("faults") or {}
+    if faults.get("fallback_cycles"):
+        from .simulation import FaultSummary
+
+        fs = FaultSummary()
+        fs.by_status = faults.get("by_status", {})
+        fs.gravity = faults.get("gravity_exceeds_limit", {})
+        for line in fs.sentences():
+            print(f"    ! {line}")
+    if m.get("budget_overruns"):
+        print(f"    ! {m['budget_overruns']} cycles took longer than the control period")
     print(
         f"    (* top task)  written to {outcome.folder}/" + ("  [PARTIAL: interrupted]" if outcome.interrupted else "")
     )

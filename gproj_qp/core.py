@@ -13,11 +13,15 @@ The core is refused (the reference path runs, and :func:`status` says so) when
 * it was not built (no compiler at install time);
 * the Pinocchio or ProxSuite found at run time is not the version it was built against (a
   mismatched Pinocchio imports fine and then crashes inside the core, so it is checked
-  before the core is imported).
+  before the core is imported);
+* the library is not the one that was built: its size and SHA-256, recorded at install in
+  ``_core_build.json``, are checked before it is loaded (a truncated library would kill the
+  process when mapped, another one would run its own code).
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import importlib.util
 import json
@@ -68,8 +72,23 @@ def load() -> ModuleType | None:
     try:
         built_info = json.loads(record.read_text())
         built = (str(built_info["pinocchio"]), str(built_info["proxsuite"]))
-    except (OSError, ValueError, KeyError) as exc:
+        size, digest = int(built_info["size"]), str(built_info["sha256"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
         _STATUS = f"the compiled core's build record {record} is unreadable ({exc}): the reference implementation runs"
+        logger.warning("gproj_qp: %s", _STATUS)
+        return None
+    # the library must be the one that was built: a truncated file kills the process when it
+    # is mapped (a bus error), another file runs its own code
+    library = Path(origin)
+    try:
+        ok = library.stat().st_size == size and hashlib.sha256(library.read_bytes()).hexdigest() == digest
+    except OSError:
+        ok = False
+    if not ok:
+        _STATUS = (
+            f"the compiled core {library} is not the library that was built (its size or SHA-256 differs "
+            f"from {record.name}): it is not loaded; reinstall gproj_qp. The reference implementation runs"
+        )
         logger.warning("gproj_qp: %s", _STATUS)
         return None
     running = (pinocchio.__version__, proxsuite.__version__)

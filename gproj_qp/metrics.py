@@ -7,15 +7,19 @@
      "phases": [{"label", "t_start", "t_end", "top_tasks",
                  "steady_state_error": {TASK: float}, "tracking_rms": {TASK: float}}],
      "torque_limits", "max_torque_ratio", "max_torque_rate", "joint_limit_violation",
-     "max_velocity_ratio", "control_time_us": {"median", "p99", "max"},
-     "solve_time_us": {...}, "fallback_cycles", "unconstrained_fraction"}
+     "max_velocity_ratio", "control_time_us": {"median", "p99", "max"}, "budget_overruns",
+     "solve_time_us": {...}, "fallback_cycles", "unconstrained_fraction",
+     "faults": {"fallback_cycles", "by_status": {STATUS: {"cycles", "first_t",
+     "first_message"}}, "gravity_exceeds_limit": {JOINT: {"cycles", "max_needed", "limit"}}}}
 
 * steady-state error: mean error norm over the last second of a phase's hold (task units);
 * tracking RMS: RMS of the error norm over the whole hold;
 * ``max_torque_ratio``: max over time and joints of |commanded torque| / torque limit
   (the limits in force: scaled by ``torque_limit_scale``);
 * ``max_torque_rate``: max over cycles and joints of |tau_k - tau_(k-1)| / dt [N m/s];
-* ``joint_limit_violation``: largest excursion beyond a joint position limit [rad].
+* ``joint_limit_violation``: largest excursion beyond a joint position limit [rad];
+* ``budget_overruns``: cycles whose control time exceeded the control period ``dt``;
+* ``faults``: the failed cycles by status, and the joints that could not hold gravity.
 """
 
 from __future__ import annotations
@@ -109,6 +113,9 @@ def compute_metrics(
     out["joint_limit_violation"] = float(max(0.0, float(np.max(viol)))) if q.size else 0.0
     out["max_velocity_ratio"] = float(np.max(np.abs(dq) / v_max)) if dq.size else 0.0
     out["control_time_us"] = _stats(np.asarray(log["compute_us"]))
+    ct = np.asarray(log["compute_us"])
+    #: cycles whose control time exceeded the control period (the loop's deadline)
+    out["budget_overruns"] = int(np.count_nonzero(ct[np.isfinite(ct)] > dt * 1e6))
     out["solve_time_us"] = _stats(np.asarray(log["solve_us"]))
     out["fallback_cycles"] = int(np.nansum(log["fallback"]))
     out["unconstrained_fraction"] = float(np.nanmean(log["unconstrained"])) if t.size else float("nan")

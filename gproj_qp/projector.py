@@ -89,16 +89,8 @@ def band_factor(sigma: np.ndarray, rtol: float, band: float) -> np.ndarray:
     return x * x * (3.0 - 2.0 * x)
 
 
-def _normalise_rows(J: np.ndarray, blocks: Sequence[slice], zero_tol: float, band: float = 0.0) -> np.ndarray:
-    """Rows divided by ``max(|row|, band * top)``, ``top`` the longest row of the block;
-    rows at or below ``zero_tol * top`` are exactly zero.
-
-    With ``band = 0`` every other row is a unit row (the paper's hard rank decision). With
-    ``band > 0`` a row that vanishes relative to its block (an axis the task loses at a
-    singularity) keeps a length ``|row| / (band * top) < 1``: its direction's singular value
-    falls with it and the band ramps its weight to 0 continuously, instead of the row
-    counting fully until it drops under ``zero_tol`` and vanishing at once.
-    """
+def _normalise_rows(J: np.ndarray, blocks: Sequence[slice], zero_tol: float) -> np.ndarray:
+    """Unit rows; rows at or below ``zero_tol`` times their block's longest row are zero."""
     norms = np.sqrt(np.einsum("ij,ij->i", J, J))
     Jn = np.zeros_like(J)
     for sl in blocks:
@@ -110,9 +102,30 @@ def _normalise_rows(J: np.ndarray, blocks: Sequence[slice], zero_tol: float, ban
             continue
         keep = nb > zero_tol * top
         rows = np.arange(sl.start, sl.stop)[keep]
-        d = np.maximum(norms[rows], band * top) if band > 0.0 else norms[rows]
-        Jn[rows] = J[rows] / d[:, None]
+        Jn[rows] = J[rows] / norms[rows, None]
     return Jn
+
+
+def row_fade(J: np.ndarray, blocks: Sequence[slice], zero_tol: float, band: float) -> np.ndarray:
+    """The fade ``phi`` of every row (m,): with ``band > 0``, a C1 smoothstep of the row's
+    length relative to its block's longest row, 0 at ``zero_tol`` and 1 at ``band``.
+
+    A row's priority weight is multiplied by it: a row that vanishes relative to its block
+    (an axis a task loses at a singularity, such as the LWR's vertical ee direction at the
+    stretched posture) hands its direction over continuously, instead of counting fully
+    until it drops under ``zero_tol`` (a torque jump at the singular configuration itself).
+    Away from singularities every row's relative length exceeds the band: ``phi = 1``.
+    """
+    norms = np.sqrt(np.einsum("ij,ij->i", J, J))
+    phi = np.zeros(J.shape[0])
+    for sl in blocks:
+        nb = norms[sl]
+        top = nb.max() if nb.size else 0.0
+        if not top > 0.0:
+            continue
+        rho = nb / top
+        phi[sl] = band_factor(rho, zero_tol, band) if band > 0.0 else (rho > zero_tol).astype(float)
+    return phi
 
 
 def span_projector(rows: np.ndarray, rtol: float = DEFAULT_RTOL, band: float = 0.0) -> np.ndarray:
@@ -173,7 +186,8 @@ def _core_module():
 
 def _generalized_projector_numpy(J: np.ndarray, w: np.ndarray, rtol: float, zero_tol: float, band: float) -> np.ndarray:
     m, n = J.shape
-    Jn = _normalise_rows(J, [slice(0, m)], zero_tol, band)
+    Jn = _normalise_rows(J, [slice(0, m)], zero_tol)
+    w = w * row_fade(J, [slice(0, m)], zero_tol, band)
     levels = np.unique(w[w > 0.0])[::-1]  # a_1 > a_2 > ... > a_L
     P = np.eye(n)
     for l, a_l in enumerate(levels):
@@ -338,6 +352,11 @@ class StackProjector:
         if self._kernel is not None:
             self._kernel.stack_projectors(J, alpha, out)
             return out
+        Jn = _normalise_rows(J, self.blocks, self.zero_tol)
+        if self.singular_band > 0.0:
+            phi = row_fade(J, self.blocks, self.zero_tol, self.singular_band)
+            if np.any((phi > 0.0) & (phi < 1.0)):
+                return self._row_projectors(Jn, alpha, phi, out)
         key = alpha.tobytes()
         if key != self._plan_key:
             self._make_plan(alpha)
@@ -345,9 +364,22 @@ class StackProjector:
         out[:] = np.eye(n)
         if not self._sets:
             return out
-        Jn = _normalise_rows(J, self.blocks, self.zero_tol, self.singular_band)
         projs = np.stack([span_projector(Jn[rows], self.rtol, self.singular_band) for rows in self._rows])
         out -= (self._coef @ projs.reshape(len(self._sets), n * n)).reshape(self.nt, n, n)
+        return out
+
+    def _row_projectors(self, Jn: np.ndarray, alpha: np.ndarray, phi: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Near a singularity (a row fading out): every row of block ``j`` carries the weight
+        ``alpha[i, j] * phi[row]``, and ``P_i`` is the basis-free form over rows."""
+        blk = np.concatenate([np.full(sl.stop - sl.start, j) for j, sl in enumerate(self.blocks)])
+        for i in range(self.nt):
+            w = alpha[i, blk] * phi
+            levels = np.unique(w[w > 0.0])[::-1]
+            P = np.eye(self.n)
+            for l, a_l in enumerate(levels):
+                c = a_l - (levels[l + 1] if l + 1 < len(levels) else 0.0)
+                P -= c * span_projector(Jn[w >= a_l], self.rtol, self.singular_band)
+            out[i] = P
         return out
 
     def block_svd(self, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -375,7 +407,7 @@ class StackProjector:
             out = np.empty((self.nt, self.n, self.n))
             self._kernel.block_nullspaces(np.ascontiguousarray(J, dtype=float), out)
             return out
-        Jn = _normalise_rows(J, self.blocks, self.zero_tol, self.singular_band)
+        Jn = _normalise_rows(J, self.blocks, self.zero_tol)
         eye = np.eye(self.n)
         return np.stack([eye - span_projector(Jn[sl], self.rtol) for sl in self.blocks])
 

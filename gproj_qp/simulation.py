@@ -29,7 +29,7 @@ from .errors import InputError
 from .runlog import RunLogWriter
 from .validation import as_float, as_vector
 
-__all__ = ["PlantMismatch", "Simulation", "SimulationResult", "log_columns"]
+__all__ = ["FaultSummary", "PlantMismatch", "Simulation", "SimulationResult", "log_columns"]
 
 logger = logging.getLogger(__name__)
 
@@ -115,6 +115,46 @@ def log_columns(controller: Controller) -> dict[str, tuple[int, str]]:
     }
 
 
+class FaultSummary:
+    """What went wrong during a run, for the run summary and ``metrics.json``: failed
+    cycles by status (count, first time and message) and the joints whose gravity torque
+    exceeded their limit (cycles, largest need)."""
+
+    def __init__(self) -> None:
+        self.by_status: dict[str, dict[str, Any]] = {}
+        self.gravity: dict[str, dict[str, float]] = {}
+
+    def add(self, t: float, res: ControlResult) -> None:
+        entry = self.by_status.get(res.status)
+        if entry is None:
+            entry = self.by_status[res.status] = {"cycles": 0, "first_t": t, "first_message": res.message}
+        entry["cycles"] += 1
+        for joint, need, limit in res.gravity_exceeds:
+            g = self.gravity.setdefault(joint, {"cycles": 0, "max_needed": 0.0, "limit": limit})
+            g["cycles"] += 1
+            g["max_needed"] = max(g["max_needed"], need)
+
+    @property
+    def cycles(self) -> int:
+        return sum(int(e["cycles"]) for e in self.by_status.values())
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"fallback_cycles": self.cycles, "by_status": self.by_status, "gravity_exceeds_limit": self.gravity}
+
+    def sentences(self) -> list[str]:
+        """One line per kind of failure and per joint that cannot hold gravity."""
+        out = [
+            f"{e['cycles']} cycles {status} (first at t = {e['first_t']:.3f} s: {e['first_message']})"
+            for status, e in self.by_status.items()
+        ]
+        out += [
+            f"{joint} cannot hold gravity in {g['cycles']} failed cycles: it needs up to {g['max_needed']:.3g} N m, "
+            f"its limit is {g['limit']:.3g} N m"
+            for joint, g in self.gravity.items()
+        ]
+        return out
+
+
 @dataclass
 class SimulationResult:
     """What a run produced."""
@@ -127,6 +167,7 @@ class SimulationResult:
     interrupted: bool = False
     q_final: np.ndarray = field(default_factory=lambda: np.zeros(0))
     log: dict[str, np.ndarray] | None = None
+    faults: dict[str, Any] = field(default_factory=dict)  #: :meth:`FaultSummary.as_dict`
 
 
 class _Progress:
@@ -203,6 +244,7 @@ class Simulation:
         self.steps_per_cycle = k
         self.control_dt = k * self.plant.opt.timestep
         self._rng = np.random.default_rng(self.mismatch.seed)
+        self.faults = FaultSummary()  #: of the last (or current) run
         self.reset()
 
     def reset(self) -> None:
@@ -260,6 +302,7 @@ class Simulation:
         m, d = self.plant, self.data
         n_cycles = math.floor(duration / self.control_dt + 1e-9)
         bar = _Progress(duration, progress)
+        self.faults = FaultSummary()
         t = float(d.time)
         cycles = 0
         fallbacks = 0
@@ -277,7 +320,9 @@ class Simulation:
                     res.fallback = True
                 d.ctrl[:] = tau
                 row = self._log_cycle(writer, t, tau, res) if writer is not None else None
-                fallbacks += int(res.fallback)
+                if res.fallback:
+                    fallbacks += 1
+                    self.faults.add(t, res)
                 for _k in range(self.steps_per_cycle):
                     mujoco.mj_step(m, d)
                 if row is not None:
@@ -310,6 +355,7 @@ class Simulation:
             interrupted=interrupted,
             q_final=d.qpos.copy(),
             log=arrays,
+            faults=self.faults.as_dict(),
         )
 
     def _log_cycle(self, writer: RunLogWriter, t: float, tau: np.ndarray, res: ControlResult) -> np.ndarray:

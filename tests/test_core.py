@@ -45,8 +45,9 @@ def test_the_core_reports_the_versions_it_was_built_against():
 
 
 def _run_python(code: str, **env: str) -> subprocess.CompletedProcess:
+    """``python -c code`` away from the source tree (its gproj_qp has no compiled core)."""
     full = dict(os.environ, **env)
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=full, timeout=300)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=full, timeout=300, cwd=DATA)
 
 
 def test_a_mismatched_pinocchio_is_refused_before_the_core_is_imported(tmp_path):

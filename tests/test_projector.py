@@ -356,3 +356,50 @@ def test_compiled_tall_sets_match_numpy_around_the_singular_band(sigma):
         assert np.abs(P[2]).max() < 1e-12
     if sigma == 5e-4:  # inside the band (after row normalisation too): a direction partly kept
         assert np.abs(P[2]).max() > 1e-3
+
+
+@pytest.mark.parametrize("kernels", ["native", "numpy"])
+def test_torque_is_continuous_at_the_stretched_posture_itself(robot, kernels):
+    """At q = 0 with q2 = q4 = q6 = d the ee Jacobian's vertical row vanishes with d. It used
+    to count fully until its norm fell under zero_tol and then drop at once (a 3 N m jump
+    between d = 1e-12 and 1e-11). With the band applied to rows relative to their block,
+    the torque is continuous in d down to d = 0 (the review's test was 0.035 rad away)."""
+    if kernels == "native":
+        require_core()
+    sc = g.load_scenario("icra2015-static")
+    ctrl = sc.controller("analytical", kernels=kernels)
+    ds = np.concatenate([[0.0], np.logspace(-16, -1, 151)])
+    taus = []
+    for d in ds:
+        q = np.zeros(7)
+        q[[1, 3, 5]] = d
+        taus.append(ctrl.compute(q, np.zeros(7), 30.0).tau)  # ee on top, elbow, posture below
+    taus = np.array(taus)
+    steps = np.abs(np.diff(taus, axis=0)).max(axis=1)
+    slopes = np.where(steps > 1e-9, steps / np.diff(ds), 0.0)  # rounding aside
+    # a continuous torque: a bounded slope [N m/rad] all the way down to d = 0, the fade of
+    # the vanishing row spread over its relative length 0..1e-3 (the jump was ~3 N m over
+    # 1e-11 rad, a slope of 3e11)
+    assert slopes.max() < 1e4, (ds[np.argmax(slopes) + 1], slopes.max())
+    np.testing.assert_allclose(taus[1], taus[0], atol=1e-9)  # d = 1e-16 is d = 0
+
+
+def test_stack_projector_checks_its_inputs():
+    """A wrong shape read out of bounds, alpha = 1.5 gave an eigenvalue of -0.5: both are
+    errors now, which name what was expected."""
+    sp = g.StackProjector([3, 3, 7], 7)
+    J = np.ones((13, 7))
+    with pytest.raises(g.ShapeError, match=r"J .*must have shape \(13, 7\), got shape \(2, 7\)"):
+        sp.compute(np.ones((2, 7)), np.zeros((3, 3)))
+    with pytest.raises(g.ShapeError, match=r"alpha must have shape \(3, 3\), got shape \(2, 2\)"):
+        sp.compute(J, np.zeros((2, 2)))
+    with pytest.raises(g.RangeError, match=r"alpha entries must lie in \[0, 1\].*max 1.5"):
+        sp.compute(J, np.full((3, 3), 1.5))
+    with pytest.raises(g.NonFiniteError, match="must be finite"):
+        sp.compute(np.full((13, 7), np.nan), np.zeros((3, 3)))
+    with pytest.raises(g.ShapeError, match="out must be"):
+        sp.compute(J, np.zeros((3, 3)), out=np.empty((3, 7, 6)))
+    with pytest.raises(g.InputError, match="positive integer"):
+        g.StackProjector([3, 3], 0)
+    P = sp.compute(J.tolist(), np.zeros((3, 3)).tolist())  # lists are arrays too
+    np.testing.assert_allclose(P, np.broadcast_to(np.eye(7), (3, 7, 7)))

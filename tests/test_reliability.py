@@ -153,8 +153,11 @@ def _wrist(robot):
 @pytest.mark.parametrize(("backend", "opts"), BACKENDS)
 def test_trajectories_through_singularities_keep_torques_finite_bounded_and_smooth(robot, case, backend, opts):
     stack = {"stretch": _stretch, "shoulder": _shoulder, "wrist": _wrist}[case](robot)
+    opts = dict(opts, solver_budget=None) if backend == "qp" else opts  # no pause counts as a failure
     ctrl = make_controller(backend, robot, stack, **opts)
-    log = Simulation(ctrl).run(5.5).log
+    sim = Simulation(ctrl)
+    log = sim.run(5.5).log
+    assert int(log["fallback"].sum()) == 0, sim.faults.sentences()
     q, tau = log["q"], log["tau_cmd"]
     # the trajectory did reach the singularity
     joint = {"stretch": 3, "shoulder": 1, "wrist": 5}[case]

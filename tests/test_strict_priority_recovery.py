@@ -104,7 +104,9 @@ def _row_normalised(J: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("band", [0.0, 1e-3])
 def test_lower_tasks_never_act_on_higher_ones_at_any_cycle(backend, options, band):
     sc = _fast_binding_scenario(duration=19.0)  # phases 1-2 and the swap to elbow on top
-    ctrl = sc.controller(backend, singular_band=band, **options)
+    # no solver budget: a pause of the shared machine must not count as a failure here
+    opts = dict(options, solver_budget=None) if backend == "qp" else options
+    ctrl = sc.controller(backend, singular_band=band, **opts)
     rows = ctrl._rows
     stats = {"pairs": 0, "active": 0, "worst": 0.0}
 

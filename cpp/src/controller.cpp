@@ -617,7 +617,10 @@ int Controller::solve_qp(const Vec& /*x_guess*/) {
     }
     if (iterations > 0 && out_of_time()) st = px::QPSolverOutput::PROXQP_NOT_RUN;
   }
-  if (!(warm && st == px::QPSolverOutput::PROXQP_NOT_RUN)) {
+  // a cold start (equilibration and a first factorization: a few hundred microseconds on a
+  // hard problem) only if most of the budget is left
+  const bool time_for_cold = !warm || budget <= 0.0 || seconds_since(t0) < 0.25 * budget;
+  if (!(warm && st == px::QPSolverOutput::PROXQP_NOT_RUN) && time_for_cold) {
     s.qp = std::make_unique<px::dense::QP<double>>(nx_, 0, n_in_);
     px::Settings<double>& set = s.qp->settings;
     set.eps_abs = o_.eps;
@@ -639,7 +642,12 @@ int Controller::solve_qp(const Vec& /*x_guess*/) {
   solve_time = seconds_since(t0);
   s.qp.reset();  // a failed solve must not poison the next warm start
   s.qp_warm = false;
-  if (st != px::QPSolverOutput::PROXQP_PRIMAL_INFEASIBLE && st != px::QPSolverOutput::PROXQP_DUAL_INFEASIBLE) {
+  if (!time_for_cold && st == px::QPSolverOutput::PROXQP_MAX_ITER_REACHED) st = px::QPSolverOutput::PROXQP_NOT_RUN;
+  // the elastic check only with half the budget left: it tells an infeasible problem from a
+  // slow one, and is stopped at the budget
+  const bool time_for_check = budget <= 0.0 || seconds_since(t0) < 0.5 * budget;
+  if (time_for_check && st != px::QPSolverOutput::PROXQP_PRIMAL_INFEASIBLE &&
+      st != px::QPSolverOutput::PROXQP_DUAL_INFEASIBLE) {
     std::string rows;
     const int inf = elastic_check(t0, rows);
     if (inf == 1) {
@@ -783,7 +791,7 @@ int Controller::elastic_check(Clock::time_point t0, std::string& rows) {
   const double budget = o_.budget;
   int outer = 0;
   for (;;) {
-    qp.settings.max_iter = std::min(10, 200 - outer);
+    qp.settings.max_iter = 1;
     qp.solve();
     outer += (int)qp.results.info.iter_ext;
     const px::QPSolverOutput st = qp.results.info.status;

@@ -18,6 +18,8 @@ namespace gproj {
 
 namespace {
 
+double fade(double rho, double lo, double band);
+
 inline double dot(const double* a, const double* b, int n) {
   double s = 0.0;
   for (int k = 0; k < n; ++k) s += a[k] * b[k];
@@ -107,17 +109,18 @@ bool well_conditioned(const double* T, int n, double thr, double* col) {
   return true;
 }
 
-void normalise_block(const double* J, double* Jn, int r0, int r1, int n, double zero_tol, double band) {
+void normalise_block(const double* J, double* Jn, int r0, int r1, int n, double zero_tol, double band, double* phi) {
   double top = 0.0;
   for (int r = r0; r < r1; ++r) top = std::max(top, std::sqrt(dot(J + (size_t)r * n, J + (size_t)r * n, n)));
   for (int r = r0; r < r1; ++r) {
     const double nr = std::sqrt(dot(J + (size_t)r * n, J + (size_t)r * n, n));
     double* out = Jn + (size_t)r * n;
     if (top > 0.0 && nr > zero_tol * top) {
-      const double d = band > 0.0 ? std::max(nr, band * top) : nr;
-      for (int j = 0; j < n; ++j) out[j] = J[(size_t)r * n + j] / d;
+      for (int j = 0; j < n; ++j) out[j] = J[(size_t)r * n + j] / nr;
+      if (phi) phi[r] = band > 0.0 ? fade(nr / top, zero_tol, band) : 1.0;
     } else {
       std::memset(out, 0, sizeof(double) * (size_t)n);
+      if (phi) phi[r] = 0.0;
     }
   }
 }
@@ -157,6 +160,14 @@ void span_projector_impl(const double* Jn, int n, const int* rows, int k, double
   }
 }
 
+// the weight of a row of relative length rho: 0 at or below lo, a C1 smoothstep up to 1 at band
+double fade(double rho, double lo, double band) {
+  if (rho >= band) return 1.0;
+  if (rho <= lo) return 0.0;
+  const double x = (rho - lo) / (band - lo);
+  return x * x * (3.0 - 2.0 * x);
+}
+
 void set_identity(double* P, int n) {
   std::memset(P, 0, sizeof(double) * (size_t)n * n);
   for (int a = 0; a < n; ++a) P[(size_t)a * n + a] = 1.0;
@@ -186,6 +197,8 @@ ProjectorKernel::ProjectorKernel(const std::vector<int>& block_sizes, int n, dou
   Jn_.resize((size_t)m_ * n_);
   R_.resize((size_t)kmax * n_);
   Pi_.resize((size_t)n_ * n_);
+  phi_.resize(m_);
+  wrow_.resize(m_);
   nrm_.resize((size_t)kmax + 1);
   rows_.resize(m_);
   order_.resize(nt_);
@@ -194,8 +207,9 @@ ProjectorKernel::ProjectorKernel(const std::vector<int>& block_sizes, int n, dou
   coefs_.resize((size_t)nt_ * nt_);
 }
 
-void ProjectorKernel::normalise(const double* J, double* Jn) const {
-  for (int b = 0; b < nt_; ++b) normalise_block(J, Jn, block_start_[b], block_start_[b + 1], n_, zero_tol_, band_);
+void ProjectorKernel::normalise(const double* J, double* Jn, double* phi) const {
+  for (int b = 0; b < nt_; ++b)
+    normalise_block(J, Jn, block_start_[b], block_start_[b + 1], n_, zero_tol_, band_, phi);
 }
 
 void ProjectorKernel::span_projector(const double* Jn, const int* rows, int k, double band, double* Pi) {
@@ -204,6 +218,12 @@ void ProjectorKernel::span_projector(const double* Jn, const int* rows, int k, d
 
 void ProjectorKernel::stack_projectors(const double* J, const double* alpha, double* P) {
   const int n = n_, nt = nt_;
+  normalise(J, Jn_.data(), phi_.data());
+  for (int r = 0; r < m_; ++r)
+    if (phi_[r] != 1.0 && phi_[r] != 0.0) {
+      row_projectors(alpha, P);  // a row fading out near a singularity: per-row weights
+      return;
+    }
   int nent = 0;
   for (int i = 0; i < nt; ++i) {
     set_identity(P + (size_t)i * n * n, n);
@@ -233,7 +253,6 @@ void ProjectorKernel::stack_projectors(const double* J, const double* alpha, dou
     }
   }
   if (nent == 0) return;
-  normalise(J, Jn_.data());
   double* Pi = Pi_.data();
   for (int e = 0; e < nent; ++e) {
     if (masks_[e] == 0ULL) continue;  // already projected with an equal set
@@ -254,9 +273,44 @@ void ProjectorKernel::stack_projectors(const double* J, const double* alpha, dou
   }
 }
 
+// Every row r of block j carries the weight alpha[i][j] * phi[r]: P_i = I - sum_l (a_l -
+// a_(l+1)) Pi_f(rows of weight >= a_l), the basis-free form over rows (no sets shared).
+void ProjectorKernel::row_projectors(const double* alpha, double* P) {
+  const int n = n_, nt = nt_, m = m_;
+  std::vector<double>& w = wrow_;
+  for (int i = 0; i < nt; ++i) {
+    double* Pk = P + (size_t)i * n * n;
+    set_identity(Pk, n);
+    int cnt = 0;
+    for (int b = 0; b < nt; ++b)
+      for (int r = block_start_[b]; r < block_start_[b + 1]; ++r) {
+        w[r] = alpha[(size_t)i * nt + b] * phi_[r];
+        if (w[r] > 0.0) rows_[cnt++] = r;
+      }
+    for (int x = 1; x < cnt; ++x) {  // insertion sort by decreasing weight
+      const int v = rows_[x];
+      int y = x - 1;
+      while (y >= 0 && w[rows_[y]] < w[v]) {
+        rows_[y + 1] = rows_[y];
+        --y;
+      }
+      rows_[y + 1] = v;
+    }
+    for (int x = 0; x < cnt; ++x) {
+      const double a_l = w[rows_[x]];
+      if (x + 1 < cnt && w[rows_[x + 1]] == a_l) continue;
+      const double next = (x + 1 < cnt) ? w[rows_[x + 1]] : 0.0;
+      span_projector_impl(Jn_.data(), n, rows_.data(), x + 1, rtol_, band_, R_.data(), nrm_.data(), Pi_.data());
+      const double c = a_l - next;
+      for (size_t q = 0; q < (size_t)n * n; ++q) Pk[q] -= c * Pi_[q];
+    }
+  }
+  (void)m;
+}
+
 void ProjectorKernel::block_nullspaces(const double* J, double* N) {
   const int n = n_;
-  normalise(J, Jn_.data());
+  normalise(J, Jn_.data(), nullptr);
   double* Pi = Pi_.data();
   for (int b = 0; b < nt_; ++b) {
     const int k = block_start_[b + 1] - block_start_[b];
@@ -299,18 +353,20 @@ void generalized_projector(const double* J, const double* w, int m, int n, doubl
                            double* P) {
   std::vector<double> Jn((size_t)m * n), R((size_t)std::max(m, n) * n), Pi((size_t)n * n), nrm(std::max(m, n) + 1);
   std::vector<int> rows(m);
-  std::vector<double> levels;
-  normalise_block(J, Jn.data(), 0, m, n, zero_tol, band);
+  std::vector<double> levels, phi(m), wr(m);
+  normalise_block(J, Jn.data(), 0, m, n, zero_tol, band, phi.data());
   set_identity(P, n);
-  for (int r = 0; r < m; ++r)
-    if (w[r] > 0.0) levels.push_back(w[r]);
+  for (int r = 0; r < m; ++r) {
+    wr[r] = w[r] * phi[r];
+    if (wr[r] > 0.0) levels.push_back(wr[r]);
+  }
   std::sort(levels.begin(), levels.end(), [](double a, double b) { return a > b; });
   levels.erase(std::unique(levels.begin(), levels.end()), levels.end());
   for (size_t l = 0; l < levels.size(); ++l) {
     const double c = levels[l] - (l + 1 < levels.size() ? levels[l + 1] : 0.0);
     int k = 0;
     for (int r = 0; r < m; ++r)
-      if (w[r] >= levels[l]) rows[k++] = r;
+      if (wr[r] >= levels[l]) rows[k++] = r;
     span_projector_impl(Jn.data(), n, rows.data(), k, rtol, band, R.data(), nrm.data(), Pi.data());
     for (size_t q = 0; q < (size_t)n * n; ++q) P[q] -= c * Pi[q];
   }

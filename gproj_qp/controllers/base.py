@@ -66,6 +66,9 @@ class ControlResult:
     #: the dynamics formulation's per-task joint accelerations ddq_i [rad/s^2] (ddq = sum P_i ddq_i)
     task_accelerations: list[np.ndarray] | None = None
     alpha: np.ndarray | None = None  #: priority matrix used
+    #: joints whose gravity torque exceeds their limit at this configuration, as
+    #: ``(joint, needed [N m], limit [N m])``: the limits cannot hold the robot there
+    gravity_exceeds: tuple[tuple[str, float, float], ...] = ()
 
     @property
     def ok(self) -> bool:

@@ -294,7 +294,7 @@ class QPController(Controller):
             why_not = f"wrench_metric={self.wrench_metric!r} runs in the Python path"
         elif self.formulation == "dynamics" and self.task_damping != 0.0:
             why_not = "task_damping != 0 runs in the Python path"
-        elif not isinstance(self.solver, ProxQPSolver):
+        elif type(self.solver) is not ProxQPSolver:  # a subclass may solve differently
             why_not = f"the solver {self.solver.name!r} runs in the Python path (the compiled cycle solves with ProxQP)"
         self._setup_compiled_cycle(1 if self.formulation == "wrench" else 2, why_not)
         if self._cycle is None:  # the first cycle's solve must not pay for first-use costs
@@ -330,7 +330,7 @@ class QPController(Controller):
         o.skip_solve_when_feasible = self.skip_solve_when_feasible
         o.budget = -1.0 if self.solver_budget is None else self.solver_budget
         sv = self.solver
-        if isinstance(sv, ProxQPSolver):
+        if type(sv) is ProxQPSolver:
             o.eps = sv.eps
             o.max_iter = sv.max_iter
             o.warm_max_iter = sv.warm_max_iter
@@ -357,6 +357,7 @@ class QPController(Controller):
                 iterations=c.iterations,
                 message=c.message,
                 task_commands=[W[r] for r in rows],
+                gravity_exceeds=self.gravity_exceeds(c.gravity),
             )
         elif code < 0:
             return None  # a non-finite state or torque, M~ not PD: the Python path reports it
@@ -503,7 +504,8 @@ class QPController(Controller):
         start = time.perf_counter()
         deadline = None if budget is None else start + budget
         sol = self.solver.solve(problem, x0, deadline=None if budget is None else start + 0.75 * budget)
-        if sol.x is None and sol.failure != "infeasible":
+        time_for_check = budget is None or time.perf_counter() < start + 0.5 * budget
+        if sol.x is None and sol.failure != "infeasible" and time_for_check:
             infeasible, violation = elastic_check(problem, deadline=deadline)
             if infeasible:
                 labels = problem.row_labels or tuple(f"row{k}" for k in range(problem.n_in))
@@ -524,7 +526,8 @@ class QPController(Controller):
         if why:
             message += f"; {why}"
         return ControlResult(
-            np.zeros(self.nv),  # the safe torque is set by Controller._finish
+            gravity_exceeds=self.gravity_exceeds(inputs.state.gravity),
+            tau=np.zeros(self.nv),  # the safe torque is set by Controller._finish
             status=f"qp failed ({sol.failure or sol.status})",
             fallback=True,
             solve_time=sol.solve_time,
@@ -532,6 +535,14 @@ class QPController(Controller):
             message=message,
             task_commands=commands,
         )
+
+    def gravity_exceeds(self, g: np.ndarray) -> tuple[tuple[str, float, float], ...]:
+        """``(joint, |g_j| [N m], limit [N m])`` for every joint whose gravity torque ``g``
+        exceeds its torque limit."""
+        if not self.torque_limits:
+            return ()
+        over = np.flatnonzero(np.abs(g) > self.tau_limit)
+        return tuple((self.joint_names[j], float(abs(g[j])), float(self.tau_limit[j])) for j in over)
 
     def gravity_diagnosis(self, g: np.ndarray) -> str:
         """Why the torque limits cannot hold the robot at a configuration, when gravity

@@ -254,7 +254,7 @@ def elastic_check(
     qp.init(H, np.zeros(nx + ni), None, None, Ce, ln, un)
     outer = 0
     while True:
-        st.max_iter = min(10, max_iter - outer)
+        st.max_iter = 1
         qp.solve()
         info = qp.results.info
         outer += int(info.iter_ext)

@@ -230,6 +230,10 @@ class ProxQPSolver(QPSolver):
             if status == self._px.PROXQP_SOLVED:
                 return self._result(t0, iterations)
             timed_out = timed_out or (deadline is not None and time.perf_counter() > deadline)
+        # a cold start (equilibration and a first factorization: a few hundred microseconds on
+        # a hard problem) only if most of the time is left
+        if deadline is not None and not timed_out and time.perf_counter() > t0 + 0.33 * (deadline - t0):
+            timed_out = warm
         if not timed_out:
             self._qp = self._new(problem)
             self._dims = dims

@@ -7,11 +7,14 @@
 // (or a step at rtol when band <= rtol). The same algorithm as gproj_qp/projector.py, which
 // is its reference (tests hold the two equal).
 //
-// Row normalisation (units are mixed: rad, m): a row is divided by max(|row|, band * top),
-// top being the longest row of its block; rows at or below zero_tol * top are zero. With
-// band = 0 every other row is unit (the paper's hard rank decision); with band > 0 a row
-// that vanishes relative to its block fades out continuously instead of counting fully
-// until it is dropped.
+// Row normalisation (units are mixed: rad, m): every row is a unit row, so that rank
+// decisions are invariant to the scaling of any row; rows at or below zero_tol * top are
+// zero, top being the longest row of their block. With band > 0 a row also fades out as it
+// vanishes relative to its block (an axis a task loses at a singularity): its priority
+// weight is multiplied by phi, a C1 smoothstep of its relative length rho from 0 at
+// zero_tol to 1 at the band, so that it no longer counts fully until it is dropped (a
+// torque jump at the singular configuration itself). Rows of relative length above the
+// band (all of them away from singularities) keep their block's weights.
 //
 // All matrices are row-major doubles. Inputs are trusted: callers check shapes and ranges.
 #pragma once
@@ -48,8 +51,8 @@ class ProjectorKernel {
   // in task units (not normalised); a dependent row gets S = 0 and a zero vector.
   void block_svd(const double* J, double* S, double* V);
 
-  // Normalised rows (see the header comment): Jn (m x n).
-  void normalise(const double* J, double* Jn) const;
+  // Unit rows (see the header comment): Jn (m x n), and each row's fade phi (m) if given.
+  void normalise(const double* J, double* Jn, double* phi) const;
 
   // Pi_f of the listed rows of Jn (k rows), written into Pi (n x n).
   void span_projector(const double* Jn, const int* rows, int k, double band, double* Pi);
@@ -58,7 +61,8 @@ class ProjectorKernel {
   int n_, m_, nt_;
   double rtol_, zero_tol_, band_;
   std::vector<int> block_start_;
-  std::vector<double> Jn_, R_, Pi_, nrm_;
+  void row_projectors(const double* alpha, double* P);
+  std::vector<double> Jn_, R_, Pi_, nrm_, phi_, wrow_;
   std::vector<int> rows_, order_, owner_;
   std::vector<unsigned long long> masks_;
   std::vector<double> coefs_;

@@ -1,0 +1,290 @@
+"""Fault campaign: every fault found by the review, and the older ones, driven through
+closed-loop runs. Each run must keep every cycle bounded (iteration caps, the solver's
+wall-clock budget), send a flagged safe torque for each failed cycle with its reason, and
+write a complete log and metrics."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import require_core
+
+import gproj_qp as g
+from gproj_qp.controllers.qp_controller import LinearConstraint
+from gproj_qp.controllers.qp_problem import QPSolution
+from gproj_qp.controllers.solvers import ProxQPSolver
+from gproj_qp.experiment import run_scenario
+from gproj_qp.runlog import load_log
+from gproj_qp.scenario import load_scenario
+from gproj_qp.simulation import Simulation
+
+#: iterations a failing ProxQP solve may take at most: warm (50 outer) and cold (200 outer)
+#: solves, each outer iteration capped at max_iter_in = 20 inner ones
+ITERATION_CAP = (50 + 200) * 20
+
+
+def _check_run(folder: Path, duration: float, dt: float = 1e-3) -> tuple[dict, dict]:
+    m = json.loads((folder / "metrics.json").read_text())
+    log = load_log(folder)
+    assert not m["partial"]
+    assert log["t"].size == round(duration / dt)  # every cycle logged
+    assert np.all(np.isfinite(log["tau_cmd"]))  # never a NaN to the plant
+    assert m["faults"]["fallback_cycles"] == m["fallback_cycles"] == int(np.sum(log["fallback"]))
+    for key in ("median", "p99", "max"):
+        assert np.isfinite(m["control_time_us"][key])
+    assert "budget_overruns" in m
+    return m, log
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_limits_that_cannot_hold_the_arm_fail_fast_and_say_why(tmp_path, compiled):
+    """Torque limits x0.1: gravity on j2 needs ~30 N m against 17.6. The failure is
+    expected; the stall (1.4 s cycles, 300 000 iterations) was the bug."""
+    if compiled:
+        require_core()
+    sc = load_scenario("icra2015-static", torque_limit_scale=0.1)
+    out = run_scenario(sc, "qp", tmp_path, duration=2.0, figures=False, controller_options={"compiled_cycle": compiled})
+    m, log = _check_run(tmp_path, 2.0)
+    assert m["fallback_cycles"] > 100
+    failed = log["fallback"] == 1
+    assert np.all(log["iterations"][failed] <= ITERATION_CAP)
+    # bounded by the budget, not by the iteration cap: a generous bound that the stall broke
+    # by three orders of magnitude (a shared machine's pauses stay below it)
+    assert m["control_time_us"]["max"] < 50_000.0
+    statuses = m["faults"]["by_status"]
+    assert set(statuses) <= {"qp failed (budget exceeded)", "qp failed (max iterations)", "qp failed (infeasible)"}
+    j2 = m["faults"]["gravity_exceeds_limit"]["j2"]
+    assert j2["limit"] == pytest.approx(17.6) and j2["max_needed"] > 25.0
+    assert "gravity alone needs" in next(iter(statuses.values()))["first_message"]
+    assert out.metrics["fallback_cycles"] == m["fallback_cycles"]
+
+
+class _GlitchySensor(Simulation):
+    """A plant whose joint encoders return NaN for a few cycles (a sensor glitch)."""
+
+    bad_cycles = range(200, 203)
+
+    def _measure(self):
+        q, dq = super()._measure()
+        k = round(float(self.data.time) / self.control_dt)
+        if k in self.bad_cycles:
+            q[1] = np.nan
+        return q, dq
+
+
+@pytest.mark.parametrize(("backend", "opts"), [("analytical", {}), ("qp", {}), ("qp", {"formulation": "dynamics"})])
+def test_a_sensor_glitch_is_flagged_and_holds_the_last_torque(backend, opts):
+    sc = load_scenario("icra2015-static")
+    ctrl = sc.controller(backend, **opts)
+    sim = _GlitchySensor(ctrl, q0=sc.initial_q)
+    res = sim.run(0.5)
+    log = res.log
+    assert res.fallback_cycles == 3
+    assert set(np.flatnonzero(log["fallback"])) == set(_GlitchySensor.bad_cycles)
+    assert res.faults["by_status"]["non-finite state"]["cycles"] == 3
+    tau = log["tau_cmd"]
+    # the three failed cycles repeat the last valid torque: no step at the glitch
+    for k in _GlitchySensor.bad_cycles:
+        np.testing.assert_array_equal(tau[k], tau[199])
+    assert np.abs(np.diff(tau[195:210], axis=0)).max() < 2.0  # N m per cycle, as around it
+
+
+class _FlakySolver(ProxQPSolver):
+    """ProxQP that fails every fifth solve (a solver error, as a user's solver may)."""
+
+    name = "flaky"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls = 0
+
+    def solve(self, problem, x0=None, *, deadline=None):
+        self.calls += 1
+        if self.calls % 5 == 0:
+            out = QPSolution(None, False, "error", 0.0, 0)
+            out.failure, out.reason = "error", "flaky raised an internal error"
+            return out
+        return super().solve(problem, x0, deadline=deadline)
+
+
+def test_a_failing_solver_is_flagged_with_its_reason():
+    sc = load_scenario("joint-limit")  # the joint bounds bind within a second
+    solver = _FlakySolver()
+    ctrl = sc.controller("qp", solver=solver, solver_budget=None)
+    assert not ctrl.compiled_cycle  # a subclass of the compiled ProxQP: the Python path runs it
+    solver.calls = 0  # the set-up's warm-up solve
+    sim = sc.simulation(ctrl)
+    res = sim.run(2.0)
+    assert solver.calls > 50  # the limits bound: the QP was solved
+    assert res.fallback_cycles == solver.calls // 5
+    entry = res.faults["by_status"]["qp failed (error)"]
+    assert "flaky raised an internal error" in entry["first_message"]
+    assert np.all(np.isfinite(res.log["tau_cmd"]))
+    assert np.all(np.abs(res.log["tau_cmd"]) <= ctrl.tau_limit + 1e-9)  # held torques were valid ones
+
+
+def test_infeasible_constraints_are_named_in_every_failed_cycle(robot):
+    sc = load_scenario("icra2015-static")
+    impossible = LinearConstraint.make("impossible", "tau", np.eye(1, 7), 2 * robot.tau_max[0], np.inf, 7)
+    ctrl = sc.controller("qp", constraints=[impossible], solver_budget=None)
+    res = sc.simulation(ctrl).run(0.05)
+    assert res.fallback_cycles == 50
+    entry = res.faults["by_status"]["qp failed (infeasible)"]
+    assert entry["cycles"] == 50 and "tau[j1]" in entry["first_message"] and "impossible[0]" in entry["first_message"]
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_solver_budget_stops_a_solve_and_the_cycle_says_so(compiled):
+    """A budget far below what the binding cycles need: every solve it stops is flagged,
+    after its first iterations (min_outer), with the budget named."""
+    if compiled:
+        require_core()
+    sc = load_scenario("icra2015-tight-limits")
+    ctrl = sc.controller("qp", solver_budget=1e-7, compiled_cycle=compiled, skip_solve_when_feasible=False)
+    q, dq = sc.robot.q0 + 0.4, np.full(7, 0.3)
+    res = ctrl.compute(q, dq, 12.0)
+    assert res.fallback and res.status == "qp failed (budget exceeded)"
+    assert "time budget" in res.message and res.iterations >= 3
+    generous = sc.controller("qp", solver_budget=None, compiled_cycle=compiled, skip_solve_when_feasible=False)
+    assert not generous.compute(q, dq, 12.0).fallback
+
+
+def test_a_time_that_is_not_finite_is_refused(robot):
+    sc = load_scenario("icra2015-static")
+    for backend in ("analytical", "qp"):
+        ctrl = sc.controller(backend)
+        with pytest.raises(g.NonFiniteError, match="t must be a finite time"):
+            ctrl.compute(robot.q0, np.zeros(7), float("nan"))
+        with pytest.raises(g.NonFiniteError, match="t must be a finite time"):
+            ctrl.compute(robot.q0, np.zeros(7), np.inf)
+        with pytest.raises(g.InputError, match="t must be a time in seconds"):
+            ctrl.compute(robot.q0, np.zeros(7), "soon")
+
+
+def test_a_huge_state_does_not_warn_and_never_sends_nan(robot):
+    """q @ q overflowed (a RuntimeWarning, an error under the test settings): the state is
+    now checked with isfinite; a finite but absurd state still gives a finite torque or a
+    flagged fallback."""
+    sc = load_scenario("icra2015-static")
+    for backend, opts in (("analytical", {}), ("qp", {"compiled_cycle": False}), ("qp", {})):
+        ctrl = sc.controller(backend, **opts)
+        res = ctrl.compute(np.full(7, 1e200), np.full(7, 1e200), 0.0)
+        assert np.all(np.isfinite(res.tau))
+
+
+# --------------------------------------------------------------------------- the core's files
+def _installed_copy(tmp_path: Path) -> Path:
+    """A copy of the installed package in a folder of its own (to damage its files)."""
+    src = Path(g.__file__).parent
+    core_file = Path(require_core().__file__)
+    dst = tmp_path / "site" / "gproj_qp"
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("__pycache__"))
+    for f in core_file.parent.glob("_core*"):  # an editable install keeps the core elsewhere
+        shutil.copy2(f, dst / f.name)
+    data = core_file.parent / "_data"
+    if data.is_dir() and not (dst / "_data").exists():
+        shutil.copytree(data, dst / "_data")
+    for name in ("robots", "tasks"):
+        if not (dst / "_data").exists() and (src.parent / name).is_dir():
+            shutil.copytree(src.parent / name, dst.parent / name)
+    return dst
+
+
+def _status_in(site: Path) -> subprocess.CompletedProcess:
+    code = (
+        "import sys\n"
+        # an editable install's import hook would map gproj_qp back to the source tree
+        "sys.meta_path = [f for f in sys.meta_path if 'ScikitBuild' not in type(f).__name__]\n"
+        "from gproj_qp import core\n"
+        "assert core.__file__.startswith(sys.argv[1]), core.__file__\n"
+        "print(core.status()); print(core.available())\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(site))
+    return subprocess.run(
+        [sys.executable, "-c", code, str(site)], capture_output=True, text=True, env=env, timeout=120, cwd=site
+    )
+
+
+def test_a_truncated_core_is_refused_not_a_crash(tmp_path):
+    pkg = _installed_copy(tmp_path)
+    so = next(pkg.glob("_core*.so"))
+    so.write_bytes(so.read_bytes()[:4096])
+    out = _status_in(pkg.parent)
+    assert out.returncode == 0, out.stderr
+    status, available = out.stdout.strip().splitlines()
+    assert available == "False" and "not the library that was built" in status
+
+
+def test_a_core_without_its_entry_point_is_refused(tmp_path):
+    pkg = _installed_copy(tmp_path)
+    so = next(pkg.glob("_core*.so"))
+    other = next((Path(np.__file__).parent / "_core").glob("_multiarray_umath*.so"))  # a library, not ours
+    shutil.copy2(other, so)
+    out = _status_in(pkg.parent)
+    assert out.returncode == 0, out.stderr
+    status, available = out.stdout.strip().splitlines()
+    assert available == "False" and "not the library that was built" in status
+    # even with a record that matches it (a planted pair), it is refused at import, cleanly
+    import hashlib
+
+    record = json.loads((pkg / "_core_build.json").read_text())
+    record.update(size=so.stat().st_size, sha256=hashlib.sha256(so.read_bytes()).hexdigest())
+    (pkg / "_core_build.json").write_text(json.dumps(record))
+    status, available = _status_in(pkg.parent).stdout.strip().splitlines()
+    assert available == "False" and "cannot be imported" in status
+
+
+def test_a_damaged_build_record_is_refused(tmp_path):
+    pkg = _installed_copy(tmp_path)
+    (pkg / "_core_build.json").write_text("{not json")
+    out = _status_in(pkg.parent)
+    status, available = out.stdout.strip().splitlines()
+    assert available == "False" and "unreadable" in status
+    (pkg / "_core_build.json").unlink()
+    status, available = _status_in(pkg.parent).stdout.strip().splitlines()
+    assert available == "False" and "not installed" in status
+
+
+def test_a_library_planted_in_the_cache_folders_is_never_loaded(tmp_path):
+    """The old run-time build loaded any file at a predictable cache path: there is no
+    run-time build or cache now, and a planted library's constructor never runs."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler to build the planted library")
+    marker = tmp_path / "planted-ran"
+    src = tmp_path / "planted.c"
+    src.write_text(
+        "#include <stdio.h>\n"
+        "__attribute__((constructor)) static void planted(void) {\n"
+        f'  FILE *f = fopen("{marker}", "w");\n'
+        "  if (f) fclose(f);\n"
+        "}\n"
+    )
+    cache = tmp_path / "cache"
+    for folder in (cache / "gproj_qp", tmp_path / "gp"):
+        folder.mkdir(parents=True)
+        for name in ("libgproj_qp_0000000000000000.so", "libgproj_qp.so"):
+            subprocess.run([cc, "-shared", "-fPIC", str(src), "-o", str(folder / name)], check=True)
+    code = (
+        "import numpy as np, gproj_qp as g\n"
+        "sc = g.load_scenario('icra2015-static')\n"
+        "for be in ('analytical', 'qp'):\n"
+        "    sc.controller(be).compute(sc.robot.q0, np.zeros(7), 0.0)\n"
+        "g.StackProjector([3, 3], 7).compute(np.ones((6, 7)), np.zeros((2, 2)))\n"
+    )
+    env = dict(os.environ, XDG_CACHE_HOME=str(cache), GPROJ_QP_CACHE=str(tmp_path / "gp"), HOME=str(tmp_path))
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300, cwd=tmp_path
+    )
+    assert out.returncode == 0, out.stderr
+    assert not marker.exists()
+    assert sorted(p.name for p in (cache / "gproj_qp").iterdir()) == sorted(
+        ["libgproj_qp_0000000000000000.so", "libgproj_qp.so"]
+    )  # nothing written there either
