@@ -1,13 +1,16 @@
 """The ``gproj-qp`` command.
 
-Subcommands: ``info`` (a robot's joints, limits and frames), ``render`` (an image of a
-robot), ``run`` (a scenario in simulation, with metrics, tables and figures), ``demo``
-(the paper's experiments with every backend), ``bench`` (timing figures).
+Subcommands: ``list`` (what is shipped and installed), ``info`` (a robot's joints, limits
+and frames, and which core runs the cycle), ``render`` (an image of a robot), ``run`` (a
+scenario in simulation, with metrics, tables and figures), ``demo`` (the paper's
+experiments with every backend), ``bench`` (timing figures), ``soak`` (a long run),
+``urdf`` (a URDF generated from a robot's MJCF).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 
@@ -18,9 +21,30 @@ __all__ = ["main"]
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
+    from . import core
     from .robot import load_robot
 
     print(load_robot(args.robot).describe())
+    print(f"  control cycle: {core.status()}")
+    return 0
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    from . import core
+    from .controllers import BACKENDS, FORMULATIONS, available_solvers
+    from .robot import available_robots
+    from .scenario import available_scenarios, scenario_description
+
+    print("scenarios (gproj-qp run NAME):")
+    for name, path in available_scenarios().items():
+        print(f"  {name:<26} {scenario_description(path)}")
+    print("robots (gproj-qp info NAME):")
+    for name in available_robots():
+        print(f"  {name}")
+    print(f"backends: {', '.join(BACKENDS)}")
+    print(f"QP formulations (--formulation): {', '.join(FORMULATIONS)}")
+    print(f"QP solvers installed (--solver): {', '.join(available_solvers())}")
+    print(f"control cycle: {core.status()}")
     return 0
 
 
@@ -29,7 +53,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from .robot import load_robot
 
     robot = load_robot(args.robot)
-    path = render_image(robot, args.out, width=args.width, height=args.height, camera=args.camera)
+    out = args.out or f"{robot.name}.png"
+    path = render_image(robot, out, width=args.width, height=args.height, camera=args.camera)
     print(f"wrote {path}")
     return 0
 
@@ -89,14 +114,47 @@ def _install_sigterm() -> None:
     signal.signal(signal.SIGTERM, _raise)
 
 
+def _backend(args: argparse.Namespace) -> str:
+    """The backend asked for; QP options without --backend select the QP backend (said so)."""
+    qp_opts = [f"--{k}" for k in ("formulation", "solver") if getattr(args, k, None)]
+    if args.backend is None:
+        if qp_opts:
+            verb = "select" if len(qp_opts) > 1 else "selects"
+            print(f"gproj-qp: note: {' and '.join(qp_opts)} {verb} the QP backend (--backend qp)", file=sys.stderr)
+            return "qp"
+        return "analytical"
+    if args.backend == "analytical" and qp_opts:
+        verb = "apply" if len(qp_opts) > 1 else "applies"
+        raise GprojError(
+            f"{' and '.join(qp_opts)} {verb} to the QP backend, not to --backend analytical; "
+            "use --backend qp (or leave --backend out)"
+        )
+    return str(args.backend)
+
+
+def _check_log_size(scenario, duration: float | None, max_gb: float) -> None:
+    from .simulation import log_bytes_per_second
+
+    T = scenario.duration if duration is None else duration
+    st = scenario.stack
+    size = log_bytes_per_second(scenario.robot.nv, len(st), st.dim, scenario.control_rate) * T
+    if size > max_gb * 1e9:
+        raise GprojError(
+            f"--duration {T:g} s would write about {size / 1e9:.3g} GB of log ({size / T / 1e6:.2g} MB per simulated "
+            f"second), beyond --max-log-gb {max_gb:g}; choose a shorter --duration or raise --max-log-gb"
+        )
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from .experiment import run_scenario
     from .scenario import load_scenario
 
+    backend = _backend(args)
     overrides = {}
     if args.torque_limit_scale is not None:
         overrides["torque_limit_scale"] = args.torque_limit_scale
     scenario = load_scenario(args.scenario, **overrides)
+    _check_log_size(scenario, args.duration, args.max_log_gb)
     changes = {
         k: v
         for k, v in (
@@ -113,7 +171,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _install_sigterm()
     outcome = run_scenario(
         scenario,
-        args.backend,
+        backend,
         args.out,
         duration=args.duration,
         figures=not args.no_figures,
@@ -151,8 +209,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             written.append(outcome.folder)
             if outcome.interrupted:
                 return 130
-    print("\ntables: " + ", ".join(str(f / "table1.md") for f in written))
-    print("figures: priorities_errors.png (paper Fig. 2/3), ee_path.png (Fig. 4, lemniscate), torques.png, joints.png")
+    print("\ntables (the paper's Table I with ours beside it):")
+    for f in written:
+        print(f"  {f / 'table1.md'}")
+    print("figures (paper Fig. 2/3: priorities_errors.png; Fig. 4: ee_path.png; torques.png, joints.png):")
+    for f in written:
+        for png in sorted(f.glob("*.png")):
+            print(f"  {png}")
     return 0
 
 
@@ -226,80 +289,183 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _number(flag: str, *, low: float | None = None, high: float | None = None, open_low: bool = True):
+    """An argparse type: a finite number in range; the error names the flag."""
+
+    def parse(text: str) -> float:
+        try:
+            x = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} must be a number, got {text!r}") from None
+        if not math.isfinite(x):
+            raise argparse.ArgumentTypeError(f"{flag} must be finite, got {text}")
+        if low is not None and (x < low or (open_low and x == low)):
+            raise argparse.ArgumentTypeError(f"{flag} must be {'>' if open_low else '>='} {low:g}, got {x:g}")
+        if high is not None and x > high:
+            raise argparse.ArgumentTypeError(f"{flag} must be <= {high:g}, got {x:g}")
+        return x
+
+    return parse
+
+
+def _count(flag: str, low: int = 1):
+    def parse(text: str) -> int:
+        try:
+            k = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} must be an integer, got {text!r}") from None
+        if k < low:
+            raise argparse.ArgumentTypeError(f"{flag} must be >= {low}, got {k}")
+        return k
+
+    return parse
+
+
+def _scenario_list() -> str:
+    """The shipped scenarios, one per line (for ``run --help``)."""
+    try:
+        from .scenario import available_scenarios, scenario_description
+
+        rows = [f"  {name:<24} {scenario_description(path)}" for name, path in available_scenarios().items()]
+    except GprojError:  # pragma: no cover - a broken installation
+        rows = ["  (none found)"]
+    return "shipped scenarios:\n" + "\n".join(rows)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="gproj-qp", description="Hierarchical torque control with the generalized projector."
+        prog="gproj-qp",
+        description="Hierarchical whole-body torque control with the generalized projector "
+        "(Liu, Hak, Padois, ICRA 2015): strict and soft priorities, continuous transitions, QPs with limits.",
     )
     p.add_argument("--version", action="version", version=f"gproj-qp {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    info = sub.add_parser("info", help="print a robot's joints, limits and frames")
-    info.add_argument("robot", help="a shipped robot name (lwr4) or an MJCF path")
+    lst = sub.add_parser("list", help="list the shipped scenarios and robots, the backends and installed solvers")
+    lst.set_defaults(func=_cmd_list)
+
+    info = sub.add_parser("info", help="print a robot's joints, limits and frames, and which core runs the cycle")
+    info.add_argument("robot", help="a shipped robot name (see gproj-qp list) or an MJCF path")
     info.set_defaults(func=_cmd_info)
 
     render = sub.add_parser("render", help="render a robot at its home posture into a PNG file")
-    render.add_argument("robot", help="a shipped robot name (lwr4) or an MJCF path")
-    render.add_argument("--out", default="lwr4.png", help="output PNG path (default: %(default)s)")
-    render.add_argument("--width", type=int, default=960)
-    render.add_argument("--height", type=int, default=720)
-    render.add_argument("--camera", default=None, help="a camera of the model (default: overview)")
+    render.add_argument("robot", help="a shipped robot name (see gproj-qp list) or an MJCF path")
+    render.add_argument("--out", default=None, help="output PNG path (default: <robot name>.png)")
+    render.add_argument("--width", type=_count("--width", 16), default=960, help="image width [px]")
+    render.add_argument("--height", type=_count("--height", 16), default=720, help="image height [px]")
+    render.add_argument("--camera", default=None, help="a camera of the model (default: an overview)")
     render.set_defaults(func=_cmd_render)
 
     urdf = sub.add_parser("urdf", help="write a URDF of a robot generated from its MJCF")
-    urdf.add_argument("robot", help="a shipped robot name (lwr4) or an MJCF path")
+    urdf.add_argument("robot", help="a shipped robot name (see gproj-qp list) or an MJCF path")
     urdf.add_argument("--out", default=None, help="output file (default: standard output)")
     urdf.set_defaults(func=_cmd_urdf)
 
-    run = sub.add_parser("run", help="simulate a scenario; write log, metrics, Table I and figures")
-    run.add_argument("scenario", help="a shipped scenario (icra2015-static, icra2015-lemniscate) or a TOML path")
-    run.add_argument("--backend", choices=("analytical", "qp"), default="analytical")
+    run = sub.add_parser(
+        "run",
+        help="simulate a scenario; write log, metrics, Table I and figures",
+        epilog=_scenario_list(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    run.add_argument("scenario", help="a shipped scenario (listed below) or a TOML file")
     run.add_argument(
-        "--formulation", choices=("wrench", "dynamics"), default=None, help="QP formulation (default wrench)"
+        "--backend",
+        choices=("analytical", "qp"),
+        default=None,
+        help="analytical: the paper's eq. 5 (no limits); qp: the projector in a QP with torque and joint "
+        "limits (default: analytical, or qp when --formulation or --solver is given)",
+    )
+    run.add_argument(
+        "--formulation",
+        choices=("wrench", "dynamics"),
+        default=None,
+        help="QP formulation: wrench (constrained eq. 5, default) or dynamics (full model, per-task accelerations)",
     )
     run.add_argument("--solver", default=None, help="QP solver: proxqp (default), a qpsolvers name, casadi:<plugin>")
     run.add_argument("--out", default=None, help="run folder (default runs/<scenario>-<backend>[-<formulation>])")
-    run.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: the scenario's)")
     run.add_argument(
-        "--torque-limit-scale", type=float, default=None, help="multiply every torque limit (both backends)"
+        "--duration",
+        type=_number("--duration", low=0.0),
+        default=None,
+        help="simulated time [s] (default: the scenario's)",
+    )
+    run.add_argument(
+        "--max-log-gb",
+        type=_number("--max-log-gb", low=0.0),
+        default=2.0,
+        help="refuse a run whose log would exceed this size [GB] (default: %(default)s)",
+    )
+    run.add_argument(
+        "--torque-limit-scale",
+        type=_number("--torque-limit-scale", low=0.0, high=10.0),
+        default=None,
+        help="multiply every torque limit, in (0, 10] (both backends report against it; the QP enforces it)",
     )
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
     run.add_argument("--video", action="store_true", help="render an MP4 offscreen (needs the 'video' extra)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument(
-        "--mass-scale", type=float, default=None, help="plant link masses and inertias x this (model mismatch)"
+        "--mass-scale",
+        type=_number("--mass-scale", low=0.0),
+        default=None,
+        help="plant link masses and inertias x this (a model mismatch)",
     )
     run.add_argument(
-        "--payload-mass", type=float, default=None, help="a payload [kg] at the flange the model does not know"
+        "--payload-mass",
+        type=_number("--payload-mass", low=0.0, open_low=False),
+        default=None,
+        help="a payload [kg] at the flange that the model does not know",
     )
-    run.add_argument("--q-noise", type=float, default=None, help="white noise [rad] on the measured joint positions")
+    run.add_argument(
+        "--q-noise",
+        type=_number("--q-noise", low=0.0, open_low=False),
+        default=None,
+        help="white noise [rad] on the measured joint positions",
+    )
     run.set_defaults(func=_cmd_run)
 
     soak = sub.add_parser(
         "soak", help="long run with random priority events and targets; invariants checked every cycle"
     )
-    soak.add_argument("--minutes", type=float, default=10.0, help="simulated minutes (default: %(default)s)")
-    soak.add_argument("--seconds", type=float, default=None, help="simulated seconds (overrides --minutes)")
-    soak.add_argument("--backend", choices=("analytical", "qp", "all"), default="all")
-    soak.add_argument("--formulation", choices=("wrench", "dynamics"), default=None)
-    soak.add_argument("--seed", type=int, default=0)
-    soak.add_argument("--json", action="store_true")
+    soak.add_argument(
+        "--minutes", type=_number("--minutes", low=0.0), default=10.0, help="simulated minutes (default: %(default)s)"
+    )
+    soak.add_argument(
+        "--seconds", type=_number("--seconds", low=0.0), default=None, help="simulated seconds (overrides --minutes)"
+    )
+    soak.add_argument(
+        "--backend", choices=("analytical", "qp", "all"), default="all", help="backend(s) to soak (default: all)"
+    )
+    soak.add_argument("--formulation", choices=("wrench", "dynamics"), default=None, help="QP formulation")
+    soak.add_argument("--seed", type=int, default=0, help="seed of the random schedule of events (default: 0)")
+    soak.add_argument("--json", action="store_true", help="print the reports as JSON")
     soak.add_argument("--quiet", action="store_true", help="no progress bar")
     soak.set_defaults(func=_cmd_soak)
 
     demo = sub.add_parser("demo", help="the main job: both paper experiments with every backend, into runs/")
     demo.add_argument("--out", default="runs", help="root folder (default: %(default)s)")
-    demo.add_argument("--duration", type=float, default=None, help="simulated time per run [s] (default: full)")
+    demo.add_argument(
+        "--duration",
+        type=_number("--duration", low=0.0),
+        default=None,
+        help="simulated time per run [s] (default: full)",
+    )
     demo.add_argument("--video", action="store_true", help="also render videos (needs the 'video' extra)")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
     demo.set_defaults(func=_cmd_demo)
 
     bench = sub.add_parser("bench", help="time the control cycle of every backend (medians, p99, vs a naive baseline)")
     bench.add_argument(
-        "--cycles", type=int, default=4000, help="control cycles replayed per backend (default: %(default)s)"
+        "--cycles",
+        type=_count("--cycles", 50),
+        default=4000,
+        help="control cycles replayed per backend (default: %(default)s)",
     )
     bench.add_argument("--solvers", default=None, help="comma-separated QP solvers (default: proxqp, daqp, quadprog)")
     bench.add_argument("--scaling", action="store_true", help="also time synthetic chains (n, nt) and fit growth")
-    bench.add_argument("--scaling-cycles", type=int, default=200, help="cycles per scaling point")
+    bench.add_argument(
+        "--scaling-cycles", type=_count("--scaling-cycles"), default=200, help="cycles per scaling point"
+    )
     bench.add_argument("--plot", default=None, help="write the scaling log-log plot to this PNG")
     bench.add_argument("--json", action="store_true", help="print one JSON record with every figure and the machine")
     bench.set_defaults(func=_cmd_bench)

@@ -173,7 +173,7 @@ def write_figures(scenario: Scenario, log: dict[str, np.ndarray], ctrl: Any, fol
     title = f"{scenario.name}: {label}"
     out = [
         plot_priorities_errors([data], folder / "priorities_errors.png", title=title),
-        plot_torques([data], folder / "torques.png", title=f"{title}: commanded torques (dashed: limits)"),
+        plot_torques([data], folder / "torques.png", title=f"{title}: commanded torques and torque rate"),
         plot_joints([data], folder / "joints.png", title=f"{title}: joint positions (dashed: limits)"),
     ]
     for task in _moving_position_tasks(scenario):
@@ -187,7 +187,7 @@ def write_figures(scenario: Scenario, log: dict[str, np.ndarray], ctrl: Any, fol
                     folder / f"{task}_path.png",
                     task,
                     windows,
-                    title=f"{title}: {task} path, desired vs actual, while {task} is on top",
+                    title=f"{title}: {task} path, desired vs actual (paper Fig. 4)",
                 )
             )
     return out

@@ -68,63 +68,115 @@ def _save(fig: plt.Figure, path: str | Path) -> Path:
     return path
 
 
+def _task_colors(names: Sequence[str]) -> dict[str, str]:
+    """One colour per task, the same in every panel and figure."""
+    return {n: _COLORS[k % len(_COLORS)] for k, n in enumerate(names)}
+
+
+def _transition_patch():
+    from matplotlib.patches import Patch
+
+    return Patch(facecolor="0.88", edgecolor="none", label="transition (eq. 7)")
+
+
+def _top_tasks_at(A: np.ndarray, names: Sequence[str]) -> list[str]:
+    """Active tasks that yield strictly to no other active task, for one matrix ``A``."""
+    nt = len(names)
+    active = [k for k in range(nt) if A[k, k] == 0.0]
+    return [names[i] for i in active if not any(A[i, j] == 1.0 for j in active if j != i)]
+
+
 def plot_priorities_errors(runs: Sequence[RunData], path: str | Path, *, title: str = "") -> Path:
-    """Paper Fig. 2 / 3: the alphas (top), Cartesian task errors [m] and joint-space task
-    errors [rad] (below), against time [s]; transitions shaded."""
+    """Paper Fig. 2 / 3: the priority matrix and the task errors against time [s].
+
+    * one strip per entry of the matrix that is ever non-zero: ``alpha[i, j]`` (1: task
+      ``i`` yields to ``j``, drawn in ``j``'s colour), and ``alpha[i, i]`` (1: ``i`` removed,
+      in grey); each entry is readable on its own, including where several move at once;
+    * the Cartesian [m] and joint-space [rad] errors on linear axes, as in the paper;
+    * every error on a log axis, the top task of each hold drawn thick, so that the top
+      task's error falling to its floor (Table I's point) is visible next to the lower
+      tasks' errors; the lemniscate's small periodic variations show there too.
+
+    Each task has one colour in every panel; grey bands are the transitions (eq. 7).
+    """
     ref = runs[0]
     names, units = list(ref.task_names), list(ref.task_units)
     nt = len(names)
+    color = _task_colors(names)
+    A = ref.log["alpha"].reshape(-1, nt, nt)
+    entries = [(i, j) for i in range(nt) for j in range(nt) if np.nanmax(A[:, i, j]) > 0.0]
     cart = [k for k, u in enumerate(units) if u == "m"]
     ang = [k for k, u in enumerate(units) if u != "m"]
-    rows = 1 + (1 if cart else 0) + (1 if ang else 0)
-    fig, axes = plt.subplots(rows, 1, figsize=(12.5, 2.6 * rows + 0.6), sharex=True, squeeze=False)
-    axes = axes[:, 0]
-    ax = axes[0]
-    A = ref.log["alpha"].reshape(-1, nt, nt)
-    c = 0
-    for i in range(nt):
-        for j in range(nt):
-            a = A[:, i, j]
-            if np.nanmax(a) - np.nanmin(a) > 1e-12 or np.nanmax(a) > 0:
-                ax.plot(
-                    ref.t,
-                    a,
-                    color=_COLORS[c % len(_COLORS)],
-                    ls=_STYLES[(c // len(_COLORS)) % 4],
-                    lw=1.3,
-                    label=f"$\\alpha_{{{names[i]},{names[j]}}}$",
-                )
-                c += 1
-    ax.set_ylabel("priority $\\alpha_{ij}$")
-    ax.set_ylim(-0.05, 1.05)
-    if c:
-        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.005, 0.5), frameon=False)
-    _shade(ax, ref, labels=True)
-    panels = []
-    if cart:
-        panels.append((cart, "Cartesian task error [m]"))
-    if ang:
-        panels.append((ang, "joint-space task error [rad]"))
-    for axp, (ks, ylabel) in zip(axes[1:], panels):
+    panels = ([(cart, "Cartesian task error [m]")] if cart else []) + (
+        [(ang, "joint-space error [rad]")] if ang else []
+    )
+    heights = [0.42] * len(entries) + [2.0] * len(panels) + [2.6]
+    fig = plt.figure(figsize=(13.5, 0.42 * len(entries) + 2.2 * len(panels) + 3.6))
+    gs = fig.add_gridspec(len(heights), 1, height_ratios=heights, hspace=0.12)
+    axes = [fig.add_subplot(gs[0])]
+    axes += [fig.add_subplot(gs[k], sharex=axes[0]) for k in range(1, len(heights))]
+    for ax, (i, j) in zip(axes, entries):
+        a = A[:, i, j]
+        c = "0.35" if i == j else color[names[j]]
+        ax.fill_between(ref.t, 0.0, a, color=c, alpha=0.35, lw=0)
+        ax.plot(ref.t, a, color=c, lw=1.2)
+        ax.set_ylim(-0.08, 1.12)
+        ax.set_yticks([0, 1])
+        ax.tick_params(labelsize=6, labelbottom=False)
+        what = f"{names[i]} removed" if i == j else f"{names[i]} yields to {names[j]}"
+        ax.text(1.005, 0.5, f"$\\alpha$[{names[i]}, {names[j]}]: {what}", transform=ax.transAxes, fontsize=7,
+                va="center")  # fmt: skip
+        _shade(ax, ref)
+        for side in ("top", "right"):
+            ax.spines[side].set_visible(False)
+    if entries:
+        _shade(axes[0], ref, labels=True)
+    holds = list(ref.holds)
+    top_by_hold = []
+    for _, t0, t1 in holds:
+        k = int(np.searchsorted(ref.t, 0.5 * (t0 + t1)))
+        k = min(k, len(ref.t) - 1)
+        top_by_hold.append((t0, t1, _top_tasks_at(A[k], names)))
+    err_axes = axes[len(entries) :]
+    for axp, (ks, ylabel) in zip(err_axes, panels):
         for r_i, run in enumerate(runs):
             for k in ks:
-                axp.plot(
-                    run.t,
-                    run.log["err_norm"][:, k],
-                    color=_COLORS[k % len(_COLORS)],
-                    ls=_STYLES[r_i % 4],
-                    lw=1.2,
-                    label=f"{names[k]}" + (f" ({run.label})" if len(runs) > 1 else ""),
-                )
-        axp.set_ylabel(ylabel)
+                axp.plot(run.t, run.log["err_norm"][:, k], color=color[names[k]], ls=_STYLES[r_i % 4], lw=1.2,
+                         label=names[k] + (f" ({run.label})" if len(runs) > 1 else ""))  # fmt: skip
+        axp.set_ylabel(ylabel, fontsize=8)
         axp.set_ylim(bottom=0.0)
         axp.grid(alpha=0.3)
         axp.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.005, 0.5), frameon=False)
+        axp.tick_params(labelsize=7, labelbottom=False)
         _shade(axp, ref)
-    axes[-1].set_xlabel("time [s]")
-    if title:
-        fig.suptitle(title, fontsize=10, y=0.995)
-    fig.tight_layout()
+    axl = err_axes[-1]
+    for r_i, run in enumerate(runs):
+        for k, n in enumerate(names):
+            e = np.asarray(run.log["err_norm"][:, k], dtype=float)
+            e = np.where(e > 0, e, np.nan)
+            axl.semilogy(run.t, e, color=color[n], ls=_STYLES[r_i % 4], lw=0.9, alpha=0.8,
+                         label=f"{n} [{units[k]}]" + (f" ({run.label})" if len(runs) > 1 else ""))  # fmt: skip
+            for t0, t1, tops in top_by_hold:  # the top task of each hold, drawn thick
+                if n in tops:
+                    sel = (run.t >= t0) & (run.t < t1)
+                    axl.semilogy(run.t[sel], e[sel], color=color[n], ls=_STYLES[r_i % 4], lw=3.0)
+    axl.set_ylabel("task error (log) [m | rad]", fontsize=8)
+    axl.grid(alpha=0.3, which="both")
+    handles, labels = axl.get_legend_handles_labels()
+    from matplotlib.lines import Line2D
+
+    handles += [Line2D([], [], color="k", lw=3.0), _transition_patch()]
+    labels += ["top task of the hold (thick)", "transition (eq. 7)"]
+    axl.legend(handles, labels, fontsize=7, loc="center left", bbox_to_anchor=(1.005, 0.5), frameon=False)
+    axl.tick_params(labelsize=7)
+    _shade(axl, ref)
+    axl.set_xlabel("time [s]")
+    legend = (
+        "strips: the priority matrix, alpha[i, j] in [0, 1] (1: i yields to j, in j's colour; "
+        "alpha[i, i] = 1: i removed, grey); grey bands: transitions (eq. 7)"
+    )
+    fig.suptitle((title + "\n" if title else "") + legend, fontsize=9, y=0.995)
+    fig.subplots_adjust(left=0.07, right=0.78, top=0.93, bottom=0.05)
     return _save(fig, path)
 
 
@@ -138,13 +190,15 @@ def plot_task_path(
     title: str = "",
 ) -> Path:
     """Paper Fig. 4: desired vs actual path of a 3-D position task in a plane of the base
-    frame [m], over the time ``windows`` (e.g. the holds where the task is on top)."""
+    frame [m] over the time ``windows`` (e.g. the holds where the task is on top), with the
+    start and direction marked; beside it the tracking error [m] against time on a log axis
+    (at plot resolution desired and actual overlap: the error shows how far apart they are)."""
     ref = runs[0]
     k = list(ref.task_names).index(task)
     off = int(np.sum(ref.task_dims[:k]))
     idx = {"x": 0, "y": 1, "z": 2}
     a, b = idx[axes_names[0]], idx[axes_names[1]]
-    fig, ax = plt.subplots(figsize=(6.5, 5.2))
+    fig, (ax, axe) = plt.subplots(1, 2, figsize=(13.0, 5.4), gridspec_kw={"width_ratios": [1.0, 1.25]})
 
     def pieces(t: np.ndarray, X: np.ndarray) -> np.ndarray:
         # one piece per window, separated by a NaN row: windows are not joined by a line
@@ -155,55 +209,92 @@ def plot_task_path(
         return np.vstack(rows)
 
     des = pieces(ref.t, ref.log["desired"][:, off : off + 3])
-    ax.plot(des[:, a], des[:, b], color="k", lw=2.2, alpha=0.35, label="desired")
+    ax.plot(des[:, a], des[:, b], color="k", lw=2.4, alpha=0.3, label="desired")
     for r_i, run in enumerate(runs):
         d = run.log["desired"][:, off : off + 3]
         act = pieces(run.t, d - run.log["err"][:, off : off + 3])
-        ax.plot(
-            act[:, a],
-            act[:, b],
-            color=_COLORS[r_i % len(_COLORS)],
-            lw=1.0,
-            ls=_STYLES[r_i % 4],
-            label=f"actual ({run.label})",
-        )
+        ax.plot(act[:, a], act[:, b], color=_COLORS[r_i % len(_COLORS)], lw=1.0, ls=_STYLES[r_i % 4],
+                label=f"actual ({run.label})")  # fmt: skip
+    for w0, w1 in windows:  # start and direction of every window's desired path
+        sel = np.flatnonzero((ref.t >= w0) & (ref.t < w1))
+        if sel.size < 20:
+            continue
+        p0 = ref.log["desired"][sel[0], off : off + 3]
+        p1 = ref.log["desired"][sel[min(150, sel.size - 1)], off : off + 3]
+        ax.plot(p0[a], p0[b], "o", color="k", ms=6, zorder=5)
+        ax.annotate("", xy=(p1[a], p1[b]), xytext=(p0[a], p0[b]),
+                    arrowprops={"arrowstyle": "-|>", "color": "k", "lw": 1.5}, zorder=6)  # fmt: skip
+        ax.annotate(f"start {w0:g} s", (p0[a], p0[b]), textcoords="offset points", xytext=(6, -12), fontsize=7)
     ax.set_xlabel(f"{axes_names[0]} [m] (robot base frame)")
     ax.set_ylabel(f"{axes_names[1]} [m] (robot base frame)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper right")
     span = ", ".join(f"[{w0:g}, {w1:g}] s" for w0, w1 in windows)
-    ax.set_title(title or f"{task} path while {task} is on top ({span})", fontsize=9)
+    ax.set_title(f"path while {task} is on top: {span}\n(dot: start, arrow: direction of travel)", fontsize=9)
+    for r_i, run in enumerate(runs):
+        e = np.asarray(run.log["err_norm"][:, k], dtype=float)
+        axe.semilogy(run.t, np.where(e > 0, e, np.nan), color=_COLORS[r_i % len(_COLORS)], ls=_STYLES[r_i % 4],
+                     lw=0.9, label=f"{task} tracking error ({run.label})")  # fmt: skip
+    for w0, w1 in windows:
+        axe.axvspan(w0, w1, color="tab:green", alpha=0.08, lw=0)
+    _shade(axe, ref)
+    from matplotlib.patches import Patch
+
+    handles, _ = axe.get_legend_handles_labels()
+    handles += [Patch(facecolor="tab:green", alpha=0.2, label="drawn on the left"), _transition_patch()]
+    axe.legend(handles=handles, fontsize=8, loc="lower right")
+    axe.set_xlabel("time [s]")
+    axe.set_ylabel(f"|{task} error| [m] (log)")
+    axe.grid(alpha=0.3, which="both")
+    axe.set_title(f"{task} tracking error over the whole run", fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 
 
 def plot_torques(runs: Sequence[RunData], path: str | Path, *, title: str = "") -> Path:
-    """Commanded torque of every joint [N m] against its limit (dashed), one panel per joint."""
+    """Commanded torque of every joint [N m], one autoscaled panel per joint (so that the
+    shape of each transition is visible; a limit is drawn where the torque comes within
+    half of it, and always written in the label), and below them the largest torque rate
+    over the joints [N m/s] on a log axis: a smooth transition keeps it small, a jump shows
+    as a spike. Grey bands: the transitions (eq. 7)."""
     ref = runs[0]
     n = len(ref.joint_names)
-    fig, axes = plt.subplots(n, 1, figsize=(11, 1.35 * n + 0.8), sharex=True)
-    for j, ax in enumerate(axes):
+    fig, axes = plt.subplots(n + 1, 1, figsize=(12, 1.3 * n + 2.8), sharex=True,
+                             gridspec_kw={"height_ratios": [1.0] * n + [1.9]})  # fmt: skip
+    for j, ax in enumerate(axes[:n]):
+        peak = 0.0
         for r_i, run in enumerate(runs):
-            ax.plot(
-                run.t,
-                run.log["tau_cmd"][:, j],
-                color=_COLORS[r_i % len(_COLORS)],
-                lw=0.9,
-                ls=_STYLES[r_i % 4],
-                label=run.label,
-            )
+            tau = run.log["tau_cmd"][:, j]
+            peak = max(peak, float(np.nanmax(np.abs(tau))))
+            ax.plot(run.t, tau, color=_COLORS[r_i % len(_COLORS)], lw=0.9, ls=_STYLES[r_i % 4], label=run.label)
         lim = ref.tau_limit[j]
-        ax.axhline(lim, color="k", ls="--", lw=0.8)
-        ax.axhline(-lim, color="k", ls="--", lw=0.8)
-        ax.set_ylabel(f"{ref.joint_names[j]} [N m]", fontsize=8)
-        span = max(lim, float(np.nanmax(np.abs(ref.log["tau_cmd"][:, j]))))
-        ax.set_ylim(-1.15 * span, 1.15 * span)
+        if peak > 0.5 * lim:
+            ax.axhline(lim, color="k", ls="--", lw=0.8)
+            ax.axhline(-lim, color="k", ls="--", lw=0.8)
+        ax.set_ylabel(f"{ref.joint_names[j]} [N m]\n(limit {lim:g})", fontsize=7)
         _shade(ax, ref)
+        ax.grid(alpha=0.25)
         ax.tick_params(labelsize=7)
+    axr = axes[n]
+    for r_i, run in enumerate(runs):
+        dt = np.diff(run.t)
+        rate = np.nanmax(np.abs(np.diff(run.log["tau_cmd"], axis=0)), axis=1) / np.where(dt > 0, dt, np.nan)
+        axr.semilogy(run.t[1:], np.where(rate > 0, rate, np.nan), color=_COLORS[r_i % len(_COLORS)], lw=0.8,
+                     ls=_STYLES[r_i % 4], label=f"max over joints of |d tau / dt| ({run.label})")  # fmt: skip
+    _shade(axr, ref)
+    axr.set_ylabel("torque rate\n[N m/s] (log)", fontsize=8)
+    axr.set_ylim(bottom=1e-4)  # below that, rounding
+    axr.grid(alpha=0.3, which="both")
+    handles, _ = axr.get_legend_handles_labels()
+    axr.legend(handles=[*handles, _transition_patch()], fontsize=7, loc="lower left", bbox_to_anchor=(0.0, 1.0),
+               ncol=2, frameon=False)  # fmt: skip
+    axr.tick_params(labelsize=7)
     axes[0].legend(fontsize=7, ncol=len(runs), loc="upper right")
-    axes[-1].set_xlabel("time [s]")
-    fig.suptitle(title or "commanded joint torques (dashed: torque limits in force)", fontsize=10)
+    axr.set_xlabel("time [s]")
+    fig.suptitle(title or "commanded joint torques (dashed: torque limits where approached)", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 

@@ -73,7 +73,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["PhaseSpec", "Scenario", "available_scenarios", "load_scenario", "scenario_path"]
+__all__ = ["PhaseSpec", "Scenario", "available_scenarios", "load_scenario", "scenario_description", "scenario_path"]
 
 _SCENARIO_KEYS = {
     "name",
@@ -150,6 +150,16 @@ def available_scenarios() -> dict[str, Path]:
     """Shipped scenarios by name (``tasks/icra2015_static.toml`` is ``icra2015-static``)."""
     root = scenarios_dir()
     return {p.stem.replace("_", "-"): p for p in sorted(root.glob("*.toml"))}
+
+
+def scenario_description(path: Path) -> str:
+    """The ``[scenario] description`` of a scenario file ('' if none or unreadable)."""
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return ""
+    sc = data.get("scenario", {})
+    return str(sc.get("description", "")) if isinstance(sc, dict) else ""
 
 
 def scenario_path(name_or_path: str | Path) -> Path:
@@ -499,7 +509,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
             if k == 0:
                 if "transition" in ph or remove or insert:
                     raise ctx.fail(entry, "the first phase sets the initial priority: no transition, remove or insert")
-                initial = stack.matrix(prio, removed=stack.inactive_names, soft=soft)
+                initial = stack.build_matrix(prio, removed=stack.inactive_names, soft=soft)
                 stack.set_priority(initial, label=label)
                 t1 = t2 = 0.0
             else:

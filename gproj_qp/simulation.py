@@ -29,7 +29,7 @@ from .errors import InputError
 from .runlog import RunLogWriter
 from .validation import as_float, as_vector
 
-__all__ = ["FaultSummary", "PlantMismatch", "Simulation", "SimulationResult", "log_columns"]
+__all__ = ["FaultSummary", "PlantMismatch", "Simulation", "SimulationResult", "log_bytes_per_second", "log_columns"]
 
 logger = logging.getLogger(__name__)
 
@@ -92,9 +92,16 @@ class PlantMismatch:
 
 def log_columns(controller: Controller) -> dict[str, tuple[int, str]]:
     """The log's columns for a controller's robot and stack."""
-    n = controller.nv
-    nt = len(controller.stack)
-    m = controller.stack.dim
+    return columns_for(controller.nv, len(controller.stack), controller.stack.dim)
+
+
+def log_bytes_per_second(nv: int, nt: int, m: int, control_rate: float) -> float:
+    """Size of the run log [bytes] per simulated second (float64 rows, one per cycle)."""
+    return 8.0 * sum(w for w, _ in columns_for(nv, nt, m).values()) * control_rate
+
+
+def columns_for(n: int, nt: int, m: int) -> dict[str, tuple[int, str]]:
+    """The log's columns for ``n`` joints and ``nt`` tasks of ``m`` rows in all."""
     return {
         "t": (1, "s"),
         "q": (n, "rad"),
@@ -171,30 +178,44 @@ class SimulationResult:
 
 
 class _Progress:
-    def __init__(self, total: float, enabled: bool) -> None:
+    """A progress bar on a terminal (one line rewritten with ``\\r``); elsewhere (a log
+    file, a pipe) one line every ``period`` seconds of wall time, so that a captured log is
+    readable."""
+
+    def __init__(self, total: float, enabled: bool, *, period: float = 5.0) -> None:
         self.total = total
         self.enabled = enabled and total >= 3.0
-        self.last = 0.0
-        self.t0 = time.perf_counter()
+        self.tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
+        self.period = 0.5 if self.tty else period
+        self.last = time.perf_counter()
+        self.t0 = self.last
+        self.t_start: float | None = None
 
     def update(self, t: float) -> None:
         if not self.enabled:
             return
+        if self.t_start is None:
+            self.t_start = t
         now = time.perf_counter()
-        if now - self.last < 0.5 and t < self.total:
+        if now - self.last < self.period and t < self.total:
             return
         self.last = now
-        frac = min(t / self.total, 1.0)
-        bar = "#" * int(30 * frac)
-        rate = t / max(now - self.t0, 1e-9)
-        sys.stderr.write(f"\r  [{bar:<30}] {t:7.2f}/{self.total:.2f} s simulated ({rate:4.2f}x real time)")
+        done = t - self.t_start
+        frac = min(max(done / self.total, 0.0), 1.0)
+        rate = done / max(now - self.t0, 1e-9)
+        text = f"{t:7.2f}/{self.total:.2f} s simulated ({100 * frac:3.0f} %, {rate:4.2f}x real time)"
+        if self.tty:
+            sys.stderr.write(f"\r  [{'#' * int(30 * frac):<30}] {text}")
+        else:
+            sys.stderr.write(f"  {text}\n")
         sys.stderr.flush()
 
     def close(self) -> None:
         if self.enabled:
             self.enabled = False
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+            if self.tty:
+                sys.stderr.write("\n")
+                sys.stderr.flush()
 
 
 class Simulation:
@@ -250,6 +271,7 @@ class Simulation:
     def reset(self) -> None:
         """Back to the initial state at t = 0 (the stack's clock is rewound too)."""
         self.controller.stack.rewind()
+        self.cycle = 0  #: control cycles since the reset; the time is ``cycle * control_dt``
         mujoco.mj_resetData(self.plant, self.data)
         self.data.qpos[:] = self.q0
         self.data.qvel[:] = self.dq0
@@ -301,9 +323,10 @@ class Simulation:
                 writer = RunLogWriter(self._tmp.name, cols, meta=meta)
         m, d = self.plant, self.data
         n_cycles = math.floor(duration / self.control_dt + 1e-9)
+        dt = self.control_dt
         bar = _Progress(duration, progress)
         self.faults = FaultSummary()
-        t = float(d.time)
+        t = self.cycle * dt
         cycles = 0
         fallbacks = 0
         interrupted = False
@@ -311,7 +334,10 @@ class Simulation:
         prev_tau: np.ndarray | None = None
         try:
             for _ in range(n_cycles):
-                t = float(d.time)
+                # the time is counted in cycles (MuJoCo's accumulated d.time drifts: 1.99999999999989
+                # after 2 s), and the plant's clock is set to the same value
+                t = self.cycle * dt
+                d.time = t
                 q_meas, dq_meas = self._measure()
                 res: ControlResult = ctrl.compute(q_meas, dq_meas, t)
                 tau = res.tau
@@ -329,9 +355,10 @@ class Simulation:
                     writer.set(row, "tau_applied", d.actuator_force)  # type: ignore[union-attr]
                 prev_tau = tau
                 cycles += 1
+                self.cycle += 1
                 if on_cycle is not None:
                     on_cycle(t, res)
-                bar.update(float(d.time))
+                bar.update(self.cycle * dt)
         except KeyboardInterrupt:
             interrupted = True
             logger.warning("run interrupted at t = %.3f s; keeping the %d cycles simulated", t, cycles)
@@ -349,7 +376,7 @@ class Simulation:
         return SimulationResult(
             Path(out) if out is not None else None,
             cycles,
-            float(d.time),
+            self.cycle * dt,
             time.perf_counter() - wall0,
             fallbacks,
             interrupted=interrupted,

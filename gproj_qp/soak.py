@@ -98,7 +98,7 @@ def random_stack(
     t = 2.0
     while t < duration - 2.0:
         T = float(rng.uniform(0.3, 3.0))
-        cur: PriorityMatrix = stack.current
+        cur: PriorityMatrix = stack.final_priority
         active = [n for n in names if not cur.is_removed(n)]
         removed = [n for n in names if cur.is_removed(n)]
         kind = rng.choice(["reorder", "reorder", "swap", "remove", "insert", "soft"])

@@ -128,19 +128,41 @@ class TaskStack:
         return sum(self.block_sizes)
 
     # ----------------------------------------------------------------- priorities
-    def matrix(
+    def build_matrix(
         self,
         spec: str | Sequence[Sequence[str]] | PriorityMatrix | None,
         *,
         removed: Iterable[str] = (),
         soft: Mapping[tuple[str, str], float] | None = None,
         base: PriorityMatrix | None = None,
+        complete: bool = True,
     ) -> PriorityMatrix:
-        """A priority matrix over this stack's tasks from chains, soft entries and removals."""
+        """A priority matrix over this stack's tasks from chains, soft entries and removals.
+
+        With ``complete`` (default), every task must be mentioned: placed in a chain,
+        related by a soft entry, or removed. A task named alone (``"ee > posture, elbow"``)
+        is placed free of the others; a task left out is an error, so that a typo or a
+        forgotten task never silently becomes free.
+        """
         if isinstance(spec, PriorityMatrix):
             if sorted(spec.names) != sorted(self.names):
                 raise PriorityError(f"the matrix's tasks {list(spec.names)} differ from the stack's {list(self.names)}")
             return spec.reordered(self.names)
+        removed = list(removed)
+        if complete and spec is not None:
+            chains = parse_chains(spec) if isinstance(spec, str) else [list(c) for c in spec]
+            for n in [n for c in chains for n in c]:
+                self.task(n)  # an unknown name first: the error lists the valid ones
+            mentioned = {n for c in chains for n in c} | set(removed)
+            for i, j in soft or {}:
+                mentioned |= {i, j}
+            missing = [n for n in self.names if n not in mentioned]
+            if missing:
+                text = spec if isinstance(spec, str) else " , ".join(" > ".join(c) for c in chains)
+                raise PriorityError(
+                    f"the priority {text!r} does not mention task(s) {missing}: place every task in a chain, "
+                    f"or name it alone to keep it free of the others (e.g. {text + ', ' + missing[0]!r})"
+                )
         return PriorityMatrix.from_spec(self.names, spec, removed=removed, soft=soft, base=base)
 
     def set_priority(self, priority: str | PriorityMatrix, *, label: str | None = None) -> PriorityMatrix:
@@ -151,9 +173,9 @@ class TaskStack:
             raise PriorityError("add tasks before setting their priority")
         inactive = [n for n in self.names if n in self._inactive]
         if isinstance(priority, PriorityMatrix):
-            A = self.matrix(priority)
+            A = self.build_matrix(priority)
         else:
-            A = self.matrix(priority, removed=inactive)
+            A = self.build_matrix(priority, removed=inactive)
         default_label = priority if isinstance(priority, str) else A.describe()
         self._schedule = PrioritySchedule(A, label=label or default_label)
         return A
@@ -171,8 +193,8 @@ class TaskStack:
         return self._schedule
 
     @property
-    def current(self) -> PriorityMatrix:
-        """The matrix at the end of every scheduled transition."""
+    def final_priority(self) -> PriorityMatrix:
+        """The matrix once every scheduled transition has ended (where new transitions start)."""
         return self.schedule.final
 
     # ----------------------------------------------------------------- clock
@@ -233,7 +255,7 @@ class TaskStack:
         removed; a task that is removed and not re-inserted stays removed.
         """
         t1, t2 = self._check_window(start, duration)
-        cur = self.current
+        cur = self.final_priority
         remove, insert = list(remove), list(insert)
         for n in remove + insert:
             self.task(n)
@@ -244,7 +266,7 @@ class TaskStack:
             if not cur.is_removed(n):
                 raise PriorityError(f"cannot insert task {n!r}: it is active (only a removed task can be inserted)")
         if isinstance(priority, PriorityMatrix):
-            target = self.matrix(priority)
+            target = self.build_matrix(priority)
         else:
             still_removed = [n for n in self.names if cur.is_removed(n) and n not in insert]
             placed: set[str] = set()
@@ -259,7 +281,7 @@ class TaskStack:
                     raise PriorityError(
                         f"task {n!r} is removed; list it in insert=[...] to place it in the priority again"
                     )
-            target = self.matrix(
+            target = self.build_matrix(
                 chain_list, removed=sorted(set(remove) | set(still_removed), key=self.names.index), soft=soft, base=cur
             )
         text = priority if isinstance(priority, str) else target.describe()
@@ -273,7 +295,7 @@ class TaskStack:
     def swap(self, a: str, b: str, start: float | str, duration: float, *, label: str | None = None) -> PriorityMatrix:
         """Exchange the priorities of two tasks (``alpha_ab <-> alpha_ba``), eq. 7."""
         t1, t2 = self._check_window(start, duration)
-        target = self.current.swapped(a, b)
+        target = self.final_priority.swapped(a, b)
         self.schedule.add(target, t1, t2, label=label or f"swap {a}, {b}")
         return target
 
@@ -291,14 +313,14 @@ class TaskStack:
         """Move ``alpha[i, j]`` (and ``alpha[j, i] = 1 - value`` if complementary) to ``value``."""
         t1, t2 = self._check_window(start, duration)
         v = as_float(value, f"alpha[{i}, {j}]", low=0.0, high=1.0)
-        target = self.current.with_soft(i, j, v, complementary=complementary)
+        target = self.final_priority.with_soft(i, j, v, complementary=complementary)
         self.schedule.add(target, t1, t2, label=label or f"alpha[{i},{j}] = {v:g}")
         return target
 
     def remove(self, name: str, start: float | str, duration: float, *, label: str | None = None) -> PriorityMatrix:
         """Remove a task smoothly: ramp ``alpha_ii`` to 1 and release the tasks that yielded to it."""
         t1, t2 = self._check_window(start, duration)
-        target = self.current.removed(name)
+        target = self.final_priority.removed(name)
         self.schedule.add(target, t1, t2, label=label or f"{name} removed")
         return target
 
@@ -315,7 +337,7 @@ class TaskStack:
         """Insert a removed task smoothly: ``alpha_ii -> 0``, strictly above the tasks of
         ``above`` and strictly below those of ``below``."""
         t1, t2 = self._check_window(start, duration)
-        target = self.current.inserted(name, above=above, below=below)
+        target = self.final_priority.inserted(name, above=above, below=below)
         self.schedule.add(target, t1, t2, label=label or f"{name} inserted")
         return target
 

@@ -72,7 +72,7 @@ def test_binary_alphas_give_classical_projectors_along_an_lwr_trajectory(robot):
         Js = [t.compute(st, log["t"][k]).jacobian for t in sc.stack.tasks]
         J = np.vstack(Js)
         for spec in orders:
-            A = sc.stack.matrix(spec).values
+            A = sc.stack.build_matrix(spec).values
             P = sp.compute(J, A)
             for i in range(3):
                 above = [j for j in range(3) if A[i, j] == 1.0]

@@ -214,6 +214,15 @@ class QPController(Controller):
             raise UnknownNameError(formulation, FORMULATIONS, what="formulation")
         self.formulation = formulation
         self.needs_drift = formulation == "dynamics"
+        if formulation == "dynamics":
+            missing = [t.name for t in stack.tasks if t.accel_kp is None or t.accel_kd is None]
+            if missing:
+                from ..errors import GainError
+
+                raise GainError(
+                    f"the 'dynamics' formulation needs acceleration gains (accel_kp [1/s^2], accel_kd [1/s]) on "
+                    f"every task; task(s) {missing} have none (or use formulation='wrench')"
+                )
         if (
             isinstance(solver_max_iter, bool)
             or not isinstance(solver_max_iter, (int, np.integer))
