@@ -161,6 +161,76 @@ def _stats(us: np.ndarray) -> dict[str, float]:
     return {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)), "mean_us": float(np.mean(us))}
 
 
+def _binding_states(cycles: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """States of the tight-limits scenario (torque limits x0.2) where a limit binds: the QP
+    controller's own closed loop, keeping the cycles it had to solve."""
+    sc = load_scenario("icra2015-tight-limits")
+    ctrl = sc.controller("qp", solver_budget=None)
+    kept: list[tuple[np.ndarray, np.ndarray, float]] = []
+    sim = sc.simulation(ctrl)
+
+    def keep(t: float, res: Any) -> None:
+        if res.status == "ok":
+            kept.append((sim.data.qpos.copy(), sim.data.qvel.copy(), t))
+
+    # the state after the cycle: replayed at its own time, the limits bind there too
+    sim.run(min(sc.duration, 30.0), on_cycle=keep, log=False)
+    if len(kept) > cycles:
+        idx = np.unique(np.linspace(0, len(kept) - 1, cycles).astype(int))
+        kept = [kept[i] for i in idx]
+    return kept
+
+
+#: The compiled core's targets (issue "The compiled core"): median [us] per cycle.
+TARGETS = {
+    ("limits far", "analytical"): 6.0,
+    ("limits far", "qp/wrench"): 8.0,
+    ("limits far", "qp/dynamics"): 10.0,
+    ("limits binding, QP solved every cycle", "qp/wrench"): 15.0,
+    ("limits binding, QP solved every cycle", "qp/dynamics"): 20.0,
+}
+
+
+def core_rows(states, binding, *, reference_cycles: int = 1000) -> list[dict[str, Any]]:
+    """The compiled core against the reference implementation, on the same states: the
+    paper's sequence with the limits far, and cycles where a limit binds and the QP is
+    solved at every cycle. Medians and p99 of each, and their ratio."""
+    sc = load_scenario("icra2015-static")
+    tight = load_scenario("icra2015-tight-limits")
+    out = []
+    cases: list[tuple[str, str, Scenario, dict[str, Any], Any]] = [
+        ("limits far", "analytical", sc, {}, states),
+        ("limits far", "qp/wrench", sc, {"formulation": "wrench"}, states),
+        ("limits far", "qp/dynamics", sc, {"formulation": "dynamics"}, states),
+        ("limits binding, QP solved every cycle", "qp/wrench", tight,
+         {"formulation": "wrench", "skip_solve_when_feasible": False}, binding),
+        ("limits binding, QP solved every cycle", "qp/dynamics", tight,
+         {"formulation": "dynamics", "skip_solve_when_feasible": False}, binding),
+    ]  # fmt: skip
+    for case, name, scen, opts, sts in cases:
+        if not sts:
+            continue
+        backend = "analytical" if name == "analytical" else "qp"
+        row: dict[str, Any] = {"case": case, "controller": name, "cycles": len(sts), "target_us": TARGETS[(case, name)]}
+        variants: tuple[tuple[str, dict[str, Any]], ...] = (("compiled", {}), ("reference", {"compiled_cycle": False}))
+        for label, extra in variants:
+            if backend == "qp":
+                extra = dict(extra, solver_budget=None)  # the same work in both, whatever the machine does
+            ctrl = scen.controller(backend, **opts, **extra)
+            use = sts if label == "compiled" else sts[:reference_cycles]
+            for q, dq, t in use[:20]:
+                ctrl.compute(q, dq, t)
+            us = _time_cycles(ctrl.compute, use)
+            row[label] = _stats(us)
+            row[f"{label}_in_use"] = ctrl.compiled_cycle
+            if backend == "qp":
+                row[f"{label}_solved_fraction"] = ctrl.solves / max(ctrl.cycles, 1)
+        row["ratio"] = row["reference"]["median_us"] / row["compiled"]["median_us"]
+        row["meets_target"] = row["compiled"]["median_us"] <= row["target_us"]
+        out.append(row)
+    return out
+
+
 def stage_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray, float]]) -> list[dict[str, Any]]:
     """Median time of each stage of ``ctrl``'s cycle over ``states`` (where the time goes).
 
@@ -243,6 +313,7 @@ def run_benchmark(
         "soft": [s for s in states if sc.stack.schedule.in_transition(s[2])],
     }
     record: dict[str, Any] = {"machine": machine_info(), "cycles": len(states), "rows": []}
+    record["core"] = core_rows(states, _binding_states(min(cycles, 2000)))
 
     def add(name: str, fn: Callable, sts: Sequence, **extra: Any) -> dict[str, Any]:
         for q, dq, t in sts[:20]:  # warm up (first-use compilation, caches)
@@ -358,8 +429,25 @@ def format_table(record: dict[str, Any]) -> str:
     m = record["machine"]
     lines = [
         f"gproj-qp bench  {m['date']}  {m['cpu']} ({m['cores']} cores), Python {m['python']}, gproj_qp {m['gproj_qp']}",
-        f"projector kernel: {m['projector_kernel']}",
+        f"control cycle: {m['projector_kernel']}",
         "",
+    ]
+    if record.get("core"):
+        lines += [
+            "the compiled core against the reference implementation, the same states, per control cycle:",
+            f"  {'case':<40} {'controller':<12} {'compiled median/p99 [us]':>25} {'reference median/p99 [us]':>26} "
+            f"{'ratio':>7} {'target':>8}",
+        ]
+        for r in record["core"]:
+            c, ref = r["compiled"], r["reference"]
+            mark = "met" if r["meets_target"] else "missed"
+            lines.append(
+                f"  {r['case']:<40} {r['controller']:<12} {c['median_us']:>12.1f} / {c['p99_us']:<10.1f} "
+                f"{ref['median_us']:>12.1f} / {ref['p99_us']:<11.1f} {r['ratio']:>6.1f}x "
+                f"{r['target_us']:>5.0f} us {mark}"
+            )
+        lines.append("")
+    lines += [
         f"{'per control cycle (LWR paper stack: posture 7 + ee 3 + elbow 3)':<58} "
         f"{'median':>9} {'p99':>9} {'vs naive':>9}",
         f"{'':<58} {'[us]':>9} {'[us]':>9} {'[x]':>9}",

@@ -410,5 +410,5 @@ class Simulation:
         writer.set(row, "iterations", res.iterations)
         writer.set(row, "fallback", float(res.fallback))
         writer.set(row, "unconstrained", float(res.status == "unconstrained"))
-        writer.set(row, "n_active", len(res.active))
+        writer.set(row, "n_active", res.n_active)
         return row

@@ -117,7 +117,8 @@ class _FlakySolver(ProxQPSolver):
 def test_a_failing_solver_is_flagged_with_its_reason():
     sc = load_scenario("joint-limit")  # the joint bounds bind within a second
     solver = _FlakySolver()
-    ctrl = sc.controller("qp", solver=solver, solver_budget=None)
+    # every constrained cycle calls the solver (not the previous cycle's active set)
+    ctrl = sc.controller("qp", solver=solver, solver_budget=None, warm_active_set=False)
     assert not ctrl.compiled_cycle  # a subclass of the compiled ProxQP: the Python path runs it
     solver.calls = 0  # the set-up's warm-up solve
     sim = sc.simulation(ctrl)

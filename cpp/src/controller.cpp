@@ -7,11 +7,12 @@
 #include <cstdio>
 #include <cstring>
 #include <limits>
+#include <map>
 #include <sstream>
 #include <stdexcept>
 
 #include <Eigen/Cholesky>
-#include <pinocchio/algorithm/compute-all-terms.hpp>
+#include <pinocchio/algorithm/crba.hpp>
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
@@ -53,7 +54,7 @@ struct Controller::Impl {
   std::vector<Vec> ff, tp, tv, ta;
   std::vector<Eigen::Matrix3d> Rd;
   std::vector<bool> has_accel;
-  std::vector<Mat> J6, dJ6;
+  std::vector<Eigen::Matrix<double, 6, Eigen::Dynamic>> J6, dJ6;
   // cycle state
   Vec q, v, q_safe, drift, B, factors, lo, hi;
   Mat M, Minv, G, K, Mt, Sdyn;
@@ -64,6 +65,14 @@ struct Controller::Impl {
   std::vector<Vec> fblk, adblk;
   std::vector<Eigen::LLT<Mat>> lltblk;
   Vec rank_r, rank_ex, tmp_n, tmp_n2;
+  // active-set solves (exact optimum of a guessed active set), preallocated
+  Vec asD, asY0, asY, asX, asCp, asLam, asR;
+  Mat asHi, asCs, asHiCt, asS;
+  std::map<int, Mat> asHb;
+  std::map<int, Eigen::LLT<Mat>> asLLT;
+  Eigen::LDLT<Mat> asLDLT;
+  std::vector<int> asSide, asPrev, asIdx;
+  bool asWarm = false, as_ok = false;
   std::vector<double> alpha_last;
   Eigen::LLT<Mat> llt;
   Clock::time_point t_start;
@@ -107,6 +116,8 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
     }
     if (t.type != kPosture && (t.frame < 0 || t.frame >= (int)model->nframes))
       throw std::invalid_argument("frame task: frame id out of range");
+    if (t.type != kPosture && std::find(frames_.begin(), frames_.end(), t.frame) == frames_.end())
+      frames_.push_back(t.frame);
     if (d <= 0) throw std::invalid_argument("a task needs at least one row");
     sizes.push_back(d);
     m_ += d;
@@ -145,8 +156,8 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
     s.tv.push_back(Vec::Zero(td));
     s.ta.push_back(Vec::Zero(td));
     s.Rd.push_back(Eigen::Matrix3d::Identity());
-    s.J6.push_back(Mat::Zero(6, n));
-    s.dJ6.push_back(Mat::Zero(6, n));
+    s.J6.push_back(Eigen::Matrix<double, 6, Eigen::Dynamic>::Zero(6, n));
+    s.dJ6.push_back(Eigen::Matrix<double, 6, Eigen::Dynamic>::Zero(6, n));
     s.Hblk.push_back(Mat::Zero(n, n));
     s.JWblk.push_back(Mat::Zero(n, d));
     s.Tblk.push_back(Mat::Zero(d, d));
@@ -184,6 +195,26 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
   active = Eigen::VectorXi::Zero(n_in_);
   row_lo = row_hi = row_val = Vec::Zero(n_in_);
   if (o_.mode == kDynamics) s.Sdyn = Mat::Zero(n, (Eigen::Index)nt_ * n);
+  // the QP Hessian's diagonal blocks: one per task (wrench: its rows; dynamics: its nv
+  // joint accelerations), then one per slack
+  if (o_.mode == kWrench)
+    for (int i = 0; i < nt_; ++i) hblocks_.emplace_back(row0_[i], row0_[i + 1] - row0_[i]);
+  if (o_.mode == kDynamics)
+    for (int i = 0; i < nt_; ++i) hblocks_.emplace_back(i * n, n);
+  for (int k = 0; k < ns_; ++k) hblocks_.emplace_back(nx_ - ns_ + k, 1);
+  for (const auto& blk : hblocks_) {
+    s.asHb[blk.second] = Mat::Zero(blk.second, blk.second);
+    s.asLLT.emplace(blk.second, Eigen::LLT<Mat>(blk.second));
+  }
+  s.asD = s.asY0 = s.asY = s.asX = Vec::Zero(nx_);
+  s.asCp = s.asLam = s.asR = Vec::Zero(n_in_);
+  s.asHi = Mat::Zero(nx_, nx_);
+  s.asCs = Mat::Zero(n_in_, nx_);
+  s.asHiCt = Mat::Zero(nx_, n_in_);
+  s.asS = Mat::Zero(n_in_, n_in_);
+  s.asLDLT = Eigen::LDLT<Mat>(n_in_);
+  s.asSide.assign(n_in_, 0);
+  s.asPrev.assign(n_in_, 0);
 }
 
 Controller::~Controller() = default;
@@ -217,6 +248,7 @@ void Controller::set_rotation(int i, const double* R) {
 void Controller::reset() {
   impl_->qp.reset();
   impl_->qp_warm = false;
+  impl_->asWarm = false;
   solves = 0;
 }
 
@@ -232,12 +264,17 @@ bool Controller::update_model(const double* q, const double* v) {
   Data& data = s.data;
   if (o_.mode == kAnalytical) {
     pinocchio::computeJointJacobians(model, data, s.q);
-    pinocchio::updateFramePlacements(model, data);
+    for (int f : frames_) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);
     pinocchio::computeGeneralizedGravity(model, data, s.q);
   } else {
-    pinocchio::computeAllTerms(model, data, s.q, s.v);
-    pinocchio::updateFramePlacements(model, data);
+    // what computeAllTerms gives the reference (M, h, g, joint Jacobians, frames), without
+    // the terms it adds that no formulation uses (centre of mass, energies): 3.2 -> 2.6 us
+    pinocchio::computeJointJacobians(model, data, s.q);
+    for (int f : frames_) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);  // the tasks' only
+    pinocchio::crba(model, data, s.q);
     data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
+    pinocchio::nonLinearEffects(model, data, s.q, s.v);
+    if (o_.mode == kWrench) pinocchio::computeGeneralizedGravity(model, data, s.q);
     if (o_.mode == kDynamics) pinocchio::computeJointJacobiansTimeVariation(model, data, s.q, s.v);
   }
   gravity = data.g;
@@ -268,21 +305,22 @@ bool Controller::task_terms() {
       dr.setZero();
       ad = s.ta[i];
     } else {
-      Mat& J6 = s.J6[i];
+      auto& J6 = s.J6[i];
       J6.setZero();
       pinocchio::getFrameJacobian(model, data, (pinocchio::FrameIndex)t.frame, pinocchio::LOCAL_WORLD_ALIGNED, J6);
       Eigen::Matrix<double, 6, 1> a6 = Eigen::Matrix<double, 6, 1>::Zero();
       if (accel) {
-        Mat& dJ6 = s.dJ6[i];
+        auto& dJ6 = s.dJ6[i];
         dJ6.setZero();
         pinocchio::getFrameJacobianTimeVariation(model, data, (pinocchio::FrameIndex)t.frame,
                                                  pinocchio::LOCAL_WORLD_ALIGNED, dJ6);
-        a6 = dJ6 * s.v;
+        a6.noalias() = dJ6 * s.v;
       }
       const pinocchio::SE3& oMf = data.oMf[(size_t)t.frame];
       if (t.type == kPosition) {
         const Eigen::Vector3d p = oMf.translation();
-        const Eigen::Vector3d vel = J6.topRows(3) * s.v;
+        Eigen::Vector3d vel;
+        vel.noalias() = J6.topRows(3) * s.v;
         for (int k = 0; k < d; ++k) {
           const int a = t.rows[k];
           e[k] = s.tp[i][a] - p[a];
@@ -292,7 +330,8 @@ bool Controller::task_terms() {
           ad[k] = s.ta[i][a];
         }
       } else {
-        const Eigen::Vector3d w = J6.bottomRows(3) * s.v;
+        Eigen::Vector3d w;
+        w.noalias() = J6.bottomRows(3) * s.v;
         const Eigen::Vector3d eo = pinocchio::log3(Eigen::Matrix3d(s.Rd[i] * oMf.rotation().transpose()));
         if (t.type == kOrientation) {
           e = eo;
@@ -302,7 +341,8 @@ bool Controller::task_terms() {
           ad.setZero();
         } else {
           const Eigen::Vector3d p = oMf.translation();
-          const Eigen::Vector3d vel = J6.topRows(3) * s.v;
+          Eigen::Vector3d vel;
+          vel.noalias() = J6.topRows(3) * s.v;
           e.head<3>() = s.tp[i] - p;
           e.tail<3>() = eo;
           de.head<3>() = s.tv[i] - vel;
@@ -315,12 +355,17 @@ bool Controller::task_terms() {
       }
     }
     // PD laws (gproj_qp/tasks/base.py): w = Kp e + Kd de + w_ff; a* = xdd_d + Kp^a e + Kd^a de
+    auto w = W.segment(r0, d);
     if (accel) {
       if (!s.has_accel[i]) return false;
-      W.segment(r0, d) = ad + s.kpa[i] * e + s.kda[i] * de;
-      s.B.segment(r0, d) = W.segment(r0, d) - dr;
+      w = ad;
+      w.noalias() += s.kpa[i] * e;
+      w.noalias() += s.kda[i] * de;
+      s.B.segment(r0, d) = w - dr;
     } else {
-      W.segment(r0, d) = s.kp[i] * e + s.kd[i] * de + s.ff[i];
+      w.noalias() = s.kp[i] * e;
+      w.noalias() += s.kd[i] * de;
+      w += s.ff[i];
     }
   }
   return all_finite(E.data(), m_) && all_finite(dE.data(), m_) && all_finite(W.data(), m_) &&
@@ -583,6 +628,22 @@ int Controller::solve_qp(const Vec& /*x_guess*/) {
   ++solves;
   iterations = 0;
   polished = false;
+  solved_by_active_set = false;
+  prepare_active_set();
+  // the previous cycle's active set, kept if it is still optimal (exactly: the KKT
+  // conditions are checked): consecutive cycles rarely change it, and then no solver runs
+  if (s.asWarm && o_.warm_active_set) {
+    std::vector<int> side = s.asPrev;
+    int passes = 0;
+    if (active_set(side, passes)) {
+      s.asPrev = side;
+      iterations = passes;
+      polished = solved_by_active_set = true;
+      solve_time = seconds_since(t0);
+      mark_active();
+      return kSolved;
+    }
+  }
   const double budget = o_.budget;
   // the solver gets 3/4 of the budget; the rest tells an infeasible problem from a slow one
   auto out_of_time = [&]() { return budget > 0.0 && seconds_since(t0) > 0.75 * budget; };
@@ -611,6 +672,8 @@ int Controller::solve_qp(const Vec& /*x_guess*/) {
     if (st == px::QPSolverOutput::PROXQP_SOLVED) {
       x = s.qp->results.x;
       polished = polish();
+      s.asWarm = polished;
+      if (polished) s.asPrev = s.asSide;
       solve_time = seconds_since(t0);
       mark_active();
       return kSolved;
@@ -635,10 +698,13 @@ int Controller::solve_qp(const Vec& /*x_guess*/) {
     s.qp_warm = true;
     x = s.qp->results.x;
     polished = polish();
+    s.asWarm = polished;
+    if (polished) s.asPrev = s.asSide;
     solve_time = seconds_since(t0);
     mark_active();
     return kSolved;
   }
+  s.asWarm = false;
   solve_time = seconds_since(t0);
   s.qp.reset();  // a failed solve must not poison the next warm start
   s.qp_warm = false;
@@ -686,53 +752,70 @@ int Controller::solve_qp(const Vec& /*x_guess*/) {
   return kSolverFailed;
 }
 
-// gproj_qp/controllers/qp_problem.py: polish. The solver's answer is accurate to its
-// tolerance; on the rows it leaves at a bound, the exact optimum solves an equality-
-// constrained QP (in variables scaled to a unit Hessian diagonal, by the Schur complement
-// of the Cholesky-factored Hessian). Rows that the exact point violates join the set, rows
-// whose multiplier has the wrong sign leave it (at most 4 passes); if that does not settle,
-// or a system is singular, the solver's answer is kept.
-bool Controller::polish() {
-  const int nx = nx_, ni = n_in_;
-  if (ni == 0 || nx == 0) return false;
-  const Vec D = H_.diagonal().cwiseMax(1e-300).cwiseSqrt().cwiseInverse();
-  const Mat Hs = D.asDiagonal() * H_ * D.asDiagonal();
-  Eigen::LLT<Mat> llt(Hs);
-  if (llt.info() != Eigen::Success) return false;
-  const Mat Cs = C_ * D.asDiagonal();
-  const Vec y0 = llt.solve(-(D.cwiseProduct(gq_)));
-  const Mat HiCt = llt.solve(Cs.transpose());  // nx x ni
-  std::vector<int> side(ni, 0);
-  const Vec cx = C_ * x;
-  for (int k = 0; k < ni; ++k) {
-    const bool fl = std::isfinite(l_[k]), fu = std::isfinite(u_[k]);
-    if (fu && u_[k] - cx[k] <= 1e-6 * (1.0 + std::fabs(u_[k]))) side[k] = 1;
-    if (fl && cx[k] - l_[k] <= 1e-6 * (1.0 + std::fabs(l_[k]))) side[k] = -1;
-    if (fl && fu && l_[k] == u_[k]) side[k] = 2;
+// gproj_qp/controllers/qp_problem.py: active_set_solve. Given a guess of the rows at a
+// bound (side: -1 lower, 1 upper, 2 both, 0 free), the exact optimum with those rows held
+// as equalities solves an equality-constrained QP; it is computed in variables scaled to a
+// unit Hessian diagonal, through the Schur complement of the block-diagonal Hessian's
+// inverse. Rows the exact point violates (by more than 1e-9 (1 + |bound|)) join the set,
+// rows whose multiplier has the wrong sign leave it, for at most 4 passes. True (x and side
+// set) when that settles: the KKT conditions then hold and x is the QP's unique optimum.
+void Controller::prepare_active_set() {
+  Impl& s = *impl_;
+  s.asD = H_.diagonal().cwiseMax(1e-300).cwiseSqrt().cwiseInverse();
+  s.asCs.noalias() = C_ * s.asD.asDiagonal();
+  s.as_ok = true;
+  // the Hessian is block diagonal: its inverse, y0 = -H^-1 g and H^-1 C^T block by block
+  for (const auto& blk : hblocks_) {
+    const int b0 = blk.first, bn = blk.second;
+    Mat& Hb = s.asHb[bn];
+    Hb.noalias() = s.asD.segment(b0, bn).asDiagonal() * H_.block(b0, b0, bn, bn) * s.asD.segment(b0, bn).asDiagonal();
+    Eigen::LLT<Mat>& llt = s.asLLT[bn];
+    llt.compute(Hb);
+    if (llt.info() != Eigen::Success) {
+      s.as_ok = false;
+      return;
+    }
+    auto y0 = s.asY0.segment(b0, bn);
+    y0 = -(s.asD.segment(b0, bn).cwiseProduct(gq_.segment(b0, bn)));
+    llt.solveInPlace(y0);
+    auto hict = s.asHiCt.middleRows(b0, bn);
+    hict = s.asCs.middleCols(b0, bn).transpose();
+    llt.solveInPlace(hict);
   }
-  std::vector<int> idx;
+}
+
+bool Controller::active_set(std::vector<int>& side, int& passes) {
+  Impl& s = *impl_;
+  const int nx = nx_, ni = n_in_;
+  passes = 0;
+  if (ni == 0 || nx == 0 || !s.as_ok) return false;
+  std::vector<int>& idx = s.asIdx;
   for (int pass = 0; pass < 4; ++pass) {
+    ++passes;
     idx.clear();
     for (int k = 0; k < ni; ++k)
       if (side[k] != 0) idx.push_back(k);
     const int na = (int)idx.size();
-    Vec y = y0, lam(na);
+    Vec& y = s.asY;
+    y = s.asY0;
+    auto lam = s.asLam.head(na);
     if (na > 0) {
-      Mat S(na, na);
-      Vec r(na);
+      auto S = s.asS.topLeftCorner(na, na);
+      auto r = s.asR.head(na);
       for (int a = 0; a < na; ++a) {
         const double b = side[idx[a]] == -1 ? l_[idx[a]] : u_[idx[a]];
-        r[a] = Cs.row(idx[a]).dot(y0) - b;
-        for (int c = 0; c < na; ++c) S(a, c) = Cs.row(idx[a]).dot(HiCt.col(idx[c]));
+        r[a] = s.asCs.row(idx[a]).dot(s.asY0) - b;
+        for (int c = 0; c < na; ++c) S(a, c) = s.asCs.row(idx[a]).dot(s.asHiCt.col(idx[c]));
       }
-      Eigen::LDLT<Mat> ldlt(S);
-      if (ldlt.info() != Eigen::Success) return false;
-      lam = ldlt.solve(r);
+      s.asLDLT.compute(S);
+      if (s.asLDLT.info() != Eigen::Success) return false;
+      lam = s.asLDLT.solve(r);
       if (!((S * lam - r).norm() <= 1e-9 * (1.0 + r.norm())) || !all_finite(lam.data(), na)) return false;
-      for (int a = 0; a < na; ++a) y.noalias() -= HiCt.col(idx[a]) * lam[a];
+      for (int a = 0; a < na; ++a) y.noalias() -= s.asHiCt.col(idx[a]) * lam[a];
     }
-    const Vec xp = D.cwiseProduct(y);
-    const Vec cp = C_ * xp;
+    Vec& xp = s.asX;
+    xp = s.asD.cwiseProduct(y);
+    s.asCp.noalias() = C_ * xp;
     bool changed = false;
     const double lmax = na ? lam.cwiseAbs().maxCoeff() : 0.0;
     const double tol_lam = 1e-9 * (1.0 + lmax);
@@ -745,10 +828,10 @@ bool Controller::polish() {
     }
     for (int k = 0; k < ni; ++k) {
       if (side[k] != 0) continue;
-      if (std::isfinite(l_[k]) && cp[k] < l_[k] - 1e-9 * (1.0 + std::fabs(l_[k]))) {
+      if (std::isfinite(l_[k]) && s.asCp[k] < l_[k] - 1e-9 * (1.0 + std::fabs(l_[k]))) {
         side[k] = -1;
         changed = true;
-      } else if (std::isfinite(u_[k]) && cp[k] > u_[k] + 1e-9 * (1.0 + std::fabs(u_[k]))) {
+      } else if (std::isfinite(u_[k]) && s.asCp[k] > u_[k] + 1e-9 * (1.0 + std::fabs(u_[k]))) {
         side[k] = 1;
         changed = true;
       }
@@ -760,6 +843,26 @@ bool Controller::polish() {
     }
   }
   return false;
+}
+
+// the rows a solver's answer x leaves at a finite bound (within 1e-6 (1 + |bound|))
+void Controller::sides_from_x(std::vector<int>& side) const {
+  const Vec cx = C_ * x;
+  for (int k = 0; k < n_in_; ++k) {
+    side[k] = 0;
+    const bool fl = std::isfinite(l_[k]), fu = std::isfinite(u_[k]);
+    if (fu && u_[k] - cx[k] <= 1e-6 * (1.0 + std::fabs(u_[k]))) side[k] = 1;
+    if (fl && cx[k] - l_[k] <= 1e-6 * (1.0 + std::fabs(l_[k]))) side[k] = -1;
+    if (fl && fu && l_[k] == u_[k]) side[k] = 2;
+  }
+}
+
+// polish: the exact optimum on the active set of the solver's answer
+bool Controller::polish() {
+  Impl& s = *impl_;
+  sides_from_x(s.asSide);
+  int passes = 0;
+  return active_set(s.asSide, passes);
 }
 
 // gproj_qp/controllers/qp_problem.py: elastic_check. min 1/2 ||s||^2 + mu/2 ||x||^2
@@ -826,6 +929,7 @@ std::string Controller::row_label(int k) const {
 }
 
 void Controller::mark_active() {
+  n_active = 0;
   if (n_in_ == 0) return;
   row_val.noalias() = C_ * x;
   row_lo = l_;
@@ -835,14 +939,19 @@ void Controller::mark_active() {
     active[k] = 0;
     if (row_val[k] - l_[k] <= tol * (1.0 + std::fabs(l_[k]))) active[k] = -1;
     if (u_[k] - row_val[k] <= tol * (1.0 + std::fabs(u_[k]))) active[k] = active[k] == -1 ? 2 : 1;
+    n_active += active[k] == 0 ? 0 : (active[k] == 2 ? 2 : 1);
   }
 }
 
 // Why the limits cannot hold the robot, when the reason is knowable: gravity alone asks
 // more than a joint's torque limit.
-std::string Controller::gravity_diagnosis() const {
-  const Impl& s = *impl_;
+std::string Controller::gravity_diagnosis() {
+  Impl& s = *impl_;
   if (!o_.torque_limits) return "";
+  if (o_.mode == kDynamics) {  // its cycle does not compute g on its own
+    pinocchio::computeGeneralizedGravity(*s.model, s.data_safe, s.q);
+    gravity = s.data_safe.g;
+  }
   std::ostringstream os;
   bool any = false;
   for (int j = 0; j < nv_; ++j) {
@@ -878,6 +987,7 @@ int Controller::step(const double* q, const double* v, const double* alpha) {
   status.clear();
   message.clear();
   iterations = 0;
+  n_active = 0;
   solve_time = 0.0;
   if (n_in_) active.setZero();
   if (!update_model(q, v))

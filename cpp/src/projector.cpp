@@ -137,7 +137,7 @@ void span_projector_impl(const double* Jn, int n, const int* rows, int k, double
   }
   std::memset(Pi, 0, sizeof(double) * (size_t)n * n);
   if (kk == 0) return;
-  if (kk > n) {
+  if (kk >= n) {  // as many rows as columns or more: reduce to n x n, maybe prove Pi = I
     kk = householder_rows(R, kk, n);
     if (well_conditioned(R, n, band > rtol ? band : rtol, nrm)) {
       for (int a = 0; a < n; ++a) Pi[(size_t)a * n + a] = 1.0;

@@ -34,15 +34,7 @@ class AnalyticalController(Controller):
         cyc = self._cycle
         if cyc.run(q, dq, t, alpha) < 0:
             return None  # a non-finite state or torque: the Python path diagnoses it
-        rows = self._rows
-        E, W = cyc.E.copy(), cyc.W.copy()
-        return ControlResult(
-            cyc.tau.copy(),
-            status="ok",
-            task_commands=[W[r] for r in rows],
-            task_errors=[E[r] for r in rows],
-            alpha=alpha,
-        )
+        return ControlResult._compiled(cyc.tau.copy(), "ok", cyc.E.copy(), cyc.W.copy(), self._rows, alpha)
 
     def _command(self, inputs: CycleInputs) -> ControlResult:
         P = inputs.projectors

@@ -18,7 +18,7 @@ import logging
 import math
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -48,31 +48,167 @@ def _as_time(t: Any) -> float:
     return float(t)
 
 
-@dataclass
 class ControlResult:
-    """The output of one control cycle."""
+    """The output of one control cycle.
 
-    tau: np.ndarray  #: commanded joint torque [N m]
-    status: str  #: "ok", "unconstrained" (QP: no constraint active), or a fallback reason
-    fallback: bool = False  #: True if ``tau`` is the safe torque
-    compute_time: float = 0.0  #: wall time of the whole cycle [s]
-    solve_time: float = 0.0  #: wall time of the QP solve [s] (0 if none)
-    iterations: int = 0  #: solver iterations
-    active: tuple[str, ...] = ()  #: labels of active constraint rows
-    message: str = ""
-    task_errors: list[np.ndarray] = field(default_factory=list)  #: e_i per task (task units)
-    task_commands: list[np.ndarray] = field(default_factory=list)  #: w_i [N, N m] or a_i* [m/s^2, rad/s^2]
-    ddq: np.ndarray | None = None  #: predicted joint acceleration [rad/s^2] (QP backends)
-    #: the dynamics formulation's per-task joint accelerations ddq_i [rad/s^2] (ddq = sum P_i ddq_i)
-    task_accelerations: list[np.ndarray] | None = None
-    alpha: np.ndarray | None = None  #: priority matrix used
-    #: joints whose gravity torque exceeds their limit at this configuration, as
-    #: ``(joint, needed [N m], limit [N m])``: the limits cannot hold the robot there
-    gravity_exceeds: tuple[tuple[str, float, float], ...] = ()
+    Attributes:
+        tau: commanded joint torque [N m].
+        status: ``"ok"`` (a QP was solved), ``"unconstrained"`` (QP: no constraint active;
+            analytical: always ``"ok"``), or the reason of a fallback.
+        fallback: True if ``tau`` is the safe torque (see ``Controller.safe_torque``).
+        compute_time, solve_time: wall time of the whole cycle and of the QP solve [s].
+        iterations: solver iterations (or active-set passes when no solver ran).
+        active: labels of the QP's active constraint rows (``"tau[j2]<="``).
+        message: why the cycle failed, in a sentence ('' otherwise).
+        task_errors: ``e_i`` per task (task units); task_commands: ``w_i`` [N, N m] or
+            ``a_i*`` [m/s^2, rad/s^2]; task_accelerations: the dynamics formulation's
+            ``ddq_i`` [rad/s^2] (``ddq = sum P_i ddq_i``).
+        ddq: predicted joint acceleration [rad/s^2] (QP backends).
+        alpha: the priority matrix used.
+        gravity_exceeds: ``(joint, needed [N m], limit [N m])`` for every joint whose
+            gravity torque exceeds its limit (the limits cannot hold the robot there).
+
+    The per-task lists of a compiled cycle are split from its flat arrays on first access.
+    """
+
+    __slots__ = (
+        "_active",
+        "_commands",
+        "_errors",
+        "_flat",
+        "_label_fn",
+        "_n_active",
+        "_task_acc",
+        "alpha",
+        "compute_time",
+        "ddq",
+        "fallback",
+        "gravity_exceeds",
+        "iterations",
+        "message",
+        "solve_time",
+        "status",
+        "tau",
+    )
+
+    def __init__(
+        self,
+        tau: np.ndarray,
+        status: str,
+        fallback: bool = False,
+        compute_time: float = 0.0,
+        solve_time: float = 0.0,
+        iterations: int = 0,
+        active: tuple[str, ...] | None = (),
+        message: str = "",
+        task_errors: list[np.ndarray] | None = None,
+        task_commands: list[np.ndarray] | None = None,
+        ddq: np.ndarray | None = None,
+        task_accelerations: list[np.ndarray] | None = None,
+        alpha: np.ndarray | None = None,
+        gravity_exceeds: tuple[tuple[str, float, float], ...] = (),
+    ) -> None:
+        self.tau = tau
+        self.status = status
+        self.fallback = fallback
+        self.compute_time = compute_time
+        self.solve_time = solve_time
+        self.iterations = iterations
+        self._active = active
+        self.message = message
+        self._errors = task_errors
+        self._commands = task_commands
+        self.ddq = ddq
+        self._task_acc = task_accelerations
+        self.alpha = alpha
+        self.gravity_exceeds = gravity_exceeds
+        self._flat: tuple[Any, ...] | None = None
+        self._label_fn: Any = None
+        self._n_active = -1
+
+    @classmethod
+    def _compiled(
+        cls, tau: np.ndarray, status: str, E: np.ndarray, W: np.ndarray, rows: Any, alpha: np.ndarray
+    ) -> ControlResult:
+        """A compiled cycle's result: flat task arrays, split into lists when read."""
+        res = cls.__new__(cls)
+        res.tau = tau
+        res.status = status
+        res.fallback = False
+        res.compute_time = res.solve_time = 0.0
+        res.iterations = 0
+        res._active = ()
+        res.message = ""
+        res._errors = res._commands = res._task_acc = None
+        res.ddq = None
+        res.alpha = alpha
+        res.gravity_exceeds = ()
+        res._flat = (E, W, None, rows, 0)
+        res._label_fn = None
+        res._n_active = -1
+        return res
+
+    @property
+    def task_errors(self) -> list[np.ndarray]:
+        if self._errors is None:
+            f = self._flat
+            self._errors = [] if f is None else [f[0][r] for r in f[3]]
+        return self._errors
+
+    @task_errors.setter
+    def task_errors(self, value: list[np.ndarray]) -> None:
+        self._errors = value
+
+    @property
+    def task_commands(self) -> list[np.ndarray]:
+        if self._commands is None:
+            f = self._flat
+            self._commands = [] if f is None else [f[1][r] for r in f[3]]
+        return self._commands
+
+    @task_commands.setter
+    def task_commands(self, value: list[np.ndarray]) -> None:
+        self._commands = value
+
+    @property
+    def task_accelerations(self) -> list[np.ndarray] | None:
+        if self._task_acc is None and self._flat is not None and self._flat[2] is not None:
+            Y, n = self._flat[2], self._flat[4]
+            self._task_acc = [Y[i * n : (i + 1) * n] for i in range(Y.shape[0] // n)]
+        return self._task_acc
+
+    @task_accelerations.setter
+    def task_accelerations(self, value: list[np.ndarray] | None) -> None:
+        self._task_acc = value
+
+    @property
+    def active(self) -> tuple[str, ...]:
+        if self._label_fn is not None:
+            self._active = self._label_fn()
+            self._label_fn = None
+        return self._active or ()
+
+    @active.setter
+    def active(self, value: tuple[str, ...]) -> None:
+        self._active = value
+        self._label_fn = None
+        self._n_active = -1
+
+    @property
+    def n_active(self) -> int:
+        """How many constraint rows are active (without building their labels)."""
+        if self._n_active >= 0 and self._label_fn is not None:
+            return self._n_active
+        return len(self.active)
 
     @property
     def ok(self) -> bool:
         return not self.fallback
+
+    def __repr__(self) -> str:
+        tau = np.array2string(self.tau, precision=4)
+        msg = f", message={self.message!r}" if self.message else ""
+        return f"ControlResult(status={self.status!r}, fallback={self.fallback}, tau={tau}{msg})"
 
 
 @dataclass
@@ -158,6 +294,7 @@ class Controller(ABC):
         self.robot = robot
         self.stack = stack
         self.nv = robot.nv
+        self._shape = (robot.nv,)
         self.on_fault = on_fault
         self.torque_limit_scale = as_float(torque_limit_scale, "torque_limit_scale", low=0.0, high=10.0, low_open=True)
         self.tau_limit = readonly(robot.tau_max * self.torque_limit_scale)
@@ -256,18 +393,21 @@ class Controller(ABC):
             t = _as_time(t)
         if not math.isfinite(t):
             raise NonFiniteError(f"t must be a finite time [s], got {t}")
-        q = np.asarray(q, dtype=float)
-        dq = np.asarray(dq, dtype=float)
-        if q.shape != (self.nv,) or dq.shape != (self.nv,):
+        if type(q) is not np.ndarray or q.dtype != np.float64:
+            q = np.asarray(q, dtype=float)
+        if type(dq) is not np.ndarray or dq.dtype != np.float64:
+            dq = np.asarray(dq, dtype=float)
+        if q.shape != self._shape or dq.shape != self._shape:
             raise ShapeError(f"q and dq must have shape ({self.nv},), got {q.shape} and {dq.shape}")
         self.cycles += 1
-        self.stack.note_cycle(t)
-        self._last_compiled = False
+        stack = self.stack
+        if stack._clock is None or t > stack._clock:
+            stack._clock = t  # the stack's clock: no transition may start before it
         res: ControlResult | None = None
         if self._cycle is not None:  # checks q and dq itself
             res = self._compiled(q, dq, t)
-            self._last_compiled = res is not None
             # None: a non-finite state or torque, a non-PD M: the Python path diagnoses it
+        self._last_compiled = res is not None
         if res is None:
             res = self._python_cycle(q, dq, t)
         return self._finish(res, q, t, t_start)
@@ -308,7 +448,7 @@ class Controller(ABC):
                 raise ControlFault(f"control cycle at t = {t:.4f} s failed ({res.status}): {res.message}", result=res)
         else:
             self._safe_q[:] = q
-            self._last_good_tau = res.tau.copy()
+            self._last_good_tau = res.tau  # a fresh array of this cycle's own
             self._fault_streak = 0
         res.compute_time = time.perf_counter() - t_start
         return res

@@ -98,10 +98,11 @@ class CoreCycle:
         self.c = mod.Controller(core_model(robot), [_spec(mod, t) for t in self.tasks], options)
         self.accel = options.mode == 2
         nt = len(self.tasks)
-        self._bound: list[tuple[Any, ...] | None] = [None] * nt
+        self._revs: list[int] = [-1] * nt  # each task's revision when it was handed to the core
         self._has_target = [not isinstance(t, OrientationTask) for t in self.tasks]
         self._has_rotation = [isinstance(t, (OrientationTask, PoseTask)) for t in self.tasks]
         self._moving = [False] * nt
+        self._moving_tasks: list[tuple[int, Any]] = []
         self.tau, self.E, self.W, self.Y, self.ddq = self.c.tau, self.c.E, self.c.W, self.c.Y, self.c.ddq
         self.active = self.c.active
 
@@ -126,34 +127,32 @@ class CoreCycle:
         if target is not None and not self._moving[i]:
             p, v, a = target.sample(0.0)
             self.c.set_target(i, p, v, a)
-        self._bound[i] = (task.kp, task.kd, task.wrench_feedforward, target, task.accel_kp, task.accel_kd, rotation)
+        self._revs[i] = task._rev
+        self._moving_tasks = [(k, t.target) for k, t in enumerate(self.tasks) if self._moving[k]]
 
     def prepare(self, t: float) -> None:
-        """The Python part of a cycle: replaced gains or targets, moving targets at ``t``."""
-        bound, has_target, has_rotation, moving = self._bound, self._has_target, self._has_rotation, self._moving
-        c = self.c
+        """The Python part of a cycle: replaced gains or targets (every setter of a task bumps
+        its revision), moving targets sampled at ``t``."""
+        revs = self._revs
         for i, task in enumerate(self.tasks):
-            key = bound[i]
-            target = task.target if has_target[i] else None
-            if (
-                key is None
-                or key[0] is not task.kp
-                or key[1] is not task.kd
-                or key[2] is not task.wrench_feedforward
-                or key[3] is not target
-                or key[4] is not task.accel_kp
-                or key[5] is not task.accel_kd
-                or (has_rotation[i] and key[6] is not task.target_rotation)
-            ):
+            if task._rev != revs[i]:
                 self._bind_task(i, task)
-            if moving[i]:
-                p, v, a = target.sample(t)  # type: ignore[union-attr]
-                c.set_target(i, p, v, a)
+        c = self.c
+        for i, target in self._moving_tasks:
+            p, v, a = target.sample(t)
+            c.set_target(i, p, v, a)
 
     def run(self, q: np.ndarray, dq: np.ndarray, t: float, alpha: np.ndarray) -> int:
         """One cycle: :meth:`prepare`, then the core's step (its outcome code)."""
-        self.prepare(t)
-        return self.c.step(q, dq, alpha)
+        revs = self._revs
+        for i, task in enumerate(self.tasks):  # prepare(t), inlined: this is the per-cycle path
+            if task._rev != revs[i]:
+                self._bind_task(i, task)
+        c = self.c
+        for i, target in self._moving_tasks:
+            p, v, a = target.sample(t)
+            c.set_target(i, p, v, a)
+        return c.step(q, dq, alpha)
 
     def kernel(self, q: np.ndarray, dq: np.ndarray, alpha: np.ndarray) -> int:
         """The compiled part alone, on the inputs :meth:`prepare` gave (for the benchmark)."""

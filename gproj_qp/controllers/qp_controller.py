@@ -74,7 +74,7 @@ from ..projector import hierarchy_rank
 from ..validation import as_float, as_matrix, as_vector, readonly
 from .base import Controller, ControlResult, CycleInputs
 from .joint_limits import JointLimitBounds
-from .qp_problem import QPProblem, elastic_check, polish
+from .qp_problem import QPProblem, QPSolution, active_rows_of, active_set_solve, elastic_check
 from .solvers import ProxQPSolver, QPSolver, make_solver
 
 _SOLVER_FAILED = -4  # the core's code for a failed solve (gproj_qp._core.SOLVER_FAILED)
@@ -159,6 +159,11 @@ class QPController(Controller):
         skip_solve_when_feasible: if the unconstrained optimum satisfies every
             constraint it is returned without calling the solver (it *is* the QP's
             solution, exactly).
+        warm_active_set: before calling the solver, try the previous cycle's active set:
+            the exact optimum with those rows held (an equality-constrained QP) is the QP's
+            solution when it meets the KKT conditions, which are checked; consecutive cycles
+            rarely change it. Every solver's answer is also polished to the exact optimum
+            of its active set, so that the result does not depend on the solver's tolerance.
         solver_max_iter: ProxQP's cap on outer iterations of a cold solve (a warm solve
             gets ``solver_max_iter // 4``); the inner iterations per outer one are capped
             too (``ProxQPSolver.max_iter_in``), so a solve's work is bounded.
@@ -205,6 +210,7 @@ class QPController(Controller):
         solver_max_iter: int = 200,
         solver_budget: float | None = DEFAULT_SOLVER_BUDGET,
         skip_solve_when_feasible: bool = True,
+        warm_active_set: bool = True,
         **kwargs: Any,
     ) -> None:
         super().__init__(robot, stack, **kwargs)
@@ -284,9 +290,11 @@ class QPController(Controller):
         self.wrench_metric = wrench_metric
         self.wrench_regularisation = as_float(wrench_regularisation, "wrench_regularisation", low=0.0, low_open=True)
         self.skip_solve_when_feasible = bool(skip_solve_when_feasible)
+        self.warm_active_set = bool(warm_active_set)
         self.joint_names = robot.joint_names
         self.last_problem: QPProblem | None = None
         self.solves = 0
+        self._active_prev: np.ndarray | None = None  # the last solve's active set
         self._eye = np.eye(n)
         self._zero_n = np.zeros(n)
         self._dt_D = self.dt * np.diag(self.damping)
@@ -337,6 +345,7 @@ class QPController(Controller):
         o.wrench_regularisation = self.wrench_regularisation
         o.slack_weight = self.slack_weight
         o.skip_solve_when_feasible = self.skip_solve_when_feasible
+        o.warm_active_set = self.warm_active_set
         o.budget = -1.0 if self.solver_budget is None else self.solver_budget
         sv = self.solver
         if type(sv) is ProxQPSolver:
@@ -353,8 +362,6 @@ class QPController(Controller):
         cyc = self._cycle
         code = cyc.run(q, dq, t, alpha)
         c = cyc.c
-        rows = self._rows
-        n, nt = self.nv, len(self.stack)
         if code == _SOLVER_FAILED:
             self.solves += 1
             W = cyc.W.copy()
@@ -365,31 +372,28 @@ class QPController(Controller):
                 solve_time=c.solve_time,
                 iterations=c.iterations,
                 message=c.message,
-                task_commands=[W[r] for r in rows],
+                task_commands=[W[r] for r in self._rows],
                 gravity_exceeds=self.gravity_exceeds(c.gravity),
             )
-        elif code < 0:
+            E = cyc.E.copy()
+            res.task_errors = [E[r] for r in self._rows]
+            res.alpha = alpha
+            return res
+        if code < 0:
             return None  # a non-finite state or torque, M~ not PD: the Python path reports it
-        else:
-            W = cyc.W.copy()
-            dyn = self.formulation == "dynamics"
-            res = ControlResult(
-                cyc.tau.copy(),
-                status="unconstrained" if code == 0 else "ok",
-                task_commands=[W[r] for r in rows],
-                ddq=cyc.ddq.copy(),
-            )
-            if dyn:
-                Y = cyc.Y.copy()
-                res.task_accelerations = [Y[i * n : (i + 1) * n] for i in range(nt)]
-            if code == 1:
-                self.solves += 1
-                res.solve_time = c.solve_time
-                res.iterations = c.iterations
-                res.active = self._active_labels(cyc.active)
-        E = cyc.E.copy()
-        res.task_errors = [E[r] for r in rows]
-        res.alpha = alpha
+        res = ControlResult._compiled(
+            cyc.tau.copy(), "unconstrained" if code == 0 else "ok", cyc.E.copy(), cyc.W.copy(), self._rows, alpha
+        )
+        res.ddq = cyc.ddq.copy()
+        if self.formulation == "dynamics":
+            res._flat = (res._flat[0], res._flat[1], cyc.Y.copy(), self._rows, self.nv)  # type: ignore[index]
+        if code == 1:
+            self.solves += 1
+            res.solve_time = c.solve_time
+            res.iterations = c.iterations
+            flags = cyc.active.copy()
+            res._n_active = c.n_active
+            res._label_fn = lambda: self._active_labels(flags)
         return res
 
     def _active_labels(self, flags: np.ndarray) -> tuple[str, ...]:
@@ -408,6 +412,9 @@ class QPController(Controller):
         super().reset()
         self.solver.reset()
         self.solves = 0
+        self._active_prev = None
+        if self._cycle is not None:
+            self._cycle.c.reset()
 
     # ------------------------------------------------------------------ helpers
     def priority_factors(self, alpha: np.ndarray) -> np.ndarray:
@@ -507,10 +514,20 @@ class QPController(Controller):
     def _solve(self, problem: QPProblem, x0: np.ndarray) -> tuple[np.ndarray | None, Any]:
         self.last_problem = problem
         self.solves += 1
+        start = time.perf_counter()
+        # the previous cycle's active set, kept if it is still optimal (exactly: the KKT
+        # conditions are checked): consecutive cycles rarely change it, and then no solver runs
+        prev = self._active_prev
+        if self.warm_active_set and prev is not None and prev.shape == (problem.n_in,):
+            warm = active_set_solve(problem, prev)
+            if warm is not None:
+                x, self._active_prev, passes = warm
+                sol = QPSolution(x, True, "solved (active set)", time.perf_counter() - start, passes)
+                sol.extras["active_set"] = True
+                return x, sol
         # the solver gets 3/4 of the budget; the rest is kept to tell an infeasible problem
         # from a slow one if it fails
         budget = self.solver_budget
-        start = time.perf_counter()
         deadline = None if budget is None else start + budget
         sol = self.solver.solve(problem, x0, deadline=None if budget is None else start + 0.75 * budget)
         time_for_check = budget is None or time.perf_counter() < start + 0.5 * budget
@@ -522,11 +539,13 @@ class QPController(Controller):
                 sol.failure = "infeasible"
                 sol.reason = "the constraints cannot all hold: " + ", ".join(rows)
             sol.extras["elastic_check"] = infeasible
+        self._active_prev = None
         if sol.x is not None:
-            exact = polish(problem, sol.x)  # the exact optimum of the active set it found
-            sol.extras["polished"] = exact is not None
-            if exact is not None:
-                sol.x = exact
+            # the exact optimum of the active set it found
+            out = active_set_solve(problem, active_rows_of(problem, sol.x))
+            sol.extras["polished"] = out is not None
+            if out is not None:
+                sol.x, self._active_prev = out[0], out[1]
         return sol.x, sol
 
     def _fail(self, sol: Any, commands: list[np.ndarray], inputs: CycleInputs) -> ControlResult:

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import ShapeError
 
-__all__ = ["QPProblem", "QPSolution", "elastic_check", "polish"]
+__all__ = ["QPProblem", "QPSolution", "active_rows_of", "active_set_solve", "elastic_check", "polish"]
 
 
 @dataclass
@@ -142,17 +142,36 @@ class QPSolution:
     reason: str = ""
 
 
-def polish(problem: QPProblem, x: np.ndarray, *, passes: int = 4) -> np.ndarray | None:
-    """The exact optimum on the active set of a solver's answer ``x``, or None.
+def active_rows_of(problem: QPProblem, x: np.ndarray) -> np.ndarray:
+    """Which rows a solver's answer ``x`` leaves at a finite bound (within ``1e-6 (1 +
+    |bound|)``): -1 lower, 1 upper, 2 both (an equality row ``l = u``), 0 free."""
+    lo, hi = problem.l, problem.u
+    fin_lo, fin_hi = np.isfinite(lo), np.isfinite(hi)
+    alo = np.where(fin_lo, np.abs(lo), 0.0)
+    ahi = np.where(fin_hi, np.abs(hi), 0.0)
+    cx = problem.C @ x
+    side = np.zeros(problem.n_in, dtype=int)
+    side[fin_hi & (hi - cx <= 1e-6 * (1.0 + ahi))] = 1
+    side[fin_lo & (cx - lo <= 1e-6 * (1.0 + alo))] = -1
+    side[fin_lo & fin_hi & (lo == hi)] = 2
+    return side
 
-    A solver's answer is accurate to its tolerance. On the rows it leaves at a finite bound
-    (within ``1e-6 (1 + |bound|)``), the exact optimum solves an equality-constrained QP;
-    it is computed in variables scaled to a unit Hessian diagonal, through the Schur
-    complement of the Cholesky-factored Hessian. Rows the exact point violates (by more
-    than ``1e-9 (1 + |bound|)``) join the set, rows whose multiplier has the wrong sign
-    leave it, for at most ``passes`` rounds; None if that does not settle or a system is
-    singular (the caller then keeps ``x``). Equality rows ``A x = b`` are not supported here
-    (the controllers' problems have none). The compiled core runs the same algorithm.
+
+def active_set_solve(
+    problem: QPProblem, side: np.ndarray, *, passes: int = 4
+) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """The exact optimum of ``problem`` from a guess of its active set: ``(x, side, passes)``
+    or None.
+
+    ``side`` marks the rows held at a bound (-1 lower, 1 upper, 2 both, 0 free). The
+    optimum with those rows as equalities solves an equality-constrained QP, computed in
+    variables scaled to a unit Hessian diagonal through the Schur complement of the
+    Hessian's inverse. Rows the exact point violates (by more than ``1e-9 (1 + |bound|)``)
+    join the set, rows whose multiplier has the wrong sign leave it, for at most ``passes``
+    rounds. When that settles the KKT conditions hold, so ``x`` is the unique optimum of the
+    (strictly convex) QP. None if it does not settle or a system is singular. Equality rows
+    ``A x = b`` are not supported here (the controllers' problems have none). The compiled
+    core runs the same algorithm.
     """
     H, g, C, lo, hi = problem.H, problem.g, problem.C, problem.l, problem.u
     ni = C.shape[0]
@@ -169,21 +188,15 @@ def polish(problem: QPProblem, x: np.ndarray, *, passes: int = 4) -> np.ndarray 
     y0 = Hi @ -(D * g)
     HiCt = Hi @ Cs.T
     fin_lo, fin_hi = np.isfinite(lo), np.isfinite(hi)
-    alo = np.where(fin_lo, np.abs(lo), 0.0)
-    ahi = np.where(fin_hi, np.abs(hi), 0.0)
-    cx = C @ x
-    side = np.zeros(ni, dtype=int)
-    side[fin_hi & (hi - cx <= 1e-6 * (1.0 + ahi))] = 1
-    side[fin_lo & (cx - lo <= 1e-6 * (1.0 + alo))] = -1
-    side[fin_lo & fin_hi & (lo == hi)] = 2
-    lo_tol = np.where(fin_lo, lo - 1e-9 * (1.0 + alo), -np.inf)
-    hi_tol = np.where(fin_hi, hi + 1e-9 * (1.0 + ahi), np.inf)
-    for _ in range(passes):
+    lo_tol = np.where(fin_lo, lo - 1e-9 * (1.0 + np.where(fin_lo, np.abs(lo), 0.0)), -np.inf)
+    hi_tol = np.where(fin_hi, hi + 1e-9 * (1.0 + np.where(fin_hi, np.abs(hi), 0.0)), np.inf)
+    side = np.array(side, dtype=int)
+    for k in range(1, passes + 1):
         idx = np.flatnonzero(side)
         y = y0
         lam = np.zeros(0)
+        sa = side[idx]
         if idx.size:
-            sa = side[idx]
             b = np.where(sa == -1, lo[idx], hi[idx])
             r = Cs[idx] @ y0 - b
             S = Cs[idx] @ HiCt[:, idx]
@@ -211,8 +224,16 @@ def polish(problem: QPProblem, x: np.ndarray, *, passes: int = 4) -> np.ndarray 
             side[above] = 1
             changed = True
         if not changed:
-            return xp if np.all(np.isfinite(xp)) else None
+            return (xp, side, k) if np.all(np.isfinite(xp)) else None
     return None
+
+
+def polish(problem: QPProblem, x: np.ndarray, *, passes: int = 4) -> np.ndarray | None:
+    """The exact optimum on the active set of a solver's answer ``x`` (accurate only to the
+    solver's tolerance), or None (the caller then keeps ``x``): :func:`active_set_solve`
+    started from the rows ``x`` leaves at a bound."""
+    out = active_set_solve(problem, active_rows_of(problem, x), passes=passes)
+    return None if out is None else out[0]
 
 
 def elastic_check(

@@ -145,6 +145,7 @@ class Task(ABC):
             raise InputError(f"a task name must be a non-empty string, got {name!r}")
         self.name = name
         self.dim = int(dim)
+        self._rev = 0  #: bumped by every setter (gains, targets): the compiled cycle notices it
         if (accel_kp is None) != (accel_kd is None):
             raise GainError(f"task {name!r}: give both accel_kp and accel_kd, or neither")
         self.kp = kp
@@ -164,6 +165,7 @@ class Task(ABC):
 
     @kp.setter
     def kp(self, value: Any) -> None:
+        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
         self._kp = Gain(value, self.dim, f"task {self.name!r}: kp", definite=True)
 
     @property
@@ -173,6 +175,7 @@ class Task(ABC):
 
     @kd.setter
     def kd(self, value: Any) -> None:
+        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
         self._kd = Gain(value, self.dim, f"task {self.name!r}: kd", definite=False)
 
     @property
@@ -182,6 +185,7 @@ class Task(ABC):
 
     @accel_kp.setter
     def accel_kp(self, value: Any) -> None:
+        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
         self._accel_kp = (
             None if value is None else Gain(value, self.dim, f"task {self.name!r}: accel_kp", definite=True)
         )
@@ -193,6 +197,7 @@ class Task(ABC):
 
     @accel_kd.setter
     def accel_kd(self, value: Any) -> None:
+        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
         self._accel_kd = (
             None if value is None else Gain(value, self.dim, f"task {self.name!r}: accel_kd", definite=False)
         )
@@ -204,6 +209,7 @@ class Task(ABC):
 
     @wrench_feedforward.setter
     def wrench_feedforward(self, value: Any) -> None:
+        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
         if value is None:
             self._wrench_feedforward = None
             return

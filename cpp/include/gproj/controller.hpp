@@ -63,6 +63,7 @@ struct Options {
   double priority_weight_ratio = 10.0, nullspace_regularisation = 1.0, singularity_band = 0.1;
   double wrench_regularisation = 1e-3, slack_weight = 1e6;
   bool skip_solve_when_feasible = true;
+  bool warm_active_set = true;  // try the previous cycle's active set before the solver
   // solver (ProxQP dense) and the cycle's wall-clock budget
   double eps = 1e-9;
   int max_iter = 200, warm_max_iter = 50, max_iter_in = 20, chunk_iter = 1, min_outer = 3;
@@ -109,9 +110,10 @@ class Controller {
   Vec x;         // the QP solution (when solved)
   Eigen::VectorXi active;  // per inequality row: -1 at its lower bound, +1 at its upper, 0
   Vec row_lo, row_hi, row_val;  // the QP's inequality rows at the solution (for diagnostics)
-  Vec gravity;                  // g(q) [N m] of the last step
-  int iterations = 0, solves = 0;
+  Vec gravity;                  // g(q) [N m] of the last step (dynamics: of the last failed step)
+  int iterations = 0, solves = 0, n_active = 0;
   bool polished = false;  // the last solution is the exact optimum of its active set
+  bool solved_by_active_set = false;  // the previous active set was still optimal: no solver ran
   double solve_time = 0.0, cycle_time = 0.0;
   std::string status, message;
 
@@ -133,6 +135,8 @@ class Controller {
   std::vector<TaskSpec> tasks_;
   Options o_;
   std::vector<int> row0_;
+  std::vector<int> frames_;  // the frames the tasks read (their placements are updated every cycle)
+  std::vector<std::pair<int, int>> hblocks_;  // the QP Hessian's diagonal blocks (start, size)
   RowMat J_;
   std::vector<double> P_;
   Mat H_, C_;
@@ -147,10 +151,13 @@ class Controller {
   int command_dynamics();
   int solve_qp(const Vec& x_guess);
   bool polish();
+  void prepare_active_set();
+  bool active_set(std::vector<int>& side, int& passes);
+  void sides_from_x(std::vector<int>& side) const;
   int elastic_check(std::chrono::steady_clock::time_point t0, std::string& rows);
   std::string row_label(int k) const;
   int fail(int code, const std::string& st, const std::string& msg);
-  std::string gravity_diagnosis() const;
+  std::string gravity_diagnosis();
   void compute_safe_torque();
   void mark_active();
 };
