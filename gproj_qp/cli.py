@@ -93,6 +93,10 @@ def _print_outcome(outcome) -> None:
         fs.gravity = faults.get("gravity_exceeds_limit", {})
         for line in fs.sentences():
             print(f"    ! {line}")
+    from .simulation import LimitExceedances
+
+    for line in LimitExceedances.sentences_of(m.get("limit_exceedances") or {}):
+        print(f"    ! {line}")
     if m.get("budget_overruns"):
         print(f"    ! {m['budget_overruns']} cycles took longer than the control period")
     print(

@@ -153,6 +153,7 @@ def run_scenario(
         info["error"] = f"{type(error).__name__}: {error}"
     metrics = scenario_metrics(scenario, log, ctrl, info) if log["t"].size else dict(info, phases=[])
     metrics["faults"] = sim.faults.as_dict()
+    metrics["limit_exceedances"] = sim.limits.as_dict()
     files.append(write_metrics(metrics, folder / "metrics.json"))
     files.append(folder / "log.npz")
     if log["t"].size:

@@ -10,7 +10,9 @@
      "max_velocity_ratio", "control_time_us": {"median", "p99", "max"}, "budget_overruns",
      "solve_time_us": {...}, "fallback_cycles", "unconstrained_fraction",
      "faults": {"fallback_cycles", "by_status": {STATUS: {"cycles", "first_t",
-     "first_message"}}, "gravity_exceeds_limit": {JOINT: {"cycles", "max_needed", "limit"}}}}
+     "first_message"}}, "gravity_exceeds_limit": {JOINT: {"cycles", "max_needed", "limit"}}},
+     "limit_exceedances": {"torque" | "velocity": {JOINT: {"cycles", "max_ratio", "first_t",
+     "limit"}}}}
 
 * steady-state error: mean error norm over the last second of a phase's hold (task units);
 * tracking RMS: RMS of the error norm over the whole hold;
@@ -19,7 +21,9 @@
 * ``max_torque_rate``: max over cycles and joints of |tau_k - tau_(k-1)| / dt [N m/s];
 * ``joint_limit_violation``: largest excursion beyond a joint position limit [rad];
 * ``budget_overruns``: cycles whose control time exceeded the control period ``dt``;
-* ``faults``: the failed cycles by status, and the joints that could not hold gravity.
+* ``faults``: the failed cycles by status, and the joints that could not hold gravity;
+* ``limit_exceedances``: per joint, the cycles whose commanded torque exceeded its limit
+  in force, or whose speed exceeded its velocity limit (counted by the simulation).
 """
 
 from __future__ import annotations

@@ -1,16 +1,52 @@
-"""Robots: one MJCF file read by Pinocchio (the controllers' model) and MuJoCo (the plant).
+"""Robots: one Pinocchio model (the controllers') and one MuJoCo model (the plant), checked
+to agree.
 
 >>> import gproj_qp as g
 >>> robot = g.load_robot("lwr4")
 >>> robot.nv, robot.tau_max            # doctest: +SKIP
 (7, array([176., 176., 100., 100., 100.,  38.,  38.]))
 
+Where a robot comes from:
+
+* :meth:`Robot.from_mjcf` -- one MJCF file read by both. Servo actuators (``<position>``,
+  ``<velocity>``, ``<general>`` with a bias) are replaced by torque motors whose limit is
+  the servo's ``forcerange`` or the joint's ``actuatorfrcrange`` (the controller commands
+  torques); the conversion is listed in :attr:`Robot.notes`.
+* :meth:`Robot.from_urdf` -- one URDF file: Pinocchio reads it, and the MuJoCo plant is
+  generated from the same file (MuJoCo's URDF importer through ``mujoco.MjSpec``), with a
+  torque motor per joint limited by the URDF ``effort``, the joint damping of the URDF's
+  ``<dynamics>`` (or of the side file), and the plant step of the side file (1 ms default).
+* :meth:`Robot.from_models` -- a ``pinocchio.Model`` and a ``mujoco.MjModel`` built by the
+  user (motors only: convert servos with :meth:`from_mjcf`).
+
+Every constructor compares the two models at random configurations inside the limits (the
+mass matrix, gravity, and the positions and Jacobians of the frames both name) and refuses
+them if they disagree (:attr:`Robot.agreement` holds the figures).
+
+Velocity limits [rad/s] come from the MJCF custom numeric ``v_max``, the URDF ``velocity``,
+or a side file; without any, a warning is logged once and they are unbounded
+(:attr:`Robot.limit_sources` says where each limit came from).
+
+A side file ``<model stem>.toml`` next to the model file may give what the model files
+cannot hold (all optional)::
+
+    [robot]
+    description = "Franka Emika Panda (example-robot-data, Apache-2.0)"
+    home = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]   # [rad], the default q0
+    timestep = 0.001                                         # [s] plant step (URDF)
+    damping = [2.0, 2.0, 2.0, 2.0, 1.0, 1.0, 1.0]            # [N m s/rad] plant joint damping
+    armature = [0.0, ...]                                    # [kg m^2] (URDF)
+    velocity_limits = [2.175, ...]                           # [rad/s] (overrides the model's)
+
 Units: joint positions [rad], velocities [rad/s], torques [N m], damping [N m s/rad].
 """
 
 from __future__ import annotations
 
+import copy
 import logging
+import re
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -21,12 +57,17 @@ import pinocchio as pin
 
 from .errors import ModelError, UnknownFrameError, UnknownRobotError
 from .resources import robots_dir
-from .validation import as_float, readonly
+from .validation import as_float, as_vector, readonly
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 if TYPE_CHECKING:
     from .state import RobotState
 
-__all__ = ["FrameInfo", "Robot", "available_robots", "load_robot"]
+__all__ = ["FrameInfo", "ModelAgreement", "Robot", "available_robots", "load_robot"]
 
 logger = logging.getLogger(__name__)
 
@@ -34,6 +75,9 @@ logger = logging.getLogger(__name__)
 VELOCITY_LIMIT_NUMERIC = "v_max"
 #: Name of the MJCF keyframe used as default posture q0.
 HOME_KEYFRAME = "home"
+_MODEL_SUFFIXES = (".xml", ".urdf")
+_SIDE_KEYS = {"description", "home", "timestep", "damping", "armature", "velocity_limits", "model"}
+_WARNED: set[str] = set()
 
 
 @dataclass(frozen=True)
@@ -46,65 +90,379 @@ class FrameInfo:
     parent_joint: str
 
 
+@dataclass(frozen=True)
+class ModelAgreement:
+    """How closely Pinocchio and MuJoCo agree at random configurations inside the limits."""
+
+    configurations: int
+    mass_matrix: float  #: largest |M_pin - M_mj| [kg m^2]
+    gravity: float  #: largest |g_pin - g_mj| [N m]
+    frame_position: float  #: largest frame position difference [m]
+    frame_jacobian: float  #: largest linear frame Jacobian difference [m/rad]
+    frames: tuple[str, ...]  #: the frames compared (named in both models)
+
+    def describe(self) -> str:
+        return (
+            f"Pinocchio and MuJoCo agree at {self.configurations} random configurations: "
+            f"|dM| <= {self.mass_matrix:.1e} kg m^2, |dg| <= {self.gravity:.1e} N m, frames "
+            f"({len(self.frames)}) |dp| <= {self.frame_position:.1e} m, |dJ| <= {self.frame_jacobian:.1e}"
+        )
+
+
 def available_robots() -> tuple[str, ...]:
-    """Names of the shipped robots (folders of ``robots/`` holding ``<name>.xml``)."""
+    """Names of the shipped robots (folders of ``robots/`` holding ``<name>.xml`` or ``<name>.urdf``)."""
     root = robots_dir()
-    return tuple(sorted(p.name for p in root.iterdir() if (p / f"{p.name}.xml").is_file()))
+    return tuple(sorted(p.name for p in root.iterdir() if any((p / f"{p.name}{s}").is_file() for s in _MODEL_SUFFIXES)))
 
 
 def load_robot(name: str) -> Robot:
-    """Load a shipped robot by name (``"lwr4"``) or an MJCF file by path."""
+    """Load a shipped robot by name (``"lwr4"``) or a model file by path (MJCF ``.xml`` or ``.urdf``)."""
     path = Path(name)
-    if path.suffix == ".xml" and path.is_file():
-        return Robot.from_mjcf(path)
+    if path.suffix in _MODEL_SUFFIXES and path.is_file():
+        return Robot.from_file(path)
     names = available_robots()
     if name not in names:
         raise UnknownRobotError(name, names)
-    return Robot.from_mjcf(robots_dir() / name / f"{name}.xml", name=name)
+    folder = robots_dir() / name
+    for suffix in _MODEL_SUFFIXES:
+        if (folder / f"{name}{suffix}").is_file():
+            return Robot.from_file(folder / f"{name}{suffix}", name=name)
+    raise UnknownRobotError(name, names)  # pragma: no cover - listed above
+
+
+def _side_file(model_path: Path) -> dict[str, Any]:
+    """The ``[robot]`` table of the side file ``<stem>.toml`` next to a model file ({} if none)."""
+    side = model_path.with_suffix(".toml")
+    if not side.is_file():
+        return {}
+    try:
+        data = tomllib.loads(side.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelError(f"{side}: not valid TOML: {exc}") from exc
+    table = data.get("robot", {})
+    if not isinstance(table, dict):
+        raise ModelError(f"{side}: [robot] must be a table")
+    unknown = sorted(set(table) - _SIDE_KEYS)
+    if unknown:
+        raise ModelError(f"{side}: unknown key(s) {unknown} in [robot]; allowed are {sorted(_SIDE_KEYS)}")
+    table["_path"] = str(side)
+    return table
+
+
+def _is_motor(act: Any) -> bool:
+    return (
+        act.gaintype == mujoco.mjtGain.mjGAIN_FIXED
+        and act.biastype == mujoco.mjtBias.mjBIAS_NONE
+        and act.dyntype == mujoco.mjtDyn.mjDYN_NONE
+    )
+
+
+def _servo_kind(act: Any) -> str:
+    if act.biastype == mujoco.mjtBias.mjBIAS_AFFINE and act.biasprm[1] != 0.0:
+        return "position servo"
+    if act.biastype == mujoco.mjtBias.mjBIAS_AFFINE and act.biasprm[2] != 0.0:
+        return "velocity servo"
+    return "general actuator"
+
+
+def _motors_for_servos(spec: Any, source: str, notes: list[str]) -> None:
+    """Replace every joint servo of ``spec`` by a torque motor limited by its force range."""
+    joints = {j.name: j for j in spec.joints}
+    for act in spec.actuators:
+        if act.trntype != mujoco.mjtTrn.mjTRN_JOINT:
+            raise ModelError(
+                f"{source}: actuator {act.name!r} does not drive a joint (transmission {act.trntype.name}); "
+                "gproj_qp commands joint torques"
+            )
+        if _is_motor(act) and act.gear[0] == 1.0:
+            continue
+        joint = joints.get(act.target)
+        if act.forcelimited != mujoco.mjtLimited.mjLIMITED_FALSE and act.forcerange[1] > act.forcerange[0]:
+            lim, where = float(max(abs(act.forcerange[0]), abs(act.forcerange[1]))), "its forcerange"
+        elif (
+            joint is not None
+            and joint.actfrclimited != mujoco.mjtLimited.mjLIMITED_FALSE
+            and (joint.actfrcrange[1] > joint.actfrcrange[0])
+        ):
+            lim, where = (
+                float(max(abs(joint.actfrcrange[0]), abs(joint.actfrcrange[1]))),
+                "the joint's actuatorfrcrange",
+            )
+        elif _is_motor(act) and act.ctrllimited != mujoco.mjtLimited.mjLIMITED_FALSE:
+            lim = float(max(abs(act.ctrlrange[0]), abs(act.ctrlrange[1])) * abs(act.gear[0]))
+            where = "its ctrlrange times its gear"
+        else:
+            raise ModelError(
+                f"{source}: actuator {act.name!r} ({_servo_kind(act)}) has no force limit to make a torque motor "
+                "from: give it a forcerange, or its joint an actuatorfrcrange [N m]"
+            )
+        kind = "motor with gear" if _is_motor(act) else _servo_kind(act)
+        act.set_to_motor()
+        act.gear[0] = 1.0
+        act.ctrlrange = [-lim, lim]
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.forcerange = [-lim, lim]
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        notes.append(f"actuator {act.name!r} ({kind}) replaced by a torque motor limited to +-{lim:g} N m ({where})")
+
+
+def _resolve_packages(text: str, base: Path, package_dirs: tuple[Path, ...]) -> str:
+    """URDF mesh file names: ``package://pkg/rest`` resolved against ``package_dirs``
+    (folders holding ``pkg``), relative names against the URDF's folder; absolute paths."""
+
+    def resolve(match: re.Match) -> str:
+        name = match.group(1)
+        if name.startswith("package://"):
+            rel = name[len("package://") :]
+            for root in package_dirs:
+                cand = (root / rel).resolve()
+                if cand.is_file():
+                    return f'filename="{cand}"'
+                _pkg, _, rest = rel.partition("/")
+                cand = (root / rest).resolve()
+                if cand.is_file():
+                    return f'filename="{cand}"'
+            raise ModelError(
+                f"cannot resolve mesh {name!r}: not found under the package_dirs {[str(p) for p in package_dirs]}"
+            )
+        if name.startswith("file://"):
+            name = name[len("file://") :]
+        p = Path(name)
+        return f'filename="{(p if p.is_absolute() else (base / p)).resolve()}"'
+
+    return re.sub(r'filename="([^"]+)"', resolve, text)
 
 
 class Robot:
-    """A fixed-base arm loaded from one MJCF file into Pinocchio and MuJoCo.
+    """A fixed-base robot: the Pinocchio model of the controllers and the MuJoCo plant.
+
+    Use :meth:`from_mjcf`, :meth:`from_urdf`, :meth:`from_models` or :func:`load_robot`.
 
     Attributes (read-only numpy arrays, SI units):
         q_min, q_max: joint position limits [rad] (or [m] for slide joints).
-        v_max: joint velocity limits [rad/s], from the MJCF custom numeric ``v_max``.
-        tau_max: joint torque limits [N m], from ``actuatorfrcrange`` / motor ``ctrlrange``.
-        damping: joint viscous damping D [N m s/rad] of the plant (MJCF joint damping).
-        armature: reflected rotor inertia [kg m^2] (MJCF joint armature).
-        q0: default posture [rad], the MJCF keyframe ``home`` (else ``qpos0``).
+        v_max: joint velocity limits [rad/s].
+        tau_max: joint torque limits [N m].
+        damping: joint viscous damping D [N m s/rad] of the plant.
+        armature: reflected rotor inertia [kg m^2].
+        q0: default posture [rad] (MJCF keyframe ``home``, the side file's ``home``, or 0
+            clipped into the joint ranges).
+        notes: what was converted or is missing, in sentences.
+        limit_sources: where each limit came from.
+        agreement: the Pinocchio/MuJoCo comparison (:class:`ModelAgreement`).
     """
 
-    def __init__(self, mjcf_path: str | Path, *, name: str | None = None) -> None:
-        path = Path(mjcf_path).resolve()
-        if not path.is_file():
-            raise ModelError(f"robot model file {path} does not exist")
+    def __init__(
+        self,
+        model: pin.Model,
+        mj_model: mujoco.MjModel,
+        *,
+        name: str,
+        path: Path | None = None,
+        q0: Any = None,
+        velocity_limits: Any = None,
+        notes: tuple[str, ...] | list[str] = (),
+        limit_sources: dict[str, str] | None = None,
+        agreement_configurations: int = 12,
+    ) -> None:
         self.path = path
-        self.name = name or path.stem
-        try:
-            self.mj_model = mujoco.MjModel.from_xml_path(str(path))
-        except ValueError as exc:
-            raise ModelError(f"MuJoCo cannot load {path}: {exc}") from exc
-        try:
-            self.model = pin.buildModelFromMJCF(str(path))
-        except (RuntimeError, ValueError) as exc:  # pragma: no cover - depends on file
-            raise ModelError(f"Pinocchio cannot load {path}: {exc}") from exc
+        self.name = name
+        self.model = model
+        self.mj_model = mj_model
+        self.notes: list[str] = list(notes)
+        self.limit_sources: dict[str, str] = dict(limit_sources or {})
         self._check_structure()
         self.model.gravity.linear = np.array(self.mj_model.opt.gravity, dtype=float)
         self.data = self.model.createData()
-        self._read_limits()
+        self._read_limits(q0, velocity_limits)
         self._frames = self._collect_frames()
         #: (Pinocchio model, the compiled core's copy of it), made on first use
         self._core_model: tuple[Any, Any] | None = None
+        self.agreement = self.check_agreement(agreement_configurations)
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_file(cls, path: str | Path, *, name: str | None = None, **options: Any) -> Robot:
+        """:meth:`from_mjcf` or :meth:`from_urdf` by the file's suffix."""
+        path = Path(path)
+        if path.suffix == ".urdf":
+            return cls.from_urdf(path, name=name, **options)
+        return cls.from_mjcf(path, name=name, **options)
 
     @classmethod
-    def from_mjcf(cls, path: str | Path, *, name: str | None = None) -> Robot:
-        """Load any fixed-base MJCF arm with hinge/slide joints and one motor per joint."""
-        return cls(path, name=name)
+    def from_mjcf(
+        cls, path: str | Path, *, name: str | None = None, velocity_limits: Any = None, q0: Any = None
+    ) -> Robot:
+        """A robot from one MJCF file (servo actuators become torque motors, see the module)."""
+        path = Path(path).resolve()
+        if not path.is_file():
+            raise ModelError(f"robot model file {path} does not exist")
+        notes: list[str] = []
+        try:
+            spec = mujoco.MjSpec.from_file(str(path))
+            _motors_for_servos(spec, path.name, notes)
+            mj_model = spec.compile()
+        except ValueError as exc:
+            raise ModelError(f"MuJoCo cannot load {path}: {exc}") from exc
+        try:
+            model = pin.buildModelFromMJCF(str(path))
+        except (RuntimeError, ValueError) as exc:  # pragma: no cover - depends on file
+            raise ModelError(f"Pinocchio cannot load {path}: {exc}") from exc
+        side = _side_file(path)
+        sources = {"model": f"MJCF {path.name} (Pinocchio and MuJoCo)"}
+        if velocity_limits is None and "velocity_limits" in side:
+            velocity_limits = side["velocity_limits"]
+            sources["v_max"] = f"side file {Path(side['_path']).name}"
+        if q0 is None and "home" in side:
+            q0 = side["home"]
+        return cls(
+            model,
+            mj_model,
+            name=name or path.stem,
+            path=path,
+            q0=q0,
+            velocity_limits=velocity_limits,
+            notes=notes,
+            limit_sources=sources,
+        )
+
+    @classmethod
+    def from_urdf(
+        cls,
+        path: str | Path,
+        *,
+        name: str | None = None,
+        package_dirs: Any = (),
+        timestep: float | None = None,
+        damping: Any = None,
+        armature: Any = None,
+        velocity_limits: Any = None,
+        q0: Any = None,
+    ) -> Robot:
+        """A robot from one URDF file: Pinocchio reads it, and the MuJoCo plant is generated
+        from the same file (MuJoCo's URDF importer) with a torque motor per joint limited by
+        the URDF ``effort``, the joint damping of the URDF (or ``damping``), the plant step
+        ``timestep`` [s] (default: the side file's, else 1 ms) and collisions off (a fixed-base
+        arm touches nothing). ``package_dirs``: folders where ``package://`` mesh paths are found.
+        """
+        path = Path(path).resolve()
+        if not path.is_file():
+            raise ModelError(f"robot model file {path} does not exist")
+        side = _side_file(path)
+        text = path.read_text()
+        dirs = tuple(
+            Path(p).resolve() for p in ([package_dirs] if isinstance(package_dirs, (str, Path)) else package_dirs)
+        )
+        text = _resolve_packages(text, path.parent, (*dirs, path.parent))
+        try:
+            model = pin.buildModelFromXML(text)
+        except (RuntimeError, ValueError) as exc:
+            raise ModelError(f"Pinocchio cannot read {path}: {exc}") from exc
+        notes: list[str] = []
+        compiler = (
+            '<mujoco><compiler strippath="false" discardvisual="true" fusestatic="false" '
+            'balanceinertia="false"/></mujoco>'
+        )
+        text = re.sub(r"(<robot\b[^>]*>)", lambda m: m.group(1) + compiler, text, count=1)
+        text = re.sub(r"<mujoco>.*?</mujoco>(?=<mujoco>)", "", text, flags=re.S)  # one compiler tag
+        try:
+            spec = mujoco.MjSpec.from_string(text)
+        except ValueError as exc:
+            raise ModelError(f"MuJoCo cannot import {path}: {exc}") from exc
+        dt = as_float(
+            timestep if timestep is not None else side.get("timestep", 1e-3), "timestep [s]", low=0.0, low_open=True
+        )
+        spec.option.timestep = dt
+        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        hinge = [j for j in spec.joints if j.type in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)]
+        nj = len(hinge)
+        if damping is None and "damping" in side:
+            damping = side["damping"]
+        if damping is not None:
+            D = as_vector(damping, nj, "damping [N m s/rad]", allow_scalar=True)
+            for j, d in zip(hinge, D):
+                j.damping = float(d)
+            notes.append(f"plant joint damping {np.round(D, 4).tolist()} N m s/rad (from the side file or the caller)")
+        if armature is None and "armature" in side:
+            armature = side["armature"]
+        if armature is not None:
+            A = as_vector(armature, nj, "armature [kg m^2]", allow_scalar=True)
+            for j, a in zip(hinge, A):
+                j.armature = float(a)
+        for geom in spec.geoms:
+            geom.contype = 0
+            geom.conaffinity = 0
+        for j in hinge:
+            if j.actfrclimited == mujoco.mjtLimited.mjLIMITED_FALSE or not j.actfrcrange[1] > 0.0:
+                raise ModelError(f"{path.name}: joint {j.name!r} has no <limit effort>: its torque limit is unknown")
+            lim = float(j.actfrcrange[1])
+            act = spec.add_actuator()
+            act.name = j.name
+            act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+            act.target = j.name
+            act.set_to_motor()
+            act.ctrlrange = [-lim, lim]
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        notes.append(
+            f"MuJoCo plant generated from {path.name}: {nj} torque motors (limits = URDF efforts), step {dt:g} s"
+        )
+        spec.worldbody.add_light(pos=[0, 0, 3], dir=[0, 0, -1])
+        spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.05], rgba=[0.8, 0.8, 0.8, 1],
+                                contype=0, conaffinity=0)  # fmt: skip
+        try:
+            mj_model = spec.compile()
+        except ValueError as exc:
+            raise ModelError(f"MuJoCo cannot build the plant from {path}: {exc}") from exc
+        sources = {
+            "model": f"URDF {path.name} (Pinocchio; the MuJoCo plant generated from it)",
+            "tau_max": "URDF effort",
+        }
+        if velocity_limits is None and "velocity_limits" in side:
+            velocity_limits = side["velocity_limits"]
+            sources["v_max"] = f"side file {Path(side['_path']).name}"
+        elif velocity_limits is None:
+            v = np.array(model.velocityLimit, dtype=float)
+            if v.shape == (model.nv,) and np.all(np.isfinite(v)) and np.all(v > 0.0) and np.all(v < 1e30):
+                velocity_limits = v
+                sources["v_max"] = "URDF velocity"
+        if q0 is None and "home" in side:
+            q0 = side["home"]
+        return cls(
+            model, mj_model, name=name or path.stem, path=path, q0=q0, velocity_limits=velocity_limits, notes=notes,
+            limit_sources=sources,
+        )  # fmt: skip
+
+    @classmethod
+    def from_models(
+        cls,
+        model: pin.Model,
+        mj_model: mujoco.MjModel,
+        *,
+        name: str = "robot",
+        velocity_limits: Any = None,
+        q0: Any = None,
+    ) -> Robot:
+        """A robot from a Pinocchio model and a MuJoCo model built by the caller (one torque
+        motor per joint; convert servos with :meth:`from_mjcf`). Both are copied."""
+        if not isinstance(model, pin.Model):
+            raise ModelError(f"model must be a pinocchio.Model, got {type(model).__name__}")
+        if not isinstance(mj_model, mujoco.MjModel):
+            raise ModelError(f"mj_model must be a mujoco.MjModel, got {type(mj_model).__name__}")
+        return cls(
+            pin.Model(model),
+            copy.deepcopy(mj_model),
+            name=name,
+            q0=q0,
+            velocity_limits=velocity_limits,
+            limit_sources={"model": "a pinocchio.Model and a mujoco.MjModel given by the caller"},
+        )
 
     # ------------------------------------------------------------------ structure
+    def _where(self) -> str:
+        return self.path.name if self.path is not None else self.name
+
     def _check_structure(self) -> None:
         m = self.mj_model
+        src = self._where()
         bad = [
             m.joint(j).name or str(j)
             for j in range(m.njnt)
@@ -112,20 +470,19 @@ class Robot:
         ]
         if bad:
             raise ModelError(
-                f"{self.path.name}: only hinge and slide joints are supported (fixed-base "
-                f"arms); joints {bad} are free or ball joints"
+                f"{src}: only hinge and slide joints are supported (fixed-base robots); "
+                f"joints {bad} are free or ball joints"
             )
         if m.nq != m.nv or self.model.nq != m.nq or self.model.nv != m.nv:
             raise ModelError(
-                f"{self.path.name}: Pinocchio (nq={self.model.nq}, nv={self.model.nv}) and "
+                f"{src}: Pinocchio (nq={self.model.nq}, nv={self.model.nv}) and "
                 f"MuJoCo (nq={m.nq}, nv={m.nv}) disagree on the model size"
             )
         mj_names = [m.joint(j).name for j in range(m.njnt)]
         pin_names = list(self.model.names)[1:]
         if mj_names != pin_names:
             raise ModelError(
-                f"{self.path.name}: joint order differs between MuJoCo {mj_names} and "
-                f"Pinocchio {pin_names}; name every joint"
+                f"{src}: joint order differs between MuJoCo {mj_names} and Pinocchio {pin_names}; name every joint"
             )
         # Pinocchio ignores the pose of a jointless root body: insist on the identity.
         for b in range(1, m.nbody):
@@ -133,34 +490,38 @@ class Robot:
                 m.body_parentid[b] == 0
                 and m.body_jntnum[b] == 0
                 and not (np.allclose(m.body_pos[b], 0.0) and np.allclose(m.body_quat[b], [1, 0, 0, 0]))
+                and self.path is not None
+                and self.path.suffix == ".xml"
             ):
                 raise ModelError(
-                    f"{self.path.name}: root body {m.body(b).name!r} must be at the identity "
+                    f"{src}: root body {m.body(b).name!r} must be at the identity "
                     "pose (Pinocchio ignores it); mount the robot on its first jointed body"
                 )
         if m.nu != m.nv:
-            raise ModelError(f"{self.path.name}: expected one torque motor per joint ({m.nv}), found {m.nu}")
+            raise ModelError(f"{src}: expected one torque motor per joint ({m.nv}), found {m.nu} actuators")
         for a in range(m.nu):
             if int(m.actuator_trntype[a]) != int(mujoco.mjtTrn.mjTRN_JOINT) or m.actuator_trnid[a, 0] != a:
                 raise ModelError(
-                    f"{self.path.name}: actuator {a} ({m.actuator(a).name!r}) must drive joint "
-                    f"{a} directly; order the motors like the joints"
+                    f"{src}: actuator {a} ({m.actuator(a).name!r}) must drive joint {a} directly; "
+                    "order the motors like the joints"
                 )
             if int(m.actuator_biastype[a]) != int(mujoco.mjtBias.mjBIAS_NONE) or (
                 int(m.actuator_gaintype[a]) != int(mujoco.mjtGain.mjGAIN_FIXED)
             ):
                 raise ModelError(
-                    f"{self.path.name}: actuator {m.actuator(a).name!r} must be a plain torque motor (<motor>)"
+                    f"{src}: actuator {m.actuator(a).name!r} must be a torque motor (Robot.from_mjcf converts servos)"
                 )
 
-    def _read_limits(self) -> None:
+    def _read_limits(self, q0: Any, velocity_limits: Any) -> None:
         m = self.mj_model
+        src = self._where()
         nv = m.nv
         q_min = np.full(nv, -np.inf)
         q_max = np.full(nv, np.inf)
         for j in range(m.njnt):
             if m.jnt_limited[j]:
                 q_min[j], q_max[j] = m.jnt_range[j]
+        self.limit_sources.setdefault("q_min, q_max", "joint ranges of the model")
         tau_max = np.full(nv, np.inf)
         for j in range(m.njnt):
             if m.jnt_actfrclimited[j]:
@@ -172,30 +533,52 @@ class Robot:
         if not np.all(np.isfinite(tau_max)):
             missing = [m.joint(j).name for j in np.flatnonzero(~np.isfinite(tau_max))]
             raise ModelError(
-                f"{self.path.name}: joints {missing} have no torque limit; set actuatorfrcrange "
-                "on the joint and ctrlrange on its motor"
+                f"{src}: joints {missing} have no torque limit; "
+                "set actuatorfrcrange on the joint and ctrlrange on its motor"
             )
-        v_max = np.full(nv, np.inf)
-        try:
-            numeric = m.numeric(VELOCITY_LIMIT_NUMERIC)
-        except KeyError:
-            logger.warning(
-                "%s has no custom numeric %r: joint velocity limits are unbounded",
-                self.path.name,
-                VELOCITY_LIMIT_NUMERIC,
-            )
+        self.limit_sources.setdefault("tau_max", "actuatorfrcrange of the joints / ctrlrange of the motors")
+        if velocity_limits is not None:
+            v_max = as_vector(velocity_limits, nv, "velocity limits [rad/s]")
+            if np.any(v_max <= 0.0):
+                raise ModelError(f"{src}: velocity limits must be positive [rad/s], got {v_max.tolist()}")
+            self.limit_sources.setdefault("v_max", "given by the caller")
         else:
-            data = np.array(numeric.data, dtype=float)
-            if data.shape != (nv,) or np.any(data <= 0):
-                raise ModelError(
-                    f"{self.path.name}: custom numeric {VELOCITY_LIMIT_NUMERIC!r} must hold "
-                    f"{nv} positive velocity limits [rad/s], got {data.tolist()}"
+            v_max = np.full(nv, np.inf)
+            try:
+                numeric = m.numeric(VELOCITY_LIMIT_NUMERIC)
+            except KeyError:
+                key = str(self.path) if self.path is not None else f"models:{self.name}"
+                if key not in _WARNED:
+                    _WARNED.add(key)
+                    logger.warning(
+                        "%s gives no joint velocity limits (MJCF custom numeric %r, URDF velocity or a side file "
+                        "velocity_limits): they are unbounded",
+                        src,
+                        VELOCITY_LIMIT_NUMERIC,
+                    )
+                self.notes.append("no joint velocity limits: unbounded (the QP's velocity bounds are inactive)")
+                self.limit_sources["v_max"] = "none (unbounded)"
+            else:
+                data = np.array(numeric.data, dtype=float)
+                if data.shape != (nv,) or np.any(data <= 0):
+                    raise ModelError(
+                        f"{src}: custom numeric {VELOCITY_LIMIT_NUMERIC!r} must hold "
+                        f"{nv} positive velocity limits [rad/s], got {data.tolist()}"
+                    )
+                v_max = data
+                self.limit_sources["v_max"] = f"MJCF custom numeric {VELOCITY_LIMIT_NUMERIC!r}"
+        if q0 is not None:
+            q0 = as_vector(q0, nv, "home posture q0 [rad]")
+        else:
+            try:
+                q0 = np.array(m.keyframe(HOME_KEYFRAME).qpos, dtype=float)
+            except KeyError:
+                q0 = np.clip(np.zeros(nv), q_min, q_max)
+                mid = 0.5 * (np.where(np.isfinite(q_min), q_min, 0.0) + np.where(np.isfinite(q_max), q_max, 0.0))
+                q0 = np.where((q0 <= q_min) | (q0 >= q_max), mid, q0)
+                self.notes.append(
+                    "no home posture (MJCF keyframe 'home' or side file 'home'): q0 = 0 inside the ranges"
                 )
-            v_max = data
-        try:
-            q0 = np.array(m.keyframe(HOME_KEYFRAME).qpos, dtype=float)
-        except KeyError:
-            q0 = np.array(m.qpos0, dtype=float)
         self.q_min = readonly(q_min)
         self.q_max = readonly(q_max)
         self.v_max = readonly(v_max)
@@ -204,7 +587,10 @@ class Robot:
         self.armature = readonly(np.array(m.dof_armature, dtype=float))
         self.q0 = readonly(q0)
         if not np.allclose(self.model.armature, self.armature):
-            raise ModelError(f"{self.path.name}: Pinocchio and MuJoCo disagree on armature")
+            if np.allclose(self.model.armature, 0.0):
+                self.model.armature = np.array(self.armature)  # a URDF carries none: the plant's
+            else:
+                raise ModelError(f"{src}: Pinocchio and MuJoCo disagree on armature")
 
     def _collect_frames(self) -> dict[str, FrameInfo]:
         frames: dict[str, FrameInfo] = {}
@@ -220,6 +606,67 @@ class Robot:
             parent = self.model.names[int(f.parentJoint)]
             frames[f.name] = FrameInfo(f.name, fid, kind, parent)
         return frames
+
+    def check_agreement(self, configurations: int = 12, *, seed: int = 0) -> ModelAgreement:
+        """Compare Pinocchio and MuJoCo at random configurations inside the limits: the mass
+        matrix, gravity, and the world positions and linear Jacobians of every body and site
+        that both models name. Raises :class:`ModelError` where they disagree."""
+        m = self.mj_model
+        d = mujoco.MjData(m)
+        pd = self.model.createData()
+        rng = np.random.default_rng(seed)
+        lo = np.where(np.isfinite(self.q_min), self.q_min, -np.pi)
+        hi = np.where(np.isfinite(self.q_max), self.q_max, np.pi)
+        pairs: list[tuple[str, int, int, str]] = []  # (name, pin frame, mj id, "body" | "site")
+        for b in range(1, m.nbody):
+            f = self._frames.get(m.body(b).name)
+            if f is not None and f.kind == "body":
+                pairs.append((f.name, f.id, b, "body"))
+        for s in range(m.nsite):
+            f = self._frames.get(m.site(s).name)
+            if f is not None:
+                pairs.append((f.name, f.id, s, "site"))
+        errs = np.zeros(4)
+        scale_M = scale_g = 1e-12
+        Mmj = np.zeros((m.nv, m.nv))
+        jacp = np.zeros((3, m.nv))
+        for _ in range(int(configurations)):
+            q = lo + (hi - lo) * rng.random(m.nv)
+            d.qpos[:] = q
+            d.qvel[:] = 0.0
+            mujoco.mj_forward(m, d)
+            mujoco.mj_fullM(m, d, Mmj)
+            M = pin.crba(self.model, pd, q)
+            M = np.triu(M) + np.triu(M, 1).T
+            g = pin.computeGeneralizedGravity(self.model, pd, q)
+            errs[0] = max(errs[0], float(np.abs(M - Mmj).max()))
+            errs[1] = max(errs[1], float(np.abs(g - d.qfrc_bias).max()))
+            scale_M = max(scale_M, float(np.abs(Mmj).max()))
+            scale_g = max(scale_g, float(np.abs(d.qfrc_bias).max()))
+            pin.computeJointJacobians(self.model, pd, q)
+            pin.updateFramePlacements(self.model, pd)
+            for _, fid, mid, kind in pairs:
+                if kind == "body":
+                    p_mj = d.xpos[mid]
+                    mujoco.mj_jacBody(m, d, jacp, None, mid)
+                else:
+                    p_mj = d.site_xpos[mid]
+                    mujoco.mj_jacSite(m, d, jacp, None, mid)
+                errs[2] = max(errs[2], float(np.abs(pd.oMf[fid].translation - p_mj).max()))
+                J = pin.getFrameJacobian(self.model, pd, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+                errs[3] = max(errs[3], float(np.abs(J - jacp).max()))
+        ag = ModelAgreement(
+            int(configurations),
+            float(errs[0]),
+            float(errs[1]),
+            float(errs[2]),
+            float(errs[3]),
+            tuple(p[0] for p in pairs),
+        )
+        src = self._where()
+        if errs[0] > 1e-6 * scale_M or errs[1] > 1e-6 * (1.0 + scale_g) or errs[2] > 1e-7 or errs[3] > 1e-6:
+            raise ModelError(f"{src}: Pinocchio and MuJoCo disagree: {ag.describe()} (tolerance 1e-6 relative)")
+        return ag
 
     # ------------------------------------------------------------------ accessors
     @property
@@ -274,6 +721,10 @@ class Robot:
         s.update(self.q0 if q is None else q, np.zeros(self.nv) if dq is None else dq)
         return s
 
+    def plant_model(self) -> mujoco.MjModel:
+        """A fresh copy of the MuJoCo plant (a simulation may change it: mismatch studies)."""
+        return copy.deepcopy(self.mj_model)
+
     def scaled_torque_limits(self, scale: float) -> np.ndarray:
         """``tau_max * scale`` [N m], with ``scale`` in (0, 10]."""
         s = as_float(scale, "torque_limit_scale", low=0.0, high=10.0, low_open=True)
@@ -281,21 +732,26 @@ class Robot:
 
     def describe(self) -> str:
         """A human-readable summary: joints, limits and frames."""
-        lines = [f"robot {self.name!r} from {self.path}", f"  nq = {self.nq}, nv = {self.nv}"]
+        where = str(self.path) if self.path is not None else "(models given in code)"
+        lines = [f"robot {self.name!r} from {where}", f"  nq = {self.nq}, nv = {self.nv}"]
         lines.append(f"  plant timestep = {self.dt * 1e3:g} ms, gravity = {self.model.gravity.linear}")
         header = (
-            f"  {'joint':<6} {'q_min [rad]':>12} {'q_max [rad]':>12} {'v_max [rad/s]':>14} "
+            f"  {'joint':<14} {'q_min [rad]':>12} {'q_max [rad]':>12} {'v_max [rad/s]':>14} "
             f"{'tau_max [N m]':>14} {'D [N m s/rad]':>14} {'q0 [rad]':>10}"
         )
         lines.append(header)
         for j, n in enumerate(self.joint_names):
             lines.append(
-                f"  {n:<6} {self.q_min[j]:>12.4f} {self.q_max[j]:>12.4f} {self.v_max[j]:>14.4f} "
+                f"  {n:<14} {self.q_min[j]:>12.4f} {self.q_max[j]:>12.4f} {self.v_max[j]:>14.4f} "
                 f"{self.tau_max[j]:>14.1f} {self.damping[j]:>14.3f} {self.q0[j]:>10.4f}"
             )
+        lines.append("  limits from: " + "; ".join(f"{k}: {v}" for k, v in self.limit_sources.items()))
+        lines.append(f"  {self.agreement.describe()}")
+        for note in self.notes:
+            lines.append(f"  note: {note}")
         lines.append("  frames:")
         for f in self._frames.values():
-            lines.append(f"    {f.name:<8} ({f.kind}, on joint {f.parent_joint})")
+            lines.append(f"    {f.name:<20} ({f.kind}, on joint {f.parent_joint})")
         return "\n".join(lines)
 
     def __repr__(self) -> str:

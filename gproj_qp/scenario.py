@@ -9,9 +9,9 @@ Schema (units SI, angles in rad; see ``tasks/icra2015_static.toml`` for a full e
     # base = "icra2015-static"      # inherit a scenario: [scenario], [plant], [qp] keys are
     #                               # overridden, [[tasks]] / [[phases]] replaced if given
     # phase_transition = 0.3        # [s] every phase's transition time (overrides them)
-    robot = "lwr4"                  # a shipped robot, or an MJCF path relative to the file
+    robot = "lwr4"                  # a shipped robot, or an MJCF/URDF path relative to the file
     duration = 65.0                 # [s], default: end of the last phase
-    control_rate = 1000.0           # [Hz]
+    control_rate = 1000.0           # [Hz], default: the plant's rate (1 / its step)
     torque_limit_scale = 1.0        # multiplies every torque limit (both backends)
     initial_q = "home"              # "home" or a list [rad]
 
@@ -127,7 +127,7 @@ class Scenario:
         """A controller for this scenario's robot and stack (scenario options, then ``options``)."""
         from .controllers import make_controller
 
-        opts: dict[str, Any] = {"torque_limit_scale": self.torque_limit_scale}
+        opts: dict[str, Any] = {"torque_limit_scale": self.torque_limit_scale, "control_dt": 1.0 / self.control_rate}
         if backend == "qp":
             opts.update(self.qp_options)
         opts.update(options)
@@ -463,15 +463,15 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
     name = ctx.string(sc, "name", "scenario")
     robot_name = ctx.string(sc, "robot", "scenario", default="lwr4")
     try:
-        if robot_name.endswith(".xml") and path is not None:
-            robot = Robot.from_mjcf((path.parent / robot_name).resolve())
+        if robot_name.endswith((".xml", ".urdf")) and path is not None:
+            robot = Robot.from_file((path.parent / robot_name).resolve())
         else:
             robot = load_robot(robot_name)
     except GprojError as exc:
         raise ctx.fail("scenario.robot", str(exc)) from exc
     init = sc.get("initial_q", "home")
     q_init = robot.q0.copy() if init == "home" else ctx.vector(init, robot.nv, "scenario.initial_q")
-    rate = ctx.number(sc, "control_rate", "scenario", default=1000.0, positive=True)
+    rate = ctx.number(sc, "control_rate", "scenario", default=1.0 / robot.dt, positive=True)
     if "base" in sc:
         raise ctx.fail("scenario.base", "'base' is only read from files (load_scenario)")
     phase_T = ctx.number(sc, "phase_transition", "scenario", default=0.0, low=0.0) if "phase_transition" in sc else None

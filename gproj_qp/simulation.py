@@ -1,10 +1,15 @@
 """Closed loop: a controller driving the MuJoCo plant.
 
-The plant is a fresh MuJoCo model loaded from the robot's MJCF (so that mismatch studies
-can change it without touching the controller's Pinocchio model). It steps at its own
-timestep (1 ms for the LWR); the controller runs every ``plant_steps_per_cycle`` steps
-(``control_rate`` Hz, 1 kHz by default) and its torque is held in between (zero-order
-hold). The plant's motors saturate at the (scaled) torque limits, as real drives do.
+The plant is a copy of the robot's MuJoCo model (so that mismatch studies can change it
+without touching the controller's Pinocchio model). It steps at its own timestep (1 ms
+for the LWR); the controller runs every ``steps_per_cycle`` steps, at the controller's
+``control_dt`` (the plant step by default), and its torque is held in between
+(zero-order hold). The plant's motors saturate at the (scaled) torque limits, as real
+drives do.
+
+Commanded torques beyond the (scaled) torque limits and joint speeds beyond the velocity
+limits are counted per joint (:class:`LimitExceedances`), warned about once per run and
+reported in ``metrics.json`` and the run summary: an unstable gain shows there.
 
 Every control cycle is logged (:mod:`gproj_qp.runlog`): time, true ``q`` and ``dq``,
 commanded and applied torque, the priority matrix, every task's error and target, and
@@ -29,7 +34,15 @@ from .errors import InputError
 from .runlog import RunLogWriter
 from .validation import as_float, as_vector
 
-__all__ = ["FaultSummary", "PlantMismatch", "Simulation", "SimulationResult", "log_bytes_per_second", "log_columns"]
+__all__ = [
+    "FaultSummary",
+    "LimitExceedances",
+    "PlantMismatch",
+    "Simulation",
+    "SimulationResult",
+    "log_bytes_per_second",
+    "log_columns",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -162,6 +175,62 @@ class FaultSummary:
         return out
 
 
+class LimitExceedances:
+    """Commanded torques beyond the torque limits in force and joint speeds beyond the
+    velocity limits, per joint: cycles, the largest ratio to the limit and the first time.
+    The first exceedance of a run is logged as a warning (once per kind)."""
+
+    #: relative tolerance: a QP solution on its bound is not an exceedance
+    RTOL = 1e-6
+
+    def __init__(self, joint_names: tuple[str, ...], tau_limit: np.ndarray, v_max: np.ndarray) -> None:
+        self.names = joint_names
+        self.tau_limit = np.asarray(tau_limit, dtype=float)
+        self.v_max = np.asarray(v_max, dtype=float)
+        self._tau_bound = self.tau_limit * (1.0 + self.RTOL)
+        self._v_bound = self.v_max * (1.0 + self.RTOL)
+        self.torque: dict[str, dict[str, float]] = {}
+        self.velocity: dict[str, dict[str, float]] = {}
+
+    def _add(self, table: dict, kind: str, t: float, ratio: np.ndarray, over: np.ndarray, unit: str, limit) -> None:
+        if not table:
+            first = int(np.flatnonzero(over)[0])
+            logger.warning(
+                "t = %.3f s: %s of %s is %.3g times its limit (%.4g %s); further exceedances are counted in the run "
+                "summary and metrics.json (an unstable gain? see gproj_qp.gains)",
+                t, kind, self.names[first], ratio[first], limit[first], unit,
+            )  # fmt: skip
+        for j in map(int, np.flatnonzero(over)):
+            e = table.setdefault(self.names[j], {"cycles": 0, "max_ratio": 0.0, "first_t": t, "limit": float(limit[j])})
+            e["cycles"] += 1
+            e["max_ratio"] = max(e["max_ratio"], float(ratio[j]))
+
+    def check(self, t: float, tau: np.ndarray, dq: np.ndarray) -> None:
+        a = np.abs(tau)
+        if np.any(a > self._tau_bound):
+            self._add(
+                self.torque, "the commanded torque", t, a / self.tau_limit, a > self._tau_bound, "N m", self.tau_limit
+            )
+        v = np.abs(dq)
+        if np.any(v > self._v_bound):
+            self._add(self.velocity, "the speed", t, v / self.v_max, v > self._v_bound, "rad/s", self.v_max)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"torque": self.torque, "velocity": self.velocity}
+
+    @staticmethod
+    def sentences_of(d: dict[str, Any]) -> list[str]:
+        """One line per joint that exceeded a limit (from :meth:`as_dict`)."""
+        out = []
+        for kind, unit, what in (("torque", "N m", "commanded torque"), ("velocity", "rad/s", "speed")):
+            for joint, e in (d.get(kind) or {}).items():
+                out.append(
+                    f"{joint}: {what} beyond its limit ({e['limit']:.4g} {unit}) in {e['cycles']} cycles, up to "
+                    f"{e['max_ratio']:.3g} times it (first at t = {e['first_t']:.3f} s)"
+                )
+        return out
+
+
 @dataclass
 class SimulationResult:
     """What a run produced."""
@@ -175,6 +244,7 @@ class SimulationResult:
     q_final: np.ndarray = field(default_factory=lambda: np.zeros(0))
     log: dict[str, np.ndarray] | None = None
     faults: dict[str, Any] = field(default_factory=dict)  #: :meth:`FaultSummary.as_dict`
+    limits: dict[str, Any] = field(default_factory=dict)  #: :meth:`LimitExceedances.as_dict`
 
 
 class _Progress:
@@ -224,7 +294,9 @@ class Simulation:
     Args:
         controller: any :class:`~gproj_qp.controllers.base.Controller`.
         q0, dq0: initial state [rad], [rad/s] (default the robot's ``q0``, at rest).
-        control_rate: controller rate [Hz]; a multiple of the plant step (1 kHz default).
+        control_rate: controller rate [Hz]: the plant's rate divided by a whole number, and
+            the controller's ``1 / control_dt`` (the default; a controller's period defaults
+            to the plant step: one control cycle per plant step).
         mismatch: plant/model differences and sensor noise (default none).
         torque_limit_scale: scales the plant motors' limits (default: the controller's).
     """
@@ -235,14 +307,14 @@ class Simulation:
         *,
         q0: Any = None,
         dq0: Any = None,
-        control_rate: float = 1000.0,
+        control_rate: float | None = None,
         mismatch: PlantMismatch | None = None,
         torque_limit_scale: float | None = None,
     ) -> None:
         self.controller = controller
         robot = controller.robot
         self.robot = robot
-        self.plant = mujoco.MjModel.from_xml_path(str(robot.path))
+        self.plant = robot.plant_model()
         scale = (
             controller.torque_limit_scale
             if torque_limit_scale is None
@@ -257,16 +329,35 @@ class Simulation:
         n = robot.nv
         self.q0 = as_vector(robot.q0 if q0 is None else q0, n, "q0")
         self.dq0 = as_vector(np.zeros(n) if dq0 is None else dq0, n, "dq0")
-        rate = as_float(control_rate, "control_rate", low=0.0, low_open=True)
-        ratio = 1.0 / (rate * self.plant.opt.timestep)
+        plant_rate = 1.0 / float(self.plant.opt.timestep)
+        ctrl_rate = 1.0 / controller.control_dt
+        rate = (
+            ctrl_rate if control_rate is None else as_float(control_rate, "control_rate [Hz]", low=0.0, low_open=True)
+        )
+        ratio = plant_rate / rate
         k = round(ratio)
-        if k < 1 or abs(ratio - k) > 1e-6:
-            raise InputError(f"control_rate {rate} Hz must divide the plant rate {1.0 / self.plant.opt.timestep:g} Hz")
+        if k < 1 or abs(ratio - k) > 1e-6 * ratio:
+            rates = ", ".join(f"{plant_rate / i:g}" for i in range(1, 11) if plant_rate / i >= 50.0)
+            raise InputError(
+                f"control_rate {rate:g} Hz must be the plant rate {plant_rate:g} Hz (step {1e3 / plant_rate:g} ms) "
+                f"divided by a whole number: {rates}, ... Hz"
+            )
+        if abs(rate - ctrl_rate) > 1e-9 * rate:
+            raise InputError(
+                f"control_rate {rate:g} Hz differs from the controller's control period "
+                f"{controller.control_dt * 1e3:g} ms "
+                f"({ctrl_rate:g} Hz): build the controller with control_dt={1.0 / rate:g} (its joint bounds and gain "
+                "check use it), or leave control_rate out"
+            )
         self.steps_per_cycle = k
         self.control_dt = k * self.plant.opt.timestep
         self._rng = np.random.default_rng(self.mismatch.seed)
         self.faults = FaultSummary()  #: of the last (or current) run
+        self.limits = self._new_limits()  #: of the last (or current) run
         self.reset()
+
+    def _new_limits(self) -> LimitExceedances:
+        return LimitExceedances(self.robot.joint_names, self.tau_limit, self.robot.v_max)
 
     def reset(self) -> None:
         """Back to the initial state at t = 0 (the stack's clock is rewound too)."""
@@ -326,6 +417,7 @@ class Simulation:
         dt = self.control_dt
         bar = _Progress(duration, progress)
         self.faults = FaultSummary()
+        self.limits = limits = self._new_limits()
         t = self.cycle * dt
         cycles = 0
         fallbacks = 0
@@ -351,6 +443,7 @@ class Simulation:
                     self.faults.add(t, res)
                 for _k in range(self.steps_per_cycle):
                     mujoco.mj_step(m, d)
+                limits.check(t, tau, d.qvel)
                 if row is not None:
                     writer.set(row, "tau_applied", d.actuator_force)  # type: ignore[union-attr]
                 prev_tau = tau
@@ -383,6 +476,7 @@ class Simulation:
             q_final=d.qpos.copy(),
             log=arrays,
             faults=self.faults.as_dict(),
+            limits=self.limits.as_dict(),
         )
 
     def _log_cycle(self, writer: RunLogWriter, t: float, tau: np.ndarray, res: ControlResult) -> np.ndarray:

@@ -248,8 +248,17 @@ def test_bad_input_at_the_python_boundary(robot):
         ctrl.compute(np.zeros(3), np.zeros(7), 0.0)
     with pytest.raises(g.UnknownBackendError, match="unknown backend 'mpc'; valid backends are: 'analytical', 'qp'"):
         make_controller("mpc", robot, _paper_stack(robot))
-    with pytest.raises(g.InputError, match=r"control_rate 700\.0 Hz must divide the plant rate 1000 Hz"):
+    with pytest.raises(
+        g.InputError,
+        match=r"control_rate 700 Hz must be the plant rate 1000 Hz \(step 1 ms\) divided by a whole number: 1000, 500",
+    ):
         Simulation(ctrl, control_rate=700.0)
+    with pytest.raises(
+        g.InputError, match=r"control_rate 500 Hz differs from the controller's control period 1 ms .*control_dt=0.002"
+    ):
+        Simulation(ctrl, control_rate=500.0)
+    slow = make_controller("analytical", robot, _paper_stack(robot), control_dt=0.002)
+    assert Simulation(slow).steps_per_cycle == 2
     with pytest.raises(g.RangeError, match="duration must be > 0"):
         Simulation(ctrl).run(-1.0)
     with pytest.raises(g.RangeError, match=r"torque_limit_scale must be <= 10"):

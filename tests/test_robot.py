@@ -206,7 +206,7 @@ def test_from_mjcf_without_velocity_limits_warns_and_is_unbounded(tmp_path, capl
     r = g.Robot.from_mjcf(path)
     assert np.isinf(r.v_max).all()
     assert r.tau_max[0] == 5.0
-    assert "no custom numeric 'v_max'" in caplog.text
+    assert "gives no joint velocity limits" in caplog.text
 
 
 def test_everything_in_all_resolves():

@@ -27,6 +27,7 @@ class AnalyticalController(Controller):
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
+        self.gain_margins = self.check_gains()
         self._setup_compiled_cycle(0)
 
     def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:

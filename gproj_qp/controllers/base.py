@@ -249,6 +249,13 @@ class Controller(ABC):
             ``True`` (require it: raise if not), ``False`` (never). Same torques as the
             Python path (tested); :attr:`compiled_cycle` says which runs and
             :attr:`compiled_cycle_reason` why.
+        control_dt: the control period [s] (default: the robot's plant step); a
+            :class:`~gproj_qp.simulation.Simulation` runs the controller at this period.
+        check_gains: at construction, check every task's gains against the robot's inertia
+            and ``control_dt`` (:mod:`gproj_qp.gains`): ``"error"`` (default: an unstable
+            gain raises :class:`~gproj_qp.errors.GainError` naming the largest stable kd),
+            ``"warn"`` (log it and go on) or ``"off"``. Gains changed later are checked by
+            :meth:`check_gains`.
     """
 
     backend = "base"
@@ -270,6 +277,8 @@ class Controller(ABC):
         kernels: str = "auto",
         compiled_cycle: bool | None = None,
         fault_hold_cycles: int = 3,
+        control_dt: float | None = None,
+        check_gains: str = "error",
     ) -> None:
         if not isinstance(robot, Robot):
             raise InputError(f"robot must be a gproj_qp.Robot, got {robot!r}")
@@ -289,6 +298,17 @@ class Controller(ABC):
         ):
             raise InputError(f"fault_hold_cycles must be an integer in [0, 1000], got {fault_hold_cycles!r}")
         self.fault_hold_cycles = int(fault_hold_cycles)
+        from ..gains import CHECK_GAINS_MODES
+
+        if check_gains not in CHECK_GAINS_MODES:
+            from ..errors import UnknownNameError
+
+            raise UnknownNameError(check_gains, CHECK_GAINS_MODES, what="check_gains mode")
+        self.check_gains_mode = check_gains
+        #: the control period [s]: the simulation runs the controller at this period
+        self.control_dt = as_float(
+            robot.dt if control_dt is None else control_dt, "control_dt [s]", low=0.0, low_open=True, high=1.0
+        )
         self._last_good_tau: np.ndarray | None = None
         self._fault_streak = 0
         self.robot = robot
@@ -319,6 +339,19 @@ class Controller(ABC):
         self._cycle: Any = None
         self._last_compiled = False
         self.compiled_cycle_reason = "not set up by this backend"
+
+    #: The gain levels this backend uses: "torque" (kp, kd) and/or "acceleration".
+    gain_levels: tuple[str, ...] = ("torque",)
+
+    def check_gains(self, mode: str | None = None) -> list:
+        """Check the stack's gains against the robot and ``control_dt`` (see
+        :mod:`gproj_qp.gains`); returns the :class:`~gproj_qp.gains.GainMargin` of every task.
+        ``mode`` defaults to the controller's ``check_gains``."""
+        from ..gains import check_stack_gains
+
+        return check_stack_gains(
+            self.robot, self.stack, self.control_dt, levels=self.gain_levels, mode=mode or self.check_gains_mode
+        )
 
     @property
     def last_jacobian(self) -> np.ndarray:

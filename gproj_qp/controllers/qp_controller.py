@@ -127,8 +127,6 @@ class QPController(Controller):
         solver: a name accepted by :func:`~gproj_qp.controllers.solvers.make_solver`.
         torque_limits, position_limits, velocity_limits: switch each constraint.
         constraints: extra :class:`LinearConstraint` on ``ddq`` or ``tau``.
-        control_dt: control period [s] used by the joint bounds and the implicit damping
-            model (default: the robot's plant step).
         joint_deceleration: deceleration [rad/s^2] kept available to stop a joint before
             its limit (scalar or per joint; default from the torque limits and M(q0)).
         joint_limit_margin: distance [rad] kept from the position limits.
@@ -193,7 +191,6 @@ class QPController(Controller):
         position_limits: bool = True,
         velocity_limits: bool = True,
         constraints: Sequence[LinearConstraint] = (),
-        control_dt: float | None = None,
         joint_deceleration: Any = None,
         joint_limit_margin: float = 0.0,
         joint_bound_time_constant: float = 0.02,
@@ -229,6 +226,8 @@ class QPController(Controller):
                     f"the 'dynamics' formulation needs acceleration gains (accel_kp [1/s^2], accel_kd [1/s]) on "
                     f"every task; task(s) {missing} have none (or use formulation='wrench')"
                 )
+        self.gain_levels = ("acceleration",) if formulation == "dynamics" else ("torque",)
+        self.gain_margins = self.check_gains()
         if (
             isinstance(solver_max_iter, bool)
             or not isinstance(solver_max_iter, (int, np.integer))
@@ -248,7 +247,7 @@ class QPController(Controller):
             else as_float(solver_budget, "solver_budget [s]", low=0.0, high=10.0, low_open=True)
         )
         self.torque_limits = bool(torque_limits)
-        self.dt = as_float(robot.dt if control_dt is None else control_dt, "control_dt", low=0.0, low_open=True)
+        self.dt = self.control_dt  # the joint bounds and the implicit damping model use it
         n = robot.nv
         if joint_deceleration is None:
             a_max = default_joint_deceleration(robot, self.tau_limit)

@@ -124,28 +124,53 @@ class Task(ABC):
             ``None`` if the task is only used by torque-level backends.
         weight: weight of the task's objective in the QP backends (scalar or matrix).
         wrench_feedforward: constant feed-forward wrench ``w_ff`` (task units).
+        gains: ``"auto"``: instead of kp, kd, accel_kp, accel_kd, gains scaled to the robot at
+            its ``q0`` (:meth:`set_auto_gains`) with ``bandwidth`` [rad/s] (default
+            :attr:`default_bandwidth`) and ``damping_ratio`` (default 1).
     """
 
     #: Units of the task coordinates, for plots and reports.
     units: str = ""
+    #: Natural frequency [rad/s] of ``gains="auto"`` when no bandwidth is given.
+    default_bandwidth: float = 10.0
 
     def __init__(
         self,
         name: str,
         dim: int,
         *,
-        kp: Any,
-        kd: Any,
+        kp: Any = None,
+        kd: Any = None,
         accel_kp: Any = None,
         accel_kd: Any = None,
         weight: Any = 1.0,
         wrench_feedforward: Any = None,
+        gains: str | None = None,
+        bandwidth: float | None = None,
+        damping_ratio: float = 1.0,
     ) -> None:
         if not isinstance(name, str) or not name:
             raise InputError(f"a task name must be a non-empty string, got {name!r}")
         self.name = name
         self.dim = int(dim)
         self._rev = 0  #: bumped by every setter (gains, targets): the compiled cycle notices it
+        self._auto_pending: tuple[float | None, float] | None = None
+        if gains is not None:
+            if gains != "auto":
+                raise GainError(f"task {name!r}: gains must be 'auto' or omitted, got {gains!r}")
+            given = [
+                k for k, v in (("kp", kp), ("kd", kd), ("accel_kp", accel_kp), ("accel_kd", accel_kd)) if v is not None
+            ]
+            if given:
+                raise GainError(
+                    f"task {name!r}: gains='auto' computes kp, kd, accel_kp and accel_kd; do not also give {given}"
+                )
+            self._auto_pending = (bandwidth, damping_ratio)
+            kp, kd = 1.0, 0.0  # replaced by _finish_init once the subclass can compute its Jacobian
+        elif kp is None or kd is None:
+            raise GainError(f"task {name!r}: give both kp and kd (torque-level gains), or gains='auto'")
+        elif bandwidth is not None:
+            raise GainError(f"task {name!r}: bandwidth is only used with gains='auto'")
         if (accel_kp is None) != (accel_kd is None):
             raise GainError(f"task {name!r}: give both accel_kp and accel_kd, or neither")
         self.kp = kp
@@ -154,6 +179,30 @@ class Task(ABC):
         self.accel_kd = accel_kd
         self.weight = Gain(weight, self.dim, f"task {name!r}: weight", definite=True)
         self.wrench_feedforward = wrench_feedforward
+
+    def _finish_init(self, robot: Any) -> None:
+        """Called by every task's constructor once it can compute its Jacobian: applies
+        ``gains="auto"``."""
+        if self._auto_pending is not None:
+            bandwidth, zeta = self._auto_pending
+            self._auto_pending = None
+            self.set_auto_gains(robot, bandwidth=bandwidth, damping_ratio=zeta)
+
+    def set_auto_gains(
+        self, robot: Any, *, bandwidth: float | None = None, damping_ratio: float = 1.0, q: Any = None
+    ) -> Any:
+        """Replace the gains by gains scaled to the robot at ``q`` (default ``q0``): a critically
+        damped task of natural frequency ``bandwidth`` [rad/s] (default
+        :attr:`default_bandwidth`), see :func:`gproj_qp.gains.auto_gains`. Returns the
+        :class:`~gproj_qp.gains.AutoGains`."""
+        from ..gains import auto_gains
+
+        g = auto_gains(robot, self, bandwidth=bandwidth, damping_ratio=damping_ratio, q=q)
+        self.kp = g.kp
+        self.kd = g.kd
+        self.accel_kp = g.accel_kp
+        self.accel_kd = g.accel_kd
+        return g
 
     # Gains and the feed-forward may be replaced between cycles (each assignment is
     # validated and makes a new object, which the compiled cycle notices); a Gain itself

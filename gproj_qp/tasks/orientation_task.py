@@ -49,6 +49,7 @@ class OrientationTask(Task):
         super().__init__(name, 3, **gains)
         self.target_rotation = target
         self._zero = readonly(np.zeros(3))
+        self._finish_init(robot)
 
     @property
     def target_rotation(self) -> np.ndarray:

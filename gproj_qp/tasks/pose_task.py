@@ -34,6 +34,7 @@ class PoseTask(Task):
         self.target = position
         self.target_rotation = rotation
         self._zero3 = np.zeros(3)
+        self._finish_init(robot)
 
     @property
     def target(self) -> Trajectory:

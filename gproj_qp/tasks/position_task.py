@@ -46,6 +46,7 @@ class PositionTask(Task):
         super().__init__(name, len(self.rows), **gains)
         self.target = target
         self._full = len(self.rows) == 3
+        self._finish_init(robot)
 
     @property
     def target(self) -> Trajectory:

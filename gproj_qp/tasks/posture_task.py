@@ -31,6 +31,7 @@ class PostureTask(Task):
     """
 
     units = "rad"
+    default_bandwidth = 3.0
 
     def __init__(
         self,
@@ -55,6 +56,7 @@ class PostureTask(Task):
         self._J = readonly(J)
         self._zero = readonly(np.zeros(self.dim))
         self._all = self.dim == robot.nv and np.array_equal(self.indices, np.arange(robot.nv))
+        self._finish_init(robot)
 
     @property
     def target(self) -> Trajectory:
