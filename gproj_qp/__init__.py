@@ -44,9 +44,10 @@ from .errors import (
     UnknownScenarioError,
     UnknownTaskError,
 )
+from .gains import auto_gains, gain_margins
 from .priority import PriorityMatrix
 from .projector import StackProjector, generalized_projector, task_projectors
-from .robot import Robot, available_robots, load_robot
+from .robot import ModelAgreement, Robot, available_robots, load_robot
 from .scenario import Scenario, available_scenarios, load_scenario
 from .simulation import PlantMismatch, Simulation
 from .stack import TaskStack
@@ -67,6 +68,7 @@ __all__ = [
     "InputError",
     "Lemniscate",
     "MinimumJerk",
+    "ModelAgreement",
     "ModelError",
     "NonFiniteError",
     "OrientationTask",
@@ -103,8 +105,10 @@ __all__ = [
     "UnknownScenarioError",
     "UnknownTaskError",
     "__version__",
+    "auto_gains",
     "available_robots",
     "available_scenarios",
+    "gain_margins",
     "generalized_projector",
     "load_robot",
     "load_scenario",

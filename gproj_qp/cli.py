@@ -259,6 +259,28 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_check_robot(args: argparse.Namespace) -> int:
+    """Load a model file (or a shipped robot) and report what a user must know before control."""
+    from .gains import stable_gain_table
+    from .render import render_image
+    from .robot import load_robot
+
+    robot = load_robot(args.robot)
+    print(robot.describe())
+    dt = robot.dt if args.control_dt is None else args.control_dt
+    print(
+        f"largest stable damping at a control period of {dt * 1e3:g} ms (kp -> 0; the task alone on the robot; "
+        "worst over q0 and 8 random configurations inside the limits, and at q0):"
+    )
+    for row in stable_gain_table(robot, dt, frames=args.frame or None):
+        print(f"  {row.what:<40} kd < {row.kd_max:10.4g} {row.unit:<10} (at q0: {row.kd_max_home:.4g})")
+    print('  (gproj_qp.gains explains the bound; gains = "auto" on a task scales kp and kd to the robot)')
+    if not args.no_render:
+        out = args.out or f"{robot.name}.png"
+        print(f"wrote {render_image(robot, out)}")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from . import bench
 
@@ -349,19 +371,34 @@ def build_parser() -> argparse.ArgumentParser:
     lst.set_defaults(func=_cmd_list)
 
     info = sub.add_parser("info", help="print a robot's joints, limits and frames, and which core runs the cycle")
-    info.add_argument("robot", help="a shipped robot name (see gproj-qp list) or an MJCF path")
+    info.add_argument("robot", help="a shipped robot name (see gproj-qp list) or a model file (.urdf or .xml)")
     info.set_defaults(func=_cmd_info)
 
     render = sub.add_parser("render", help="render a robot at its home posture into a PNG file")
-    render.add_argument("robot", help="a shipped robot name (see gproj-qp list) or an MJCF path")
+    render.add_argument("robot", help="a shipped robot name (see gproj-qp list) or a model file (.urdf or .xml)")
     render.add_argument("--out", default=None, help="output PNG path (default: <robot name>.png)")
     render.add_argument("--width", type=_count("--width", 16), default=960, help="image width [px]")
     render.add_argument("--height", type=_count("--height", 16), default=720, help="image height [px]")
     render.add_argument("--camera", default=None, help="a camera of the model (default: an overview)")
     render.set_defaults(func=_cmd_render)
 
+    check = sub.add_parser(
+        "check-robot",
+        help="load a URDF or MJCF file (or a shipped robot): model agreement, limits and where they came "
+        "from, frames, the largest stable gains, and an image",
+    )
+    check.add_argument("robot", help="a .urdf or .xml (MJCF) file, or a shipped robot name")
+    check.add_argument("--control-dt", type=_number("--control-dt", low=0.0), default=None,
+                       help="control period [s] for the gain bounds (default: the plant step)")  # fmt: skip
+    check.add_argument("--frame", action="append", default=None,
+                       help="a frame to report the stable gain of (repeatable; default: sites, else leaf links)",
+                       )  # fmt: skip
+    check.add_argument("--out", default=None, help="image path (default: <robot name>.png)")
+    check.add_argument("--no-render", action="store_true", help="skip the image")
+    check.set_defaults(func=_cmd_check_robot)
+
     urdf = sub.add_parser("urdf", help="write a URDF of a robot generated from its MJCF")
-    urdf.add_argument("robot", help="a shipped robot name (see gproj-qp list) or an MJCF path")
+    urdf.add_argument("robot", help="a shipped robot name (see gproj-qp list) or a model file (.urdf or .xml)")
     urdf.add_argument("--out", default=None, help="output file (default: standard output)")
     urdf.set_defaults(func=_cmd_urdf)
 

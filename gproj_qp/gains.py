@@ -1,35 +1,31 @@
-r"""Gains scaled to the robot, and the stability of the discrete control loop.
+r"""Gains scaled to the robot, and the stability of the sampled control loop.
 
 **Why gains can be unstable.** A torque-level task law :math:`w = K_p e + K_d \dot e`
-commanded through :math:`\tau = J^T w` gives the closed-loop task dynamics
+commanded through :math:`\tau = J^T w` gives the task dynamics
 :math:`\ddot x = A\,(K_p e + K_d \dot e)` with the *mobility* :math:`A = J M^{-1} J^T`
 (1/kg, 1/(kg m^2)). The controller samples the state every control period :math:`T` and
-holds its torque (zero-order hold); the plant integrates semi-implicitly. Along an
-eigen-direction of :math:`A` with eigenvalue :math:`\lambda`, with
-:math:`a = T k_d \lambda` and :math:`b = T^2 k_p \lambda`, the sampled loop
+holds its torque (zero-order hold) while the plant integrates. For one joint of inertia
+:math:`m`, without plant damping, with :math:`a = T k_d / m` and :math:`b = T^2 k_p / m`,
+the loop :math:`x_{k+1} = x_k + T v_{k+1}`, :math:`v_{k+1} = v_k - (b/T) x_k - a v_k` has
+the characteristic polynomial :math:`z^2 - (2 - a - b) z + (1 - a)`, stable (Jury) if and
+only if :math:`2 T k_d + T^2 k_p < 4 m`: a light distal joint is where it bites. The
+issue's iiwa wrist (about 0.001 kg m^2) with :math:`k_d = 5` N m s/rad at T = 2 ms has
+:math:`a = 10`.
 
-.. math::  x_{k+1} = x_k + T v_{k+1}, \qquad v_{k+1} = v_k - (b/T)\,x_k - a\,v_k
-
-has the characteristic polynomial :math:`z^2 - (2 - a - b) z + (1 - a)`, stable (Jury)
-if and only if :math:`0 < a < 2` and :math:`2a + b < 4`, i.e.
-
-.. math::  \lambda\,(2 T k_d + T^2 k_p) < 4 .
-
-The **margin** :math:`\mu = \lambda_{max}\big((2 T K_d + T^2 K_p)\,A\big) / 4` is < 1 for
-a stable loop (exact for scalar gains, and for matrix gains proportional to one another),
-and the largest stable damping with the task's stiffness is
-:math:`k_{d,max} = (4/\lambda - T^2 k_p) / (2T)`. A light distal joint (small
-:math:`m_{ii}`, large :math:`\lambda`) is where it bites: the issue's iiwa with
-:math:`k_d = 5` N m s/rad on a 0.001 kg m^2 wrist at T = 2 ms has :math:`a = 10`.
-
-The acceleration-level gains of the ``dynamics`` formulation act on
-:math:`\ddot x = a^*` directly (:math:`\lambda = 1`): :math:`2 T k^a_d + T^2 k^a_p < 4`.
-
-:func:`gain_margins` evaluates each task on its own (unprojected: a task alone on the
-robot, the worst case of the paper's projections) at the robot's ``q0`` and at random
-configurations inside the joint limits. Implicit joint damping of the plant (MuJoCo's
-``implicit``/``implicitfast`` integrators) adds :math:`h D` to the mass matrix seen by
-one plant step ``h``; it is included.
+**What is checked.** :func:`gain_margins` builds that loop exactly, linearised at a
+configuration: the robot's mass matrix, its joint damping :math:`D` (integrated implicitly,
+as MuJoCo's Euler and implicit integrators do, which moves a joint's bound to
+:math:`k_d < 2m/T + d`), the plant steps within one control period with the torque held,
+and the task's :math:`J^T K_p J`, :math:`J^T K_d J`. The loop is stable when the spectral
+radius of its one-period map is at most 1 (directions the task does not control stay at
+1). The **margin** is 1 / (the largest factor by which both gains could be multiplied
+with the loop still stable): below 1 stable. ``kd_max`` is the largest stable
+:math:`k_d` with the task's :math:`k_p` (a multiple of :math:`K_d` for matrix gains).
+Each task is checked on its own (unprojected: the task alone on the robot, the worst case
+of the paper's projections), at the robot's ``q0`` and at random configurations inside
+the joint limits. The acceleration-level gains of the ``dynamics`` formulation act on
+:math:`\ddot x = a^*` (the model cancels the inertia): margin
+:math:`(2 T k^a_d + T^2 k^a_p) / 4`.
 
 **Gains scaled to the robot** (:func:`auto_gains`, ``gains="auto"`` on a task or in a
 scenario): the task-space inertia :math:`\Lambda = A^{-1}` at ``q0`` gives
@@ -59,10 +55,11 @@ __all__ = [
     "CHECK_GAINS_MODES",
     "AutoGains",
     "GainMargin",
+    "StableGain",
     "auto_gains",
     "check_stack_gains",
     "gain_margins",
-    "mobility_samples",
+    "stable_gain_table",
 ]
 
 logger = logging.getLogger(__name__)
@@ -95,9 +92,13 @@ class GainMargin:
 
     def sentence(self) -> str:
         names = ("kp", "kd") if self.level == "torque" else ("accel_kp", "accel_kd")
-        where = "at q0" if self.at_home >= self.margin else "at a configuration inside the joint limits"
-        verdict = "unstable" if not self.stable else "stable"
-        worst = f"margin {self.margin:.3g} {where}, stable below 1"
+        if self.at_home >= self.margin:
+            worst = f"margin {self.margin:.3g} at q0, stable below 1"
+        else:
+            worst = (
+                f"margin {self.at_home:.3g} at q0 and up to {self.margin:.3g} inside the joint limits, stable below 1"
+            )
+        verdict = "unstable" if self.at_home >= 1.0 else ("stable" if self.stable else "stable at q0 only")
         kd_max = (
             f"the largest stable {names[1]} with this {names[0]} is {self.kd_max:.4g}"
             if self.kd_max > 0.0
@@ -109,18 +110,6 @@ class GainMargin:
         )
 
 
-def _effective_inverse_mass(robot: Robot, M: np.ndarray) -> np.ndarray:
-    """M^-1 as one plant step sees it (implicit joint damping adds h D to M)."""
-    m = robot.mj_model
-    implicit = int(m.opt.integrator) in (
-        int(mujoco.mjtIntegrator.mjINT_IMPLICIT),
-        int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST),
-    )
-    M = np.triu(M) + np.triu(M, 1).T  # Pinocchio fills the upper triangle
-    Me = M + (robot.dt * np.diag(robot.damping) if implicit else 0.0)
-    return np.linalg.inv(Me)
-
-
 def _configurations(robot: Robot, configurations: int, seed: int, q0: Any) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
     lo = np.where(np.isfinite(robot.q_min), robot.q_min, -np.pi)
@@ -129,51 +118,92 @@ def _configurations(robot: Robot, configurations: int, seed: int, q0: Any) -> li
     return [np.array(home, dtype=float)] + [lo + (hi - lo) * rng.random(robot.nv) for _ in range(int(configurations))]
 
 
-def mobility_samples(
-    robot: Robot, tasks: list[Task], *, configurations: int = DEFAULT_CONFIGURATIONS, seed: int = 0, q0: Any = None
-) -> tuple[list[np.ndarray], list[list[np.ndarray]]]:
-    """The configurations (``q0`` first) and, per configuration, each task's mobility
-    ``J M^-1 J^T`` (task units per N or N m, per s^2)."""
-    qs = _configurations(robot, configurations, seed, q0)
-    out: list[list[np.ndarray]] = []
-    for q in qs:
-        state = robot.state(q)
-        Minv = _effective_inverse_mass(robot, state.mass_matrix)
-        row = []
-        for task in tasks:
-            J = task.compute(state, 0.0).jacobian
-            row.append(J @ Minv @ J.T)
-        out.append(row)
-    return qs, out
+def _sym(M: np.ndarray) -> np.ndarray:
+    return np.triu(M) + np.triu(M, 1).T  # Pinocchio fills the upper triangle
 
 
-def _rho(C: np.ndarray, A: np.ndarray) -> float:
-    """Largest eigenvalue of C A (C, A symmetric PSD): of C^1/2 A C^1/2."""
-    w, V = np.linalg.eigh(C)
-    s = V * np.sqrt(np.clip(w, 0.0, None))
-    return float(np.linalg.eigvalsh(s.T @ A @ s).max())
+class _Loop:
+    """The linearised sampled loop at one configuration: ``k`` plant steps of ``h`` [s]
+    with the torque held, joint damping ``D`` integrated implicitly (MuJoCo's Euler and
+    implicit integrators) or not. ``x = (dq_pos, v)``; one control period maps
+    ``x -> Ak x + G tau`` with ``tau = -K x``."""
+
+    TOL = 1e-6  #: |z| above 1 + TOL is a growing mode (uncontrolled directions sit at 1)
+
+    def __init__(self, M: np.ndarray, D: np.ndarray, h: float, k: int, implicit: bool) -> None:
+        n = M.shape[0]
+        Minv = np.linalg.inv(M + h * np.diag(D)) if implicit else np.linalg.inv(M)
+        Av = np.eye(n) - h * Minv @ np.diag(D)
+        A = np.block([[np.eye(n), h * Av], [np.zeros((n, n)), Av]])
+        B = np.vstack([h * h * Minv, h * Minv])
+        Ak = np.eye(2 * n)
+        G = np.zeros((2 * n, n))
+        for _ in range(k):
+            G = A @ G + B
+            Ak = A @ Ak
+        self.n, self.Ak, self.G = n, Ak, G
+
+    def radius(self, Kq: np.ndarray, Kv: np.ndarray) -> float:
+        Phi = self.Ak - self.G @ np.hstack([Kq, Kv])
+        return float(np.abs(np.linalg.eigvals(Phi)).max())
+
+    def stable(self, Kq: np.ndarray, Kv: np.ndarray) -> bool:
+        return self.radius(Kq, Kv) <= 1.0 + self.TOL
 
 
-def _margin_for(kp: np.ndarray, kd: np.ndarray, dt: float, A: np.ndarray) -> float:
-    return _rho(2.0 * dt * kd + dt * dt * kp, A) / 4.0
-
-
-def _kd_max(kp: np.ndarray, kd: np.ndarray, dt: float, As: list[np.ndarray]) -> float:
-    """Largest s * |kd| keeping every margin < 1 (bisection on s; exact for scalars)."""
-    if max(_rho(dt * dt * kp, A) for A in As) >= 4.0:
-        return 0.0
-    kd_norm = float(np.linalg.eigvalsh(kd).max())
-    direction = kd / kd_norm if kd_norm > 0.0 else np.eye(kd.shape[0])
+def _largest_stable_scale(stable: Any, *, iterations: int = 24) -> float:
+    """sup {s : stable(s)} for a property that holds for small s (bisection in log s)."""
     lo, hi = 0.0, 1.0
-    while max(_margin_for(kp, hi * direction, dt, A) for A in As) < 1.0 and hi < 1e12:
-        lo, hi = hi, 2.0 * hi
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if max(_margin_for(kp, mid * direction, dt, A) for A in As) < 1.0:
+    if stable(1.0):
+        while stable(hi) and hi < 1e12:
+            lo, hi = hi, 4.0 * hi
+        if hi >= 1e12:
+            return float("inf")
+    else:
+        while not stable(hi) and hi > 1e-12:
+            lo, hi = 0.0, hi / 4.0
+            if stable(hi):
+                lo, hi = hi, 4.0 * hi
+                break
+        if lo == 0.0:
+            return 0.0
+    for _ in range(iterations):
+        mid = np.sqrt(lo * hi) if lo > 0.0 else 0.5 * hi
+        if stable(mid):
             lo = mid
         else:
             hi = mid
     return lo
+
+
+def _loops(robot: Robot, dt: float, qs: list[np.ndarray]) -> tuple[list[_Loop], list[Any]]:
+    m = robot.mj_model
+    h = robot.dt
+    k = max(1, round(dt / h))
+    if abs(k * h - dt) > 1e-9 * dt:
+        h, k = dt, 1
+    implicit = int(m.opt.integrator) != int(mujoco.mjtIntegrator.mjINT_RK4)
+    loops, states = [], []
+    for q in qs:
+        st = robot.state(q)
+        loops.append(_Loop(_sym(st.mass_matrix), np.asarray(robot.damping), h, k, implicit))
+        states.append(st)
+    return loops, states
+
+
+def _margin_of(loops: list[_Loop], Js: list[np.ndarray], kp: np.ndarray, kd: np.ndarray) -> tuple[list[float], float]:
+    """Per loop, 1 / (the largest scale of (kp, kd) that keeps it stable); and the
+    largest stable multiple of |kd| with kp kept, over all loops."""
+    margins = []
+    for loop, J in zip(loops, Js):
+        Kq, Kv = J.T @ kp @ J, J.T @ kd @ J
+        s = _largest_stable_scale(lambda x, Kq=Kq, Kv=Kv, loop=loop: loop.stable(x * Kq, x * Kv))
+        margins.append(1.0 / s if s > 0.0 else float("inf"))
+    kd_norm = float(np.linalg.eigvalsh(kd).max())
+    unit = kd / kd_norm if kd_norm > 0.0 else np.eye(kd.shape[0])
+    pairs = [(J.T @ kp @ J, J.T @ unit @ J, loop) for loop, J in zip(loops, Js)]
+    kd_max = _largest_stable_scale(lambda x: all(loop.stable(Kq, x * Kv) for Kq, Kv, loop in pairs))
+    return margins, kd_max
 
 
 def gain_margins(
@@ -186,41 +216,55 @@ def gain_margins(
     seed: int = 0,
     q0: Any = None,
 ) -> list[GainMargin]:
-    """Stability margins of the tasks' gains at the control period ``dt`` [s].
+    """Stability margins of the tasks' gains at the control period ``dt`` [s], from the
+    spectral radius of the linearised sampled loop (see the module).
 
-    ``level``: ``"torque"`` (kp, kd: analytical and ``wrench``) or ``"acceleration"``
-    (accel_kp, accel_kd: ``dynamics``)."""
+    ``level``: ``"torque"`` (kp, kd: analytical and ``wrench``, on the robot's mass matrix
+    and joint damping) or ``"acceleration"`` (accel_kp, accel_kd: ``dynamics``, on
+    ``ddx = a*``)."""
     dt = as_float(dt, "control period dt [s]", low=0.0, low_open=True)
     if level not in ("torque", "acceleration"):
         raise InputError(f"level must be 'torque' or 'acceleration', got {level!r}")
-    if level == "torque":
-        qs, mob = mobility_samples(robot, tasks, configurations=configurations, seed=seed, q0=q0)
     out = []
-    for k, task in enumerate(tasks):
+    loops: list[_Loop] = []
+    states: list[Any] = []
+    qs: list[np.ndarray] = []
+    for task in tasks:
+        if level == "acceleration" and (task.accel_kp is None or task.accel_kd is None):
+            continue
+        key = (id(robot), float(dt), level, int(configurations), int(seed), None if q0 is None else tuple(q0))
+        cache = task.__dict__.setdefault("_gain_margin_cache", {})
+        hit = cache.get(key)
+        if hit is not None and hit[0] == task._rev:
+            out.append(hit[1])
+            continue
         if level == "torque":
+            if not loops:
+                qs = _configurations(robot, configurations, seed, q0)
+                loops, states = _loops(robot, dt, qs)
             kp, kd = task.kp.matrix, task.kd.matrix
-            As = [row[k] for row in mob]
+            Js = [task.compute(st, 0.0).jacobian for st in states]
+            task_loops, task_qs = loops, qs
         else:
-            if task.accel_kp is None or task.accel_kd is None:
-                continue
-            kp, kd = task.accel_kp.matrix, task.accel_kd.matrix
-            qs = [np.array(robot.q0)]
-            As = [np.eye(task.dim)]
-        margins = [_margin_for(kp, kd, dt, A) for A in As]
+            kp, kd = task.accel_kp.matrix, task.accel_kd.matrix  # type: ignore[union-attr]
+            task_loops = [_Loop(np.eye(task.dim), np.zeros(task.dim), dt, 1, False)]
+            Js = [np.eye(task.dim)]
+            task_qs = [np.array(robot.q0 if q0 is None else q0, dtype=float)]
+        margins, kd_max = _margin_of(task_loops, Js, kp, kd)
         worst = int(np.argmax(margins))
-        out.append(
-            GainMargin(
-                task=task.name,
-                level=level,
-                margin=float(margins[worst]),
-                at_home=float(margins[0]),
-                kd_max=_kd_max(kp, kd, dt, As),
-                kd=float(np.linalg.eigvalsh(kd).max()),
-                kp=float(np.linalg.eigvalsh(kp).max()),
-                dt=dt,
-                worst_q=tuple(float(x) for x in qs[worst]),
-            )
+        gm = GainMargin(
+            task=task.name,
+            level=level,
+            margin=float(margins[worst]),
+            at_home=float(margins[0]),
+            kd_max=float(kd_max),
+            kd=float(np.linalg.eigvalsh(kd).max()),
+            kp=float(np.linalg.eigvalsh(kp).max()),
+            dt=dt,
+            worst_q=tuple(float(x) for x in task_qs[worst]),
         )
+        cache[key] = (task._rev, gm)
+        out.append(gm)
     return out
 
 
@@ -246,7 +290,7 @@ def check_stack_gains(
         if m.at_home >= 1.0:
             continue
         if m.margin >= 1.0:
-            logger.warning("%s; stable at q0, but not everywhere inside the joint limits", m.sentence())
+            logger.warning("%s", m.sentence())
         elif m.margin >= WARN_MARGIN:
             logger.warning("%s (within a factor 2 of the bound)", m.sentence())
     if bad:
@@ -280,22 +324,69 @@ def auto_gains(
     """Gains of ``task`` that make it a critically damped (``damping_ratio`` 1) system of
     natural frequency ``bandwidth`` [rad/s] at the configuration ``q`` (default ``q0``):
     ``kp = w^2 Lambda``, ``kd = 2 zeta w Lambda`` with the task-space inertia
-    ``Lambda = (J M^-1 J^T)^-1`` (directions the task barely moves at ``q`` are capped at
-    1000 times the lightest). Default bandwidth: the task type's (posture 3 rad/s, frames
-    10 rad/s)."""
+    ``Lambda = (J M^-1 J^T)^-1``. Directions a frame task barely moves at ``q`` (an elbow
+    point on its sphere about the shoulder, a stretched arm) would get an unbounded inertia:
+    the mobility is floored at the task's ``auto_mobility_floor`` (5 % of its largest value
+    for frames; none for a posture, whose mass matrix is always invertible), so that no
+    direction is more than 20 times stiffer than the most mobile one (those directions
+    respond more slowly than ``bandwidth``). Default bandwidth: the task type's (posture
+    3 rad/s, frames 10 rad/s)."""
     w = as_float(
         bandwidth if bandwidth is not None else task.default_bandwidth, f"task {task.name!r}: bandwidth [rad/s]",
         low=0.0, low_open=True,
     )  # fmt: skip
     z = as_float(damping_ratio, f"task {task.name!r}: damping_ratio", low=0.0, low_open=True, high=10.0)
     state = robot.state(robot.q0 if q is None else as_vector(q, robot.nv, "q [rad]"))
-    Minv = _effective_inverse_mass(robot, state.mass_matrix)
+    Minv = np.linalg.inv(_sym(state.mass_matrix))
     J = task.compute(state, 0.0).jacobian
     A = J @ Minv @ J.T
     ev, V = np.linalg.eigh(0.5 * (A + A.T))
     if ev.max() <= 0.0:
         raise GainError(f"task {task.name!r} cannot move at this configuration (J = 0): no gains to scale")
-    ev = np.clip(ev, ev.max() * 1e-3, None)
+    ev = np.clip(ev, ev.max() * max(float(task.auto_mobility_floor), 1e-9), None)
     Lam = (V / ev) @ V.T
     Lam = 0.5 * (Lam + Lam.T)
     return AutoGains(w * w * Lam, 2.0 * z * w * Lam, w * w, 2.0 * z * w, Lam, w, z)
+
+
+@dataclass(frozen=True)
+class StableGain:
+    """The largest stable damping of one joint or frame at a control period (kp -> 0)."""
+
+    what: str  #: "joint j7" or "frame ee (position)"
+    kd_max: float  #: [N m s/rad] or [N s/m], the worst over the configurations checked
+    kd_max_home: float  #: the same at q0
+    unit: str
+
+
+def stable_gain_table(
+    robot: Robot, dt: float | None = None, *, frames: list[str] | None = None, configurations: int = 8
+) -> list[StableGain]:
+    """The largest stable kd of a one-joint posture task on each joint and of a position
+    task on each frame (default: the sites, else the leaf bodies), with a vanishing kp, at
+    the control period ``dt`` [s] (default the plant step): what ``gproj-qp check-robot``
+    prints. The loop of the whole robot is checked (the other joints free)."""
+    from .tasks import PositionTask, PostureTask
+
+    dt = robot.dt if dt is None else dt
+    if frames is None:
+        frames = list(robot.site_names)
+        if not frames:
+            m = robot.mj_model
+            parents = {int(m.body_parentid[b]) for b in range(1, m.nbody)}
+            frames = [
+                m.body(b).name
+                for b in range(1, m.nbody)
+                if b not in parents
+                and m.body(b).name in robot.frame_names
+                and robot.frame(m.body(b).name).parent_joint != "universe"  # moves with a joint
+            ]
+    tasks: list[Task] = [PostureTask(f"joint {j}", robot, joints=[j], kp=1e-9, kd=1.0) for j in robot.joint_names]
+    tasks += [PositionTask(f"frame {f} (position)", robot, f, [0.0, 0.0, 0.0], kp=1e-9, kd=1.0) for f in frames]
+    rows = []
+    for task in tasks:
+        worst = gain_margins(robot, [task], dt, configurations=configurations)[0]
+        home = gain_margins(robot, [task], dt, configurations=0)[0]
+        unit = "N m s/rad" if task.name.startswith("joint") else "N s/m"
+        rows.append(StableGain(task.name, worst.kd_max, home.kd_max, unit))
+    return rows

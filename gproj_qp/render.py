@@ -23,13 +23,19 @@ class Renderer:
 
     Args:
         model: the MuJoCo model (e.g. ``robot.mj_model``).
-        width, height: image size [pixel] (at most the model's offscreen buffer,
-            1280 x 960 for the shipped LWR).
+        width, height: image size [pixel] (the model's offscreen buffer is enlarged to it).
         camera: a camera name of the model (default ``"overview"`` if present).
     """
 
     def __init__(self, model: mujoco.MjModel, width: int = 960, height: int = 720, camera: str | None = None) -> None:
         self.model = model
+        for v, name in ((width, "width"), (height, "height")):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 16 <= v <= 8192:
+                raise InputError(f"image {name} must be an integer number of pixels in [16, 8192], got {v!r}")
+        # the offscreen buffer is a rendering setting of the model: grow it to the image
+        vis = model.vis.global_
+        vis.offwidth = max(int(vis.offwidth), int(width))
+        vis.offheight = max(int(vis.offheight), int(height))
         try:
             self._r = mujoco.Renderer(model, height=height, width=width)
         except Exception as exc:  # OpenGL not available

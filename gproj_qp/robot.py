@@ -118,7 +118,9 @@ def available_robots() -> tuple[str, ...]:
 def load_robot(name: str) -> Robot:
     """Load a shipped robot by name (``"lwr4"``) or a model file by path (MJCF ``.xml`` or ``.urdf``)."""
     path = Path(name)
-    if path.suffix in _MODEL_SUFFIXES and path.is_file():
+    if path.suffix in _MODEL_SUFFIXES:
+        if not path.is_file():
+            raise ModelError(f"robot model file {path} does not exist (a shipped robot is named without a suffix)")
         return Robot.from_file(path)
     names = available_robots()
     if name not in names:
@@ -204,6 +206,18 @@ def _motors_for_servos(spec: Any, source: str, notes: list[str]) -> None:
         act.forcerange = [-lim, lim]
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         notes.append(f"actuator {act.name!r} ({kind}) replaced by a torque motor limited to +-{lim:g} N m ({where})")
+
+
+def _add_overview_camera(spec: Any, compiled: mujoco.MjModel) -> None:
+    """A camera ``overview`` looking at the robot from the front left, above (images, videos)."""
+    center = np.array(compiled.stat.center, dtype=float)
+    extent = float(compiled.stat.extent)
+    pos = center + extent * np.array([0.85, -0.85, 0.4])
+    forward = (center - pos) / np.linalg.norm(center - pos)
+    x = np.cross(forward, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(x, forward)
+    spec.worldbody.add_camera(name="overview", pos=pos.tolist(), xyaxes=[*x.tolist(), *y.tolist()], fovy=45.0)
 
 
 def _resolve_packages(text: str, base: Path, package_dirs: tuple[Path, ...]) -> str:
@@ -341,8 +355,9 @@ class Robot:
         """A robot from one URDF file: Pinocchio reads it, and the MuJoCo plant is generated
         from the same file (MuJoCo's URDF importer) with a torque motor per joint limited by
         the URDF ``effort``, the joint damping of the URDF (or ``damping``), the plant step
-        ``timestep`` [s] (default: the side file's, else 1 ms) and collisions off (a fixed-base
-        arm touches nothing). ``package_dirs``: folders where ``package://`` mesh paths are found.
+        ``timestep`` [s] (default: the side file's, else 1 ms) and contacts off (a fixed-base
+        arm touches nothing; the collision meshes are drawn). ``package_dirs``: folders where
+        ``package://`` mesh paths are found (the URDF's folder is searched too).
         """
         path = Path(path).resolve()
         if not path.is_file():
@@ -380,7 +395,7 @@ class Robot:
         if damping is not None:
             D = as_vector(damping, nj, "damping [N m s/rad]", allow_scalar=True)
             for j, d in zip(hinge, D):
-                j.damping = float(d)
+                j.damping[0] = float(d)  # (linear, higher-order terms)
             notes.append(f"plant joint damping {np.round(D, 4).tolist()} N m s/rad (from the side file or the caller)")
         if armature is None and "armature" in side:
             armature = side["armature"]
@@ -388,9 +403,17 @@ class Robot:
             A = as_vector(armature, nj, "armature [kg m^2]", allow_scalar=True)
             for j, a in zip(hinge, A):
                 j.armature = float(a)
+        # contacts off (a fixed-base arm touches nothing; self-collisions of the collision
+        # meshes would stall the plant): the geoms stay, to be drawn
+        spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        spec.visual.global_.offwidth = 1920
+        spec.visual.global_.offheight = 1080
         for geom in spec.geoms:
-            geom.contype = 0
-            geom.conaffinity = 0
+            geom.rgba = (
+                [0.85, 0.85, 0.88, 1.0]
+                if geom.rgba[3] == 1.0 and tuple(geom.rgba[:3]) == (0.5, 0.5, 0.5)
+                else geom.rgba
+            )
         for j in hinge:
             if j.actfrclimited == mujoco.mjtLimited.mjLIMITED_FALSE or not j.actfrcrange[1] > 0.0:
                 raise ModelError(f"{path.name}: joint {j.name!r} has no <limit effort>: its torque limit is unknown")
@@ -405,10 +428,10 @@ class Robot:
         notes.append(
             f"MuJoCo plant generated from {path.name}: {nj} torque motors (limits = URDF efforts), step {dt:g} s"
         )
-        spec.worldbody.add_light(pos=[0, 0, 3], dir=[0, 0, -1])
-        spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.05], rgba=[0.8, 0.8, 0.8, 1],
-                                contype=0, conaffinity=0)  # fmt: skip
         try:
+            _add_overview_camera(spec, spec.compile())  # framed on the robot alone
+            spec.worldbody.add_light(pos=[0, 0, 3], dir=[0, 0, -1], diffuse=[0.7, 0.7, 0.7])
+            spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.05], rgba=[0.3, 0.33, 0.38, 1])
             mj_model = spec.compile()
         except ValueError as exc:
             raise ModelError(f"MuJoCo cannot build the plant from {path}: {exc}") from exc
@@ -735,14 +758,15 @@ class Robot:
         where = str(self.path) if self.path is not None else "(models given in code)"
         lines = [f"robot {self.name!r} from {where}", f"  nq = {self.nq}, nv = {self.nv}"]
         lines.append(f"  plant timestep = {self.dt * 1e3:g} ms, gravity = {self.model.gravity.linear}")
+        w = max(14, *(len(n) for n in self.joint_names))
         header = (
-            f"  {'joint':<14} {'q_min [rad]':>12} {'q_max [rad]':>12} {'v_max [rad/s]':>14} "
+            f"  {'joint':<{w}} {'q_min [rad]':>12} {'q_max [rad]':>12} {'v_max [rad/s]':>14} "
             f"{'tau_max [N m]':>14} {'D [N m s/rad]':>14} {'q0 [rad]':>10}"
         )
         lines.append(header)
         for j, n in enumerate(self.joint_names):
             lines.append(
-                f"  {n:<14} {self.q_min[j]:>12.4f} {self.q_max[j]:>12.4f} {self.v_max[j]:>14.4f} "
+                f"  {n:<{w}} {self.q_min[j]:>12.4f} {self.q_max[j]:>12.4f} {self.v_max[j]:>14.4f} "
                 f"{self.tau_max[j]:>14.1f} {self.damping[j]:>14.3f} {self.q0[j]:>10.4f}"
             )
         lines.append("  limits from: " + "; ".join(f"{k}: {v}" for k, v in self.limit_sources.items()))

@@ -31,6 +31,9 @@ Schema (units SI, angles in rad; see ``tasks/icra2015_static.toml`` for a full e
     kd = 80.0
     accel_kp = 100.0                # acceleration-level gains (1/s^2, 1/s), 'dynamics'
     accel_kd = 20.0
+    # gains = "auto"                # instead of the four: scaled to the robot's inertia at
+    # bandwidth = 10.0              # the initial posture, natural frequency [rad/s]
+    # damping_ratio = 1.0           # (gproj_qp.gains.auto_gains)
     target = [0.68, 0.05, 0.38]     # or "initial", or a table: constant | lemniscate | minimum_jerk
 
     [[phases]]                      # the first phase sets the initial priority
@@ -86,11 +89,12 @@ _SCENARIO_KEYS = {
     "base",
     "phase_transition",
 }
+_GAIN_KEYS = {"kp", "kd", "accel_kp", "accel_kd", "gains", "bandwidth", "damping_ratio", "weight", "active"}
 _TASK_KEYS = {
-    "posture": {"name", "type", "target", "joints", "kp", "kd", "accel_kp", "accel_kd", "weight", "active"},
-    "position": {"name", "type", "frame", "target", "axes", "kp", "kd", "accel_kp", "accel_kd", "weight", "active"},
-    "orientation": {"name", "type", "frame", "target", "kp", "kd", "accel_kp", "accel_kd", "weight", "active"},
-    "pose": {"name", "type", "frame", "target", "rotation", "kp", "kd", "accel_kp", "accel_kd", "weight", "active"},
+    "posture": {"name", "type", "target", "joints"} | _GAIN_KEYS,
+    "position": {"name", "type", "frame", "target", "axes"} | _GAIN_KEYS,
+    "orientation": {"name", "type", "frame", "target"} | _GAIN_KEYS,
+    "pose": {"name", "type", "frame", "target", "rotation"} | _GAIN_KEYS,
 }
 _PHASE_KEYS = {"label", "priority", "hold", "transition", "start", "remove", "insert", "soft"}
 _PLANT_KEYS = {"mass_scale", "payload_mass", "payload_offset", "q_noise_std", "dq_noise_std", "seed"}
@@ -385,13 +389,30 @@ def _task(ctx: _Ctx, spec: Any, k: int, robot: Robot, q_init: np.ndarray) -> tup
         raise ctx.fail(f"{entry}.type", f"unknown task type {kind!r}; valid types are {sorted(_TASK_KEYS)}")
     ctx.check_keys(spec, _TASK_KEYS[kind], entry)
     gains: dict[str, Any] = {}
-    for key in ("kp", "kd"):
-        if key not in spec:
-            raise ctx.fail(entry, f"missing key {key!r} (torque-level gain)")
-        gains[key] = spec[key]
+    auto = spec.get("gains")
+    if auto is not None:
+        if auto != "auto":
+            raise ctx.fail(f"{entry}.gains", f'must be "auto" (gains scaled to the robot), got {auto!r}')
+        given = sorted({"kp", "kd", "accel_kp", "accel_kd"} & set(spec))
+        if given:
+            raise ctx.fail(entry, f'gains = "auto" computes kp, kd, accel_kp and accel_kd: remove {given}')
+    else:
+        for key in ("kp", "kd"):
+            if key not in spec:
+                raise ctx.fail(entry, f'missing key {key!r} (torque-level gain), or gains = "auto"')
+            gains[key] = spec[key]
+        for key in ("bandwidth", "damping_ratio"):
+            if key in spec:
+                raise ctx.fail(f"{entry}.{key}", 'is only read with gains = "auto"')
     for key in ("accel_kp", "accel_kd", "weight"):
         if key in spec:
             gains[key] = spec[key]
+    auto_opts: dict[str, Any] = {
+        "bandwidth": ctx.number(spec, "bandwidth", entry, positive=True) if "bandwidth" in spec else None,
+        "damping_ratio": ctx.number(spec, "damping_ratio", entry, default=1.0, positive=True),
+    }
+    if auto is not None:
+        gains.update(gains="auto", **auto_opts)
     active = spec.get("active", True)
     if not isinstance(active, bool):
         raise ctx.fail(f"{entry}.active", f"must be true or false, got {active!r}")
@@ -420,6 +441,8 @@ def _task(ctx: _Ctx, spec: Any, k: int, robot: Robot, q_init: np.ndarray) -> tup
             task = PoseTask(
                 name, robot, frame, target, _rotation(ctx, spec.get("rotation"), f"{entry}.rotation", R0), **gains
             )
+        if auto is not None and not np.array_equal(q_init, robot.q0):
+            task.set_auto_gains(robot, q=q_init, **auto_opts)  # scaled where the run starts
     except ScenarioError:
         raise
     except GprojError as exc:

@@ -196,9 +196,10 @@ class LimitExceedances:
         if not table:
             first = int(np.flatnonzero(over)[0])
             logger.warning(
-                "t = %.3f s: %s of %s is %.3g times its limit (%.4g %s); further exceedances are counted in the run "
-                "summary and metrics.json (an unstable gain? see gproj_qp.gains)",
-                t, kind, self.names[first], ratio[first], limit[first], unit,
+                "t = %.3f s: %s of %s reached %.5g %s, beyond its limit %.5g %s; further exceedances are counted "
+                "in the run summary and metrics.json (limits are enforced by the QP backend only; an unstable "
+                "gain shows here too)",
+                t, kind, self.names[first], ratio[first] * limit[first], unit, limit[first], unit,
             )  # fmt: skip
         for j in map(int, np.flatnonzero(over)):
             e = table.setdefault(self.names[j], {"cycles": 0, "max_ratio": 0.0, "first_t": t, "limit": float(limit[j])})

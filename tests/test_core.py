@@ -275,7 +275,7 @@ def _frame_stack(robot):
     move = g.MinimumJerk([0.5, 0.0, 0.5], [0.45, 0.1, 0.55], 0.0, 1.5)
     stack = g.TaskStack(
         [
-            g.PoseTask("pose", robot, "ee", move, Rd, kp=[300] * 3 + [20] * 3, kd=[60] * 3 + [2] * 3, **gains),
+            g.PoseTask("pose", robot, "ee", move, Rd, kp=[300] * 3 + [20] * 3, kd=[60] * 3 + [0.5] * 3, **gains),
             g.OrientationTask("tilt", robot, "link6", pin.exp3(np.array([0.0, 0.4, 0.0])), kp=10.0, kd=1.0, **gains),
             g.PositionTask("elbow", robot, "elbow", [0.05, 0.05, 0.65], axes="xz", kp=200.0, kd=30.0, **gains),
             g.PostureTask("posture", robot, kp=5.0, kd=0.5, **gains),

@@ -288,5 +288,5 @@ def test_bad_input_at_the_cli(tmp_path):
     assert f"{bad}: [tasks[0] (p)] task 'p': kp must be > 0, got -1.0" in out.stderr
     out = _cli("run", "icra2015-static", "--duration", "-2")
     assert out.returncode == 2 and "duration must be > 0" in out.stderr
-    out = _cli("info", "ur5")
-    assert out.returncode == 2 and "unknown robot 'ur5'" in out.stderr
+    out = _cli("info", "ur10")
+    assert out.returncode == 2 and "unknown robot 'ur10'" in out.stderr

@@ -158,7 +158,7 @@ _DELETE = object()
     ("path", "value", "message"),
     [
         (("scenario", "name"), _DELETE, r"\[scenario\] missing key 'name'"),
-        (("scenario", "robot"), "ur5", r"\[scenario.robot\] unknown robot 'ur5'"),
+        (("scenario", "robot"), "ur10", r"\[scenario.robot\] unknown robot 'ur10'"),
         (("scenario", "duration"), "long", r"\[scenario.duration\] must be a number, got 'long'"),
         (("scenario", "colour"), "red", r"unknown key\(s\) \['colour'\]"),
         (("tasks", 1, "kp"), -3.0, r"\[tasks\[1\] \(ee\)\] task 'ee': kp must be > 0"),

@@ -133,6 +133,9 @@ class Task(ABC):
     units: str = ""
     #: Natural frequency [rad/s] of ``gains="auto"`` when no bandwidth is given.
     default_bandwidth: float = 10.0
+    #: ``gains="auto"``: smallest mobility of a direction, relative to the largest, scaled
+    #: to (see :func:`gproj_qp.gains.auto_gains`).
+    auto_mobility_floor: float = 0.05
 
     def __init__(
         self,

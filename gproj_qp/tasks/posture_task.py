@@ -32,6 +32,7 @@ class PostureTask(Task):
 
     units = "rad"
     default_bandwidth = 3.0
+    auto_mobility_floor = 0.0  # M is invertible: every joint gets its own inertia
 
     def __init__(
         self,
