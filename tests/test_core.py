@@ -163,14 +163,21 @@ def _replay(sc, backend: str, fast, ref, seconds: float, every: int, **opts):
         ("icra2015-tight-limits", "qp", {"formulation": "dynamics"}),
         ("joint-limit", "qp", {}),  # the joint bounds bind
         ("joint-limit", "qp", {"formulation": "dynamics"}),
+        # two other arms (URDF models): the Panda's joint-4 position and wrist speed limits bind
+        ("panda-static", "analytical", {}),
+        ("panda-static", "qp", {}),
+        ("panda-static", "qp", {"formulation": "dynamics"}),
+        ("ur5-static", "analytical", {}),
+        ("ur5-static", "qp", {}),
+        ("ur5-static", "qp", {"formulation": "dynamics"}),
     ],
 )
 def test_compiled_cycle_gives_the_reference_along_a_closed_loop_run(scenario, backend, opts):
     sc = load_scenario(scenario)
     fast, ref = _pair(backend, sc, **opts)
-    seconds = {"icra2015-tight-limits": 25.0, "icra2015-fast-swap": 8.0}.get(scenario, 9.0)
+    seconds = {"icra2015-tight-limits": 25.0, "icra2015-fast-swap": 8.0, "panda-static": 16.0}.get(scenario, 9.0)
     solved = _replay(sc, backend, fast, ref, seconds, 5, **opts)
-    if scenario in ("icra2015-tight-limits", "joint-limit"):
+    if scenario in ("icra2015-tight-limits", "joint-limit") or (scenario, backend, opts) == ("panda-static", "qp", {}):
         assert solved > 50  # the constrained cycles were exercised
     if backend == "qp":
         assert fast.solves == ref.solves
