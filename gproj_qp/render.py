@@ -95,7 +95,8 @@ def render_image(
 
     m = robot.mj_model
     d = mujoco.MjData(m)
-    d.qpos[:] = robot.q0 if q is None else np.asarray(q, dtype=float)
+    q = robot.q0 if q is None else np.asarray(q, dtype=float)
+    d.qpos[:] = robot.plant_state(q, np.zeros(robot.nv))[0]  # MuJoCo's conventions (a floating base)
     mujoco.mj_forward(m, d)
     with Renderer(m, width, height, camera) as r:
         img = r.render(d)

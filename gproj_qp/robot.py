@@ -27,6 +27,21 @@ Velocity limits [rad/s] come from the MJCF custom numeric ``v_max``, the URDF ``
 or a side file; without any, a warning is logged once and they are unbounded
 (:attr:`Robot.limit_sources` says where each limit came from).
 
+Floating-base robots (humanoids, quadrupeds): ``floating_base = true`` in the side file
+(or ``Robot.from_urdf(..., floating_base=True)``) roots the URDF on a free joint, in
+Pinocchio (``JointModelFreeFlyer``) and in MuJoCo (a ``<freejoint>``), and keeps the
+collision geometry in contact with the floor. The two conventions differ; the robot's
+configuration ``q`` and velocity ``v`` always follow Pinocchio's (``q = [p (3), quaternion
+x y z w (4), joints]``, ``v = [linear velocity in the base frame (3), angular velocity in
+the base frame (3), joint velocities]``), and :meth:`Robot.model_state` /
+:meth:`Robot.plant_state` convert from and to MuJoCo's (``qpos = [p, quaternion w x y z,
+joints]``, ``qvel = [linear velocity in the world frame, angular velocity in the base
+frame, joint velocities]``): ``qvel = T v`` with ``T = diag(R, I, I)``, so that
+``M_pin = T^T M_mj T``, ``g_pin = T^T g_mj`` and ``J_pin = J_mj T`` (what
+:meth:`Robot.check_agreement` compares, at random base poses). Joint arrays (``q_min``,
+``tau_max``, ``damping``...) hold the actuated joints only; ``q0`` is the whole
+configuration.
+
 A side file ``<model stem>.toml`` next to the model file may give what the model files
 cannot hold (all optional)::
 
@@ -37,6 +52,13 @@ cannot hold (all optional)::
     damping = [2.0, 2.0, 2.0, 2.0, 1.0, 1.0, 1.0]            # [N m s/rad] plant joint damping
     armature = [0.0, ...]                                    # [kg m^2] (URDF)
     velocity_limits = [2.175, ...]                           # [rad/s] (overrides the model's)
+    floating_base = true                                     # a free joint at the root (URDF)
+    base_position = [0.0, 0.0, 0.772]                        # [m] the home base pose (floating)
+    base_quaternion_wxyz = [1.0, 0.0, 0.0, 0.0]
+    [robot.contact]                                          # the plant's contacts (floating)
+    solref = [0.005, 1.0]                                    # MuJoCo's geom solref, solimp,
+    solimp = [0.9, 0.95, 0.001, 0.5, 2.0]                    # friction; condim 3, elliptic
+    friction = 1.0                                           # cones, impratio 10 by default
 
 Units: joint positions [rad], velocities [rad/s], torques [N m], damping [N m s/rad].
 """
@@ -76,7 +98,11 @@ VELOCITY_LIMIT_NUMERIC = "v_max"
 #: Name of the MJCF keyframe used as default posture q0.
 HOME_KEYFRAME = "home"
 _MODEL_SUFFIXES = (".xml", ".urdf")
-_SIDE_KEYS = {"description", "home", "timestep", "damping", "armature", "velocity_limits", "model"}
+_SIDE_KEYS = {
+    "description", "home", "timestep", "damping", "armature", "velocity_limits", "model",
+    "floating_base", "base_position", "base_quaternion_wxyz", "contact",
+}  # fmt: skip
+_CONTACT_KEYS = {"solref", "solimp", "friction", "condim", "impratio"}
 _WARNED: set[str] = set()
 
 
@@ -147,6 +173,9 @@ def _side_file(model_path: Path) -> dict[str, Any]:
     unknown = sorted(set(table) - _SIDE_KEYS)
     if unknown:
         raise ModelError(f"{side}: unknown key(s) {unknown} in [robot]; allowed are {sorted(_SIDE_KEYS)}")
+    contact = table.get("contact", {})
+    if not isinstance(contact, dict) or set(contact) - _CONTACT_KEYS:
+        raise ModelError(f"{side}: [robot.contact] may hold {sorted(_CONTACT_KEYS)}, got {contact!r}")
     table["_path"] = str(side)
     return table
 
@@ -208,16 +237,23 @@ def _motors_for_servos(spec: Any, source: str, notes: list[str]) -> None:
         notes.append(f"actuator {act.name!r} ({kind}) replaced by a torque motor limited to +-{lim:g} N m ({where})")
 
 
-def _add_overview_camera(spec: Any, compiled: mujoco.MjModel) -> None:
-    """A camera ``overview`` looking at the robot from the front left, above (images, videos)."""
+def _add_overview_camera(spec: Any, compiled: mujoco.MjModel, *, track: bool = False) -> None:
+    """A camera ``overview`` looking at the robot from the front left, above (images, videos);
+    ``track``: it follows the centre of mass (a floating base)."""
     center = np.array(compiled.stat.center, dtype=float)
     extent = float(compiled.stat.extent)
-    pos = center + extent * np.array([0.85, -0.85, 0.4])
+    if track:
+        d = mujoco.MjData(compiled)
+        mujoco.mj_forward(compiled, d)
+        center = np.array(d.subtree_com[0], dtype=float)
+    pos = center + max(extent, 1.0) * np.array([0.85, -0.85, 0.4])
     forward = (center - pos) / np.linalg.norm(center - pos)
     x = np.cross(forward, [0.0, 0.0, 1.0])
     x /= np.linalg.norm(x)
     y = np.cross(x, forward)
-    spec.worldbody.add_camera(name="overview", pos=pos.tolist(), xyaxes=[*x.tolist(), *y.tolist()], fovy=45.0)
+    cam = spec.worldbody.add_camera(name="overview", pos=pos.tolist(), xyaxes=[*x.tolist(), *y.tolist()], fovy=45.0)
+    if track:
+        cam.mode = mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM
 
 
 def _resolve_packages(text: str, base: Path, package_dirs: tuple[Path, ...]) -> str:
@@ -247,8 +283,22 @@ def _resolve_packages(text: str, base: Path, package_dirs: tuple[Path, ...]) -> 
     return re.sub(r'filename="([^"]+)"', resolve, text)
 
 
+def _quat_matrix(wxyz: np.ndarray) -> np.ndarray:
+    """The rotation matrix of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = (float(c) for c in wxyz)
+    n = w * w + x * x + y * y + z * z
+    s = 2.0 / n
+    return np.array(
+        [
+            [1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
+            [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
+            [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)],
+        ]
+    )
+
+
 class Robot:
-    """A fixed-base robot: the Pinocchio model of the controllers and the MuJoCo plant.
+    """A robot (fixed base, or floating base): the Pinocchio model of the controllers and the MuJoCo plant.
 
     Use :meth:`from_mjcf`, :meth:`from_urdf`, :meth:`from_models` or :func:`load_robot`.
 
@@ -277,6 +327,7 @@ class Robot:
         notes: tuple[str, ...] | list[str] = (),
         limit_sources: dict[str, str] | None = None,
         agreement_configurations: int = 12,
+        base_pose: tuple[Any, Any] | None = None,
     ) -> None:
         self.path = path
         self.name = name
@@ -284,10 +335,11 @@ class Robot:
         self.mj_model = mj_model
         self.notes: list[str] = list(notes)
         self.limit_sources: dict[str, str] = dict(limit_sources or {})
-        self._check_structure()
+        #: a free joint at the root (a humanoid, a quadruped): q and v follow Pinocchio's conventions
+        self.floating = self._check_structure()
         self.model.gravity.linear = np.array(self.mj_model.opt.gravity, dtype=float)
         self.data = self.model.createData()
-        self._read_limits(q0, velocity_limits)
+        self._read_limits(q0, velocity_limits, base_pose)
         self._frames = self._collect_frames()
         #: (Pinocchio model, the compiled core's copy of it), made on first use
         self._core_model: tuple[Any, Any] | None = None
@@ -351,6 +403,7 @@ class Robot:
         armature: Any = None,
         velocity_limits: Any = None,
         q0: Any = None,
+        floating_base: bool | None = None,
     ) -> Robot:
         """A robot from one URDF file: Pinocchio reads it, and the MuJoCo plant is generated
         from the same file (MuJoCo's URDF importer) with a torque motor per joint limited by
@@ -358,6 +411,9 @@ class Robot:
         ``timestep`` [s] (default: the side file's, else 1 ms) and contacts off (a fixed-base
         arm touches nothing; the collision meshes are drawn). ``package_dirs``: folders where
         ``package://`` mesh paths are found (the URDF's folder is searched too).
+        ``floating_base`` (default: the side file's, else False): root the robot on a free
+        joint; then the plant keeps its collision geometry in contact with a floor (the
+        side file's ``[robot.contact]`` parameters) and shows the URDF's visual meshes.
         """
         path = Path(path).resolve()
         if not path.is_file():
@@ -368,14 +424,15 @@ class Robot:
             Path(p).resolve() for p in ([package_dirs] if isinstance(package_dirs, (str, Path)) else package_dirs)
         )
         text = _resolve_packages(text, path.parent, (*dirs, path.parent))
+        floating = bool(side.get("floating_base", False) if floating_base is None else floating_base)
         try:
-            model = pin.buildModelFromXML(text)
+            model = pin.buildModelFromXML(text, pin.JointModelFreeFlyer()) if floating else pin.buildModelFromXML(text)
         except (RuntimeError, ValueError) as exc:
             raise ModelError(f"Pinocchio cannot read {path}: {exc}") from exc
         notes: list[str] = []
         compiler = (
-            '<mujoco><compiler strippath="false" discardvisual="true" fusestatic="false" '
-            'balanceinertia="false"/></mujoco>'
+            f'<mujoco><compiler strippath="false" discardvisual="{"false" if floating else "true"}" '
+            'fusestatic="false" balanceinertia="false"/></mujoco>'
         )
         text = re.sub(r"(<robot\b[^>]*>)", lambda m: m.group(1) + compiler, text, count=1)
         text = re.sub(r"<mujoco>.*?</mujoco>(?=<mujoco>)", "", text, flags=re.S)  # one compiler tag
@@ -388,6 +445,12 @@ class Robot:
         )
         spec.option.timestep = dt
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        if floating:
+            roots = list(spec.worldbody.bodies)
+            if len(roots) != 1:
+                raise ModelError(f"{path.name}: a floating-base robot needs one root link, found {len(roots)}")
+            roots[0].add_freejoint(name="root_joint")
+            notes.append(f"floating base: a free joint at the root link {roots[0].name!r}")
         hinge = [j for j in spec.joints if j.type in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)]
         nj = len(hinge)
         if damping is None and "damping" in side:
@@ -403,9 +466,21 @@ class Robot:
             A = as_vector(armature, nj, "armature [kg m^2]", allow_scalar=True)
             for j, a in zip(hinge, A):
                 j.armature = float(a)
-        # contacts off (a fixed-base arm touches nothing; self-collisions of the collision
-        # meshes would stall the plant): the geoms stay, to be drawn
-        spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        if floating:  # the collision geometry touches the floor, nothing else (no self-collision)
+            c = side.get("contact", {})
+            spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+            spec.option.impratio = float(c.get("impratio", 10.0))
+            for geom in spec.geoms:
+                if geom.contype != 0 or geom.conaffinity != 0:
+                    geom.contype, geom.conaffinity = 2, 1  # feet (2) collide with the floor (1) only
+                    geom.condim = int(c.get("condim", 3))
+                    geom.solref = list(c.get("solref", [0.005, 1.0]))
+                    geom.solimp = list(c.get("solimp", [0.9, 0.95, 0.001, 0.5, 2.0]))
+                    geom.friction = [float(c.get("friction", 1.0)), 0.005, 0.0001]
+        else:
+            # contacts off (a fixed-base arm touches nothing; self-collisions of the collision
+            # meshes would stall the plant): the geoms stay, to be drawn
+            spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
         spec.visual.global_.offwidth = 1920
         spec.visual.global_.offheight = 1080
         for geom in spec.geoms:
@@ -429,9 +504,19 @@ class Robot:
             f"MuJoCo plant generated from {path.name}: {nj} torque motors (limits = URDF efforts), step {dt:g} s"
         )
         try:
-            _add_overview_camera(spec, spec.compile())  # framed on the robot alone
+            _add_overview_camera(spec, spec.compile(), track=floating)  # framed on the robot alone
             spec.worldbody.add_light(pos=[0, 0, 3], dir=[0, 0, -1], diffuse=[0.7, 0.7, 0.7])
-            spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.05], rgba=[0.3, 0.33, 0.38, 1])
+            floor = spec.worldbody.add_geom(
+                type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5, 5, 0.05], rgba=[0.3, 0.33, 0.38, 1], name="floor"
+            )
+            if floating:
+                floor.contype, floor.conaffinity = 1, 2
+                floor.condim = 3
+                floor.solref = list(side.get("contact", {}).get("solref", [0.005, 1.0]))
+                floor.solimp = list(side.get("contact", {}).get("solimp", [0.9, 0.95, 0.001, 0.5, 2.0]))
+                floor.friction = [float(side.get("contact", {}).get("friction", 1.0)), 0.005, 0.0001]
+            # (a fixed base: contacts are off in the options; a geom with contype 0 would be
+            # discarded by discardvisual)
             mj_model = spec.compile()
         except ValueError as exc:
             raise ModelError(f"MuJoCo cannot build the plant from {path}: {exc}") from exc
@@ -443,15 +528,16 @@ class Robot:
             velocity_limits = side["velocity_limits"]
             sources["v_max"] = f"side file {Path(side['_path']).name}"
         elif velocity_limits is None:
-            v = np.array(model.velocityLimit, dtype=float)
-            if v.shape == (model.nv,) and np.all(np.isfinite(v)) and np.all(v > 0.0) and np.all(v < 1e30):
+            v = np.array(model.velocityLimit, dtype=float)[6 if floating else 0 :]  # the free flyer's are 1.8e308
+            if v.shape == (nj,) and np.all(np.isfinite(v)) and np.all(v > 0.0) and np.all(v < 1e30):
                 velocity_limits = v
                 sources["v_max"] = "URDF velocity"
         if q0 is None and "home" in side:
             q0 = side["home"]
+        base = (side.get("base_position"), side.get("base_quaternion_wxyz")) if floating else None
         return cls(
             model, mj_model, name=name or path.stem, path=path, q0=q0, velocity_limits=velocity_limits, notes=notes,
-            limit_sources=sources,
+            limit_sources=sources, base_pose=base,
         )  # fmt: skip
 
     @classmethod
@@ -483,26 +569,38 @@ class Robot:
     def _where(self) -> str:
         return self.path.name if self.path is not None else self.name
 
-    def _check_structure(self) -> None:
+    def _check_structure(self) -> bool:
+        """Check the two models describe the same tree; True for a floating base."""
         m = self.mj_model
         src = self._where()
+        free = int(mujoco.mjtJoint.mjJNT_FREE)
+        floating = m.njnt > 0 and int(m.jnt_type[0]) == free and int(m.body_parentid[int(m.jnt_bodyid[0])]) == 0
+        pin_free = self.model.njoints > 1 and self.model.joints[1].shortname() == "JointModelFreeFlyer"
+        if floating != pin_free:
+            raise ModelError(
+                f"{src}: MuJoCo {'has' if floating else 'has no'} free joint at the root, Pinocchio "
+                f"{'has' if pin_free else 'has no'} free-flyer root (build the Pinocchio model with "
+                "pin.JointModelFreeFlyer() for a floating base)"
+            )
+        first = 1 if floating else 0
         bad = [
             m.joint(j).name or str(j)
-            for j in range(m.njnt)
+            for j in range(first, m.njnt)
             if int(m.jnt_type[j]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
         ]
         if bad:
             raise ModelError(
-                f"{src}: only hinge and slide joints are supported (fixed-base robots); "
-                f"joints {bad} are free or ball joints"
+                f"{src}: only hinge and slide joints are supported below the root; "
+                f"joints {bad} are free or ball joints (a floating base is one free joint at the root)"
             )
-        if m.nq != m.nv or self.model.nq != m.nq or self.model.nv != m.nv:
+        off_q, off_v = (7, 6) if floating else (0, 0)
+        if m.nq - off_q != m.nv - off_v or self.model.nq != m.nq or self.model.nv != m.nv:
             raise ModelError(
                 f"{src}: Pinocchio (nq={self.model.nq}, nv={self.model.nv}) and "
                 f"MuJoCo (nq={m.nq}, nv={m.nv}) disagree on the model size"
             )
-        mj_names = [m.joint(j).name for j in range(m.njnt)]
-        pin_names = list(self.model.names)[1:]
+        mj_names = [m.joint(j).name for j in range(first, m.njnt)]
+        pin_names = list(self.model.names)[1 + first :]
         if mj_names != pin_names:
             raise ModelError(
                 f"{src}: joint order differs between MuJoCo {mj_names} and Pinocchio {pin_names}; name every joint"
@@ -520,12 +618,13 @@ class Robot:
                     f"{src}: root body {m.body(b).name!r} must be at the identity "
                     "pose (Pinocchio ignores it); mount the robot on its first jointed body"
                 )
-        if m.nu != m.nv:
-            raise ModelError(f"{src}: expected one torque motor per joint ({m.nv}), found {m.nu} actuators")
+        n = m.nv - off_v
+        if m.nu != n:
+            raise ModelError(f"{src}: expected one torque motor per actuated joint ({n}), found {m.nu} actuators")
         for a in range(m.nu):
-            if int(m.actuator_trntype[a]) != int(mujoco.mjtTrn.mjTRN_JOINT) or m.actuator_trnid[a, 0] != a:
+            if int(m.actuator_trntype[a]) != int(mujoco.mjtTrn.mjTRN_JOINT) or m.actuator_trnid[a, 0] != a + first:
                 raise ModelError(
-                    f"{src}: actuator {a} ({m.actuator(a).name!r}) must drive joint {a} directly; "
+                    f"{src}: actuator {a} ({m.actuator(a).name!r}) must drive joint {a + first} directly; "
                     "order the motors like the joints"
                 )
             if int(m.actuator_biastype[a]) != int(mujoco.mjtBias.mjBIAS_NONE) or (
@@ -534,39 +633,42 @@ class Robot:
                 raise ModelError(
                     f"{src}: actuator {m.actuator(a).name!r} must be a torque motor (Robot.from_mjcf converts servos)"
                 )
+        return floating
 
-    def _read_limits(self, q0: Any, velocity_limits: Any) -> None:
+    def _read_limits(self, q0: Any, velocity_limits: Any, base_pose: tuple[Any, Any] | None = None) -> None:
         m = self.mj_model
         src = self._where()
-        nv = m.nv
-        q_min = np.full(nv, -np.inf)
-        q_max = np.full(nv, np.inf)
-        for j in range(m.njnt):
+        first = 1 if self.floating else 0
+        off_v = 6 if self.floating else 0
+        n = m.nv - off_v
+        q_min = np.full(n, -np.inf)
+        q_max = np.full(n, np.inf)
+        for j in range(first, m.njnt):
             if m.jnt_limited[j]:
-                q_min[j], q_max[j] = m.jnt_range[j]
+                q_min[j - first], q_max[j - first] = m.jnt_range[j]
         self.limit_sources.setdefault("q_min, q_max", "joint ranges of the model")
-        tau_max = np.full(nv, np.inf)
-        for j in range(m.njnt):
+        tau_max = np.full(n, np.inf)
+        for j in range(first, m.njnt):
             if m.jnt_actfrclimited[j]:
-                tau_max[j] = min(tau_max[j], float(np.max(np.abs(m.jnt_actfrcrange[j]))))
+                tau_max[j - first] = min(tau_max[j - first], float(np.max(np.abs(m.jnt_actfrcrange[j]))))
         for a in range(m.nu):
             if m.actuator_ctrllimited[a]:
                 gear = abs(float(m.actuator_gear[a, 0]))
                 tau_max[a] = min(tau_max[a], float(np.max(np.abs(m.actuator_ctrlrange[a]))) * gear)
         if not np.all(np.isfinite(tau_max)):
-            missing = [m.joint(j).name for j in np.flatnonzero(~np.isfinite(tau_max))]
+            missing = [m.joint(j + first).name for j in np.flatnonzero(~np.isfinite(tau_max))]
             raise ModelError(
                 f"{src}: joints {missing} have no torque limit; "
                 "set actuatorfrcrange on the joint and ctrlrange on its motor"
             )
         self.limit_sources.setdefault("tau_max", "actuatorfrcrange of the joints / ctrlrange of the motors")
         if velocity_limits is not None:
-            v_max = as_vector(velocity_limits, nv, "velocity limits [rad/s]")
+            v_max = as_vector(velocity_limits, n, "velocity limits [rad/s]")
             if np.any(v_max <= 0.0):
                 raise ModelError(f"{src}: velocity limits must be positive [rad/s], got {v_max.tolist()}")
             self.limit_sources.setdefault("v_max", "given by the caller")
         else:
-            v_max = np.full(nv, np.inf)
+            v_max = np.full(n, np.inf)
             try:
                 numeric = m.numeric(VELOCITY_LIMIT_NUMERIC)
             except KeyError:
@@ -583,37 +685,84 @@ class Robot:
                 self.limit_sources["v_max"] = "none (unbounded)"
             else:
                 data = np.array(numeric.data, dtype=float)
-                if data.shape != (nv,) or np.any(data <= 0):
+                if data.shape != (n,) or np.any(data <= 0):
                     raise ModelError(
                         f"{src}: custom numeric {VELOCITY_LIMIT_NUMERIC!r} must hold "
-                        f"{nv} positive velocity limits [rad/s], got {data.tolist()}"
+                        f"{n} positive velocity limits [rad/s], got {data.tolist()}"
                     )
                 v_max = data
                 self.limit_sources["v_max"] = f"MJCF custom numeric {VELOCITY_LIMIT_NUMERIC!r}"
+        home = None
         if q0 is not None:
-            q0 = as_vector(q0, nv, "home posture q0 [rad]")
+            q0 = np.asarray(q0, dtype=float)
+            if self.floating and q0.shape == (m.nq,):
+                home = q0  # a whole configuration, Pinocchio's convention
+            else:
+                home = as_vector(q0, n, "home posture q0 [rad]")
         else:
             try:
-                q0 = np.array(m.keyframe(HOME_KEYFRAME).qpos, dtype=float)
+                key_q = np.array(m.keyframe(HOME_KEYFRAME).qpos, dtype=float)
+                home = self.model_state(key_q, np.zeros(m.nv))[0] if self.floating else key_q
             except KeyError:
-                q0 = np.clip(np.zeros(nv), q_min, q_max)
+                joints = np.clip(np.zeros(n), q_min, q_max)
                 mid = 0.5 * (np.where(np.isfinite(q_min), q_min, 0.0) + np.where(np.isfinite(q_max), q_max, 0.0))
-                q0 = np.where((q0 <= q_min) | (q0 >= q_max), mid, q0)
+                home = np.where((joints <= q_min) | (joints >= q_max), mid, joints)
                 self.notes.append(
                     "no home posture (MJCF keyframe 'home' or side file 'home'): q0 = 0 inside the ranges"
                 )
+        if self.floating and home.shape == (n,):
+            pos = as_vector(
+                base_pose[0] if base_pose and base_pose[0] is not None else [0, 0, 0], 3, "base_position [m]"
+            )
+            quat = as_vector(
+                base_pose[1] if base_pose and base_pose[1] is not None else [1, 0, 0, 0], 4, "base_quaternion_wxyz"
+            )
+            if not 0.5 < np.linalg.norm(quat) < 2.0:
+                raise ModelError(f"{src}: base_quaternion_wxyz must be a unit quaternion, got {quat.tolist()}")
+            quat = quat / np.linalg.norm(quat)
+            home = np.concatenate([pos, quat[[1, 2, 3, 0]], home])  # Pinocchio: x y z w
         self.q_min = readonly(q_min)
         self.q_max = readonly(q_max)
         self.v_max = readonly(v_max)
         self.tau_max = readonly(tau_max)
-        self.damping = readonly(np.array(m.dof_damping, dtype=float))
-        self.armature = readonly(np.array(m.dof_armature, dtype=float))
-        self.q0 = readonly(q0)
-        if not np.allclose(self.model.armature, self.armature):
-            if np.allclose(self.model.armature, 0.0):
-                self.model.armature = np.array(self.armature)  # a URDF carries none: the plant's
+        self.damping = readonly(np.array(m.dof_damping[off_v:], dtype=float))
+        self.armature = readonly(np.array(m.dof_armature[off_v:], dtype=float))
+        self.q0 = readonly(np.array(home, dtype=float))
+        if self.floating and np.any(np.array(m.dof_damping[:6]) != 0.0):
+            raise ModelError(f"{src}: the free joint must have no damping")
+        arm = np.array(self.model.armature, dtype=float)
+        if not np.allclose(arm[off_v:], self.armature):
+            if np.allclose(arm, 0.0):
+                arm[off_v:] = self.armature  # a URDF carries none: the plant's
+                self.model.armature = arm
             else:
                 raise ModelError(f"{src}: Pinocchio and MuJoCo disagree on armature")
+
+    # ------------------------------------------------------------------ floating-base conventions
+    def model_state(self, qpos: Any, qvel: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) in Pinocchio's convention from MuJoCo's (qpos, qvel) (see the module).
+        The identity for a fixed base."""
+        qpos = np.asarray(qpos, dtype=float)
+        qvel = np.asarray(qvel, dtype=float)
+        if not self.floating:
+            return qpos.copy(), qvel.copy()
+        q = qpos.copy()
+        q[3:7] = qpos[[4, 5, 6, 3]]  # w x y z -> x y z w
+        v = qvel.copy()
+        v[0:3] = _quat_matrix(qpos[3:7]).T @ qvel[0:3]  # world -> base frame
+        return q, v
+
+    def plant_state(self, q: Any, v: Any) -> tuple[np.ndarray, np.ndarray]:
+        """MuJoCo's (qpos, qvel) from Pinocchio's (q, v): the inverse of :meth:`model_state`."""
+        q = np.asarray(q, dtype=float)
+        v = np.asarray(v, dtype=float)
+        if not self.floating:
+            return q.copy(), v.copy()
+        qpos = q.copy()
+        qpos[3:7] = q[[6, 3, 4, 5]]  # x y z w -> w x y z
+        qvel = v.copy()
+        qvel[0:3] = _quat_matrix(qpos[3:7]) @ v[0:3]
+        return qpos, qvel
 
     def _collect_frames(self) -> dict[str, FrameInfo]:
         frames: dict[str, FrameInfo] = {}
@@ -653,17 +802,28 @@ class Robot:
         scale_M = scale_g = 1e-12
         Mmj = np.zeros((m.nv, m.nv))
         jacp = np.zeros((3, m.nv))
+        n = len(self.q_min)
         for _ in range(int(configurations)):
-            q = lo + (hi - lo) * rng.random(m.nv)
-            d.qpos[:] = q
+            joints = lo + (hi - lo) * rng.random(n)
+            if self.floating:  # a random base pose, converted to MuJoCo's conventions
+                quat = rng.normal(size=4)
+                quat /= np.linalg.norm(quat)  # x y z w
+                q = np.concatenate([rng.uniform(-1.0, 1.0, 3), quat, joints])
+            else:
+                q = joints
+            qpos, _ = self.plant_state(q, np.zeros(m.nv))
+            d.qpos[:] = qpos
             d.qvel[:] = 0.0
             mujoco.mj_forward(m, d)
             mujoco.mj_fullM(m, d, Mmj)
+            T = np.eye(m.nv)  # qvel = T v
+            if self.floating:
+                T[:3, :3] = _quat_matrix(qpos[3:7])
             M = pin.crba(self.model, pd, q)
             M = np.triu(M) + np.triu(M, 1).T
             g = pin.computeGeneralizedGravity(self.model, pd, q)
-            errs[0] = max(errs[0], float(np.abs(M - Mmj).max()))
-            errs[1] = max(errs[1], float(np.abs(g - d.qfrc_bias).max()))
+            errs[0] = max(errs[0], float(np.abs(M - T.T @ Mmj @ T).max()))
+            errs[1] = max(errs[1], float(np.abs(g - T.T @ d.qfrc_bias).max()))
             scale_M = max(scale_M, float(np.abs(Mmj).max()))
             scale_g = max(scale_g, float(np.abs(d.qfrc_bias).max()))
             pin.computeJointJacobians(self.model, pd, q)
@@ -677,7 +837,7 @@ class Robot:
                     mujoco.mj_jacSite(m, d, jacp, None, mid)
                 errs[2] = max(errs[2], float(np.abs(pd.oMf[fid].translation - p_mj).max()))
                 J = pin.getFrameJacobian(self.model, pd, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
-                errs[3] = max(errs[3], float(np.abs(J - jacp).max()))
+                errs[3] = max(errs[3], float(np.abs(J - jacp @ T).max()))
         ag = ModelAgreement(
             int(configurations),
             float(errs[0]),
@@ -698,7 +858,28 @@ class Robot:
 
     @property
     def nv(self) -> int:
+        """Velocity coordinates: the joints, and the base's 6 for a floating base."""
         return int(self.model.nv)
+
+    @property
+    def n_joints(self) -> int:
+        """Actuated joints (the torque's size)."""
+        return len(self.q_min)
+
+    @property
+    def joint_q_index(self) -> np.ndarray:
+        """Where the actuated joints sit in ``q`` (after the base's 7 for a floating base)."""
+        return np.arange(self.n_joints) + (7 if self.floating else 0)
+
+    @property
+    def joint_v_index(self) -> np.ndarray:
+        """Where the actuated joints sit in ``v`` (after the base's 6 for a floating base)."""
+        return np.arange(self.n_joints) + (6 if self.floating else 0)
+
+    @property
+    def mass(self) -> float:
+        """Total mass [kg] (Pinocchio's model)."""
+        return float(sum(inertia.mass for inertia in self.model.inertias))
 
     @property
     def dt(self) -> float:
@@ -707,7 +888,8 @@ class Robot:
 
     @property
     def joint_names(self) -> tuple[str, ...]:
-        return tuple(self.model.names[1:])
+        """The actuated joints, in the order of ``tau`` (the base's free joint excluded)."""
+        return tuple(self.model.names[2:] if self.floating else self.model.names[1:])
 
     @property
     def frame_names(self) -> tuple[str, ...]:
@@ -756,7 +938,12 @@ class Robot:
     def describe(self) -> str:
         """A human-readable summary: joints, limits and frames."""
         where = str(self.path) if self.path is not None else "(models given in code)"
-        lines = [f"robot {self.name!r} from {where}", f"  nq = {self.nq}, nv = {self.nv}"]
+        lines = [f"robot {self.name!r} from {where}", f"  nq = {self.nq}, nv = {self.nv}, mass {self.mass:.3f} kg"]
+        if self.floating:
+            lines.append(
+                f"  floating base: home base position {np.round(self.q0[:3], 4).tolist()} m, quaternion (x y z w) "
+                f"{np.round(self.q0[3:7], 4).tolist()}; {self.n_joints} actuated joints"
+            )
         lines.append(f"  plant timestep = {self.dt * 1e3:g} ms, gravity = {self.model.gravity.linear}")
         w = max(14, *(len(n) for n in self.joint_names))
         header = (
@@ -767,7 +954,7 @@ class Robot:
         for j, n in enumerate(self.joint_names):
             lines.append(
                 f"  {n:<{w}} {self.q_min[j]:>12.4f} {self.q_max[j]:>12.4f} {self.v_max[j]:>14.4f} "
-                f"{self.tau_max[j]:>14.1f} {self.damping[j]:>14.3f} {self.q0[j]:>10.4f}"
+                f"{self.tau_max[j]:>14.1f} {self.damping[j]:>14.3f} {self.q0[self.joint_q_index[j]]:>10.4f}"
             )
         lines.append("  limits from: " + "; ".join(f"{k}: {v}" for k, v in self.limit_sources.items()))
         lines.append(f"  {self.agreement.describe()}")

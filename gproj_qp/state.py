@@ -42,7 +42,8 @@ class RobotState:
         self.model = robot.model
         self.data = robot.model.createData()
         self.nv = robot.nv
-        self.q = np.zeros(self.nv)
+        self.nq = robot.nq
+        self.q = np.zeros(self.nq)
         self.dq = np.zeros(self.nv)
         self.t = 0.0
         self._valid = False
@@ -56,7 +57,7 @@ class RobotState:
     def update(self, q: np.ndarray, dq: np.ndarray, t: float = 0.0, *, check: bool = True) -> None:
         """Recompute everything at joint positions ``q`` [rad] and velocities ``dq`` [rad/s]."""
         if check:
-            q = as_vector(q, self.nv, "q")
+            q = as_vector(q, self.nq, "q")
             dq = as_vector(dq, self.nv, "dq")
         self.q[:] = q
         self.dq[:] = dq

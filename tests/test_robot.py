@@ -172,14 +172,20 @@ def test_from_mjcf_reads_any_path(robot):
     assert again.name == "lwr4"
 
 
-def test_from_mjcf_rejects_a_free_joint(tmp_path):
+def test_from_mjcf_accepts_a_free_joint_at_the_root_only(tmp_path):
+    body = '<inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/>'
     path = tmp_path / "floating.xml"
-    path.write_text(
-        """<mujoco><worldbody><body name="b"><freejoint/><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/>
-        </body></worldbody></mujoco>"""
+    path.write_text(f'<mujoco><worldbody><body name="b"><freejoint/>{body}</body></worldbody></mujoco>')
+    r = g.Robot.from_mjcf(path)  # a floating rigid body: no actuated joint
+    assert r.floating and r.nq == 7 and r.nv == 6 and r.n_joints == 0
+    nested = tmp_path / "nested.xml"
+    nested.write_text(
+        f'<mujoco><worldbody><body name="a"><joint name="j" axis="0 0 1" range="-1 1" actuatorfrcrange="-5 5"/>{body}'
+        f'<body name="b"><joint name="ball" type="ball"/>{body}</body></body></worldbody>'
+        '<actuator><motor joint="j" ctrlrange="-5 5"/></actuator></mujoco>'
     )
-    with pytest.raises(g.ModelError, match="only hinge and slide joints"):
-        g.Robot.from_mjcf(path)
+    with pytest.raises(g.ModelError, match="only hinge and slide joints are supported below the root"):
+        g.Robot.from_mjcf(nested)
 
 
 def test_from_mjcf_rejects_a_moved_root_body(tmp_path):
