@@ -45,6 +45,7 @@ from .errors import (
     UnknownTaskError,
 )
 from .gains import auto_gains, gain_margins
+from .contacts import Contact
 from .priority import PriorityMatrix
 from .projector import StackProjector, generalized_projector, task_projectors
 from .robot import ModelAgreement, Robot, available_robots, load_robot
@@ -52,11 +53,13 @@ from .scenario import Scenario, available_scenarios, load_scenario
 from .simulation import PlantMismatch, Simulation
 from .stack import TaskStack
 from .state import RobotState
-from .tasks import Gain, OrientationTask, PoseTask, PositionTask, PostureTask, Task, TaskTerms
+from .tasks import CoMTask, Gain, OrientationTask, PoseTask, PositionTask, PostureTask, Task, TaskTerms
 from .trajectories import ConstantTarget, Lemniscate, MinimumJerk, Trajectory
 from .transitions import Phase, PrioritySchedule, PriorityTransition, transition_profile
 
 __all__ = [
+    "CoMTask",
+    "Contact",
     "AnalyticalController",
     "ConstantTarget",
     "ControlFault",

@@ -111,11 +111,17 @@ class GainMargin:
 
 
 def _configurations(robot: Robot, configurations: int, seed: int, q0: Any) -> list[np.ndarray]:
+    """q0 first, then random joint positions inside the limits (a floating base keeps q0's pose)."""
     rng = np.random.default_rng(seed)
     lo = np.where(np.isfinite(robot.q_min), robot.q_min, -np.pi)
     hi = np.where(np.isfinite(robot.q_max), robot.q_max, np.pi)
-    home = robot.q0 if q0 is None else as_vector(q0, robot.nv, "q0 [rad]")
-    return [np.array(home, dtype=float)] + [lo + (hi - lo) * rng.random(robot.nv) for _ in range(int(configurations))]
+    home = np.array(robot.q0 if q0 is None else as_vector(q0, robot.nq, "q0 [rad]"), dtype=float)
+    out = [home]
+    for _ in range(int(configurations)):
+        q = home.copy()
+        q[robot.joint_q_index] = lo + (hi - lo) * rng.random(robot.n_joints)
+        out.append(q)
+    return out
 
 
 def _sym(M: np.ndarray) -> np.ndarray:
@@ -186,7 +192,9 @@ def _loops(robot: Robot, dt: float, qs: list[np.ndarray]) -> tuple[list[_Loop], 
     loops, states = [], []
     for q in qs:
         st = robot.state(q)
-        loops.append(_Loop(_sym(st.mass_matrix), np.asarray(robot.damping), h, k, implicit))
+        D = np.zeros(robot.nv)
+        D[robot.joint_v_index] = robot.damping
+        loops.append(_Loop(_sym(st.mass_matrix), D, h, k, implicit))
         states.append(st)
     return loops, states
 
@@ -336,7 +344,7 @@ def auto_gains(
         low=0.0, low_open=True,
     )  # fmt: skip
     z = as_float(damping_ratio, f"task {task.name!r}: damping_ratio", low=0.0, low_open=True, high=10.0)
-    state = robot.state(robot.q0 if q is None else as_vector(q, robot.nv, "q [rad]"))
+    state = robot.state(robot.q0 if q is None else as_vector(q, robot.nq, "q [rad]"))
     Minv = np.linalg.inv(_sym(state.mass_matrix))
     J = task.compute(state, 0.0).jacobian
     A = J @ Minv @ J.T

@@ -105,22 +105,33 @@ class PlantMismatch:
 
 def log_columns(controller: Controller) -> dict[str, tuple[int, str]]:
     """The log's columns for a controller's robot and stack."""
-    return columns_for(controller.nv, len(controller.stack), controller.stack.dim)
+    r = controller.robot
+    return columns_for(
+        r.nv, len(controller.stack), controller.stack.dim, nq=r.nq, n_act=r.n_joints, nc=len(controller.stack.contacts)
+    )
 
 
-def log_bytes_per_second(nv: int, nt: int, m: int, control_rate: float) -> float:
+def log_bytes_per_second(robot: Any, nt: int, m: int, control_rate: float, nc: int = 0) -> float:
     """Size of the run log [bytes] per simulated second (float64 rows, one per cycle)."""
-    return 8.0 * sum(w for w, _ in columns_for(nv, nt, m).values()) * control_rate
+    cols = columns_for(robot.nv, nt, m, nq=robot.nq, n_act=robot.n_joints, nc=nc)
+    return 8.0 * sum(w for w, _ in cols.values()) * control_rate
 
 
-def columns_for(n: int, nt: int, m: int) -> dict[str, tuple[int, str]]:
-    """The log's columns for ``n`` joints and ``nt`` tasks of ``m`` rows in all."""
-    return {
+def columns_for(
+    n: int, nt: int, m: int, *, nq: int | None = None, n_act: int | None = None, nc: int = 0
+) -> dict[str, tuple[int, str]]:
+    """The log's columns for ``n`` velocity coordinates (``nq`` configuration ones, ``n_act``
+    actuated joints; all ``n`` for an arm), ``nt`` tasks of ``m`` rows in all and ``nc``
+    contacts. ``q`` and ``dq`` follow Pinocchio's conventions (a floating base: position,
+    quaternion x y z w, joints; base velocity in the base frame)."""
+    nq = n if nq is None else nq
+    n_act = n if n_act is None else n_act
+    cols = {
         "t": (1, "s"),
-        "q": (n, "rad"),
+        "q": (nq, "rad"),
         "dq": (n, "rad/s"),
-        "tau_cmd": (n, "N m"),
-        "tau_applied": (n, "N m"),
+        "tau_cmd": (n_act, "N m"),
+        "tau_applied": (n_act, "N m"),
         "alpha": (nt * nt, "1"),
         "err_norm": (nt, "task units"),
         "err": (m, "task units"),
@@ -133,6 +144,19 @@ def columns_for(n: int, nt: int, m: int) -> dict[str, tuple[int, str]]:
         "unconstrained": (1, "bool"),
         "n_active": (1, "1"),
     }
+    if nc:
+        cols.update(
+            {
+                "com": (3, "m"),
+                "contact_s": (nc, "1"),  # activations
+                "contact_force": (3 * nc, "N"),  # the controller's total force per contact, world axes
+                "plant_force": (3 * nc, "N"),  # the plant's contact force on each contact's body, world axes
+                "contact_pos": (3 * nc, "m"),  # each contact frame's position
+                "cop_margin": (nc, "m"),  # how far inside its sole the plant's centre of pressure is
+                "cone_margin": (nc, "1"),  # min over the contact's points of mu f_n - |f_t| (plant) / f_n
+            }
+        )
+    return cols
 
 
 class FaultSummary:
@@ -173,6 +197,23 @@ class FaultSummary:
             for joint, g in self.gravity.items()
         ]
         return out
+
+
+def support_margin(points: np.ndarray, p: np.ndarray) -> float:
+    """Signed distance [m] of the 2-D point ``p`` to the convex hull of ``points``: positive
+    inside (its distance to the nearest edge), negative outside."""
+    from .controllers.wholebody import _distance_outside, _hull
+
+    out = _distance_outside(points, p)
+    if out > 0.0:
+        return -out
+    hull = _hull(points)
+    best = np.inf
+    for a, b in zip(hull, np.roll(hull, -1, axis=0)):
+        e = b - a
+        nrm = np.array([e[1], -e[0]]) / max(np.linalg.norm(e), 1e-12)
+        best = min(best, float(-(nrm @ (p - a))))
+    return max(best, 0.0)
 
 
 class LimitExceedances:
@@ -328,8 +369,9 @@ class Simulation:
         self.mismatch.apply(self.plant)
         self.data = mujoco.MjData(self.plant)
         n = robot.nv
-        self.q0 = as_vector(robot.q0 if q0 is None else q0, n, "q0")
+        self.q0 = as_vector(robot.q0 if q0 is None else q0, robot.nq, "q0")
         self.dq0 = as_vector(np.zeros(n) if dq0 is None else dq0, n, "dq0")
+        self._contact_geoms = self._find_contact_geoms()
         plant_rate = 1.0 / float(self.plant.opt.timestep)
         ctrl_rate = 1.0 / controller.control_dt
         rate = (
@@ -365,19 +407,59 @@ class Simulation:
         self.controller.stack.rewind()
         self.cycle = 0  #: control cycles since the reset; the time is ``cycle * control_dt``
         mujoco.mj_resetData(self.plant, self.data)
-        self.data.qpos[:] = self.q0
-        self.data.qvel[:] = self.dq0
+        self.data.qpos[:], self.data.qvel[:] = self.robot.plant_state(self.q0, self.dq0)
         mujoco.mj_forward(self.plant, self.data)
 
     def _measure(self) -> tuple[np.ndarray, np.ndarray]:
-        q = self.data.qpos.copy()
-        dq = self.data.qvel.copy()
+        """The measured state in Pinocchio's conventions; noise on the joints only."""
+        q, dq = self.robot.model_state(self.data.qpos, self.data.qvel)
         mm = self.mismatch
+        r = self.robot
         if mm.q_noise_std > 0.0:
-            q += self._rng.normal(0.0, mm.q_noise_std, q.shape)
+            q[r.joint_q_index] += self._rng.normal(0.0, mm.q_noise_std, r.n_joints)
         if mm.dq_noise_std > 0.0:
-            dq += self._rng.normal(0.0, mm.dq_noise_std, dq.shape)
+            dq[r.joint_v_index] += self._rng.normal(0.0, mm.dq_noise_std, r.n_joints)
         return q, dq
+
+    def _find_contact_geoms(self) -> list[np.ndarray]:
+        """Per contact of the stack, the plant's colliding geoms that move with its frame."""
+        m = self.plant
+        out = []
+        for c in self.controller.stack.contacts:
+            joint = self.robot.model.names[int(self.robot.model.frames[c.frame_id].parentJoint)]
+            geoms = []
+            for k in range(m.ngeom):
+                if m.geom_contype[k] == 0 and m.geom_conaffinity[k] == 0:
+                    continue
+                b = int(m.geom_bodyid[k])
+                while b > 0 and m.body_jntnum[b] == 0:
+                    b = int(m.body_parentid[b])
+                if b > 0 and m.joint(int(m.body_jntadr[b])).name == joint:
+                    geoms.append(k)
+            out.append(np.array(geoms, dtype=int))
+        return out
+
+    def plant_contact_forces(self) -> tuple[np.ndarray, list[list[tuple[np.ndarray, np.ndarray]]]]:
+        """The plant's contact forces on each stack contact's geoms: per contact the total
+        force [N] (world axes) and the list of (position [m], force [N]) of its MuJoCo contacts."""
+        m, d = self.plant, self.data
+        nc = len(self._contact_geoms)
+        total = np.zeros((nc, 3))
+        points: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in range(nc)]
+        f6 = np.zeros(6)
+        for i in range(d.ncon):
+            con = d.contact[i]
+            for k, geoms in enumerate(self._contact_geoms):
+                on1, on2 = con.geom1 in geoms, con.geom2 in geoms
+                if not (on1 or on2):
+                    continue
+                mujoco.mj_contactForce(m, d, i, f6)
+                f = con.frame.reshape(3, 3).T @ f6[:3]  # on geom2, world axes (normal from geom1 to geom2)
+                if on1:
+                    f = -f
+                total[k] += f
+                points[k].append((np.array(con.pos), f))
+        return total, points
 
     def run(
         self,
@@ -444,7 +526,7 @@ class Simulation:
                     self.faults.add(t, res)
                 for _k in range(self.steps_per_cycle):
                     mujoco.mj_step(m, d)
-                limits.check(t, tau, d.qvel)
+                limits.check(t, tau, d.qvel[self.robot.joint_v_index])
                 if row is not None:
                     writer.set(row, "tau_applied", d.actuator_force)  # type: ignore[union-attr]
                 prev_tau = tau
@@ -485,8 +567,11 @@ class Simulation:
         ctrl = self.controller
         row = writer.row()
         writer.set(row, "t", t)
-        writer.set(row, "q", d.qpos)
-        writer.set(row, "dq", d.qvel)
+        q, dq = self.robot.model_state(d.qpos, d.qvel)
+        writer.set(row, "q", q)
+        writer.set(row, "dq", dq)
+        if self._contact_geoms:
+            self._log_contacts(writer, row, res)
         writer.set(row, "tau_cmd", tau)
         writer.set(row, "alpha", res.alpha.ravel() if res.alpha is not None else np.nan)
         if res.task_errors:
@@ -507,3 +592,33 @@ class Simulation:
         writer.set(row, "unconstrained", float(res.status == "unconstrained"))
         writer.set(row, "n_active", res.n_active)
         return row
+
+    def _log_contacts(self, writer: RunLogWriter, row: np.ndarray, res: ControlResult) -> None:
+        st = self.controller.state
+        contacts = self.controller.stack.contacts
+        st_ok = getattr(st, "_valid", False)
+        if st_ok:
+            writer.set(row, "com", st.com()[0])
+        if res.activation is not None:
+            writer.set(row, "contact_s", res.activation)
+        if res.contact_forces is not None:
+            writer.set(row, "contact_force", np.concatenate([res.contact_forces[c.name].sum(axis=0) for c in contacts]))
+        total, points = self.plant_contact_forces()
+        writer.set(row, "plant_force", total.ravel())
+        pos = np.zeros((len(contacts), 3))
+        cop = np.full(len(contacts), np.nan)
+        cone = np.full(len(contacts), np.nan)
+        for k, c in enumerate(contacts):
+            if st_ok:
+                pos[k] = st.frame_position(c.frame_id)
+            fz = sum(f[2] for _, f in points[k])
+            if points[k] and fz > 1e-6:
+                cone[k] = min(
+                    (c.mu * f[2] - np.hypot(f[0], f[1])) / max(f[2], 1e-9) for _, f in points[k] if f[2] > 1e-6
+                )
+                if c.kind == "surface" and st_ok:
+                    p = sum(pp * f[2] for pp, f in points[k]) / fz
+                    cop[k] = support_margin(c.support_polygon(st)[:, :2], p[:2])
+        writer.set(row, "contact_pos", pos.ravel())
+        writer.set(row, "cop_margin", cop)
+        writer.set(row, "cone_margin", cone)

@@ -23,6 +23,7 @@ import numpy as np
 
 from .errors import DuplicateNameError, InputError, PriorityError, ScheduleError, UnknownTaskError
 from .priority import PriorityMatrix, parse_chains
+from .contacts import Contact, ContactSchedule
 from .tasks.base import Task, TaskTerms
 from .transitions import Phase, PrioritySchedule
 from .validation import as_float
@@ -56,6 +57,8 @@ class TaskStack:
         self._initial_spec: str | PriorityMatrix | None = None
         self._initial_label = label
         self._clock: float | None = None  # time [s] of the last computed control cycle
+        self._contacts: dict[str, Contact] = {}
+        self._contact_schedules: dict[str, ContactSchedule] = {}
         for t in tasks:
             self.add(t)
         if priority is not None:
@@ -66,8 +69,10 @@ class TaskStack:
         """Add a task (before any transition). Inactive tasks start removed (``alpha_ii = 1``)."""
         if not isinstance(task, Task):
             raise InputError(f"a stack holds Task objects, got {task!r}")
-        if task.name in self._tasks:
-            raise DuplicateNameError(f"the stack already has a task named {task.name!r}; names must be unique")
+        if task.name in self._tasks or task.name in self._contacts:
+            raise DuplicateNameError(
+                f"the stack already has a task or contact named {task.name!r}; names must be unique"
+            )
         if self._schedule is not None and self._schedule.transitions:
             raise PriorityError(
                 f"cannot add task {task.name!r} after transitions are scheduled; add every task "
@@ -352,6 +357,62 @@ class TaskStack:
         """The holds of the schedule up to ``t_end`` [s]."""
         return self.schedule.phases(t_end)
 
+    # ----------------------------------------------------------------- contacts
+    def add_contact(self, contact: Contact, *, active: bool = True) -> Contact:
+        """Add a contact of a floating-base robot (engaged at the start unless ``active=False``).
+        Every task yields to an engaged contact (see :mod:`gproj_qp.contacts`)."""
+        if not isinstance(contact, Contact):
+            raise InputError(f"add_contact takes a gproj_qp.Contact, got {contact!r}")
+        if contact.name in self._contacts or contact.name in self._tasks:
+            raise DuplicateNameError(
+                f"the stack already has a task or contact named {contact.name!r}; names must be unique"
+            )
+        self._contacts[contact.name] = contact
+        self._contact_schedules[contact.name] = ContactSchedule(active)
+        return contact
+
+    @property
+    def contacts(self) -> tuple[Contact, ...]:
+        return tuple(self._contacts.values())
+
+    @property
+    def contact_names(self) -> tuple[str, ...]:
+        return tuple(self._contacts)
+
+    def contact(self, name: str) -> Contact:
+        try:
+            return self._contacts[name]
+        except KeyError:
+            from .errors import UnknownNameError
+
+            raise UnknownNameError(name, self.contact_names, what="contact") from None
+
+    def contact_schedule(self, name: str) -> ContactSchedule:
+        self.contact(name)
+        return self._contact_schedules[name]
+
+    def _contact_window(self, start: float | str, duration: float) -> tuple[float, float]:
+        T = as_float(duration, "duration [s]", low=0.0)
+        if T == 0.0:  # abrupt: a step (what a stack without smooth switching does)
+            t1, _ = self._check_window(start, 1.0)
+            return t1, 0.0
+        return self._check_window(start, T)[0], T
+
+    def release(self, name: str, start: float | str, duration: float, *, label: str | None = None) -> None:
+        """Unload and release contact ``name`` over ``[start, start + duration]`` [s] (eq. 7;
+        ``duration=0``: abruptly)."""
+        t1, T = self._contact_window(start, duration)
+        self.contact_schedule(name).add(t1, T, 0.0, label or f"{name} released", name)
+
+    def engage(self, name: str, start: float | str, duration: float, *, label: str | None = None) -> None:
+        """Engage contact ``name`` and load it over ``[start, start + duration]`` [s]."""
+        t1, T = self._contact_window(start, duration)
+        self.contact_schedule(name).add(t1, T, 1.0, label or f"{name} engaged", name)
+
+    def contact_activation(self, t: float) -> np.ndarray:
+        """Every contact's activation ``s_c(t)`` in [0, 1]."""
+        return np.array([self._contact_schedules[n].value(t) for n in self._contacts])
+
     # ----------------------------------------------------------------- evaluation
     def evaluate(self, state: RobotState, t: float, *, with_drift: bool = False) -> list[TaskTerms]:
         """Every task's terms at the state and time ``t`` [s]."""
@@ -365,6 +426,11 @@ class TaskStack:
         lines.append(f"  initial priority: {sch.initial.describe()}")
         for tr in sch.transitions:
             lines.append(f"  [{tr.t1:g}, {tr.t2:g}] s -> {tr.label}")
+        for c in self._contacts.values():
+            cs = self._contact_schedules[c.name]
+            lines.append(f"  contact {c.name} ({c.kind}, {c.frame}), {'engaged' if cs.initial else 'released'} at 0")
+            for sw in cs.switches:
+                lines.append(f"  [{sw.t1:g}, {sw.t2:g}] s -> {sw.label}")
         return "\n".join(lines)
 
     def __repr__(self) -> str:

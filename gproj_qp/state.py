@@ -51,6 +51,9 @@ class RobotState:
         self._pose: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._drift: dict[int, np.ndarray] = {}
         self._dj_valid = False
+        self._com: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._com_drift: np.ndarray | None = None
+        self._com_data = None  # a second data: centerOfMass with accelerations overwrites the first's
         self._dyn_valid = False  # M, h, g of the current q, dq
         self._g_valid = False  # g of the current q
 
@@ -73,6 +76,7 @@ class RobotState:
         self._pose.clear()
         self._drift.clear()
         self._dj_valid = False
+        self._com = self._com_drift = None
         self._valid = True
 
     def _dynamics(self) -> None:
@@ -131,6 +135,25 @@ class RobotState:
     def frame_velocity(self, frame_id: int) -> np.ndarray:
         """[v; w]: linear velocity [m/s] of the frame origin and angular velocity [rad/s], world axes."""
         return self.frame_jacobian(frame_id) @ self.dq
+
+    # --------------------------------------------------------------- centre of mass
+    def com(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position [m], Jacobian 3 x nv, velocity [m/s]) of the centre of mass, world frame."""
+        c = self._com
+        if c is None:
+            J = pin.jacobianCenterOfMass(self.model, self.data, self.q, False)
+            p = np.array(self.data.com[0])
+            c = self._com = (p, J, J @ self.dq)
+        return c
+
+    def com_drift(self) -> np.ndarray:
+        """dJ_com/dt dq [m/s^2]: the centre of mass's acceleration when ddq = 0."""
+        if self._com_drift is None:
+            d = self.model.createData() if self._com_data is None else self._com_data
+            self._com_data = d
+            pin.centerOfMass(self.model, d, self.q, self.dq, np.zeros(self.nv))
+            self._com_drift = np.array(d.acom[0])
+        return self._com_drift
 
     def frame_drift(self, frame_id: int) -> np.ndarray:
         """dJ/dt dq: the frame's classical acceleration [m/s^2; rad/s^2] when ddq = 0."""

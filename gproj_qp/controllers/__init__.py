@@ -1,4 +1,5 @@
-"""Controllers: the analytical reference (paper eq. 5) and the QP backend."""
+"""Controllers: the analytical reference (paper eq. 5) and the QP backend (the arm's QP,
+or the whole-body QP for a floating-base robot)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from .joint_limits import JointLimitBounds
 from .qp_controller import FORMULATIONS, LinearConstraint, QPController
 from .qp_problem import QPProblem, QPSolution
 from .solvers import QPSolver, available_solvers, make_solver
+from .wholebody import WholeBodyController
 
 __all__ = [
     "BACKENDS",
@@ -24,6 +26,7 @@ __all__ = [
     "QPProblem",
     "QPSolution",
     "QPSolver",
+    "WholeBodyController",
     "available_solvers",
     "make_controller",
     "make_solver",
@@ -33,11 +36,12 @@ __all__ = [
 BACKENDS = ("analytical", "qp")
 
 
-def option_names(backend: str) -> tuple[str, ...]:
-    """The keyword options a backend's controller accepts (its own and every backend's)."""
+def option_names(backend: str, *, floating: bool = False) -> tuple[str, ...]:
+    """The keyword options a backend's controller accepts (its own and every backend's);
+    ``floating``: for a floating-base robot (the whole-body QP)."""
     import inspect
 
-    classes = {"analytical": AnalyticalController, "qp": QPController}
+    classes = {"analytical": AnalyticalController, "qp": WholeBodyController if floating else QPController}
     if backend not in classes:
         raise UnknownBackendError(backend, BACKENDS)
     names: set[str] = set()
@@ -56,14 +60,17 @@ def make_controller(backend: str, robot: Any, stack: Any, **options: Any) -> Con
 
     An option the backend does not take is an :class:`~gproj_qp.errors.InputError` that
     names it, says which backend takes it, and lists the valid ones."""
-    valid = option_names(backend)
+    floating = bool(getattr(robot, "floating", False))
+    valid = option_names(backend, floating=floating)
     bad = sorted(set(options) - set(valid))
     if bad:
-        others = [b for b in BACKENDS if b != backend and set(bad) <= set(option_names(b))]
+        others = [b for b in BACKENDS if b != backend and set(bad) <= set(option_names(b, floating=floating))]
         hint = f" (it is an option of the {others[0]!r} backend)" if others else ""
         raise InputError(
             f"option(s) {bad} do not apply to the {backend!r} backend{hint}; its options are {list(valid)}"
         )
     if backend == "analytical":
         return AnalyticalController(robot, stack, **options)
+    if floating:
+        return WholeBodyController(robot, stack, **options)
     return QPController(robot, stack, **options)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InputError
 from .base import Controller, ControlResult, CycleInputs
 
 __all__ = ["AnalyticalController"]
@@ -25,8 +26,13 @@ class AnalyticalController(Controller):
     backend = "analytical"
     needs_dynamics = False  # g only: no M, no h
 
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
+    def __init__(self, robot, stack, **kwargs) -> None:
+        if getattr(robot, "floating", False):
+            raise InputError(
+                f"the analytical backend (paper eq. 5) needs a fixed base; {robot.name!r} has a floating base: "
+                "use the QP backend (make_controller('qp', ...), --backend qp), which balances it on its contacts"
+            )
+        super().__init__(robot, stack, **kwargs)
         self.gain_margins = self.check_gains()
         self._setup_compiled_cycle(0)
 

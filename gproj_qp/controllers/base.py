@@ -79,8 +79,10 @@ class ControlResult:
         "_label_fn",
         "_n_active",
         "_task_acc",
+        "activation",
         "alpha",
         "compute_time",
+        "contact_forces",
         "ddq",
         "fallback",
         "gravity_exceeds",
@@ -122,6 +124,8 @@ class ControlResult:
         self._task_acc = task_accelerations
         self.alpha = alpha
         self.gravity_exceeds = gravity_exceeds
+        self.contact_forces: dict[str, np.ndarray] | None = None  #: per contact, k x 3 point forces [N], world
+        self.activation: np.ndarray | None = None  #: every contact's activation s_c
         self._flat: tuple[Any, ...] | None = None
         self._label_fn: Any = None
         self._n_active = -1
@@ -137,6 +141,8 @@ class ControlResult:
         res.fallback = False
         res.compute_time = res.solve_time = 0.0
         res.iterations = 0
+        res.contact_forces = None
+        res.activation = None
         res._active = ()
         res.message = ""
         res._errors = res._commands = res._task_acc = None
@@ -221,6 +227,7 @@ class CycleInputs:
     terms: list[TaskTerms]
     jacobian: np.ndarray  #: stacked J, m x n
     projectors: np.ndarray  #: (nt, n, n)
+    contacts: Any = None  #: the whole-body backend's contact terms
 
 
 class Controller(ABC):
@@ -314,7 +321,10 @@ class Controller(ABC):
         self.robot = robot
         self.stack = stack
         self.nv = robot.nv
+        self.nq = robot.nq
+        self.n_act = robot.n_joints
         self._shape = (robot.nv,)
+        self._qshape = (robot.nq,)
         self.on_fault = on_fault
         self.torque_limit_scale = as_float(torque_limit_scale, "torque_limit_scale", low=0.0, high=10.0, low_open=True)
         self.tau_limit = readonly(robot.tau_max * self.torque_limit_scale)
@@ -430,8 +440,13 @@ class Controller(ABC):
             q = np.asarray(q, dtype=float)
         if type(dq) is not np.ndarray or dq.dtype != np.float64:
             dq = np.asarray(dq, dtype=float)
-        if q.shape != self._shape or dq.shape != self._shape:
-            raise ShapeError(f"q and dq must have shape ({self.nv},), got {q.shape} and {dq.shape}")
+        if q.shape != self._qshape or dq.shape != self._shape:
+            if self.nq == self.nv:
+                raise ShapeError(f"q and dq must have shape ({self.nv},), got {q.shape} and {dq.shape}")
+            raise ShapeError(
+                f"q must have shape ({self.nq},) and dq ({self.nv},) (a floating base: Pinocchio's conventions, "
+                f"see Robot.model_state), got {q.shape} and {dq.shape}"
+            )
         self.cycles += 1
         stack = self.stack
         if stack._clock is None or t > stack._clock:
@@ -528,7 +543,7 @@ class Controller(ABC):
 
     def _fault(self, status: str, message: str, inputs: CycleInputs | None = None) -> ControlResult:
         logger.warning("control fault (%s): %s; sending the safe torque", status, message)
-        res = ControlResult(np.zeros(self.nv), status=status, fallback=True, message=message)
+        res = ControlResult(np.zeros(self.n_act), status=status, fallback=True, message=message)
         if inputs is not None:
             res.task_errors = [tt.error for tt in inputs.terms]
             res.alpha = inputs.alpha

@@ -74,8 +74,8 @@ def _spec(core: Any, task: Any) -> Any:
     s.type = _TYPES[type(task)]
     s.weight = float(task.weight.value)
     if isinstance(task, PostureTask):
-        s.rows = [int(i) for i in task.indices]
-        s.q_rows = [int(i) for i in task.indices]
+        s.rows = [int(i) for i in task.v_indices]
+        s.q_rows = [int(i) for i in task.q_indices]
     else:
         s.frame = int(task.frame_id)
         s.rows = [int(i) for i in task.rows] if isinstance(task, PositionTask) else []

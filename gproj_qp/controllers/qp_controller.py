@@ -210,6 +210,11 @@ class QPController(Controller):
         warm_active_set: bool = True,
         **kwargs: Any,
     ) -> None:
+        if getattr(robot, "floating", False):
+            raise InputError(
+                f"QPController is the fixed-base QP; {robot.name!r} has a floating base: make_controller('qp', ...) "
+                "builds the whole-body controller (gproj_qp.controllers.wholebody) for it"
+            )
         super().__init__(robot, stack, **kwargs)
         if formulation not in FORMULATIONS:
             from ..errors import UnknownNameError

@@ -26,7 +26,8 @@ class PostureTask(Task):
         robot: the robot (for joint names and the default target ``q0``).
         target: joint positions [rad] of the selected joints, or a :class:`Trajectory`
             of that dimension; default the robot's ``q0``.
-        joints: joint names (default all); ``J`` is the matching rows of the identity.
+        joints: joint names (default all actuated joints); ``J`` is the matching rows of the
+            identity (a floating base's 6 columns are zero).
         kp [N m/rad], kd [N m s/rad]; accel_kp [1/s^2], accel_kd [1/s]: see :class:`Task`.
     """
 
@@ -47,13 +48,16 @@ class PostureTask(Task):
         if len(set(names)) != len(names):
             raise DuplicateNameError(f"task {name!r}: joints {names} name a joint twice")
         self.joints = tuple(names)
+        #: the joints' indices among the actuated joints, in q and in v (after a floating base's 7 and 6)
         self.indices = np.array([robot.joint_index(j) for j in names], dtype=int)
+        self.q_indices = robot.joint_q_index[self.indices]
+        self.v_indices = robot.joint_v_index[self.indices]
         super().__init__(name, len(names), **gains)
         if target is None:
-            target = robot.q0[self.indices]
+            target = robot.q0[self.q_indices]
         self.target = target
         J = np.zeros((self.dim, robot.nv))
-        J[np.arange(self.dim), self.indices] = 1.0
+        J[np.arange(self.dim), self.v_indices] = 1.0
         self._J = readonly(J)
         self._zero = readonly(np.zeros(self.dim))
         self._all = self.dim == robot.nv and np.array_equal(self.indices, np.arange(robot.nv))
@@ -75,8 +79,8 @@ class PostureTask(Task):
             e = qd - state.q
             de = vd - state.dq
         else:
-            e = qd - state.q[self.indices]
-            de = vd - state.dq[self.indices]
+            e = qd - state.q[self.q_indices]
+            de = vd - state.dq[self.v_indices]
         return TaskTerms(e, de, self._J, self._zero if with_drift else None, ad)
 
     def desired(self, t: float) -> np.ndarray:

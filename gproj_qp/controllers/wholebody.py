@@ -1,0 +1,549 @@
+r"""Whole-body control of a floating-base robot with contacts: the generalized projector
+inside a QP with the robot's dynamics, contact forces, friction, torque and joint limits.
+
+The robot: configuration ``q`` (base pose and ``n`` joints), velocity ``v`` (``6 + n``),
+actuation :math:`S = [0\;I]` (no torque on the base). The floor pushes on each engaged
+contact ``c`` with point forces :math:`f_c` (world axes) at its corners, generalized force
+:math:`J_c^T G_c f_c` (:mod:`gproj_qp.contacts`). The equation of motion
+
+.. math::  \tilde M \ddot q + h + D v = S^T \tau + \sum_c J_c^T G_c f_c
+
+(:math:`\tilde M = M + T D`, the plant's joint damping ``D`` integrated implicitly over
+the control period ``T``, as on the arm) splits into its six base rows, which the task
+and contact forces must balance (they are the QP's equalities), and its ``n`` actuated
+rows, which give the torque.
+
+**How the projector enters, with contacts.** Every engaged contact is a block of rows in
+the stacked Jacobian (6 for a sole, 3 for a foot point) and every task yields to it with
+:math:`\alpha_{i,c} = s_c` (its activation): the generalized projector :math:`P_i` of a
+task removes the directions of the contacts it yields to, as it removes those of the
+tasks above it. The joint acceleration is
+
+.. math::  \ddot q = a_0 + \sum_i B_i y_i,\qquad a_0 = -J_c^+ \dot J_c v
+
+with one variable block :math:`y_i` per task (``m_i`` values) and
+
+* ``dynamics``: :math:`B_i = P_i J_i^T`, :math:`\ddot q_i = J_i^T y_i` (GHC with the
+  per-task accelerations restricted to each task's row space: as many variables as task
+  rows); cost :math:`\sum_i w_i \|J_i \ddot q_i + \dot J_i v - a_i^*\|^2` plus a selective
+  damping of each task's weak directions (``singularity_band``, as on the arm);
+* ``wrench``: :math:`B_i = \tilde M^{-1} P_i J_i^T`, :math:`y_i = w_i` the task wrench of
+  eq. 5 (GHCJT-like: the tasks push with :math:`P_i J_i^T w_i`, the contact forces are not
+  projected); cost :math:`\sum_i w_i \|w_i - w_i^*\|^2` in the acceleration metric
+  :math:`(P_i J_i^T)^T \tilde M^{-1} (P_i J_i^T)`.
+
+Contact forces are variables, never projected. The contacts' kinematic constraints
+:math:`J_c \ddot q + \dot J_c v = 0` hold while ``s_c > 0``; where every task yields fully
+to a contact (``dynamics``, ``s_c = 1``) they hold by construction (:math:`J_c P_i = 0`,
+:math:`J_c a_0 = -\dot J_c v`) and are not repeated. Tasks are weighted by their place in
+the hierarchy (``priority_weight_ratio`` per strict level), as on the arm.
+
+Constraints: the six base rows (equalities); the torque limits; the joints' viable
+acceleration bounds (position and velocity limits); per contact point
+:math:`f_z \ge 0` and the friction pyramid inscribed in the cone; per contact
+:math:`\sum f_z \le s_c F_c` with :math:`F_c = f_{max}`, or while a release runs, the
+contact's load when it started (so the load leaves the foot along the eq. 7 profile).
+Forces are regularised by :math:`\rho_f (1 + \kappa (1 - s_c)) \|f_c\|^2 / m^2`
+(``force_regularisation`` :math:`\rho_f`, ``release_weight`` :math:`\kappa`): a unique
+distribution, pulled to zero as a contact is released.
+
+The QP is solved at every cycle (the force distribution is always its job), under the
+cycle's solver budget; a failed cycle repeats the last valid torque, flagged (a floating
+base has no safe gravity compensation).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..projector import StackProjector, hierarchy_rank
+from ..validation import as_float, as_vector
+from .base import Controller, ControlResult, CycleInputs
+from .joint_limits import JointLimitBounds
+from .qp_problem import QPProblem
+from .solvers import QPSolver, make_solver
+
+__all__ = ["WholeBodyController"]
+
+logger = logging.getLogger(__name__)
+
+FORMULATIONS = ("dynamics", "wrench")
+_INF = 1e20  # a bound ProxQP treats as none
+
+
+class WholeBodyController(Controller):
+    """The QP backend for a floating-base robot (see the module). ``make_controller("qp",
+    robot, stack)`` builds it when the robot has a floating base.
+
+    Args:
+        robot, stack: a floating-base robot; its stack holds tasks and contacts.
+        formulation: ``"dynamics"`` (default) or ``"wrench"``.
+        solver: a solver name (:func:`~gproj_qp.controllers.solvers.make_solver`).
+        torque_limits, position_limits, velocity_limits: switch each constraint.
+        joint_deceleration: deceleration [rad/s^2] kept to stop a joint before its limit
+            (scalar or per joint; default 10).
+        joint_limit_margin: distance [rad] kept from the position limits.
+        priority_weight_ratio: weight ratio between consecutive strict levels.
+        singularity_band, regularisation: the ``dynamics`` task damping (below the band,
+            relative) and the uniform regularisation (relative, tiny).
+        wrench_regularisation: the ``wrench`` formulation's relative regularisation.
+        force_regularisation: :math:`\\rho_f` (relative to the accelerations' scale).
+        release_weight: :math:`\\kappa`, the extra force weight of a contact at ``s = 0``.
+        implicit_damping: model the plant's implicit joint damping (``M + T D``).
+        solver_eps, solver_max_iter, solver_budget: as for the arm's QP.
+    """
+
+    backend = "qp"
+    needs_dynamics = True
+
+    def __init__(
+        self,
+        robot: Any,
+        stack: Any,
+        *,
+        formulation: str = "dynamics",
+        solver: str | QPSolver = "proxqp",
+        torque_limits: bool = True,
+        position_limits: bool = True,
+        velocity_limits: bool = True,
+        joint_deceleration: Any = 10.0,
+        joint_limit_margin: float = 0.0,
+        priority_weight_ratio: float = 10.0,
+        singularity_band: float = 0.1,
+        regularisation: float = 1e-9,
+        wrench_regularisation: float = 1e-3,
+        force_regularisation: float = 1e-4,
+        release_weight: float = 10.0,
+        implicit_damping: bool = True,
+        solver_eps: float = 1e-9,
+        solver_max_iter: int = 200,
+        solver_budget: float | None = 5e-4,
+        **kwargs: Any,
+    ) -> None:
+        if not getattr(robot, "floating", False):
+            raise InputError("WholeBodyController needs a floating-base robot; an arm uses QPController")
+        super().__init__(robot, stack, **kwargs)
+        if formulation not in FORMULATIONS:
+            from ..errors import UnknownNameError
+
+            raise UnknownNameError(formulation, FORMULATIONS, what="formulation")
+        self.formulation = formulation
+        self.needs_drift = formulation == "dynamics"
+        if formulation == "dynamics":
+            missing = [t.name for t in stack.tasks if t.accel_kp is None or t.accel_kd is None]
+            if missing:
+                from ..errors import GainError
+
+                raise GainError(
+                    f"the 'dynamics' formulation needs acceleration gains (accel_kp [1/s^2], accel_kd [1/s]) on "
+                    f"every task; task(s) {missing} have none (or use formulation='wrench')"
+                )
+        if (
+            isinstance(solver_max_iter, bool)
+            or not isinstance(solver_max_iter, (int, np.integer))
+            or solver_max_iter < 1
+        ):
+            raise InputError(f"solver_max_iter must be a positive integer, got {solver_max_iter!r}")
+        self.solver = (
+            solver
+            if isinstance(solver, QPSolver)
+            else make_solver(
+                solver, eps=as_float(solver_eps, "solver_eps", low=0.0, low_open=True), max_iter=int(solver_max_iter)
+            )
+        )
+        self.solver_budget = (
+            None if solver_budget is None else as_float(solver_budget, "solver_budget [s]", low=0.0, low_open=True)
+        )
+        self.torque_limits = bool(torque_limits)
+        n = robot.n_joints
+        self.n_act = n
+        self.joint_bounds: JointLimitBounds | None = None
+        if position_limits or velocity_limits:
+            a_max = as_vector(joint_deceleration, n, "joint_deceleration [rad/s^2]", allow_scalar=True)
+            self.joint_bounds = JointLimitBounds(
+                robot.q_min, robot.q_max, robot.v_max, a_max, self.control_dt,
+                margin=as_float(joint_limit_margin, "joint_limit_margin [rad]", low=0.0),
+                position=position_limits, velocity=velocity_limits,
+            )  # fmt: skip
+        self.priority_weight_ratio = as_float(priority_weight_ratio, "priority_weight_ratio", low=1.0)
+        self.singularity_band = as_float(singularity_band, "singularity_band", low=0.0, high=1.0)
+        self.regularisation = as_float(regularisation, "regularisation", low=0.0)
+        self.wrench_regularisation = as_float(wrench_regularisation, "wrench_regularisation", low=0.0, low_open=True)
+        self.force_regularisation = as_float(force_regularisation, "force_regularisation", low=0.0, low_open=True)
+        self.release_weight = as_float(release_weight, "release_weight", low=0.0)
+        self.implicit_damping = bool(implicit_damping)
+        self.gain_levels = ("acceleration",) if formulation == "dynamics" else ("torque",)
+        self.gain_margins = self.check_gains()
+        # the projector over the tasks and the contacts (every task yields to an engaged contact)
+        self.contacts = stack.contacts
+        blocks = tuple(stack.block_sizes) + tuple(c.dim for c in self.contacts)
+        self.projector = StackProjector(
+            blocks, robot.nv, rtol=self.projector.rtol, singular_band=self.projector.singular_band, backend=self.kernels
+        )
+        nt, nc = len(stack), len(self.contacts)
+        self._alpha = np.zeros((nt + nc, nt + nc))
+        self._Pall = np.empty((nt + nc, robot.nv, robot.nv))
+        self._Jall = np.empty((sum(blocks), robot.nv))
+        self._ny = stack.dim
+        self._nf = sum(c.n_forces for c in self.contacts)
+        self._nl = sum(c.dim for c in self.contacts)  # the wrench formulation's lambda
+        self._D = np.concatenate([np.zeros(6), robot.damping])
+        self._mass = robot.mass
+        self._loads = np.zeros(nc)  # each contact's normal load [N] at the last valid cycle
+        self._release_load = np.full(nc, np.nan)  # the load when a running release started
+        self._s_prev = np.full(nc, np.nan)
+        self._warned_release: set[int] = set()
+        self.last_problem: QPProblem | None = None
+        self.solves = 0
+        self.compiled_cycle_reason = "the floating-base cycle runs in Python (the reference implementation)"
+        self._setup_compiled_cycle(None, self.compiled_cycle_reason)
+        self._initial_tau = self._prime()
+
+    def _prime(self) -> np.ndarray | None:
+        """Solve the QP once at the robot's q0, at rest, at t = 0, without a budget: the
+        solver's first (cold) solve is paid here, the first cycle starts warm, and its
+        torque is the safe torque before any valid cycle."""
+        budget = self.solver_budget
+        self.solver_budget = None
+        try:
+            res = self._python_cycle(np.array(self.robot.q0), np.zeros(self.robot.nv), 0.0)
+        finally:
+            self.solver_budget = budget
+        self._loads[:] = 0.0
+        self._release_load[:] = np.nan
+        self._s_prev[:] = np.nan
+        return None if res.fallback else res.tau.copy()
+
+    # ------------------------------------------------------------------ front end
+    def _front_end(self, q: np.ndarray, dq: np.ndarray, t: float) -> CycleInputs:
+        st = self.state
+        st.update(q, dq, t, check=False)
+        stack = self.stack
+        alpha = stack.alpha_at(t)
+        s = stack.contact_activation(t)
+        terms = stack.evaluate(st, t, with_drift=self.needs_drift)
+        nt = len(terms)
+        r = 0
+        for tt in terms:
+            m = tt.jacobian.shape[0]
+            self._Jall[r : r + m] = tt.jacobian
+            r += m
+        cterms = []
+        for c in self.contacts:
+            Jc, drift, G = c.terms(st)
+            self._Jall[r : r + c.dim] = Jc
+            r += c.dim
+            cterms.append((Jc, drift, G))
+        A = self._alpha
+        A[:nt, :nt] = alpha
+        A[:nt, nt:] = s[None, :]  # every task yields to an engaged contact
+        P = self.projector.compute_unchecked(self._Jall, A, out=self._Pall)
+        inputs = CycleInputs(st, t, alpha, terms, self._Jall[: stack.dim], P[:nt])
+        inputs.contacts = (s, cterms)  # type: ignore[attr-defined]
+        return inputs
+
+    # ------------------------------------------------------------------ the QP
+    def priority_factors(self, alpha: np.ndarray) -> np.ndarray:
+        r = hierarchy_rank(alpha)
+        expo = np.clip((r - r.max()) / 2.0, -4.0, 0.0)
+        return self.priority_weight_ratio ** (expo - expo.min())
+
+    def _command(self, inputs: CycleInputs) -> ControlResult:
+        st = inputs.state
+        stack = self.stack
+        s, cterms = inputs.contacts  # type: ignore[attr-defined]
+        nv, n = self.robot.nv, self.n_act
+        ny, nf = self._ny, self._nf
+        wrench = self.formulation == "wrench"
+        nl = self._nl if wrench else 0
+        nx = ny + nf + nl
+        M = np.triu(st.mass_matrix) + np.triu(st.mass_matrix, 1).T
+        if self.implicit_damping:
+            M = M + self.control_dt * np.diag(self._D)
+        h = st.nonlinear_effects + self._D * st.dq
+        # a0: the contact drift, in the engaged contacts' row space
+        engaged = [k for k in range(len(self.contacts)) if s[k] > 0.0]
+        a0 = np.zeros(nv)
+        if engaged and not wrench:
+            Jc = np.vstack([cterms[k][0] for k in engaged])
+            dc = np.concatenate([cterms[k][1] for k in engaged])
+            a0 = -np.linalg.lstsq(Jc, dc, rcond=None)[0]
+        factors = self.priority_factors(inputs.alpha)
+        H = np.zeros((nx, nx))
+        g = np.zeros(nx)
+        B = np.zeros((nv, ny))  # ddq = a0 + B y
+        MB = np.zeros((nv, ny))  # M ddq's part in y
+        Minv = None if self.formulation == "dynamics" else np.linalg.inv(M)
+        commands = []
+        r = 0
+        for i, (task, tt) in enumerate(zip(stack.tasks, inputs.terms)):
+            m = tt.jacobian.shape[0]
+            J = tt.jacobian
+            PJt = inputs.projectors[i] @ J.T
+            W = task.weight.matrix * factors[i]
+            sl = slice(r, r + m)
+            if self.formulation == "dynamics":
+                B[:, sl] = PJt
+                MB[:, sl] = M @ PJt
+                a_star = task.acceleration(tt)
+                b = a_star - tt.drift
+                Gm = J @ J.T
+                ev, U = np.linalg.eigh(Gm)
+                ev = np.clip(ev, 0.0, None)
+                gmax = max(float(ev.max()), 1e-12)
+                lam2 = np.maximum(0.0, (self.singularity_band**2) * gmax - ev)
+                R = (U * (ev * (lam2 + self.regularisation * gmax))) @ U.T
+                H[sl, sl] = Gm @ W @ Gm + R
+                g[sl] = -Gm @ W @ b
+                commands.append(a_star)
+            else:
+                assert Minv is not None
+                B[:, sl] = Minv @ PJt
+                MB[:, sl] = PJt
+                w_star = task.wrench(tt)
+                Hw = PJt.T @ Minv @ PJt
+                scale = max(float(np.trace(Hw)) / m, 1e-12 / self._mass)
+                Hm = W @ Hw + self.wrench_regularisation * scale * np.eye(m) * float(np.max(np.diag(W)))
+                Hm = 0.5 * (Hm + Hm.T)
+                H[sl, sl] = Hm
+                g[sl] = -Hm @ w_star
+                commands.append(w_star)
+            r += m
+        # contact forces: the generalized force of the floor, regularisation
+        F = np.zeros((nv, nf))
+        off = ny
+        reg = self.force_regularisation / self._mass**2
+        fsl = []
+        for k, c in enumerate(self.contacts):
+            Jc, drift, G = cterms[k]
+            sl = slice(off, off + c.n_forces)
+            F[:, sl.start - ny : sl.stop - ny] = Jc.T @ G
+            w = reg * (1.0 + self.release_weight * (1.0 - s[k]))
+            H[sl, sl] += w * np.eye(c.n_forces)
+            fsl.append(sl)
+            off += c.n_forces
+        # generalized force Gamma = K x + k0 (base rows 0, actuated rows tau)
+        # wrench: the contact-consistency wrenches lambda (they hold the contacts as the tasks
+        # push; pulled to zero as a contact is released), acceleration M^-1 J_c^T lambda
+        L = np.zeros((nv, nl))
+        Bl = np.zeros((nv, nl))
+        if wrench:
+            off = ny + nf
+            for k, c in enumerate(self.contacts):
+                Jc = cterms[k][0]
+                sl = slice(off, off + c.dim)
+                L[:, sl.start - ny - nf : sl.stop - ny - nf] = Jc.T
+                Bl[:, sl.start - ny - nf : sl.stop - ny - nf] = Minv @ Jc.T  # type: ignore[operator]
+                Hl = Jc @ Minv @ Jc.T  # type: ignore[operator]
+                base = self.wrench_regularisation * float(np.trace(Hl)) / c.dim
+                pull = self.release_weight * (1.0 - s[k]) / max(s[k], 1e-6)
+                H[sl, sl] += base * np.eye(c.dim) + pull * Hl
+                off += c.dim
+        K = np.hstack([MB, -F, L])
+        k0 = M @ a0 + h
+        A_eq = K[:6]
+        b_eq = -k0[:6]
+        rows: list[np.ndarray] = []
+        lo: list[np.ndarray] = []
+        hi: list[np.ndarray] = []
+        labels: list[str] = []
+        names = self.robot.joint_names
+        if self.torque_limits:
+            rows.append(K[6:])
+            lo.append(-self.tau_limit - k0[6:])
+            hi.append(self.tau_limit - k0[6:])
+            labels += [f"tau[{j}]" for j in names]
+        if self.joint_bounds is not None:
+            ql, qh = self.joint_bounds.acceleration_bounds(st.q[7:], st.dq[6:])
+            Cj = np.zeros((n, nx))
+            Cj[:, :ny] = B[6:]
+            Cj[:, ny + nf :] = Bl[6:]
+            rows.append(Cj)
+            lo.append(np.maximum(ql - a0[6:], -_INF))
+            hi.append(np.minimum(qh - a0[6:], _INF))
+            labels += [f"ddq[{j}]" for j in names]
+        for k, c in enumerate(self.contacts):
+            Jc, drift, G = cterms[k]
+            Cc = np.zeros((c.dim, nx))
+            Cc[:, :ny] = Jc @ B
+            Cc[:, ny + nf :] = Jc @ Bl
+            rhs = -(Jc @ a0 + drift)
+            redundant = s[k] >= 1.0 and self.formulation == "dynamics"
+            active = s[k] > 0.0 and not redundant
+            rows.append(Cc)
+            lo.append(rhs if active else np.full(c.dim, -_INF))
+            hi.append(rhs if active else np.full(c.dim, _INF))
+            labels += [f"contact[{c.name}][{a}]" for a in range(c.dim)]
+            # point forces: f_z >= 0, the inscribed friction pyramid; the contact's load bound
+            mu = c.mu / np.sqrt(2.0)
+            sl = fsl[k]
+            Cf = np.zeros((5 * c.n_points + 1, nx))
+            for p in range(c.n_points):
+                ix, iy, iz = sl.start + 3 * p, sl.start + 3 * p + 1, sl.start + 3 * p + 2
+                Cf[5 * p, iz] = 1.0
+                Cf[5 * p + 1, [ix, iz]] = [1.0, -mu]
+                Cf[5 * p + 2, [ix, iz]] = [-1.0, -mu]
+                Cf[5 * p + 3, [iy, iz]] = [1.0, -mu]
+                Cf[5 * p + 4, [iy, iz]] = [-1.0, -mu]
+                Cf[-1, iz] = 1.0
+            lf = np.full(5 * c.n_points + 1, -_INF)
+            uf = np.zeros(5 * c.n_points + 1)
+            lf[0:-1:5] = 0.0
+            uf[0:-1:5] = _INF
+            uf[-1] = s[k] * self._load_bound(k, s[k], c.f_max)
+            rows.append(Cf)
+            lo.append(lf)
+            hi.append(uf)
+            labels += [f"force[{c.name}][{p}]{e}" for p in range(c.n_points) for e in ("fz", "+x", "-x", "+y", "-y")]
+            labels.append(f"load[{c.name}]")
+        if wrench:  # a released contact's lambda is zero
+            off = ny + nf
+            Cl = np.zeros((nl, nx))
+            Cl[:, off:] = np.eye(nl)
+            lo_l = np.full(nl, -_INF)
+            hi_l = np.full(nl, _INF)
+            r0 = 0
+            for k, c in enumerate(self.contacts):
+                if s[k] <= 0.0:
+                    lo_l[r0 : r0 + c.dim] = hi_l[r0 : r0 + c.dim] = 0.0
+                labels += [f"lambda[{c.name}][{a}]" for a in range(c.dim)]
+                r0 += c.dim
+            rows.append(Cl)
+            lo.append(lo_l)
+            hi.append(hi_l)
+        C = np.vstack(rows)
+        problem = QPProblem(
+            0.5 * (H + H.T), g, C, np.concatenate(lo), np.concatenate(hi), A=A_eq, b=b_eq, row_labels=tuple(labels)
+        )
+        self.last_problem = problem
+        deadline = None if self.solver_budget is None else time.perf_counter() + self.solver_budget
+        sol = self.solver.solve(problem, deadline=deadline)
+        self.solves += 1
+        if not sol.found or sol.x is None:
+            return ControlResult(
+                np.zeros(n),
+                status=f"QP {sol.failure or 'failed'}",
+                fallback=True,
+                solve_time=sol.solve_time,
+                iterations=sol.iterations,
+                message=f"the whole-body QP failed: {sol.reason or sol.status}",
+                task_commands=commands,
+            )
+        x = sol.x
+        tau = K[6:] @ x + k0[6:]
+        ddq = a0 + B @ x[:ny] + Bl @ x[ny + nf :]
+        forces = {c.name: x[fsl[k]].reshape(-1, 3).copy() for k, c in enumerate(self.contacts)}
+        self._update_loads(s, forces, inputs)
+        res = ControlResult(
+            tau,
+            status="ok",
+            solve_time=sol.solve_time,
+            iterations=sol.iterations,
+            active=problem.active_rows(x),
+            task_commands=commands,
+            ddq=ddq,
+        )
+        res.contact_forces = forces
+        res.activation = s.copy()
+        return res
+
+    def _load_bound(self, k: int, s: float, f_max: float) -> float:
+        """F_c: f_max, or while a release runs the load when it started."""
+        if s < 1.0 and np.isfinite(self._release_load[k]):
+            return float(min(f_max, self._release_load[k]))
+        return f_max
+
+    def _update_loads(self, s: np.ndarray, forces: dict[str, np.ndarray], inputs: CycleInputs) -> None:
+        for k, c in enumerate(self.contacts):
+            load = float(forces[c.name][:, 2].sum())
+            prev = self._s_prev[k]
+            if s[k] < 1.0 and (not np.isfinite(prev) or prev >= 1.0) and not np.isfinite(self._release_load[k]):
+                # a release starts: keep the load it starts from (a margin for the cycle's own change)
+                self._release_load[k] = 1.05 * self._loads[k] + 1e-3
+                self._check_support(k, inputs)
+            if s[k] >= 1.0 or s[k] == 0.0:
+                self._release_load[k] = np.nan
+            self._loads[k] = load
+            self._s_prev[k] = s[k]
+
+    def _check_support(self, k: int, inputs: CycleInputs) -> None:
+        """Warn once when a contact is released while the centre of mass is outside the
+        support left by the other engaged contacts (the robot will fall)."""
+        s, _ = inputs.contacts  # type: ignore[attr-defined]
+        others = [j for j in range(len(self.contacts)) if j != k and s[j] >= 1.0]
+        if not others or k in self._warned_release:
+            return
+        pts = np.vstack([self.contacts[j].support_polygon(inputs.state)[:, :2] for j in others])
+        com = inputs.state.com()[0][:2]
+        d = _distance_outside(pts, com)
+        if d > 0.0:
+            self._warned_release.add(k)
+            logger.warning(
+                "releasing contact %r at t = %.3f s with the centre of mass %.3f m outside the support of %s: "
+                "the robot will fall (move the centre of mass over the support first)",
+                self.contacts[k].name, inputs.t, d, [self.contacts[j].name for j in others],
+            )  # fmt: skip
+
+    # ------------------------------------------------------------------ faults
+    def safe_torque(self) -> np.ndarray:
+        """A floating base has no safe gravity compensation: a failed cycle repeats the last
+        valid torque (flagged, every time); before any valid cycle, the torque that holds
+        the robot at rest at its q0 (solved at construction), else zero."""
+        if self._last_good_tau is not None:
+            return self._last_good_tau.copy()
+        if self._initial_tau is not None:
+            return self._initial_tau.copy()  # standing at q0 (see _prime)
+        return np.zeros(self.n_act)
+
+    def reset(self) -> None:
+        super().reset()
+        self.solver.reset()
+        self._loads[:] = 0.0
+        self._release_load[:] = np.nan
+        self._s_prev[:] = np.nan
+        self._warned_release.clear()
+
+    def describe(self) -> str:
+        return (
+            f"whole-body QP ({self.formulation}), {len(self.stack)} tasks, {len(self.contacts)} contacts, "
+            f"torque limits x{self.torque_limit_scale:g}"
+        )
+
+
+def _hull(points: np.ndarray) -> np.ndarray:
+    """The convex hull of 2-D points, counter-clockwise (monotone chain)."""
+    pts = sorted(map(tuple, np.round(np.asarray(points, dtype=float), 12)))
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list = []
+    for q in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], q) <= 0:
+            lower.pop()
+        lower.append(q)
+    upper: list = []
+    for q in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], q) <= 0:
+            upper.pop()
+        upper.append(q)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def _distance_outside(points: np.ndarray, p: np.ndarray) -> float:
+    """How far [m] the 2-D point ``p`` lies outside the convex hull of ``points`` (0 inside):
+    the largest signed distance to the hull's edges (a lower bound near its corners)."""
+    hull = _hull(points)
+    if len(hull) < 3:
+        return float(np.min(np.linalg.norm(np.asarray(points)[:, :2] - p, axis=1)))
+    worst = -np.inf
+    for a, b in zip(hull, np.roll(hull, -1, axis=0)):
+        e = b - a
+        nrm = np.array([e[1], -e[0]]) / max(np.linalg.norm(e), 1e-12)  # outward for a counter-clockwise hull
+        worst = max(worst, float(nrm @ (p - a)))
+    return max(worst, 0.0)
