@@ -20,6 +20,7 @@ if (
 ):
     _os.environ["MUJOCO_GL"] = "egl"
 
+from .contacts import Contact
 from .controllers import AnalyticalController, ControlResult, QPController, make_controller
 from .errors import (
     ControlFault,
@@ -45,7 +46,6 @@ from .errors import (
     UnknownTaskError,
 )
 from .gains import auto_gains, gain_margins
-from .contacts import Contact
 from .priority import PriorityMatrix
 from .projector import StackProjector, generalized_projector, task_projectors
 from .robot import ModelAgreement, Robot, available_robots, load_robot
@@ -54,14 +54,14 @@ from .simulation import PlantMismatch, Simulation
 from .stack import TaskStack
 from .state import RobotState
 from .tasks import CoMTask, Gain, OrientationTask, PoseTask, PositionTask, PostureTask, Task, TaskTerms
-from .trajectories import ConstantTarget, Lemniscate, MinimumJerk, Trajectory
+from .trajectories import ConstantTarget, Lemniscate, MinimumJerk, Trajectory, Waypoints
 from .transitions import Phase, PrioritySchedule, PriorityTransition, transition_profile
 
 __all__ = [
-    "CoMTask",
-    "Contact",
     "AnalyticalController",
+    "CoMTask",
     "ConstantTarget",
+    "Contact",
     "ControlFault",
     "ControlResult",
     "DuplicateNameError",
@@ -107,6 +107,7 @@ __all__ = [
     "UnknownRobotError",
     "UnknownScenarioError",
     "UnknownTaskError",
+    "Waypoints",
     "__version__",
     "auto_gains",
     "available_robots",

@@ -141,7 +141,7 @@ def _check_log_size(scenario, duration: float | None, max_gb: float) -> None:
 
     T = scenario.duration if duration is None else duration
     st = scenario.stack
-    size = log_bytes_per_second(scenario.robot.nv, len(st), st.dim, scenario.control_rate) * T
+    size = log_bytes_per_second(scenario.robot, len(st), st.dim, scenario.control_rate, len(st.contacts)) * T
     if size > max_gb * 1e9:
         raise GprojError(
             f"--duration {T:g} s would write about {size / 1e9:.3g} GB of log ({size / T / 1e6:.2g} MB per simulated "

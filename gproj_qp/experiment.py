@@ -70,6 +70,9 @@ def scenario_metrics(
         PriorityMatrix(scenario.stack.names, scenario.stack.alpha_at(t1 - 1e-6 if t1 > t0 else t0))
         for _, t0, t1 in holds
     ]
+    r = scenario.robot
+    if r.floating:  # the joint metrics read the actuated joints
+        log = dict(log, q=np.asarray(log["q"])[:, r.joint_q_index], dq=np.asarray(log["dq"])[:, r.joint_v_index])
     return compute_metrics(
         log,
         task_names=scenario.stack.names,

@@ -63,13 +63,14 @@ from typing import Any
 
 import numpy as np
 
+from .contacts import Contact
 from .errors import GprojError, ScenarioError, UnknownScenarioError
 from .resources import scenarios_dir
 from .robot import Robot, load_robot
 from .simulation import PlantMismatch
 from .stack import TaskStack
-from .tasks import OrientationTask, PoseTask, PositionTask, PostureTask, Task
-from .trajectories import ConstantTarget, Lemniscate, MinimumJerk, Trajectory
+from .tasks import CoMTask, OrientationTask, PoseTask, PositionTask, PostureTask, Task
+from .trajectories import ConstantTarget, Lemniscate, MinimumJerk, Trajectory, Waypoints
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -88,15 +89,21 @@ _SCENARIO_KEYS = {
     "initial_q",
     "base",
     "phase_transition",
+    "contact_transition",
 }
 _GAIN_KEYS = {"kp", "kd", "accel_kp", "accel_kd", "gains", "bandwidth", "damping_ratio", "weight", "active"}
 _TASK_KEYS = {
+    "com": {"name", "type", "target", "axes"} | _GAIN_KEYS,
     "posture": {"name", "type", "target", "joints"} | _GAIN_KEYS,
     "position": {"name", "type", "frame", "target", "axes"} | _GAIN_KEYS,
     "orientation": {"name", "type", "frame", "target"} | _GAIN_KEYS,
     "pose": {"name", "type", "frame", "target", "rotation"} | _GAIN_KEYS,
 }
-_PHASE_KEYS = {"label", "priority", "hold", "transition", "start", "remove", "insert", "soft"}
+_PHASE_KEYS = {
+    "label", "priority", "hold", "transition", "start", "remove", "insert", "soft",
+    "release", "engage", "contact_transition",
+}  # fmt: skip
+_CONTACT_KEYS = {"name", "frame", "kind", "points", "mu", "f_max", "active"}
 _PLANT_KEYS = {"mass_scale", "payload_mass", "payload_offset", "q_noise_std", "dq_noise_std", "seed"}
 
 
@@ -302,7 +309,7 @@ class _Ctx:
         if isinstance(v, str):
             v = [v]
         if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
-            raise self.fail(f"{entry}.{key}", f"must be a list of task names, got {v!r}")
+            raise self.fail(f"{entry}.{key}", f"must be a list of names, got {v!r}")
         return v
 
 
@@ -353,11 +360,40 @@ def _trajectory(ctx: _Ctx, spec: Any, dim: int, entry: str, initial: np.ndarray)
                 ctx.number(spec, "t0", entry, default=0.0),
                 ctx.number(spec, "duration", entry, positive=True),
             )
+        if kind == "waypoints":
+            ctx.check_keys(spec, {"type", "start", "moves"}, entry)
+            start = (
+                initial
+                if spec.get("start", "initial") == "initial"
+                else ctx.vector(spec["start"], dim, f"{entry}.start")
+            )
+            moves_spec = spec.get("moves")
+            if not isinstance(moves_spec, list) or not moves_spec:
+                raise ctx.fail(f"{entry}.moves", "a list of moves {at, duration, to | by}")
+            moves = []
+            point = np.array(start, dtype=float)
+            for k, mv in enumerate(moves_spec):
+                e = f"{entry}.moves[{k}]"
+                if not isinstance(mv, dict):
+                    raise ctx.fail(e, f"a move is a table {{at, duration, to | by}}, got {mv!r}")
+                ctx.check_keys(mv, {"at", "duration", "to", "by"}, e)
+                if ("to" in mv) == ("by" in mv):
+                    raise ctx.fail(e, "give 'to' (a point) or 'by' (an offset from the previous point), one of them")
+                if "to" in mv:
+                    goal = ctx.vector(mv["to"], dim, f"{e}.to")
+                else:
+                    goal = point + ctx.vector(mv["by"], dim, f"{e}.by")
+                moves.append((ctx.number(mv, "at", e, low=0.0), ctx.number(mv, "duration", e, positive=True), goal))
+                point = goal
+            return Waypoints(start, moves)
     except GprojError as exc:
         if isinstance(exc, ScenarioError):
             raise
         raise ctx.fail(entry, str(exc)) from exc
-    raise ctx.fail(f"{entry}.type", f"unknown target type {kind!r}; valid: 'constant', 'lemniscate', 'minimum_jerk'")
+    raise ctx.fail(
+        f"{entry}.type",
+        f"unknown target type {kind!r}; valid: 'constant', 'lemniscate', 'minimum_jerk', 'waypoints'",
+    )
 
 
 def _rotation(ctx: _Ctx, spec: Any, entry: str, initial: np.ndarray) -> np.ndarray:
@@ -418,11 +454,16 @@ def _task(ctx: _Ctx, spec: Any, k: int, robot: Robot, q_init: np.ndarray) -> tup
         raise ctx.fail(f"{entry}.active", f"must be true or false, got {active!r}")
     state = robot.state(q_init)
     try:
-        if kind == "posture":
+        if kind == "com":
+            c0 = state.com()[0].copy()
+            target = _trajectory(ctx, spec.get("target", "initial"), 3, f"{entry}.target", c0)
+            task: Task = CoMTask(name, robot, target, axes=spec.get("axes", "xyz"), **gains)
+        elif kind == "posture":
             joints = spec.get("joints")
-            idx = [robot.joint_index(j) for j in joints] if joints else list(range(robot.nv))
-            target = _trajectory(ctx, spec.get("target", "initial"), len(idx), f"{entry}.target", q_init[idx])
-            task: Task = PostureTask(name, robot, target, joints=joints, **gains)
+            idx = [robot.joint_index(j) for j in joints] if joints else list(range(robot.n_joints))
+            qi = robot.joint_q_index[idx]
+            target = _trajectory(ctx, spec.get("target", "initial"), len(idx), f"{entry}.target", q_init[qi])
+            task = PostureTask(name, robot, target, joints=joints, **gains)
         elif kind == "position":
             frame = ctx.string(spec, "frame", entry)
             p0 = state.frame_position(robot.frame_id(frame)).copy()
@@ -472,7 +513,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
     ctx = _Ctx(path)
     if not isinstance(data, Mapping):
         raise ctx.fail("", "a scenario is a TOML document with tables")
-    top_allowed = {"scenario", "tasks", "phases", "plant", "qp"}
+    top_allowed = {"scenario", "tasks", "contacts", "phases", "plant", "qp"}
     unknown = sorted(set(data) - top_allowed)
     if unknown:
         raise ctx.fail("", f"unknown table(s) {unknown}; allowed are {sorted(top_allowed)}")
@@ -493,7 +534,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
     except GprojError as exc:
         raise ctx.fail("scenario.robot", str(exc)) from exc
     init = sc.get("initial_q", "home")
-    q_init = robot.q0.copy() if init == "home" else ctx.vector(init, robot.nv, "scenario.initial_q")
+    q_init = robot.q0.copy() if init == "home" else ctx.vector(init, robot.nq, "scenario.initial_q")
     rate = ctx.number(sc, "control_rate", "scenario", default=1.0 / robot.dt, positive=True)
     if "base" in sc:
         raise ctx.fail("scenario.base", "'base' is only read from files (load_scenario)")
@@ -511,6 +552,31 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
         except GprojError as exc:
             raise ctx.fail(f"tasks[{k}]", str(exc)) from exc
 
+    contacts_spec = data.get("contacts", [])
+    if not isinstance(contacts_spec, list):
+        raise ctx.fail("contacts", "[[contacts]] is a list of tables")
+    for k, cs in enumerate(contacts_spec):
+        entry = f"contacts[{k}]"
+        if not isinstance(cs, dict):
+            raise ctx.fail(entry, f"a contact is a table, got {cs!r}")
+        ctx.check_keys(cs, _CONTACT_KEYS, entry)
+        cname = ctx.string(cs, "name", entry)
+        entry = f"contacts[{k}] ({cname})"
+        active = cs.get("active", True)
+        if not isinstance(active, bool):
+            raise ctx.fail(f"{entry}.active", f"must be true or false, got {active!r}")
+        try:
+            contact = Contact(
+                cname, robot, ctx.string(cs, "frame", entry), kind=cs.get("kind", "surface"), points=cs.get("points"),
+                mu=ctx.number(cs, "mu", entry, default=0.7, positive=True),
+                f_max=ctx.number(cs, "f_max", entry, positive=True) if "f_max" in cs else None,
+            )  # fmt: skip
+            stack.add_contact(contact, active=active)
+        except ScenarioError:
+            raise
+        except GprojError as exc:
+            raise ctx.fail(entry, str(exc)) from exc
+    contact_T = ctx.number(sc, "contact_transition", "scenario", low=0.0) if "contact_transition" in sc else None
     phases_spec = data.get("phases")
     if not isinstance(phases_spec, list) or not phases_spec:
         raise ctx.fail("phases", "missing [[phases]]: the first phase gives the initial priority")
@@ -527,11 +593,16 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
         hold = ctx.number(ph, "hold", entry, low=0.0)
         remove = ctx.names(ph, "remove", entry)
         insert = ctx.names(ph, "insert", entry)
+        release = ctx.names(ph, "release", entry)
+        engage = ctx.names(ph, "engage", entry)
         soft = _soft(ctx, ph.get("soft"), f"{entry}.soft")
         try:
             if k == 0:
-                if "transition" in ph or remove or insert:
-                    raise ctx.fail(entry, "the first phase sets the initial priority: no transition, remove or insert")
+                if "transition" in ph or remove or insert or release or engage:
+                    raise ctx.fail(
+                        entry,
+                        "the first phase sets the initial priority: no transition, remove, insert, release or engage",
+                    )
                 initial = stack.build_matrix(prio, removed=stack.inactive_names, soft=soft)
                 stack.set_priority(initial, label=label)
                 t1 = t2 = 0.0
@@ -545,6 +616,13 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
                     )
                 t2 = t1 + T
                 stack.transition_to(prio, t1, T, remove=remove, insert=insert, soft=soft or None, label=label)
+                Tc = contact_T
+                if Tc is None:
+                    Tc = ctx.number(ph, "contact_transition", entry, default=T, low=0.0)
+                for cname in release:
+                    stack.release(cname, t1, Tc, label=f"{label}: {cname} released")
+                for cname in engage:
+                    stack.engage(cname, t1, Tc, label=f"{label}: {cname} engaged")
         except ScenarioError:
             raise
         except GprojError as exc:

@@ -21,9 +21,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .contacts import Contact, ContactSchedule
 from .errors import DuplicateNameError, InputError, PriorityError, ScheduleError, UnknownTaskError
 from .priority import PriorityMatrix, parse_chains
-from .contacts import Contact, ContactSchedule
 from .tasks.base import Task, TaskTerms
 from .transitions import Phase, PrioritySchedule
 from .validation import as_float

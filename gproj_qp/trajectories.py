@@ -11,6 +11,9 @@ derivatives.
   :math:`T = 2\pi` s.
 * :class:`MinimumJerk`: a smooth point-to-point move (quintic, zero velocity and
   acceleration at both ends).
+* :class:`Waypoints`: a start point and a sequence of minimum-jerk moves, each at its own
+  time, the target holding still between them (shift the centre of mass, lift a foot,
+  put it down).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import numpy as np
 from .errors import InputError, RangeError
 from .validation import as_float, as_vector, readonly
 
-__all__ = ["ConstantTarget", "Lemniscate", "MinimumJerk", "Trajectory", "as_trajectory"]
+__all__ = ["ConstantTarget", "Lemniscate", "MinimumJerk", "Trajectory", "Waypoints", "as_trajectory"]
 
 
 class Trajectory(ABC):
@@ -143,6 +146,44 @@ class MinimumJerk(Trajectory):
 
     def __repr__(self) -> str:
         return f"MinimumJerk({self.start.tolist()} -> {self.goal.tolist()}, t0={self.t0}, T={self.duration})"
+
+
+class Waypoints(Trajectory):
+    """``start``, then the minimum-jerk ``moves`` ``(t0 [s], duration [s], goal)`` in time
+    order (each from where the previous one ended; they may not overlap), still between them."""
+
+    def __init__(self, start: Any, moves: Any) -> None:
+        point = readonly(as_vector(start, None, "start"))
+        self.dim = point.shape[0]
+        self.start = point
+        self.moves: list[MinimumJerk] = []
+        t_end = -math.inf
+        for k, mv in enumerate(moves):
+            try:
+                t0, T, goal = mv
+            except (TypeError, ValueError):
+                raise InputError(f"move {k} must be (t0 [s], duration [s], goal), got {mv!r}") from None
+            t0 = as_float(t0, f"move {k}: t0 [s]")
+            if t0 < t_end - 1e-12:
+                raise RangeError(f"move {k} starts at {t0:g} s, before the previous move ends ({t_end:g} s)")
+            m = MinimumJerk(point, goal, t0, T)
+            self.moves.append(m)
+            point = m.goal
+            t_end = m.t0 + m.duration
+        self._zero = readonly(np.zeros(self.dim))
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        point = self.start
+        for m in self.moves:
+            if t < m.t0:
+                return point, self._zero, self._zero
+            if t < m.t0 + m.duration:
+                return m.sample(t)
+            point = m.goal
+        return point, self._zero, self._zero
+
+    def __repr__(self) -> str:
+        return f"Waypoints({self.start.tolist()}, {len(self.moves)} moves)"
 
 
 def as_trajectory(target: Any, dim: int, name: str) -> Trajectory:

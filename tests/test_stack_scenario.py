@@ -71,7 +71,7 @@ def test_inactive_task_starts_removed(robot):
 
 def test_stack_errors(robot):
     tasks = three_tasks(robot)
-    with pytest.raises(g.DuplicateNameError, match="already has a task named 'ee'"):
+    with pytest.raises(g.DuplicateNameError, match="already has a task or contact named 'ee'"):
         g.TaskStack([tasks[1], tasks[1]])
     stack = g.TaskStack(tasks, priority="ee > elbow > posture")
     with pytest.raises(g.UnknownTaskError, match="unknown task 'wrist'"):
@@ -166,7 +166,7 @@ _DELETE = object()
         (("tasks", 1, "frame"), "hand", r"unknown frame 'hand'"),
         (("tasks", 1, "type"), "force", r"unknown task type 'force'"),
         (("tasks", 1, "target"), [0.6, 0.0], r"\[tasks\[1\] \(ee\).target\] must hold 3 numbers"),
-        (("tasks", 1, "name"), "posture", r"already has a task named 'posture'"),
+        (("tasks", 1, "name"), "posture", r"already has a task or contact named 'posture'"),
         (("phases", 1, "start"), 0.5, r"time cannot go back"),
         (("phases", 1, "priority"), "posture > wrist", r"unknown task 'wrist'"),
         (("phases", 1, "transition"), _DELETE, r"\[phases\[1\] \(posture > ee\)\] missing key 'transition'"),

@@ -240,8 +240,10 @@ class ProxQPSolver(QPSolver):
             status, it, timed_out = self._run(self.max_iter, deadline)
             iterations += it
         result = self._result(t0, iterations, timed_out=timed_out)
-        if not result.found:
+        if not result.found and result.failure != "budget exceeded":
             self.reset()  # a failed solve must not poison the next warm start
+        # a solve stopped by the budget keeps its iterate: the next cycle's solve continues
+        # from it (warm), instead of starting a cold solve it could not finish either
         result.extras["retried_cold"] = warm
         return result
 

@@ -117,7 +117,7 @@ class WholeBodyController(Controller):
         singularity_band: float = 0.1,
         regularisation: float = 1e-9,
         wrench_regularisation: float = 1e-3,
-        force_regularisation: float = 1e-4,
+        force_regularisation: float = 1e-2,
         release_weight: float = 10.0,
         implicit_damping: bool = True,
         solver_eps: float = 1e-9,
@@ -244,7 +244,7 @@ class WholeBodyController(Controller):
         A[:nt, nt:] = s[None, :]  # every task yields to an engaged contact
         P = self.projector.compute_unchecked(self._Jall, A, out=self._Pall)
         inputs = CycleInputs(st, t, alpha, terms, self._Jall[: stack.dim], P[:nt])
-        inputs.contacts = (s, cterms)  # type: ignore[attr-defined]
+        inputs.contacts = (s, cterms)
         return inputs
 
     # ------------------------------------------------------------------ the QP
@@ -256,7 +256,7 @@ class WholeBodyController(Controller):
     def _command(self, inputs: CycleInputs) -> ControlResult:
         st = inputs.state
         stack = self.stack
-        s, cterms = inputs.contacts  # type: ignore[attr-defined]
+        s, cterms = inputs.contacts
         nv, n = self.robot.nv, self.n_act
         ny, nf = self._ny, self._nf
         wrench = self.formulation == "wrench"
@@ -291,11 +291,14 @@ class WholeBodyController(Controller):
                 B[:, sl] = PJt
                 MB[:, sl] = M @ PJt
                 a_star = task.acceleration(tt)
-                b = a_star - tt.drift
-                Gm = J @ J.T
+                b = a_star - tt.drift - J @ a0
+                Gm = J @ PJt
+                Gm = 0.5 * (Gm + Gm.T)
                 ev, U = np.linalg.eigh(Gm)
                 ev = np.clip(ev, 0.0, None)
-                gmax = max(float(ev.max()), 1e-12)
+                # the damping's scale: the task's unprojected J J^T (a task the contacts or the
+                # tasks above leave no authority is damped towards y = 0, well conditioned)
+                gmax = max(float(np.linalg.eigvalsh(J @ J.T)[-1]), 1e-12)
                 lam2 = np.maximum(0.0, (self.singularity_band**2) * gmax - ev)
                 R = (U * (ev * (lam2 + self.regularisation * gmax))) @ U.T
                 H[sl, sl] = Gm @ W @ Gm + R
@@ -338,8 +341,8 @@ class WholeBodyController(Controller):
                 Jc = cterms[k][0]
                 sl = slice(off, off + c.dim)
                 L[:, sl.start - ny - nf : sl.stop - ny - nf] = Jc.T
-                Bl[:, sl.start - ny - nf : sl.stop - ny - nf] = Minv @ Jc.T  # type: ignore[operator]
-                Hl = Jc @ Minv @ Jc.T  # type: ignore[operator]
+                Bl[:, sl.start - ny - nf : sl.stop - ny - nf] = Minv @ Jc.T
+                Hl = Jc @ Minv @ Jc.T
                 base = self.wrench_regularisation * float(np.trace(Hl)) / c.dim
                 pull = self.release_weight * (1.0 - s[k]) / max(s[k], 1e-6)
                 H[sl, sl] += base * np.eye(c.dim) + pull * Hl
@@ -375,9 +378,16 @@ class WholeBodyController(Controller):
             rhs = -(Jc @ a0 + drift)
             redundant = s[k] >= 1.0 and self.formulation == "dynamics"
             active = s[k] > 0.0 and not redundant
+            # rows normalised: while a contact is being released or engaged the tasks'
+            # projectors leave it a share ~ (1 - s) of their motion, and the rows are that
+            # small; a row of no size holds by construction (J_c P_i = 0) and is dropped
+            norms = np.linalg.norm(Cc, axis=1)
+            scale = 1e-12 * (1.0 + float(np.abs(B).max()) * float(np.abs(Jc).max()))
+            keep = active & (norms > scale)
+            Cc[keep] /= norms[keep, None]
             rows.append(Cc)
-            lo.append(rhs if active else np.full(c.dim, -_INF))
-            hi.append(rhs if active else np.full(c.dim, _INF))
+            lo.append(np.where(keep, rhs / np.where(keep, norms, 1.0), -_INF))
+            hi.append(np.where(keep, rhs / np.where(keep, norms, 1.0), _INF))
             labels += [f"contact[{c.name}][{a}]" for a in range(c.dim)]
             # point forces: f_z >= 0, the inscribed friction pyramid; the contact's load bound
             mu = c.mu / np.sqrt(2.0)
@@ -474,7 +484,7 @@ class WholeBodyController(Controller):
     def _check_support(self, k: int, inputs: CycleInputs) -> None:
         """Warn once when a contact is released while the centre of mass is outside the
         support left by the other engaged contacts (the robot will fall)."""
-        s, _ = inputs.contacts  # type: ignore[attr-defined]
+        s, _ = inputs.contacts
         others = [j for j in range(len(self.contacts)) if j != k and s[j] >= 1.0]
         if not others or k in self._warned_release:
             return
