@@ -15,7 +15,7 @@ import sys
 from collections.abc import Sequence
 
 from . import __version__
-from .errors import GprojError
+from .errors import GprojError, InputError
 
 __all__ = ["main"]
 
@@ -157,7 +157,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     overrides = {}
     if args.torque_limit_scale is not None:
         overrides["torque_limit_scale"] = args.torque_limit_scale
+    if args.contact_transition is not None:
+        overrides["contact_transition"] = args.contact_transition
     scenario = load_scenario(args.scenario, **overrides)
+    if args.contact_transition is not None and not scenario.stack.contacts:
+        raise InputError(f"--contact-transition: scenario {scenario.name!r} has no contacts (a floating-base robot's)")
     _check_log_size(scenario, args.duration, args.max_log_gb)
     changes = {
         k: v
@@ -441,6 +445,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=_number("--torque-limit-scale", low=0.0, high=10.0),
         default=None,
         help="multiply every torque limit, in (0, 10] (both backends report against it; the QP enforces it)",
+    )
+    run.add_argument(
+        "--contact-transition",
+        type=_number("--contact-transition", low=0.0, open_low=False),
+        default=None,
+        help="duration [s] of every contact release and engagement (eq. 7); 0 switches them abruptly",
     )
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
     run.add_argument("--video", action="store_true", help="render an MP4 offscreen (needs the 'video' extra)")

@@ -66,7 +66,7 @@ from ..validation import as_float, as_vector
 from .base import Controller, ControlResult, CycleInputs
 from .joint_limits import JointLimitBounds
 from .qp_problem import QPProblem
-from .solvers import QPSolver, make_solver
+from .solvers import ProxQPSolver, QPSolver, make_solver
 
 __all__ = ["WholeBodyController"]
 
@@ -90,7 +90,8 @@ class WholeBodyController(Controller):
         joint_limit_margin: distance [rad] kept from the position limits.
         priority_weight_ratio: weight ratio between consecutive strict levels.
         singularity_band, regularisation: the ``dynamics`` task damping (below the band,
-            relative) and the uniform regularisation (relative, tiny).
+            relative) and the floor on every direction of the tasks' variables (relative to the
+            top task's curvature: the QP's condition number stays below its inverse).
         wrench_regularisation: the ``wrench`` formulation's relative regularisation.
         force_regularisation: :math:`\\rho_f` (relative to the accelerations' scale).
         release_weight: :math:`\\kappa`, the extra force weight of a contact at ``s = 0``.
@@ -115,7 +116,7 @@ class WholeBodyController(Controller):
         joint_limit_margin: float = 0.0,
         priority_weight_ratio: float = 10.0,
         singularity_band: float = 0.1,
-        regularisation: float = 1e-9,
+        regularisation: float = 1e-8,
         wrench_regularisation: float = 1e-3,
         force_regularisation: float = 1e-2,
         release_weight: float = 10.0,
@@ -149,13 +150,16 @@ class WholeBodyController(Controller):
             or solver_max_iter < 1
         ):
             raise InputError(f"solver_max_iter must be a positive integer, got {solver_max_iter!r}")
-        self.solver = (
-            solver
-            if isinstance(solver, QPSolver)
-            else make_solver(
-                solver, eps=as_float(solver_eps, "solver_eps", low=0.0, low_open=True), max_iter=int(solver_max_iter)
-            )
-        )
+        eps = as_float(solver_eps, "solver_eps", low=0.0, low_open=True)
+        if isinstance(solver, QPSolver):
+            self.solver = solver
+        elif solver == "proxqp":
+            # a warm solve that has not converged in 15 outer iterations (closed-loop solves
+            # take <= 10) is started again cold, which converges in ~15 on this QP: at a
+            # contact switch the previous cycle's multipliers are a poor start
+            self.solver = ProxQPSolver(eps=eps, max_iter=int(solver_max_iter), warm_max_iter=15)
+        else:
+            self.solver = make_solver(solver, eps=eps, max_iter=int(solver_max_iter))
         self.solver_budget = (
             None if solver_budget is None else as_float(solver_budget, "solver_budget [s]", low=0.0, low_open=True)
         )
@@ -280,6 +284,10 @@ class WholeBodyController(Controller):
         MB = np.zeros((nv, ny))  # M ddq's part in y
         Minv = None if self.formulation == "dynamics" else np.linalg.inv(M)
         commands = []
+        # each task's damping scale: its unprojected J J^T
+        gmaxes = [max(float(np.linalg.eigvalsh(tt.jacobian @ tt.jacobian.T)[-1]), 1e-12) for tt in inputs.terms]
+        wmaxes = [factors[i] * float(np.max(np.diag(task.weight.matrix))) for i, task in enumerate(stack.tasks)]
+        hscale = max((w * gm**2 for w, gm in zip(wmaxes, gmaxes)), default=1.0)
         r = 0
         for i, (task, tt) in enumerate(zip(stack.tasks, inputs.terms)):
             m = tt.jacobian.shape[0]
@@ -296,11 +304,15 @@ class WholeBodyController(Controller):
                 Gm = 0.5 * (Gm + Gm.T)
                 ev, U = np.linalg.eigh(Gm)
                 ev = np.clip(ev, 0.0, None)
-                # the damping's scale: the task's unprojected J J^T (a task the contacts or the
-                # tasks above leave no authority is damped towards y = 0, well conditioned)
-                gmax = max(float(np.linalg.eigvalsh(J @ J.T)[-1]), 1e-12)
+                # the damping of the weak directions (below the band, relative to the task's
+                # unprojected J J^T: a task the contacts or the tasks above leave no authority
+                # is damped towards y = 0), and a floor on the QP's own scale (the top task's
+                # curvature): the directions P_i J_i^T maps to nothing (an inactive or blocked
+                # task) have no cost of their own, and the QP stays strictly convex with a
+                # condition number of at most 1 / regularisation
+                gmax = gmaxes[i]
                 lam2 = np.maximum(0.0, (self.singularity_band**2) * gmax - ev)
-                R = (U * (ev * (lam2 + self.regularisation * gmax))) @ U.T
+                R = (U * (ev * lam2 + self.regularisation * hscale)) @ U.T
                 H[sl, sl] = Gm @ W @ Gm + R
                 g[sl] = -Gm @ W @ b
                 commands.append(a_star)
@@ -320,14 +332,14 @@ class WholeBodyController(Controller):
         # contact forces: the generalized force of the floor, regularisation
         F = np.zeros((nv, nf))
         off = ny
+        # forces regularised towards zero (a unique distribution), more as a contact is released
         reg = self.force_regularisation / self._mass**2
         fsl = []
         for k, c in enumerate(self.contacts):
             Jc, drift, G = cterms[k]
             sl = slice(off, off + c.n_forces)
             F[:, sl.start - ny : sl.stop - ny] = Jc.T @ G
-            w = reg * (1.0 + self.release_weight * (1.0 - s[k]))
-            H[sl, sl] += w * np.eye(c.n_forces)
+            H[sl, sl] += reg * (1.0 + self.release_weight * (1.0 - s[k])) * np.eye(c.n_forces)
             fsl.append(sl)
             off += c.n_forces
         # generalized force Gamma = K x + k0 (base rows 0, actuated rows tau)
