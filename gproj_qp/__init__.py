@@ -21,7 +21,7 @@ if (
     _os.environ["MUJOCO_GL"] = "egl"
 
 from .contacts import Contact
-from .controllers import AnalyticalController, ControlResult, QPController, make_controller
+from .controllers import AnalyticalController, ControlResult, QPController, WholeBodyController, make_controller
 from .errors import (
     ControlFault,
     DuplicateNameError,
@@ -108,6 +108,7 @@ __all__ = [
     "UnknownScenarioError",
     "UnknownTaskError",
     "Waypoints",
+    "WholeBodyController",
     "__version__",
     "auto_gains",
     "available_robots",

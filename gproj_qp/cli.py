@@ -84,6 +84,26 @@ def _print_outcome(outcome) -> None:
             f"joint-limit excursion {m['joint_limit_violation']:.2e} rad, fallback cycles {m['fallback_cycles']}, "
             f"control time median {m['control_time_us']['median']:.0f} us (p99 {m['control_time_us']['p99']:.0f} us)"
         )
+    sup = m.get("support")
+    if sup:
+        load = sup["double_support_load_ratio"]
+        print(
+            f"    support: {'FELL' if sup['fell'] else 'stood'}; base height within "
+            f"{1e3 * sup['base_height_deviation_m']:.1f} mm, slip <= {1e3 * sup['max_slip_m']:.2f} mm, "
+            f"cone margin >= {sup['min_cone_margin']:.3f}, CoP margin >= {1e3 * sup['min_cop_margin_m']:.1f} mm "
+            "(contacts carrying >= 10 % of m g)"
+            + (f", double support at rest carries {load[0]:.4f}-{load[1]:.4f} m g" if load else "")
+        )
+        if sup["light_load_cycles_outside_cone"] or sup["light_load_cycles_cop_outside"]:
+            print(
+                f"    lightly loaded contacts (2-10 % of m g): {sup['light_load_cycles_outside_cone']} cycles with a "
+                f"point outside the cone, {sup['light_load_cycles_cop_outside']} with the CoP outside the force points"
+            )
+        for sw in sup["switches"]:
+            print(
+                f"    {sw['kind']} {sw['contact']} at {sw['t_start']:g} s over {sw['duration']:g} s: largest torque "
+                f"step {sw['max_torque_step']:.2f} N m, largest normal force rate {sw['max_force_rate']:.3g} N/s"
+            )
     faults = m.get("faults") or {}
     if faults.get("fallback_cycles"):
         from .simulation import FaultSummary

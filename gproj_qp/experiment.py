@@ -71,9 +71,10 @@ def scenario_metrics(
         for _, t0, t1 in holds
     ]
     r = scenario.robot
+    support = support_metrics(scenario, log) if r.floating and scenario.stack.contacts else None
     if r.floating:  # the joint metrics read the actuated joints
         log = dict(log, q=np.asarray(log["q"])[:, r.joint_q_index], dq=np.asarray(log["dq"])[:, r.joint_v_index])
-    return compute_metrics(
+    out = compute_metrics(
         log,
         task_names=scenario.stack.names,
         task_units=[t.units for t in scenario.stack.tasks],
@@ -86,6 +87,111 @@ def scenario_metrics(
         dt=1.0 / scenario.control_rate,
         info=info,
     )
+    if support is not None:
+        out["support"] = support
+    return out
+
+
+def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: float = 0.5) -> dict[str, Any]:
+    """What a floating-base run must show, from its log (the plant's contact forces, the
+    measured state):
+
+    * ``base_height_deviation_m``: the largest ``|z - z(0)|`` of the base [m];
+    * ``slip_m``: per contact, the largest distance its frame moved [m] while engaged
+      (``s = 1``), from where it was when that engagement began;
+    * ``min_cone_margin``: the smallest ``(mu f_z - |f_t|) / f_z`` of the plant's contact
+      points (negative: outside the cone), ``min_cop_margin_m``: the smallest distance [m]
+      of the centre of pressure inside the contact's support polygon (its points;
+      negative: outside), both over engaged contacts carrying >= 10 % of m g; and the
+      cycles where a lightly loaded contact (2-10 % of m g: a foot being loaded or
+      unloaded, or kept engaged under a centre of mass over the other one) had a point
+      outside the cone or its centre of pressure outside its points;
+    * ``double_support_load_ratio``: min and max of the plant's total normal force / (m g)
+      over the cycles with every contact engaged, after ``settle`` [s], the centre of
+      mass at rest (slower than 1 mm/s);
+    * ``switches``: per contact release or engagement, the largest torque step in one
+      cycle [N m] and the largest rate of the plant's normal force on that contact [N/s]
+      (and of the QP's commanded one), over the switch and the 0.5 s after it;
+    * ``fell``: the base more than 0.1 m below its start.
+    """
+    stack = scenario.stack
+    contacts = stack.contacts
+    t = np.asarray(log["t"])
+    q = np.asarray(log["q"])
+    dt = 1.0 / scenario.control_rate
+    s = np.asarray(log["contact_s"]).reshape(len(t), len(contacts))
+    pos = np.asarray(log["contact_pos"]).reshape(len(t), len(contacts), 3)
+    plant = np.asarray(log["plant_force"]).reshape(len(t), len(contacts), 3)
+    tau = np.asarray(log["tau_cmd"])
+    cmd = np.asarray(log["contact_force"]).reshape(len(t), len(contacts), 3)  # the QP's (NaN on failed cycles)
+    dz = q[:, 2] - q[0, 2]
+    slip: dict[str, float] = {}
+    for k, c in enumerate(contacts):
+        worst = 0.0
+        start = None
+        for i in range(len(t)):
+            if s[i, k] >= 1.0 and np.all(np.isfinite(pos[i, k])):
+                start = pos[i, k] if start is None else start
+                worst = max(worst, float(np.linalg.norm(pos[i, k] - start)))
+            else:
+                start = None
+        slip[c.name] = worst
+    cone = np.asarray(log["cone_margin"]).reshape(len(t), len(contacts))
+    cop = np.asarray(log["cop_margin"]).reshape(len(t), len(contacts))
+    engaged = s >= 1.0
+    mg = scenario.robot.mass * 9.81
+    loaded = engaged & (plant[:, :, 2] >= 0.1 * mg)  # the cone and CoP figures: contacts carrying >= 10 % of m g
+    light = engaged & ~loaded & np.isfinite(cone)
+    # double support, at rest: every contact engaged, after settle, the centre of mass
+    # moving slower than 1 mm/s (sum f_z = m (g + c_z''), so only at rest is it m g)
+    com = np.asarray(log["com"]).reshape(len(t), 3)
+    vc = np.zeros(len(t))
+    if len(t) > 20:
+        vc[10:-10] = np.linalg.norm(com[20:] - com[:-20], axis=1) / (20 * dt)
+        vc[:10], vc[-10:] = np.inf, np.inf
+    both = np.all(engaged, axis=1) & (t >= settle) & (vc < 1e-3)
+    load = plant[:, :, 2].sum(axis=1) / mg
+    switches = []
+    for c in contacts:
+        for sw in stack.contact_schedule(c.name).switches:
+            k = contacts.index(c)
+            win = (t >= sw.t1 - dt / 2) & (t <= sw.t2 + 0.5)
+            idx = np.flatnonzero(win)
+            idx = idx[idx > 0]
+            step = float(np.max(np.abs(tau[idx] - tau[idx - 1]))) if idx.size else float("nan")
+            rate = float(np.max(np.abs(plant[idx, k, 2] - plant[idx - 1, k, 2])) / dt) if idx.size else float("nan")
+            dcmd = np.abs(cmd[idx, k, 2] - cmd[idx - 1, k, 2]) if idx.size else np.array([np.nan])
+            cmd_rate = float(np.nanmax(dcmd) / dt) if np.any(np.isfinite(dcmd)) else float("nan")
+            switches.append(
+                {
+                    "contact": c.name,
+                    "label": sw.label,
+                    "kind": "engage" if sw.target == 1.0 else "release",
+                    "t_start": sw.t1,
+                    "duration": sw.t2 - sw.t1,
+                    "max_torque_step": step,
+                    "max_force_rate": rate,
+                    "max_commanded_force_rate": cmd_rate,
+                }
+            )
+    # cycles where an engaged contact bore no load in the plant (a foot engaged under a
+    # centre of mass held over the other one carries a few newtons, and may graze)
+    unloaded = {
+        c.name: int(np.sum(engaged[:, k] & (t >= settle) & (plant[:, k, 2] <= 0.0))) for k, c in enumerate(contacts)
+    }
+    return {
+        "base_height_deviation_m": float(np.max(np.abs(dz))),
+        "slip_m": slip,
+        "max_slip_m": max(slip.values(), default=0.0),
+        "min_cone_margin": float(np.nanmin(np.where(loaded, cone, np.nan))) if np.any(loaded) else None,
+        "min_cop_margin_m": float(np.nanmin(np.where(loaded, cop, np.nan))) if np.any(loaded) else None,
+        "light_load_cycles_outside_cone": int(np.sum(light & (cone < 0.0))),
+        "light_load_cycles_cop_outside": int(np.sum(light & (cop < 0.0))),
+        "double_support_load_ratio": [float(load[both].min()), float(load[both].max())] if np.any(both) else None,
+        "switches": switches,
+        "engaged_unloaded_cycles": unloaded,
+        "fell": bool(np.min(dz) < -0.1),
+    }
 
 
 def _moving_position_tasks(scenario: Scenario) -> list[str]:
@@ -232,7 +338,8 @@ def write_video(
     writer: Any = imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8)
     with Renderer(m, width, height) as r, writer as w:
         for i in idx:
-            d.qpos[:] = log["q"][i]
+            # the log holds Pinocchio's configuration; MuJoCo's free joint orders it otherwise
+            d.qpos[:] = scenario.robot.plant_state(log["q"][i], np.zeros(scenario.robot.nv))[0]
             mujoco.mj_forward(m, d)
             markers: list[tuple[Any, Any]] = [
                 (log["desired"][i, offsets[k] : offsets[k] + 3], colors[c % 3]) for c, (k, _) in enumerate(pos_tasks)

@@ -372,6 +372,7 @@ class Simulation:
         self.q0 = as_vector(robot.q0 if q0 is None else q0, robot.nq, "q0")
         self.dq0 = as_vector(np.zeros(n) if dq0 is None else dq0, n, "dq0")
         self._contact_geoms = self._find_contact_geoms()
+        self._weight = float(robot.mass) * 9.81 if getattr(robot, "floating", False) else 0.0  # [N]
         plant_rate = 1.0 / float(self.plant.opt.timestep)
         ctrl_rate = 1.0 / controller.control_dt
         rate = (
@@ -608,14 +609,16 @@ class Simulation:
         pos = np.zeros((len(contacts), 3))
         cop = np.full(len(contacts), np.nan)
         cone = np.full(len(contacts), np.nan)
+        # cones and centres of pressure of the contacts that carry a load (>= 2 % of m g;
+        # a grazing contact's few newtons say nothing), cones at the points carrying >= 2 %
+        # of it
+        floor = 0.02 * self._weight
         for k, c in enumerate(contacts):
             if st_ok:
                 pos[k] = st.frame_position(c.frame_id)
             fz = sum(f[2] for _, f in points[k])
-            if points[k] and fz > 1e-6:
-                cone[k] = min(
-                    (c.mu * f[2] - np.hypot(f[0], f[1])) / max(f[2], 1e-9) for _, f in points[k] if f[2] > 1e-6
-                )
+            if points[k] and fz > floor:
+                cone[k] = min((c.mu * f[2] - np.hypot(f[0], f[1])) / f[2] for _, f in points[k] if f[2] > 0.02 * fz)
                 if c.kind == "surface" and st_ok:
                     p = sum(pp * f[2] for pp, f in points[k]) / fz
                     cop[k] = support_margin(c.support_polygon(st)[:, :2], p[:2])

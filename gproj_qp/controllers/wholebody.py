@@ -95,6 +95,9 @@ class WholeBodyController(Controller):
         wrench_regularisation: the ``wrench`` formulation's relative regularisation.
         force_regularisation: :math:`\\rho_f` (relative to the accelerations' scale).
         release_weight: :math:`\\kappa`, the extra force weight of a contact at ``s = 0``.
+        release_acceleration: :math:`a_r` [m/s^2, rad/s^2]: the acceleration of a contact
+            being released stays within :math:`a_r (1 - s) / s` of zero (held at ``s = 1``,
+            free at ``s = 0``); one being engaged is held from its first cycle.
         implicit_damping: model the plant's implicit joint damping (``M + T D``).
         solver_eps, solver_max_iter, solver_budget: as for the arm's QP.
     """
@@ -120,6 +123,7 @@ class WholeBodyController(Controller):
         wrench_regularisation: float = 1e-3,
         force_regularisation: float = 1e-2,
         release_weight: float = 10.0,
+        release_acceleration: float = 1.0,
         implicit_damping: bool = True,
         solver_eps: float = 1e-9,
         solver_max_iter: int = 200,
@@ -180,6 +184,9 @@ class WholeBodyController(Controller):
         self.wrench_regularisation = as_float(wrench_regularisation, "wrench_regularisation", low=0.0, low_open=True)
         self.force_regularisation = as_float(force_regularisation, "force_regularisation", low=0.0, low_open=True)
         self.release_weight = as_float(release_weight, "release_weight", low=0.0)
+        self.release_acceleration = as_float(
+            release_acceleration, "release_acceleration [m/s^2, rad/s^2]", low=0.0, low_open=True
+        )
         self.implicit_damping = bool(implicit_damping)
         self.gain_levels = ("acceleration",) if formulation == "dynamics" else ("torque",)
         self.gain_margins = self.check_gains()
@@ -271,12 +278,15 @@ class WholeBodyController(Controller):
             M = M + self.control_dt * np.diag(self._D)
         h = st.nonlinear_effects + self._D * st.dq
         # a0: the contact drift, in the engaged contacts' row space
+        # the drift compensation a0: J_c a0 = -dJ_c v exactly for the fully engaged contacts
+        # (their rows are then redundant), and for a contact being switched (0 < s < 1) its
+        # s-scaled drift -s dJ_c v with the weight s / (1 - s): a0 is continuous in s (exact
+        # as s -> 1, no constraint as s -> 0; a contact joining or leaving the set at once
+        # would step the torque)
         engaged = [k for k in range(len(self.contacts)) if s[k] > 0.0]
         a0 = np.zeros(nv)
         if engaged and not wrench:
-            Jc = np.vstack([cterms[k][0] for k in engaged])
-            dc = np.concatenate([cterms[k][1] for k in engaged])
-            a0 = -np.linalg.lstsq(Jc, dc, rcond=None)[0]
+            a0 = self._drift_compensation(s, cterms, engaged)
         factors = self.priority_factors(inputs.alpha)
         H = np.zeros((nx, nx))
         g = np.zeros(nx)
@@ -397,9 +407,20 @@ class WholeBodyController(Controller):
             scale = 1e-12 * (1.0 + float(np.abs(B).max()) * float(np.abs(Jc).max()))
             keep = active & (norms > scale)
             Cc[keep] /= norms[keep, None]
+            # while the contact is being released its acceleration may leave zero by at most
+            # release_acceleration (1 - s) / s: held at s = 1, free as s -> 0, continuous in
+            # between (an equality up to s = 0 would free the foot in one cycle); a contact
+            # being engaged is held from its first cycle (the foot is on the floor: a slack
+            # there lets the QP trade the foot's acceleration against the floor's stiffness,
+            # which oscillates)
+            releasing = bool(s[k] < self._s_prev[k])  # False while _s_prev is NaN
+            slack = 0.0
+            if releasing:
+                slack = np.inf if s[k] <= 0.0 else self.release_acceleration * (1.0 - s[k]) / s[k]
+            nn = np.where(keep, norms, 1.0)
+            lo.append(np.where(keep, np.maximum((rhs - slack) / nn, -_INF), -_INF))
+            hi.append(np.where(keep, np.minimum((rhs + slack) / nn, _INF), _INF))
             rows.append(Cc)
-            lo.append(np.where(keep, rhs / np.where(keep, norms, 1.0), -_INF))
-            hi.append(np.where(keep, rhs / np.where(keep, norms, 1.0), _INF))
             labels += [f"contact[{c.name}][{a}]" for a in range(c.dim)]
             # point forces: f_z >= 0, the inscribed friction pyramid; the contact's load bound
             mu = c.mu / np.sqrt(2.0)
@@ -473,6 +494,31 @@ class WholeBodyController(Controller):
         res.contact_forces = forces
         res.activation = s.copy()
         return res
+
+    def _drift_compensation(self, s: np.ndarray, cterms: list, engaged: list[int]) -> np.ndarray:
+        nv = self.robot.nv
+        full = [k for k in engaged if s[k] >= 1.0]
+        part = [k for k in engaged if s[k] < 1.0]
+        if full:
+            JF = np.vstack([cterms[k][0] for k in full])
+            dF = np.concatenate([cterms[k][1] for k in full])
+            U, sv, Vt = np.linalg.svd(JF, full_matrices=True)
+            rank = int(np.sum(sv > 1e-10 * max(float(sv[0]), 1e-300)))
+            aF = -Vt[:rank].T @ ((U[:, :rank].T @ dF) / sv[:rank])
+            N = Vt[rank:].T  # an orthonormal basis of J_F's null space
+        else:
+            aF, N = np.zeros(nv), np.eye(nv)
+        if not part or N.shape[1] == 0:
+            return aF
+        A = np.eye(N.shape[1])
+        rhs = np.zeros(N.shape[1])
+        for k in part:
+            Jk, dk = cterms[k][0], cterms[k][1]
+            w = s[k] / (1.0 - s[k])
+            JN = Jk @ N
+            A += w * JN.T @ JN
+            rhs += w * JN.T @ (Jk @ aF + s[k] * dk)
+        return aF - N @ np.linalg.solve(A, rhs)
 
     def _load_bound(self, k: int, s: float, f_max: float) -> float:
         """F_c: f_max, or while a release runs the load when it started."""
