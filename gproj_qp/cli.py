@@ -68,6 +68,10 @@ def _controller_options(args: argparse.Namespace) -> dict:
     return opts
 
 
+def _fmt(value: float | None, scale: float, spec: str) -> str:
+    return "n/a" if value is None else format(scale * value, spec)
+
+
 def _print_outcome(outcome) -> None:
     m = outcome.metrics
     print(f"  {m.get('scenario')} / {m.get('backend')}" + (f" / {m['formulation']}" if m.get("formulation") else ""))
@@ -90,8 +94,8 @@ def _print_outcome(outcome) -> None:
         print(
             f"    support: {'FELL' if sup['fell'] else 'stood'}; base height within "
             f"{1e3 * sup['base_height_deviation_m']:.1f} mm, slip <= {1e3 * sup['max_slip_m']:.2f} mm, "
-            f"cone margin >= {sup['min_cone_margin']:.3f}, CoP margin >= {1e3 * sup['min_cop_margin_m']:.1f} mm "
-            "(contacts carrying >= 10 % of m g)"
+            f"cone margin >= {_fmt(sup['min_cone_margin'], 1.0, '.3f')}, "
+            f"CoP margin >= {_fmt(sup['min_cop_margin_m'], 1e3, '.1f')} mm (contacts carrying >= 10 % of m g)"
             + (f", double support at rest carries {load[0]:.4f}-{load[1]:.4f} m g" if load else "")
         )
         if sup["light_load_cycles_outside_cone"] or sup["light_load_cycles_cop_outside"]:

@@ -98,7 +98,8 @@ def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: f
 
     * ``base_height_deviation_m``: the largest ``|z - z(0)|`` of the base [m];
     * ``slip_m``: per contact, the largest distance its frame moved [m] while engaged
-      (``s = 1``), from where it was when that engagement began;
+      (``s = 1``), from where it was when that engagement began (for a point contact at
+      the centre of a foot sphere this includes the sphere's rolling);
     * ``min_cone_margin``: the smallest ``(mu f_z - |f_t|) / f_z`` of the plant's contact
       points (negative: outside the cone), ``min_cop_margin_m``: the smallest distance [m]
       of the centre of pressure inside the contact's support polygon (its points;
@@ -183,8 +184,8 @@ def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: f
         "base_height_deviation_m": float(np.max(np.abs(dz))),
         "slip_m": slip,
         "max_slip_m": max(slip.values(), default=0.0),
-        "min_cone_margin": float(np.nanmin(np.where(loaded, cone, np.nan))) if np.any(loaded) else None,
-        "min_cop_margin_m": float(np.nanmin(np.where(loaded, cop, np.nan))) if np.any(loaded) else None,
+        "min_cone_margin": _nanmin(np.where(loaded, cone, np.nan)),
+        "min_cop_margin_m": _nanmin(np.where(loaded, cop, np.nan)),  # None for point contacts
         "light_load_cycles_outside_cone": int(np.sum(light & (cone < 0.0))),
         "light_load_cycles_cop_outside": int(np.sum(light & (cop < 0.0))),
         "double_support_load_ratio": [float(load[both].min()), float(load[both].max())] if np.any(both) else None,
@@ -192,6 +193,12 @@ def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: f
         "engaged_unloaded_cycles": unloaded,
         "fell": bool(np.min(dz) < -0.1),
     }
+
+
+def _nanmin(x: np.ndarray) -> float | None:
+    """The smallest finite value, None when there is none."""
+    x = x[np.isfinite(x)]
+    return float(x.min()) if x.size else None
 
 
 def _moving_position_tasks(scenario: Scenario) -> list[str]:

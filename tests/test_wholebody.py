@@ -109,3 +109,21 @@ def test_a_release_with_the_centre_of_mass_outside_the_other_foot_warns(caplog):
         sim.run(2.6, log=False)
     assert any("outside the support" in r.getMessage() and "right_foot" in r.getMessage() for r in caplog.records)
     assert np.isfinite(sim.data.qpos).all()
+
+
+def test_the_go2_stands_on_four_feet_and_lifts_one(tmp_path):
+    """A second floating-base robot (point contacts, a quadruped): nothing is G1-specific."""
+    m = _run(tmp_path, "go2-stand-lift")
+    sup = m["support"]
+    assert not sup["fell"] and m["fallback_cycles"] <= 3
+    assert sup["base_height_deviation_m"] < 0.01
+    # the feet are spheres (22 mm) and their centres the contact points: they roll as the
+    # legs turn under the shifted body (measured 6 mm, and back to 0.4 mm at the end)
+    assert sup["max_slip_m"] < 0.01
+    assert sup["min_cone_margin"] > 0.0 and sup["min_cop_margin_m"] is None  # point contacts: no CoP
+    lo, hi = sup["double_support_load_ratio"]
+    assert 0.99 < lo <= hi < 1.01
+    for sw in sup["switches"]:
+        assert sw["max_torque_step"] < 1.0, sw  # measured 0.03 and 0.07 N m
+    lifted = next(ph for ph in m["phases"] if ph["label"].startswith("FR released"))
+    assert lifted["steady_state_error"]["swing"] < 1e-3  # [m], the foot held 5 cm up
