@@ -296,8 +296,59 @@ def compiled_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray,
     return out
 
 
+#: The humanoid cycle's target (issue "The compiled core"): median [us], G1, QP solved.
+HUMANOID_TARGET_US = 150.0
+
+
+def humanoid_rows(cycles: int = 1000) -> list[dict[str, Any]]:
+    """The whole-body cycle of the G1 (29 joints, 2 surface contacts of 4 points, com >
+    torso > posture) on states of a closed-loop run of ``g1-foot-switch`` (double support,
+    a release, single support, an engagement), replayed in order (warm starts as in a real
+    run), the QP solved at every cycle: the full cycle and the solve, per formulation."""
+    sc = load_scenario("g1-foot-switch")
+    robot = sc.robot
+    ctrl = sc.controller("qp", solver_budget=None)
+    sim = sc.simulation(ctrl)
+    states: list[tuple[np.ndarray, np.ndarray, float]] = []
+
+    def keep(t: float, res: Any) -> None:
+        q, v = robot.model_state(sim.data.qpos, sim.data.qvel)  # the state the next cycle measures
+        states.append((q, v, t + ctrl.control_dt))
+
+    sim.run(min(4.6, sc.duration), on_cycle=keep, log=False)
+    if len(states) > cycles:
+        step = max(1, len(states) // cycles)
+        states = states[::step][:cycles]
+    out = []
+    for form in ("dynamics", "wrench"):
+        c = sc.controller("qp", formulation=form, solver_budget=None)
+        solve = np.empty(len(states))
+        total = np.empty(len(states))
+        failed = 0
+        for k, (q, dq, t) in enumerate(states):
+            t0 = time.perf_counter()
+            res = c.compute(q, dq, t)
+            total[k] = time.perf_counter() - t0
+            solve[k] = res.solve_time
+            failed += bool(res.fallback)
+        n_x = c.last_problem.nx if c.last_problem is not None else 0
+        out.append(
+            {
+                "controller": f"qp/{form} (proxqp), reference implementation",
+                "cycle": _stats(total * 1e6),
+                "solve": _stats(solve * 1e6),
+                "cycles": len(states),
+                "failed_cycles": failed,
+                "qp_variables": n_x,
+                "target_us": HUMANOID_TARGET_US,
+                "compiled": False,
+            }
+        )
+    return out
+
+
 def run_benchmark(
-    cycles: int = 4000, *, solvers: Sequence[str] | None = None, naive_cycles: int = 400
+    cycles: int = 4000, *, solvers: Sequence[str] | None = None, naive_cycles: int = 400, humanoid: bool = True
 ) -> dict[str, Any]:
     """Per-cycle times on the LWR paper stack; returns a JSON-ready record."""
     sc = load_scenario("icra2015-static")
@@ -314,6 +365,8 @@ def run_benchmark(
     }
     record: dict[str, Any] = {"machine": machine_info(), "cycles": len(states), "rows": []}
     record["core"] = core_rows(states, _binding_states(min(cycles, 2000)))
+    if humanoid:
+        record["humanoid"] = humanoid_rows(min(cycles, 1000))
 
     def add(name: str, fn: Callable, sts: Sequence, **extra: Any) -> dict[str, Any]:
         for q, dq, t in sts[:20]:  # warm up (first-use compilation, caches)
@@ -445,6 +498,22 @@ def format_table(record: dict[str, Any]) -> str:
                 f"  {r['case']:<40} {r['controller']:<12} {c['median_us']:>12.1f} / {c['p99_us']:<10.1f} "
                 f"{ref['median_us']:>12.1f} / {ref['p99_us']:<11.1f} {r['ratio']:>6.1f}x "
                 f"{r['target_us']:>5.0f} us {mark}"
+            )
+        lines.append("")
+    if record.get("humanoid"):
+        lines += [
+            "the G1 humanoid's whole-body cycle (29 joints + 6 base, 2 feet of 4 contact points, QP solved every "
+            "cycle; g1-foot-switch states):",
+            f"  {'controller':<46} {'cycle median/p99 [us]':>22} {'solve median/p99 [us]':>22} {'variables':>10} "
+            f"{'target':>8}",
+        ]
+        for r in record["humanoid"]:
+            c, so = r["cycle"], r["solve"]
+            mark = "met" if c["median_us"] <= r["target_us"] else "missed"
+            lines.append(
+                f"  {r['controller']:<46} {c['median_us']:>10.0f} / {c['p99_us']:<10.0f} {so['median_us']:>10.0f} / "
+                f"{so['p99_us']:<10.0f} {r['qp_variables']:>10d} {r['target_us']:>5.0f} us {mark}"
+                + (f"  ({r['failed_cycles']} failed)" if r["failed_cycles"] else "")
             )
         lines.append("")
     lines += [

@@ -21,7 +21,7 @@ from gproj_qp.scenario import load_scenario
 
 @pytest.fixture(scope="module")
 def record():
-    return bench.run_benchmark(120, solvers=["proxqp"], naive_cycles=10)
+    return bench.run_benchmark(120, solvers=["proxqp"], naive_cycles=10, humanoid=True)
 
 
 def test_every_backend_and_the_baseline_are_timed(record):
@@ -139,3 +139,12 @@ def test_compiled_breakdown_times_the_real_kernel(record):
     np.testing.assert_array_equal(ctrl._cycle.tau, res.tau)  # what the timed kernel computed
     assert set(record["compiled_breakdown"]) <= {"analytical", "qp/wrench (proxqp)", "qp/dynamics (proxqp)"}
     assert "compiled cycle, where the time goes" in bench.format_table(record)
+
+
+def test_the_humanoid_cycle_is_timed_with_its_solve(record):
+    rows = record["humanoid"]
+    assert [r["controller"].split()[0] for r in rows] == ["qp/dynamics", "qp/wrench"]
+    for r in rows:
+        assert r["cycles"] >= 100 and r["failed_cycles"] == 0 and r["qp_variables"] > 50
+        assert 0.0 < r["solve"]["median_us"] < r["cycle"]["median_us"] <= r["cycle"]["p99_us"]
+    assert "humanoid's whole-body cycle" in bench.format_table(record)
