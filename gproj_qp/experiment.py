@@ -56,8 +56,10 @@ def run_data(scenario: Scenario, log: dict[str, np.ndarray], label: str, tau_lim
         tau_limit=tau_limit,
         q_min=scenario.robot.q_min,
         q_max=scenario.robot.q_max,
-        transitions=[(tr.t1, tr.t2) for tr in st.schedule.transitions],
+        transitions=[(tr.t1, tr.t2) for tr in st.schedule.transitions]
+        + [(sw.t1, sw.t2) for c in st.contacts for sw in st.contact_schedule(c.name).switches if sw.t2 > sw.t1],
         holds=scenario.hold_windows(),
+        contact_names=[c.name for c in st.contacts],
     )
 
 

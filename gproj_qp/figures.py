@@ -44,6 +44,7 @@ class RunData:
     q_max: np.ndarray
     transitions: Sequence[tuple[float, float]] = ()
     holds: Sequence[tuple[str, float, float]] = ()
+    contact_names: Sequence[str] = ()  # a floating-base robot's contacts (their activations are logged)
 
     @property
     def t(self) -> np.ndarray:
@@ -110,8 +111,11 @@ def plot_priorities_errors(runs: Sequence[RunData], path: str | Path, *, title: 
     panels = ([(cart, "Cartesian task error [m]")] if cart else []) + (
         [(ang, "joint-space error [rad]")] if ang else []
     )
-    heights = [0.42] * len(entries) + [2.0] * len(panels) + [2.6]
-    fig = plt.figure(figsize=(13.5, 0.42 * len(entries) + 2.2 * len(panels) + 3.6))
+    contacts = list(ref.contact_names) if "contact_s" in ref.log else []
+    S = np.asarray(ref.log["contact_s"]).reshape(len(ref.t), -1) if contacts else None
+    n_strips = len(entries) + len(contacts)
+    heights = [0.42] * n_strips + [2.0] * len(panels) + [2.6]
+    fig = plt.figure(figsize=(13.5, 0.42 * n_strips + 2.2 * len(panels) + 3.6))
     gs = fig.add_gridspec(len(heights), 1, height_ratios=heights, hspace=0.12)
     axes = [fig.add_subplot(gs[0])]
     axes += [fig.add_subplot(gs[k], sharex=axes[0]) for k in range(1, len(heights))]
@@ -129,7 +133,19 @@ def plot_priorities_errors(runs: Sequence[RunData], path: str | Path, *, title: 
         _shade(ax, ref)
         for side in ("top", "right"):
             ax.spines[side].set_visible(False)
-    if entries:
+    for k, (ax, cname) in enumerate(zip(axes[len(entries) : n_strips], contacts)):
+        assert S is not None
+        ax.fill_between(ref.t, 0.0, S[:, k], color="0.15", alpha=0.25, lw=0)
+        ax.plot(ref.t, S[:, k], color="0.15", lw=1.2, ls="--")
+        ax.set_ylim(-0.08, 1.12)
+        ax.set_yticks([0, 1])
+        ax.tick_params(labelsize=6, labelbottom=False)
+        ax.text(1.005, 0.5, f"s[{cname}]: contact engaged (every task yields to it)", transform=ax.transAxes,
+                fontsize=7, va="center")  # fmt: skip
+        _shade(ax, ref)
+        for side in ("top", "right"):
+            ax.spines[side].set_visible(False)
+    if n_strips:
         _shade(axes[0], ref, labels=True)
     holds = list(ref.holds)
     top_by_hold = []
@@ -137,7 +153,7 @@ def plot_priorities_errors(runs: Sequence[RunData], path: str | Path, *, title: 
         k = int(np.searchsorted(ref.t, 0.5 * (t0 + t1)))
         k = min(k, len(ref.t) - 1)
         top_by_hold.append((t0, t1, _top_tasks_at(A[k], names)))
-    err_axes = axes[len(entries) :]
+    err_axes = axes[n_strips:]
     for axp, (ks, ylabel) in zip(err_axes, panels):
         for r_i, run in enumerate(runs):
             for k in ks:
@@ -175,6 +191,8 @@ def plot_priorities_errors(runs: Sequence[RunData], path: str | Path, *, title: 
         "strips: the priority matrix, alpha[i, j] in [0, 1] (1: i yields to j, in j's colour; "
         "alpha[i, i] = 1: i removed, grey); grey bands: transitions (eq. 7)"
     )
+    if contacts:
+        legend += "; dashed: contact activations s (eq. 7)"
     fig.suptitle((title + "\n" if title else "") + legend, fontsize=9, y=0.995)
     fig.subplots_adjust(left=0.07, right=0.78, top=0.93, bottom=0.05)
     return _save(fig, path)

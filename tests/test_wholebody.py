@@ -127,3 +127,17 @@ def test_the_go2_stands_on_four_feet_and_lifts_one(tmp_path):
         assert sw["max_torque_step"] < 1.0, sw  # measured 0.03 and 0.07 N m
     lifted = next(ph for ph in m["phases"] if ph["label"].startswith("FR released"))
     assert lifted["steady_state_error"]["swing"] < 1e-3  # [m], the foot held 5 cm up
+
+
+def test_a_floating_base_run_draws_its_figures_with_the_contact_activations(tmp_path):
+    from gproj_qp.experiment import run_data
+
+    sc = g.load_scenario("g1-foot-switch")
+    out = run_scenario(sc, "qp", tmp_path / "fig", duration=0.2, figures=True)
+    names = {p.name for p in out.files}
+    assert {"priorities_errors.png", "torques.png", "joints.png"} <= names
+    assert all(p.stat().st_size > 10_000 for p in out.files if p.suffix == ".png")
+    from gproj_qp.runlog import load_log
+
+    data = run_data(sc, load_log(out.folder), "qp", sc.controller("qp").tau_limit)
+    assert list(data.contact_names) == ["left_foot", "right_foot"] and "contact_s" in data.log
