@@ -253,6 +253,14 @@ class _Ctx:
             raise self.fail(entry, f"[{key}] must be a table, got {type(v).__name__}")
         return v
 
+    def entry_table(self, value: Any, entry: str, what: str, allowed: set[str] | None = None) -> dict[str, Any]:
+        """One table of a ``[[...]]`` list: a table, with only the ``allowed`` keys."""
+        if not isinstance(value, dict):
+            raise self.fail(entry, f"a {what} is a table, got {value!r}")
+        if allowed is not None:
+            self.check_keys(value, allowed, entry)
+        return value
+
     def check_keys(self, d: Mapping[str, Any], allowed: set[str], entry: str) -> None:
         unknown = sorted(set(d) - allowed)
         if unknown:
@@ -416,8 +424,7 @@ def _rotation(ctx: _Ctx, spec: Any, entry: str, initial: np.ndarray) -> np.ndarr
 
 def _task(ctx: _Ctx, spec: Any, k: int, robot: Robot, q_init: np.ndarray) -> tuple[Task, bool]:
     entry = f"tasks[{k}]"
-    if not isinstance(spec, dict):
-        raise ctx.fail(entry, f"a task is a table, got {spec!r}")
+    spec = ctx.entry_table(spec, entry, "task")
     name = ctx.string(spec, "name", entry)
     entry = f"tasks[{k}] ({name})"
     kind = ctx.string(spec, "type", entry)
@@ -557,9 +564,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
         raise ctx.fail("contacts", "[[contacts]] is a list of tables")
     for k, cs in enumerate(contacts_spec):
         entry = f"contacts[{k}]"
-        if not isinstance(cs, dict):
-            raise ctx.fail(entry, f"a contact is a table, got {cs!r}")
-        ctx.check_keys(cs, _CONTACT_KEYS, entry)
+        cs = ctx.entry_table(cs, entry, "contact", _CONTACT_KEYS)
         cname = ctx.string(cs, "name", entry)
         entry = f"contacts[{k}] ({cname})"
         active = cs.get("active", True)
@@ -584,9 +589,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
     t = 0.0
     for k, ph in enumerate(phases_spec):
         entry = f"phases[{k}]"
-        if not isinstance(ph, dict):
-            raise ctx.fail(entry, f"a phase is a table, got {ph!r}")
-        ctx.check_keys(ph, _PHASE_KEYS, entry)
+        ph = ctx.entry_table(ph, entry, "phase", _PHASE_KEYS)
         prio = ctx.string(ph, "priority", entry)
         label = ph.get("label", prio)
         entry = f"phases[{k}] ({label})"
