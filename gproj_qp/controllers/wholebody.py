@@ -19,21 +19,27 @@ the stacked Jacobian (6 for a sole, 3 for a foot point) and every task yields to
 task removes the directions of the contacts it yields to, as it removes those of the
 tasks above it. The joint acceleration is
 
-.. math::  \ddot q = a_0 + \sum_i B_i y_i,\qquad a_0 = -J_c^+ \dot J_c v
+.. math::  \ddot q = a_0 + \sum_i B_i y_i
 
-with one variable block :math:`y_i` per task (``m_i`` values) and
+(:math:`a_0` the contacts' drift compensation: :math:`J_c a_0 = -\dot J_c v` for the engaged
+contacts, a contact being switched weighted by :math:`s_c / (1 - s_c)` so that :math:`a_0`
+is continuous in :math:`s_c`) with one variable block :math:`y_i` per task (``m_i`` values) and
 
 * ``dynamics``: :math:`B_i = P_i J_i^T`, :math:`\ddot q_i = J_i^T y_i` (GHC with the
   per-task accelerations restricted to each task's row space: as many variables as task
-  rows); cost :math:`\sum_i w_i \|J_i \ddot q_i + \dot J_i v - a_i^*\|^2` plus a selective
-  damping of each task's weak directions (``singularity_band``, as on the arm);
+  rows); each task is judged on its own projected contribution, cost
+  :math:`\sum_i w_i \|J_i P_i J_i^T y_i + \dot J_i v + J_i a_0 - a_i^*\|^2` (with contacts in
+  the projector even the top task's :math:`P_i` is not :math:`I`), plus a selective damping
+  of each task's weak directions (``singularity_band``, as on the arm) and a floor on the
+  QP's own scale (``regularisation``);
 * ``wrench``: :math:`B_i = \tilde M^{-1} P_i J_i^T`, :math:`y_i = w_i` the task wrench of
   eq. 5 (GHCJT-like: the tasks push with :math:`P_i J_i^T w_i`, the contact forces are not
   projected); cost :math:`\sum_i w_i \|w_i - w_i^*\|^2` in the acceleration metric
   :math:`(P_i J_i^T)^T \tilde M^{-1} (P_i J_i^T)`.
 
 Contact forces are variables, never projected. The contacts' kinematic constraints
-:math:`J_c \ddot q + \dot J_c v = 0` hold while ``s_c > 0``; where every task yields fully
+:math:`J_c \ddot q + \dot J_c v = 0` hold while ``s_c > 0`` (a contact being released within
+``release_acceleration`` :math:`(1 - s_c) / s_c`: free as :math:`s_c \to 0`); where every task yields fully
 to a contact (``dynamics``, ``s_c = 1``) they hold by construction (:math:`J_c P_i = 0`,
 :math:`J_c a_0 = -\dot J_c v`) and are not repeated. Tasks are weighted by their place in
 the hierarchy (``priority_weight_ratio`` per strict level), as on the arm.
@@ -277,7 +283,6 @@ class WholeBodyController(Controller):
         if self.implicit_damping:
             M = M + self.control_dt * np.diag(self._D)
         h = st.nonlinear_effects + self._D * st.dq
-        # a0: the contact drift, in the engaged contacts' row space
         # the drift compensation a0: J_c a0 = -dJ_c v exactly for the fully engaged contacts
         # (their rows are then redundant), and for a contact being switched (0 < s < 1) its
         # s-scaled drift -s dJ_c v with the weight s / (1 - s): a0 is continuous in s (exact
@@ -294,10 +299,10 @@ class WholeBodyController(Controller):
         MB = np.zeros((nv, ny))  # M ddq's part in y
         Minv = None if self.formulation == "dynamics" else np.linalg.inv(M)
         commands = []
-        # each task's damping scale: its unprojected J J^T
-        gmaxes = [max(float(np.linalg.eigvalsh(tt.jacobian @ tt.jacobian.T)[-1]), 1e-12) for tt in inputs.terms]
-        wmaxes = [factors[i] * float(np.max(np.diag(task.weight.matrix))) for i, task in enumerate(stack.tasks)]
-        hscale = max((w * gm**2 for w, gm in zip(wmaxes, gmaxes)), default=1.0)
+        if not wrench:  # each task's damping scale (its unprojected J J^T) and the QP's scale
+            gmaxes = [max(float(np.linalg.eigvalsh(tt.jacobian @ tt.jacobian.T)[-1]), 1e-12) for tt in inputs.terms]
+            wmaxes = [factors[i] * float(np.max(np.diag(task.weight.matrix))) for i, task in enumerate(stack.tasks)]
+            hscale = max((w * gm**2 for w, gm in zip(wmaxes, gmaxes)), default=1.0)
         r = 0
         for i, (task, tt) in enumerate(zip(stack.tasks, inputs.terms)):
             m = tt.jacobian.shape[0]
