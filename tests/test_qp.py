@@ -490,3 +490,40 @@ def test_signed_joint_bounds_equal_the_term_by_term_formulas(rng, position, velo
         lo_r, hi_r = term_by_term_bounds(jb, q, dq)
         np.testing.assert_allclose(lo, lo_r, rtol=1e-14, atol=1e-9)
         np.testing.assert_allclose(hi, hi_r, rtol=1e-14, atol=1e-9)
+
+
+@pytest.mark.parametrize("formulation", ["wrench", "dynamics"])
+@pytest.mark.parametrize("compiled", [None, False])
+def test_a_new_controller_has_solved_once_and_forgotten_it(scenario, robot, formulation, compiled):
+    """The first real cycle must not pay for the solver's first cold solve (on the LWR in
+    Python it alone took ~1 ms, twice the default budget): the controller solves the QP once
+    at q0 when it is built, then forgets it -- counters, clock and fault state untouched."""
+    stack = load_scenario("icra2015-static").stack
+    stack._clock = 3.0
+    ctrl = make_controller("qp", robot, stack, formulation=formulation, compiled_cycle=compiled)
+    assert (ctrl.cycles, ctrl.fallbacks, ctrl.solves) == (0, 0, 0)
+    assert stack._clock == 3.0
+    assert ctrl._last_good_tau is None
+    assert ctrl.skip_solve_when_feasible is True
+    if ctrl.compiled_cycle:
+        assert ctrl._cycle.c.solves == 1  # the core's own count: the priming solve
+        assert ctrl._cycle.c.skip_solve_when_feasible is True
+        assert ctrl._cycle.c.budget == pytest.approx(ctrl.solver_budget)
+    else:
+        assert ctrl.solver._qp is not None  # ProxQP set up and warm for this problem's shape
+    res = ctrl.compute(robot.q0 + 0.1, np.full(robot.nv, 0.05), t=6.5)
+    assert not res.fallback, res.message
+
+
+def test_solver_settings_changed_after_construction_reach_the_compiled_cycle(scenario, robot):
+    ctrl = make_controller("qp", robot, scenario.stack)
+    if not ctrl.compiled_cycle:
+        pytest.skip(f"the compiled cycle does not run here: {ctrl.compiled_cycle_reason}")
+    ctrl.solver_budget = 2e-4
+    ctrl.skip_solve_when_feasible = False
+    assert ctrl._cycle.c.budget == pytest.approx(2e-4)
+    assert ctrl._cycle.c.skip_solve_when_feasible is False
+    ctrl.solver_budget = None
+    assert ctrl._cycle.c.budget <= 0.0
+    with pytest.raises(g.InputError, match="solver_budget"):
+        ctrl.solver_budget = -1.0

@@ -204,6 +204,9 @@ NB_MODULE(_core, m) {
           },
           "i"_a, "R"_a)
       .def("reset", &C::reset)
+      .def_prop_rw("budget", &C::budget, &C::set_budget, "The QP solve's wall-clock budget [s] (<= 0: none).")
+      .def_prop_rw("skip_solve_when_feasible", &C::skip_solve, &C::set_skip_solve,
+                   "Whether a cycle whose unconstrained optimum meets every limit skips the solver.")
       .def(
           "step",
           [](C& c, const In& q, const In& v, const In& alpha) {

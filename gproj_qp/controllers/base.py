@@ -349,6 +349,43 @@ class Controller(ABC):
         self._cycle: Any = None
         self._last_compiled = False
         self.compiled_cycle_reason = "not set up by this backend"
+        self._solver_budget: float | None = None
+
+    @property
+    def solver_budget(self) -> float | None:
+        """Wall-clock budget of one cycle's QP solve [s] (None: no budget; always None for a
+        backend without a solver). Setting it applies to both paths, compiled and Python."""
+        return self._solver_budget
+
+    @solver_budget.setter
+    def solver_budget(self, value: float | None) -> None:
+        self._solver_budget = (
+            None if value is None else as_float(value, "solver_budget [s]", low=0.0, high=10.0, low_open=True)
+        )
+        if self._cycle is not None:
+            self._cycle.c.budget = -1.0 if self._solver_budget is None else self._solver_budget
+
+    def _prime(self) -> ControlResult:
+        """Run one cycle at the robot's ``q0``, at rest, at t = 0 s, without a solver budget,
+        and forget it (counters, fault state, the stack's clock): the solver's first cold
+        solve and the cycle's first-use costs are paid at set-up, so the first real cycle
+        starts warm and within its budget. The solver keeps its warm start (any iterate is a
+        valid one; the answer is polished to the exact optimum of its active set)."""
+        budget = self._solver_budget
+        clock = self.stack._clock
+        solves = getattr(self, "solves", 0)
+        q0, v0 = np.array(self.robot.q0, dtype=float), np.zeros(self.nv)
+        self.solver_budget = None
+        try:
+            res = self._compiled(q0, v0, 0.0) if self._cycle is not None else None
+            if res is None:
+                res = self._python_cycle(q0, v0, 0.0)
+        finally:
+            self.solver_budget = budget
+            self.stack._clock = clock
+            if hasattr(self, "solves"):
+                self.solves = solves
+        return res
 
     #: The gain levels this backend uses: "torque" (kp, kd) and/or "acceleration".
     gain_levels: tuple[str, ...] = ("torque",)

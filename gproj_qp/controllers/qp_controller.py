@@ -246,11 +246,7 @@ class QPController(Controller):
                 solver, eps=as_float(solver_eps, "solver_eps", low=0.0, low_open=True), max_iter=int(solver_max_iter)
             )
         )
-        self.solver_budget = (
-            None
-            if solver_budget is None
-            else as_float(solver_budget, "solver_budget [s]", low=0.0, high=10.0, low_open=True)
-        )
+        self.solver_budget = solver_budget
         self.torque_limits = bool(torque_limits)
         self.dt = self.control_dt  # the joint bounds and the implicit damping model use it
         n = robot.nv
@@ -318,11 +314,7 @@ class QPController(Controller):
         elif type(self.solver) is not ProxQPSolver:  # a subclass may solve differently
             why_not = f"the solver {self.solver.name!r} runs in the Python path (the compiled cycle solves with ProxQP)"
         self._setup_compiled_cycle(1 if self.formulation == "wrench" else 2, why_not)
-        if self._cycle is None:  # the first cycle's solve must not pay for first-use costs
-            m = stack.dim if formulation == "wrench" else len(stack) * n
-            ns = n if self.joint_bounds is not None else 0
-            n_in = (n if self.torque_limits else 0) + ns + sum(c.E.shape[0] for c in self.constraints)
-            self.solver.warm_up(m + ns, n_in)
+        self._prime()  # the first cycle must not pay for the first cold solve and first-use costs
 
     def _core_options(self, mode: int) -> Any:
         o = super()._core_options(mode)
@@ -411,6 +403,28 @@ class QPController(Controller):
         return (
             f"qp controller ({self.formulation}, solver {self.solver.name}), torque limits x{self.torque_limit_scale:g}"
         )
+
+    @property
+    def skip_solve_when_feasible(self) -> bool:
+        """Whether a cycle whose unconstrained optimum meets every limit skips the solver
+        (applies to both paths, compiled and Python)."""
+        return self._skip_solve
+
+    @skip_solve_when_feasible.setter
+    def skip_solve_when_feasible(self, on: bool) -> None:
+        self._skip_solve = bool(on)
+        if self._cycle is not None:
+            self._cycle.c.skip_solve_when_feasible = self._skip_solve
+
+    def _prime(self) -> ControlResult:
+        """The base's priming cycle, with the QP solved even where the unconstrained optimum is
+        feasible (at rest at q0 it usually is): the solver's first solve is the costly one."""
+        skip = self.skip_solve_when_feasible
+        self.skip_solve_when_feasible = False
+        try:
+            return super()._prime()
+        finally:
+            self.skip_solve_when_feasible = skip
 
     def reset(self) -> None:
         super().reset()

@@ -107,10 +107,6 @@ class QPSolver(ABC):
     def reset(self) -> None:  # noqa: B027 - stateless solvers need not override it
         """Forget warm-start data."""
 
-    def warm_up(self, nx: int, n_in: int) -> None:  # noqa: B027 - optional
-        """Run the solver once on a trivial problem of this size (at set-up, so that the
-        first control cycle does not pay for loading and first-use costs)."""
-
 
 class ProxQPSolver(QPSolver):
     """Dense ProxQP, re-initialised only when the problem's dimensions change, warm
@@ -166,11 +162,6 @@ class ProxQPSolver(QPSolver):
     def reset(self) -> None:
         self._qp = None
         self._dims = None
-
-    def warm_up(self, nx: int, n_in: int) -> None:
-        p = QPProblem(np.eye(nx), np.zeros(nx), np.eye(n_in, nx), -np.ones(n_in), np.ones(n_in))
-        self.solve(p)
-        self.reset()
 
     def _new(self, p: QPProblem) -> Any:
         qp = self._px.dense.QP(p.nx, p.n_eq, p.n_in)

@@ -170,9 +170,7 @@ class WholeBodyController(Controller):
             self.solver = ProxQPSolver(eps=eps, max_iter=int(solver_max_iter), warm_max_iter=15)
         else:
             self.solver = make_solver(solver, eps=eps, max_iter=int(solver_max_iter))
-        self.solver_budget = (
-            None if solver_budget is None else as_float(solver_budget, "solver_budget [s]", low=0.0, low_open=True)
-        )
+        self.solver_budget = solver_budget
         self.torque_limits = bool(torque_limits)
         n = robot.n_joints
         self.n_act = n
@@ -219,22 +217,17 @@ class WholeBodyController(Controller):
         self.solves = 0
         self.compiled_cycle_reason = "the floating-base cycle runs in Python (the reference implementation)"
         self._setup_compiled_cycle(None, self.compiled_cycle_reason)
-        self._initial_tau = self._prime()
+        res = self._prime()
+        self._initial_tau = None if res.fallback else res.tau.copy()
 
-    def _prime(self) -> np.ndarray | None:
-        """Solve the QP once at the robot's q0, at rest, at t = 0, without a budget: the
-        solver's first (cold) solve is paid here, the first cycle starts warm, and its
-        torque is the safe torque before any valid cycle."""
-        budget = self.solver_budget
-        self.solver_budget = None
-        try:
-            res = self._python_cycle(np.array(self.robot.q0), np.zeros(self.robot.nv), 0.0)
-        finally:
-            self.solver_budget = budget
+    def _prime(self) -> ControlResult:
+        """The base's priming cycle (at q0, at rest, t = 0, no budget); its torque is kept as
+        the safe torque before any valid cycle, and the contacts' load memory is cleared."""
+        res = super()._prime()
         self._loads[:] = 0.0
         self._release_load[:] = np.nan
         self._s_prev[:] = np.nan
-        return None if res.fallback else res.tau.copy()
+        return res
 
     # ------------------------------------------------------------------ front end
     def _front_end(self, q: np.ndarray, dq: np.ndarray, t: float) -> CycleInputs:

@@ -99,6 +99,12 @@ class Controller {
   // Target rotation of task i (3 x 3, row-major, frame to world).
   void set_rotation(int i, const double* R);
   void reset();
+  // The QP solve's wall-clock budget [s] (<= 0: none), as Options::budget.
+  void set_budget(double seconds) { o_.budget = seconds; }
+  double budget() const { return o_.budget; }
+  // Whether a cycle whose unconstrained optimum meets every limit skips the solver.
+  void set_skip_solve(bool on) { o_.skip_solve_when_feasible = on; }
+  bool skip_solve() const { return o_.skip_solve_when_feasible; }
 
   // One cycle at q (nq), v (nv) with priority matrix alpha (nt x nt, row-major).
   int step(const double* q, const double* v, const double* alpha);
