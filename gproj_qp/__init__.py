@@ -38,6 +38,7 @@ from .errors import (
     ShapeError,
     SolverError,
     SolverNotFoundError,
+    SweepError,
     UnknownBackendError,
     UnknownFrameError,
     UnknownNameError,
@@ -53,6 +54,7 @@ from .scenario import Scenario, available_scenarios, load_scenario
 from .simulation import PlantMismatch, Simulation
 from .stack import TaskStack
 from .state import RobotState
+from .sweep import load_sweep, run_sweep
 from .tasks import CoMTask, Gain, OrientationTask, PoseTask, PositionTask, PostureTask, Task, TaskTerms
 from .trajectories import ConstantTarget, Lemniscate, MinimumJerk, Trajectory, Waypoints
 from .transitions import Phase, PrioritySchedule, PriorityTransition, transition_profile
@@ -97,6 +99,7 @@ __all__ = [
     "SolverError",
     "SolverNotFoundError",
     "StackProjector",
+    "SweepError",
     "Task",
     "TaskStack",
     "TaskTerms",
@@ -117,7 +120,9 @@ __all__ = [
     "generalized_projector",
     "load_robot",
     "load_scenario",
+    "load_sweep",
     "make_controller",
+    "run_sweep",
     "task_projectors",
     "transition_profile",
 ]

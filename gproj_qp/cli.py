@@ -193,6 +193,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             ("mass_scale", args.mass_scale),
             ("payload_mass", args.payload_mass),
             ("q_noise_std", args.q_noise),
+            ("latency_cycles", args.latency),
         )
         if v is not None
     }
@@ -249,6 +250,56 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         for png in sorted(f.glob("*.png")):
             print(f"  {png}")
     return 0
+
+
+def _sweep_list() -> str:
+    from .sweep import available_sweeps, load_sweep
+
+    lines = ["shipped sweeps:"]
+    for name in available_sweeps():
+        try:
+            spec = load_sweep(name)
+            lines.append(f"  {name:28s} {len(spec.runs()):4d} runs  {spec.description}")
+        except GprojError as exc:  # pragma: no cover - shipped specs are tested
+            lines.append(f"  {name:28s} (invalid: {exc})")
+    return "\n".join(lines)
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep import load_sweep, run_sweep
+
+    spec = load_sweep(args.spec)
+    if args.samples is not None:
+        spec.samples = args.samples
+    _install_sigterm()
+    try:
+        outcome = run_sweep(
+            spec,
+            args.out,
+            executor=args.executor,
+            workers=args.workers,
+            address=args.address,
+            retry_failed=args.retry_failed,
+            progress=not args.quiet,
+            figures=not args.no_figures,
+        )
+    except KeyboardInterrupt:
+        print("gproj-qp: sweep interrupted; its finished runs are in the table (rerun to resume)", file=sys.stderr)
+        return 130
+    counts = ", ".join(f"{v} {k}" for k, v in sorted(outcome.counts.items()))
+    ok = sum(bool(r["success"]) for r in outcome.rows)
+    print(f"{len(outcome.rows)} runs ({counts}); success {ok}/{len(outcome.rows)}")
+    if outcome.ran:
+        print(
+            f"ran {outcome.ran} runs in {outcome.seconds:.1f} s with {args.workers} {args.executor} worker(s): "
+            f"{outcome.runs_per_minute:.1f} runs/min"
+        )
+    else:
+        print("every run already had a result (nothing to do; --retry-failed reruns the failed ones)")
+    print(f"table: {outcome.table}")
+    for f in outcome.figures:
+        print(f"figure: {f}")
+    return 0  # failed and crashed runs are rows of the table, not a failed sweep
 
 
 def _cmd_soak(args: argparse.Namespace) -> int:
@@ -497,7 +548,32 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="white noise [rad] on the measured joint positions",
     )
+    run.add_argument(
+        "--latency",
+        type=_count("--latency", 0),
+        default=None,
+        help="control latency [cycles]: each torque reaches the motors this many cycles late",
+    )
     run.set_defaults(func=_cmd_run)
+
+    sweep = sub.add_parser(
+        "sweep",
+        help="many closed-loop runs of a scenario, parameters gridded or drawn (local processes or Ray)",
+        epilog=_sweep_list(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sweep.add_argument("spec", help="a shipped sweep (listed below) or a sweep spec TOML file")
+    sweep.add_argument("--executor", choices=("local", "ray"), default="local", help="local processes (default) or Ray")
+    sweep.add_argument("--address", default=None, help="a Ray cluster's address (default: start a local Ray)")
+    sweep.add_argument("--workers", type=_count("--workers"), default=2, help="runs at a time (default: %(default)s)")
+    sweep.add_argument("--out", default=None, help="output folder (default sweeps/<name>); rerun it to resume")
+    sweep.add_argument(
+        "--samples", type=_count("--samples"), default=None, help="random draws per grid point (default: the spec's)"
+    )
+    sweep.add_argument("--retry-failed", action="store_true", help="also rerun the failed and crashed runs")
+    sweep.add_argument("--no-figures", action="store_true", help="skip the figures")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.set_defaults(func=_cmd_sweep)
 
     soak = sub.add_parser(
         "soak", help="long run with random priority events and targets; invariants checked every cycle"

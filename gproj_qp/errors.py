@@ -25,6 +25,7 @@ __all__ = [
     "ShapeError",
     "SolverError",
     "SolverNotFoundError",
+    "SweepError",
     "UnknownBackendError",
     "UnknownFrameError",
     "UnknownNameError",
@@ -86,6 +87,11 @@ class ScenarioError(InputError):
         super().__init__(prefix + message)
         self.path = path
         self.entry = entry
+
+
+class SweepError(ScenarioError):
+    """A sweep spec or a sweep's output folder cannot be used; the message names the file,
+    the entry and the fault."""
 
 
 class ModelError(GprojError):

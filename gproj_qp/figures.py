@@ -20,6 +20,7 @@ __all__ = [
     "RunData",
     "plot_joints",
     "plot_priorities_errors",
+    "plot_sweep",
     "plot_task_path",
     "plot_torque_window",
     "plot_torques",
@@ -368,3 +369,186 @@ def plot_torque_window(runs: Sequence[RunData], path: str | Path, t0: float, t1:
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
+
+
+# --------------------------------------------------------------------------- sweeps
+def _numeric(values: Sequence) -> bool:
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+
+
+def _groups(param, rows: Sequence[dict]) -> tuple[list[str], list[list[dict]]]:
+    """Rows grouped by a parameter: by value for a grid axis, a choice or few distinct values,
+    else in (up to) six bins of equal counts."""
+    vals = [r[param.name] for r in rows]
+    distinct = sorted({repr(v) for v in vals})
+    if param.is_grid or param.kind == "choice" or not _numeric(vals) or len(distinct) <= 6:
+        order = list(param.args) if param.is_grid or param.kind == "choice" else sorted(set(vals), key=repr)
+        labels = [f"{v:g}" if _numeric([v]) else str(v) for v in order]
+        return labels, [[r for r in rows if r[param.name] == v] for v in order]
+    x = np.array(vals, dtype=float)
+    edges = np.unique(np.quantile(x, np.linspace(0.0, 1.0, 7)))
+    idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
+    labels = [f"{_short(edges[k])}-{_short(edges[k + 1])}" for k in range(len(edges) - 1)]
+    return labels, [[r for r, i in zip(rows, idx) if i == k] for k in range(len(edges) - 1)]
+
+
+def plot_sweep(spec, rows: Sequence[dict], folder: str | Path) -> list[Path]:
+    """A sweep's summary figures: the success rate per parameter, each metric against each
+    parameter (successful runs in blue, the others in orange), and for two grid axes a
+    heatmap of each metric's median."""
+    folder = Path(folder)
+    params = list(spec.parameters)
+    out: list[Path] = []
+    if not params:
+        return out
+    n = len(rows)
+    # success rate per parameter
+    fig, axes = plt.subplots(1, len(params), figsize=(3.6 * len(params) + 0.6, 3.4), squeeze=False)
+    for ax, p in zip(axes[0], params):
+        labels, groups = _groups(p, rows)
+        rate = [np.mean([bool(r["success"]) for r in g]) if g else np.nan for g in groups]
+        xs = np.arange(len(labels))
+        ax.bar(xs, rate, color=_COLORS[0], width=0.7)
+        for x, g, v in zip(xs, groups, rate):
+            ax.text(x, (0.0 if np.isnan(v) else v) + 0.02, f"n={len(g)}", ha="center", va="bottom", fontsize=7)
+        ax.set_xticks(xs, labels, rotation=30 if len(labels) > 3 else 0, ha="right" if len(labels) > 3 else "center")
+        ax.set_ylim(0.0, 1.12)
+        ax.set_xlabel(p.name)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].set_ylabel("success rate")
+    cond = "; ".join(spec.success) if spec.success else "finished"
+    fig.suptitle(f"{spec.name}: success rate per parameter ({n} runs; success: {cond})", fontsize=9)
+    fig.tight_layout()
+    out.append(_save(fig, folder / "success_rate.png"))
+    # metric against parameter: coloured by another grid axis with few values (if any),
+    # filled markers for successful runs, crosses for the others
+    metrics = [m for m in spec.metrics if any(isinstance(r.get(m), (int, float)) and np.isfinite(r[m]) for r in rows)][
+        :6
+    ]
+    if metrics:
+        fig, axes = plt.subplots(
+            len(metrics), len(params), figsize=(3.6 * len(params) + 0.8, 2.4 * len(metrics) + 0.8), squeeze=False
+        )
+        legend_ax = None
+        for i, m in enumerate(metrics):
+            good = [r for r in rows if isinstance(r.get(m), (int, float)) and np.isfinite(r[m])]
+            y_all = np.array([r[m] for r in good], dtype=float)
+            log = y_all.size > 0 and y_all.min() > 0.0 and y_all.max() / y_all.min() > 100.0
+            for j, p in enumerate(params):
+                ax = axes[i][j]
+                other = next((q for q in params if q is not p and q.is_grid and len(q.args) <= 5), None)
+                series = (
+                    [(None, good)]
+                    if other is None
+                    else [(v, [r for r in good if r[other.name] == v]) for v in other.args]
+                )
+                labels, _ = _groups(p, good)
+                continuous = not (p.is_grid or p.kind == "choice") and _numeric([r[p.name] for r in good])
+                pos = {lbl: k for k, lbl in enumerate(labels)}
+                for s_i, (value, sel_rows) in enumerate(series):
+                    color = _COLORS[s_i % len(_COLORS)]
+                    name = "" if other is None else f"{other.name} = {value}"
+                    g_labels, g_rows = _groups(p, sel_rows) if sel_rows else ([], [])
+
+                    def xs_of(rs, g_labels=g_labels, g_rows=g_rows, p=p, pos=pos, continuous=continuous):
+                        if continuous:
+                            return np.array([r[p.name] for r in rs], dtype=float)
+                        return np.array(
+                            [pos[next(lb for lb, g in zip(g_labels, g_rows) if r in g)] for r in rs], dtype=float
+                        )
+
+                    for ok in (True, False):
+                        sel = [r for r in sel_rows if bool(r["success"]) == ok]
+                        if not sel:
+                            continue
+                        x = xs_of(sel)
+                        if not continuous and other is None:
+                            x = x + np.random.default_rng(0).uniform(-0.15, 0.15, x.size)  # jitter, fixed
+                        label = (name + ("" if ok else " (no success)")).strip() or ("success" if ok else "no success")
+                        ax.plot(
+                            x, [r[m] for r in sel], "o" if ok else "x", ms=3.5 if ok else 5, color=color, alpha=0.75,
+                            label=label,
+                        )  # fmt: skip
+                    if not continuous and g_rows:
+                        med = [np.median([r[m] for r in g]) if g else np.nan for g in g_rows]
+                        if other is None:  # one series: the medians as bars
+                            ax.plot([pos[lb] for lb in g_labels], med, "_", ms=18, mew=2, color="k")
+                        else:  # a series per value of the other axis: its medians joined
+                            ax.plot([pos[lb] for lb in g_labels], med, "-", lw=1, color=color, alpha=0.8)
+                if not continuous:
+                    ax.set_xticks(np.arange(len(labels)), labels, rotation=30 if len(labels) > 3 else 0)
+                elif p.kind == "loguniform":
+                    ax.set_xscale("log")
+                if other is not None and i == 0 and legend_ax is None:
+                    legend_ax = ax
+                if log:
+                    ax.set_yscale("log")
+                ax.grid(alpha=0.3)
+                if i == len(metrics) - 1:
+                    ax.set_xlabel(p.name)
+                if j == 0:
+                    ax.set_ylabel(m, fontsize=8)
+        (legend_ax or axes[0][0]).legend(fontsize=6, loc="best")
+        lost = sum(1 for r in rows if r["status"] != "ok")
+        fig.suptitle(
+            f"{spec.name}: metrics per parameter ({n} runs; o success, x no success; black bars or lines: medians"
+            + (f"; {lost} failed, crashed or partial, not drawn" if lost else "")
+            + ")",
+            fontsize=9,
+        )
+        fig.tight_layout()
+        out.append(_save(fig, folder / "metrics.png"))
+    # two grid axes: a heatmap of each (non-constant) metric's median, the longer axis upright
+    grid = [p for p in params if p.is_grid]
+    varying = [m for m in metrics if len({r[m] for r in rows if isinstance(r.get(m), (int, float))}) > 1]
+    if len(grid) == 2 and varying:
+        a, b = sorted(grid, key=lambda q: len(q.args))  # a across, b (the longer) upright
+        from matplotlib.colors import LogNorm
+
+        width = 2.2 * len(varying) + 0.6 * len(a.args) * len(varying) + 0.6
+        fig, axes = plt.subplots(1, len(varying), figsize=(width, 1.2 + 0.42 * len(b.args)), squeeze=False)
+        for ax, m in zip(axes[0], varying):
+            Z = np.full((len(b.args), len(a.args)), np.nan)
+            for u, va in enumerate(a.args):
+                for v, vb in enumerate(b.args):
+                    ys = [
+                        r[m] for r in rows if r[a.name] == va and r[b.name] == vb and isinstance(r.get(m), (int, float))
+                    ]
+                    if ys:
+                        Z[v, u] = float(np.median(ys))
+            fin = Z[np.isfinite(Z)]
+            norm = LogNorm() if fin.size and fin.min() > 0 and fin.max() / fin.min() > 100.0 else None
+            im = ax.imshow(Z, origin="lower", aspect="auto", cmap="viridis", norm=norm)
+            for v in range(Z.shape[0]):
+                for u in range(Z.shape[1]):
+                    if np.isfinite(Z[v, u]):
+                        ax.text(u, v, _short(Z[v, u]), ha="center", va="center", fontsize=7, color="w")
+            ax.set_xticks(range(len(a.args)), [str(x) for x in a.args], fontsize=7)
+            ax.set_yticks(range(len(b.args)), [str(x) for x in b.args], fontsize=7)
+            ax.set_xlabel(a.name)
+            ax.set_ylabel(b.name)
+            ax.set_title(f"median {m}" + (" (log colour)" if norm else ""), fontsize=8)
+            fig.colorbar(im, ax=ax, fraction=0.08)
+        skipped = [m for m in metrics if m not in varying]
+        fig.suptitle(
+            f"{spec.name}: {b.name} x {a.name}"
+            + (f" ({', '.join(skipped)}: the same in every run)" if skipped else ""),
+            fontsize=9,
+        )
+        fig.tight_layout()
+        out.append(_save(fig, folder / "heatmap.png"))
+    return out
+
+
+def _short(z: float) -> str:
+    """A number in at most ~5 characters for a heatmap cell."""
+    a = abs(z)
+    if a == 0.0:
+        return "0"
+    if a >= 1e4:
+        return f"{z / 1e3:.0f}k"
+    if a >= 1e3:
+        return f"{z / 1e3:.1f}k"
+    if a >= 0.01:
+        return f"{z:.3g}"
+    return f"{z:.1e}".replace("e-0", "e-")

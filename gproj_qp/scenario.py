@@ -19,6 +19,9 @@ Schema (units SI, angles in rad; see ``tasks/icra2015_static.toml`` for a full e
     mass_scale = 1.0
     payload_mass = 0.0              # [kg]
     q_noise_std = 0.0               # [rad]
+    # dq_noise_std = 0.0            # [rad/s]
+    # seed = 0                      # of the noise
+    # latency_cycles = 0            # the torque reaches the motors this many cycles late
 
     [qp]                            # optional QP backend options (QPController keywords)
     formulation = "wrench"
@@ -104,7 +107,7 @@ _PHASE_KEYS = {
     "release", "engage", "contact_transition",
 }  # fmt: skip
 _CONTACT_KEYS = {"name", "frame", "kind", "points", "mu", "f_max", "active"}
-_PLANT_KEYS = {"mass_scale", "payload_mass", "payload_offset", "q_noise_std", "dq_noise_std", "seed"}
+_PLANT_KEYS = {"mass_scale", "payload_mass", "payload_offset", "q_noise_std", "dq_noise_std", "seed", "latency_cycles"}
 
 
 @dataclass(frozen=True)
@@ -291,6 +294,13 @@ class _Ctx:
         if low is not None and x < low:
             raise self.fail(f"{entry}.{key}", f"must be >= {low}, got {x}")
         return x
+
+    def whole(self, d: Mapping[str, Any], key: str, entry: str, *, default: int = 0) -> int:
+        """A whole number >= 0 (a count or a seed)."""
+        v = d.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise self.fail(f"{entry}.{key}", f"must be a whole number >= 0, got {v!r}")
+        return int(v)
 
     def string(self, d: Mapping[str, Any], key: str, entry: str, *, default: str | None = None) -> str:
         if key not in d:
@@ -643,7 +653,8 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
             payload_offset=tuple(ctx.vector(plant.get("payload_offset", [0.0, 0.0, 0.05]), 3, "plant.payload_offset")),
             q_noise_std=ctx.number(plant, "q_noise_std", "plant", default=0.0, low=0.0),
             dq_noise_std=ctx.number(plant, "dq_noise_std", "plant", default=0.0, low=0.0),
-            seed=int(ctx.number(plant, "seed", "plant", default=0, low=0)),
+            seed=ctx.whole(plant, "seed", "plant"),
+            latency_cycles=ctx.whole(plant, "latency_cycles", "plant"),
         )
     except GprojError as exc:
         raise ctx.fail("plant", str(exc)) from exc

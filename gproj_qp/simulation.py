@@ -22,6 +22,7 @@ import logging
 import math
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,6 +59,10 @@ class PlantMismatch:
         q_noise_std: standard deviation [rad] of white noise on measured joint positions.
         dq_noise_std: standard deviation [rad/s] of white noise on measured velocities.
         seed: seed of the noise generator.
+        latency_cycles: control latency: the torque computed at cycle k reaches the motors at
+            cycle k + ``latency_cycles`` (0: the same cycle). Until the first command arrives
+            the motors get the controller's safe torque (gravity compensation at ``q0`` for
+            a fixed base).
     """
 
     mass_scale: float = 1.0
@@ -66,8 +71,15 @@ class PlantMismatch:
     q_noise_std: float = 0.0
     dq_noise_std: float = 0.0
     seed: int = 0
+    latency_cycles: int = 0
 
     def __post_init__(self) -> None:
+        if (
+            isinstance(self.latency_cycles, bool)
+            or not isinstance(self.latency_cycles, (int, np.integer))
+            or not 0 <= self.latency_cycles <= 1000
+        ):
+            raise InputError(f"latency_cycles must be a whole number in [0, 1000], got {self.latency_cycles!r}")
         as_float(self.mass_scale, "mass_scale", low=0.0, low_open=True)
         as_float(self.payload_mass, "payload_mass", low=0.0)
         as_vector(self.payload_offset, 3, "payload_offset")
@@ -77,7 +89,11 @@ class PlantMismatch:
     @property
     def is_nominal(self) -> bool:
         return (
-            self.mass_scale == 1.0 and self.payload_mass == 0.0 and self.q_noise_std == 0.0 and self.dq_noise_std == 0.0
+            self.mass_scale == 1.0
+            and self.payload_mass == 0.0
+            and self.q_noise_std == 0.0
+            and self.dq_noise_std == 0.0
+            and self.latency_cycles == 0
         )
 
     def apply(self, m: mujoco.MjModel) -> None:
@@ -407,6 +423,7 @@ class Simulation:
         """Back to the initial state at t = 0 (the stack's clock is rewound too)."""
         self.controller.stack.rewind()
         self.cycle = 0  #: control cycles since the reset; the time is ``cycle * control_dt``
+        self._in_flight: deque[np.ndarray] = deque()  # commands delayed by the latency, oldest first
         mujoco.mj_resetData(self.plant, self.data)
         self.data.qpos[:], self.data.qvel[:] = self.robot.plant_state(self.q0, self.dq0)
         mujoco.mj_forward(self.plant, self.data)
@@ -500,6 +517,7 @@ class Simulation:
         n_cycles = math.floor(duration / self.control_dt + 1e-9)
         dt = self.control_dt
         bar = _Progress(duration, progress)
+        latency = self.mismatch.latency_cycles
         self.faults = FaultSummary()
         self.limits = limits = self._new_limits()
         t = self.cycle * dt
@@ -515,12 +533,18 @@ class Simulation:
                 t = self.cycle * dt
                 d.time = t
                 q_meas, dq_meas = self._measure()
+                if latency and not self._in_flight:  # until the first command arrives: the safe torque
+                    self._in_flight.extend(ctrl.safe_torque() for _ in range(latency))
                 res: ControlResult = ctrl.compute(q_meas, dq_meas, t)
                 tau = res.tau
                 if not np.all(np.isfinite(tau)):  # defence in depth: never send NaN
                     tau = ctrl.safe_torque() if prev_tau is None else prev_tau
                     res.fallback = True
-                d.ctrl[:] = tau
+                if latency:
+                    self._in_flight.append(tau)
+                    d.ctrl[:] = self._in_flight.popleft()
+                else:
+                    d.ctrl[:] = tau
                 row = self._log_cycle(writer, t, tau, res) if writer is not None else None
                 if res.fallback:
                     fallbacks += 1
