@@ -88,6 +88,13 @@ def _print_outcome(outcome) -> None:
             f"joint-limit excursion {m['joint_limit_violation']:.2e} rad, fallback cycles {m['fallback_cycles']}, "
             f"control time median {m['control_time_us']['median']:.0f} us (p99 {m['control_time_us']['p99']:.0f} us)"
         )
+    moved = [
+        f"{name} in {d['cycles_moved']} cycles (up to {100 * d['max']:.3g} % of its command)"
+        for name, d in (m.get("task_deviation") or {}).items()
+        if d["cycles_moved"] and d["max"] is not None
+    ]
+    if moved:
+        print("    the limits moved " + ", ".join(moved))
     sup = m.get("support")
     if sup:
         load = sup["double_support_load_ratio"]

@@ -9,6 +9,7 @@
      "torque_limits", "max_torque_ratio", "max_torque_rate", "joint_limit_violation",
      "max_velocity_ratio", "control_time_us": {"median", "p99", "max"}, "budget_overruns",
      "solve_time_us": {...}, "fallback_cycles", "unconstrained_fraction",
+     "task_deviation": {TASK: {"cycles_moved", "max", "unbounded_cycles"}} (QP backends),
      "faults": {"fallback_cycles", "by_status": {STATUS: {"cycles", "first_t",
      "first_message"}}, "gravity_exceeds_limit": {JOINT: {"cycles", "max_needed", "limit"}}},
      "limit_exceedances": {"torque" | "velocity": {JOINT: {"cycles", "max_ratio", "first_t",
@@ -123,6 +124,32 @@ def compute_metrics(
     out["solve_time_us"] = _stats(np.asarray(log["solve_us"]))
     out["fallback_cycles"] = int(np.nansum(log["fallback"]))
     out["unconstrained_fraction"] = float(np.nanmean(log["unconstrained"])) if t.size else float("nan")
+    if "task_dev" in log and t.size:
+        out["task_deviation"] = task_deviation_summary(log, task_names)
+    return out
+
+
+#: a task counts as moved by the QP in a cycle when its command changed by more than this
+#: fraction of its unconstrained command
+MOVED = 0.01
+
+
+def task_deviation_summary(log: Mapping[str, np.ndarray], task_names: Sequence[str]) -> dict[str, Any]:
+    """Per task, how often and how far the QP moved its command (the log's ``task_dev``,
+    relative; see ``ControlResult.task_deviation``): ``cycles_moved`` (more than 1 % of its
+    unconstrained command), ``max`` (relative; None if never decided by a QP) and
+    ``unbounded_cycles`` (moved while its unconstrained command was zero)."""
+    t = np.asarray(log["t"])
+    dev = np.asarray(log["task_dev"], dtype=float).reshape(t.size, -1)
+    out: dict[str, Any] = {}
+    for k, name in enumerate(task_names):
+        d = dev[:, k]
+        fin = d[np.isfinite(d)]
+        out[name] = {
+            "cycles_moved": int(np.count_nonzero(d > MOVED)),
+            "max": float(fin.max()) if fin.size else None,
+            "unbounded_cycles": int(np.count_nonzero(np.isinf(d))),
+        }
     return out
 
 

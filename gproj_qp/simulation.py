@@ -159,6 +159,7 @@ def columns_for(
         "fallback": (1, "bool"),
         "unconstrained": (1, "bool"),
         "n_active": (1, "1"),
+        "task_dev": (nt, "1"),  # per task: how far the QP moved its command, relative (NaN: no QP decided)
     }
     if nc:
         cols.update(
@@ -616,6 +617,9 @@ class Simulation:
         writer.set(row, "fallback", float(res.fallback))
         writer.set(row, "unconstrained", float(res.status == "unconstrained"))
         writer.set(row, "n_active", res.n_active)
+        dev = res.task_deviation
+        if dev is not None:
+            writer.set(row, "task_dev", dev[:, 1])
         return row
 
     def _log_contacts(self, writer: RunLogWriter, row: np.ndarray, res: ControlResult) -> None:

@@ -43,8 +43,9 @@ a sweep's table depends on its spec only, not on the executor or the number of w
 Metrics are paths into a run's ``metrics.json`` (``max_torque_ratio``,
 ``phases.2.steady_state_error.ee``, ``control_time_us.p99``...) or one of the sweep's own:
 ``top_task_error`` (the largest steady-state error [m] of a Cartesian top task over the
-phases' holds), ``top_task_rms`` (the largest RMS error [m] of a Cartesian top task over a
-whole hold), ``min_cone_margin``... (see :data:`DERIVED_METRICS`). ``success`` lists conditions
+phases' holds) and ``top_task_rms`` (the largest RMS error [m] of a Cartesian top task over
+a whole hold); a floating base's are under ``support.`` (``support.fell``,
+``support.min_cone_margin``...). A metric must start with a key of :data:`METRICS_KEYS`. ``success`` lists conditions
 ``"<metric> <op> <number>"`` (``<``, ``<=``, ``>``, ``>=``, ``==``, ``!=``); a run succeeds
 when it finished (status ``ok``) and meets all of them.
 
@@ -93,6 +94,7 @@ else:  # pragma: no cover
 __all__ = [
     "DERIVED_METRICS",
     "EXECUTORS",
+    "METRICS_KEYS",
     "Parameter",
     "SweepOutcome",
     "SweepSpec",
@@ -152,18 +154,23 @@ def _top_task(key: str) -> Callable[[Mapping[str, Any]], float]:
     return f
 
 
-def _support(key: str) -> Callable[[Mapping[str, Any]], float]:
-    return lambda m: float(m.get("support", {}).get(key, float("nan")))
-
-
 #: The sweep's own metrics, computed from a run's ``metrics.json``.
 DERIVED_METRICS: dict[str, Callable[[Mapping[str, Any]], float]] = {
     "top_task_error": _top_task("steady_state_error"),  # [m] over the last second of each hold
     "top_task_rms": _top_task("tracking_rms"),  # [m] over each whole hold
-    "base_height_deviation": _support("base_height_deviation"),
-    "min_cone_margin": _support("min_cone_margin"),
-    "fell": _support("fell"),
 }
+
+#: The top-level keys of a run's ``metrics.json`` (``support``: floating-base runs only); a
+#: metric path starts with one of them (tests/test_sweep.py checks them against a run).
+METRICS_KEYS = frozenset(
+    {
+        "backend", "budget_overruns", "control_time_us", "cycles", "dt", "duration", "fallback_cycles", "faults",
+        "formulation", "gproj_qp_version", "joint_limit_violation", "limit_exceedances", "machine",
+        "max_torque_rate", "max_torque_ratio", "max_velocity_ratio", "partial", "phases", "python",
+        "requested_duration", "scenario", "scenario_file", "solve_time_us", "solver", "support", "task_deviation",
+        "tasks", "torque_limit_scale", "torque_limits", "unconstrained_fraction", "units",
+    }
+)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- the spec
@@ -406,6 +413,14 @@ def sweep_from_dict(data: Mapping[str, Any], *, path: Path | None = None) -> Swe
         key = _parse_condition(cond, path, f"sweep.success[{k}]")[0]
         if key not in metrics:
             metrics = (*metrics, key)
+    for key in metrics:
+        if key not in DERIVED_METRICS and key.split(".")[0] not in METRICS_KEYS:
+            raise _fail(
+                path,
+                "sweep.metrics",
+                f"unknown metric {key!r}: give {sorted(DERIVED_METRICS)} or a path into metrics.json starting with "
+                f"one of {sorted(METRICS_KEYS)}",
+            )
     plist = data.get("parameters", [])
     if not isinstance(plist, list):
         raise _fail(path, "parameters", "must be an array of tables ([[parameters]])")
@@ -588,6 +603,11 @@ def execute_run(payload: Mapping[str, Any]) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- executors
+#: Every worker (a local process or a Ray task) runs one run on one thread: no
+#: oversubscription of the cores, and the same arithmetic whichever executor runs it.
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 def _worker_main(conn: Connection) -> None:  # pragma: no cover - runs in a child process
     import signal
 
@@ -615,7 +635,16 @@ class _LocalPool:
     def _start(self) -> tuple[Any, Connection]:
         parent, child = self.ctx.Pipe()
         p = self.ctx.Process(target=_worker_main, args=(child,), daemon=True)
-        p.start()
+        saved = {k: os.environ.get(k) for k in WORKER_ENV}
+        os.environ.update(WORKER_ENV)  # the spawned worker inherits them before it imports numpy
+        try:
+            p.start()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
         child.close()
         return p, parent
 
@@ -683,7 +712,12 @@ def _ray_run(
         raise SweepError("the ray executor needs Ray: pip install 'gproj-qp[ray]'") from exc
     started_here = not ray.is_initialized()
     if started_here:
-        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.WARNING}
+        kwargs: dict[str, Any] = {
+            "include_dashboard": False,
+            "log_to_driver": False,
+            "logging_level": logging.WARNING,
+            "runtime_env": {"env_vars": dict(WORKER_ENV)},
+        }
         if address:
             ray.init(address=address, **kwargs)
         else:

@@ -134,6 +134,12 @@ def _assert_same(a: g.ControlResult, b: g.ControlResult, atol: float = 1e-9) -> 
     if b.ddq is not None:
         np.testing.assert_allclose(a.ddq, b.ddq, rtol=0, atol=1e-8)
     assert set(a.active) == set(b.active)
+    da, db = a.task_deviation, b.task_deviation
+    assert (da is None) == (db is None)
+    if da is not None:  # which task paid for the limits: the same on both paths
+        np.testing.assert_allclose(da[:, 0], db[:, 0], rtol=1e-6, atol=1e-7)
+        fin = np.isfinite(db[:, 1]) & (db[:, 0] > 1e-6)
+        np.testing.assert_allclose(da[fin, 1], db[fin, 1], rtol=1e-5, atol=1e-8)
 
 
 def _replay(sc, backend: str, fast, ref, seconds: float, every: int, **opts):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import pathlib
+import subprocess
 import sys
 
 import casadi as ca
@@ -527,3 +528,58 @@ def test_solver_settings_changed_after_construction_reach_the_compiled_cycle(sce
     assert ctrl._cycle.c.budget <= 0.0
     with pytest.raises(g.InputError, match="solver_budget"):
         ctrl.solver_budget = -1.0
+
+
+@pytest.mark.parametrize("formulation", ["wrench", "dynamics"])
+@pytest.mark.parametrize("compiled", [None, False])
+def test_task_deviation_says_which_task_paid_for_a_binding_limit(robot, formulation, compiled):
+    """The limits bind at a random state: the deviation is the distance between the QP's
+    command and the one the same controller gives without limits (an independent solve)."""
+    sc = load_scenario("icra2015-tight-limits")
+    opts = {"formulation": formulation, "solver_budget": None, "compiled_cycle": compiled}
+    ctrl = sc.controller("qp", **opts)
+    free = sc.controller("qp", torque_limits=False, position_limits=False, velocity_limits=False, **opts)
+    rng = np.random.default_rng(5)
+    paid = 0
+    for _ in range(12):
+        q = sc.robot.q0 + rng.normal(0.0, 0.3, 7)
+        dq = rng.normal(0.0, 0.5, 7)
+        a, b = ctrl.compute(q, dq, 6.5), free.compute(q, dq, 6.5)
+        dev = a.task_deviation
+        assert dev is not None and dev.shape == (3, 2)
+        assert np.array_equal(b.task_deviation, np.zeros((3, 2)))  # nothing to yield to
+        if a.status != "ok":
+            assert np.array_equal(dev, np.zeros((3, 2)))
+            continue
+        paid += 1
+        J = ctrl.last_jacobian.copy()
+        for i, r in enumerate(ctrl._rows):
+            if formulation == "wrench":
+                want = np.linalg.norm(a.task_commands[i] - b.task_commands[i])
+                base = np.linalg.norm(b.task_commands[i])
+            else:
+                y, y0 = a.task_accelerations[i], b.task_accelerations[i]
+                want, base = np.linalg.norm(J[r] @ (y - y0)), np.linalg.norm(J[r] @ y0)
+            assert dev[i, 0] == pytest.approx(want, rel=1e-6, abs=1e-8)
+            assert dev[i, 1] == pytest.approx(want / base, rel=1e-6, abs=1e-8)
+        assert dev[:, 0].max() > 1e-3  # a binding limit moved some task
+    assert paid >= 3
+    ana = make_controller("analytical", robot, sc.stack)
+    assert ana.compute(robot.q0, np.zeros(7), 0.0).task_deviation is None
+
+
+def test_the_run_summary_names_the_tasks_the_limits_moved(tmp_path):
+    sc = load_scenario("icra2015-tight-limits")
+    m = g.experiment.run_scenario(sc, "qp", tmp_path, duration=25.0, figures=False).metrics
+    dev = m["task_deviation"]
+    assert set(dev) == {"posture", "ee", "elbow"}
+    # the limits bind in the 0.3 s transitions: the Cartesian tasks pay (the posture, at the
+    # bottom with one free direction left, cannot absorb a torque limit)
+    assert dev["ee"]["cycles_moved"] > 50 and dev["elbow"]["cycles_moved"] > 50
+    assert all(d["max"] is None or d["max"] >= 0.0 for d in dev.values())
+    out = subprocess.run(
+        [sys.executable, "-m", "gproj_qp", "run", "icra2015-tight-limits", "--backend", "qp", "--duration", "20",
+         "--out", str(tmp_path / "cli"), "--no-figures", "--quiet"],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    assert "the limits moved" in out.stdout

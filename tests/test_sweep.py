@@ -15,7 +15,7 @@ import gproj_qp as g
 from gproj_qp.cli import main
 from gproj_qp.scenario import scenario_from_dict
 from gproj_qp.simulation import PlantMismatch
-from gproj_qp.sweep import available_sweeps, load_sweep, read_table, run_sweep, sweep_from_dict
+from gproj_qp.sweep import METRICS_KEYS, available_sweeps, load_sweep, read_table, run_sweep, sweep_from_dict
 
 TINY = {
     "sweep": {
@@ -44,8 +44,33 @@ def _spec(**sweep):
 
 
 def _content(path):
-    """The table without the columns that honestly vary (wall time, attempts)."""
-    return [{k: v for k, v in r.items() if k not in ("seconds", "attempts")} for r in read_table(path)]
+    """The table without the columns that honestly vary (wall time, attempts), numbers as
+    numbers."""
+    out = []
+    for r in read_table(path):
+        row = {}
+        for k, v in r.items():
+            if k in ("seconds", "attempts"):
+                continue
+            try:
+                row[k] = float(v)
+            except ValueError:
+                row[k] = v
+        out.append(row)
+    return out
+
+
+def _same(a, b):
+    """Two tables agree: every text cell equal, every number to 1e-9 relative (another process
+    may round a floating-point sum differently in its last bits)."""
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert x.keys() == y.keys()
+        for k in x:
+            if isinstance(x[k], float) and isinstance(y[k], float):
+                assert x[k] == pytest.approx(y[k], rel=1e-9, abs=1e-12), (k, x, y)
+            else:
+                assert x[k] == y[k], (k, x, y)
 
 
 def test_shipped_sweeps_load_with_their_run_counts():
@@ -69,6 +94,8 @@ def test_shipped_sweeps_load_with_their_run_counts():
         ({"sweep": {"name": "x", "scenario": "icra2015-static", "colour": 1}}, "unknown key"),
         ({"sweep": {"name": "x", "scenario": "icra2015-static", "success": ["fallbacks ~ 0"]}}, "a condition is"),
         ({"parameters": [{"path": "plant.seed", "name": "run", "values": [1]}]}, "clash"),
+        ({"sweep": {"name": "x", "scenario": "icra2015-static", "metrics": ["max_torq_ratio"]}}, "unknown metric"),
+        ({"parameters": [{"path": "scenario", "values": ["icra2015-static", "nope"]}]}, "nope"),
     ],
 )
 def test_bad_specs_name_the_entry_and_the_fault(change, match):
@@ -95,7 +122,8 @@ def test_local_and_ray_workers_give_the_same_table_and_a_resume_runs_only_what_i
     assert one.counts == {"ok": 4}
     two = run_sweep(spec, tmp_path / "two", workers=2, figures=True)
     ray = run_sweep(spec, tmp_path / "ray", executor="ray", workers=2, figures=False)
-    assert _content(one.table) == _content(two.table) == _content(ray.table)
+    _same(_content(one.table), _content(two.table))
+    _same(_content(one.table), _content(ray.table))
     rows = _content(one.table)
     assert len({r["max_torque_rate"] for r in rows}) == 4  # the draws changed the runs
     assert {f.name for f in two.figures} == {"success_rate.png", "metrics.png"}
@@ -107,7 +135,7 @@ def test_local_and_ray_workers_give_the_same_table_and_a_resume_runs_only_what_i
     (tmp_path / "one" / "runs" / "1" / "result.json").unlink()
     again = run_sweep(spec, tmp_path / "one", workers=2, figures=False)
     assert again.ran == 1
-    assert _content(again.table) == rows
+    _same(_content(again.table), rows)
     assert run_sweep(spec, tmp_path / "one", workers=2, figures=False).ran == 0
     # a different sweep into the same folder is refused
     with pytest.raises(g.SweepError, match="different sweep"):
@@ -156,7 +184,7 @@ def test_a_killed_worker_reruns_its_run_and_leaves_the_others_intact(tmp_path, e
     if executor == "local":  # Ray retries a dead worker's task itself and does not say so
         assert rows[killed[0]]["attempts"] == "2"
     reference = run_sweep(spec, tmp_path / "again", workers=1, figures=False)
-    assert _content(out.table) == _content(reference.table)
+    _same(_content(out.table), _content(reference.table))
 
 
 def test_a_run_whose_worker_dies_beyond_its_retries_is_marked_crashed(tmp_path):
@@ -211,3 +239,26 @@ def _doc():
     from gproj_qp.scenario import scenario_path
 
     return tomllib.loads(scenario_path("icra2015-static").read_text())
+
+
+def test_schedule_variants_are_scenarios_and_metric_keys_match_a_run(tmp_path):
+    d = {
+        "sweep": {
+            "name": "variants",
+            "scenario": "icra2015-static",
+            "backend": "analytical",
+            "duration": 0.5,
+            "metrics": ["max_torque_rate", "scenario", "phases.0.label"],
+        },
+        "parameters": [{"path": "scenario", "name": "schedule", "values": ["icra2015-static", "icra2015-fast-swap"]}],
+    }
+    out = run_sweep(sweep_from_dict(d), tmp_path, workers=2, figures=False)
+    rows = read_table(out.table)
+    assert [r["schedule"] for r in rows] == ["icra2015-static", "icra2015-fast-swap"]
+    assert all(r["status"] == "ok" for r in rows)
+    assert [r["scenario"] for r in rows] == ["icra2015-static", "icra2015-fast-swap"]  # each run's own scenario
+    assert rows[0]["phases.0.label"] == "posture > ee > elbow"
+    import json
+
+    keys = set(json.loads((tmp_path / "runs" / "0" / "metrics.json").read_text()))
+    assert keys == METRICS_KEYS - {"support"}  # the list the spec is checked against is the real one

@@ -227,6 +227,8 @@ NB_MODULE(_core, m) {
       .def_prop_ro("dE", [](C& c) { return view(c, c.dE.data(), {(size_t)c.dE.size()}); }, nb::rv_policy::reference_internal)
       .def_prop_ro("W", [](C& c) { return view(c, c.W.data(), {(size_t)c.W.size()}); }, nb::rv_policy::reference_internal)
       .def_prop_ro("Y", [](C& c) { return view(c, c.Y.data(), {(size_t)c.Y.size()}); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("W0", [](C& c) { return view(c, c.W0.data(), {(size_t)c.W0.size()}); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("Y0", [](C& c) { return view(c, c.Y0.data(), {(size_t)c.Y0.size()}); }, nb::rv_policy::reference_internal)
       .def_prop_ro("x", [](C& c) { return view(c, c.x.data(), {(size_t)c.x.size()}); }, nb::rv_policy::reference_internal)
       .def_prop_ro("active", [](C& c) { return IView(c.active.data(), {(size_t)c.active.size()}, nb::find(&c)); },
                    nb::rv_policy::reference_internal)

@@ -168,8 +168,8 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
   J_ = RowMat::Zero(m_, n);
   P_.assign((size_t)nt_ * n * n, 0.0);
   tau = ddq = safe_tau = gravity = Vec::Zero(n);
-  E = dE = W = Vec::Zero(m_);
-  Y = Vec::Zero((Eigen::Index)nt_ * n);
+  E = dE = W = W0 = Vec::Zero(m_);
+  Y = Y0 = Vec::Zero((Eigen::Index)nt_ * n);
   s.q = s.v = Vec::Zero(n);
   s.q_safe = Vec::Zero(s.model->nq);
   s.drift = s.B = Vec::Zero(m_);
@@ -511,6 +511,7 @@ int Controller::command_wrench() {
   }
   Vec guess = Vec::Zero(nx_);
   guess.head(m) = W;
+  W0 = W;  // the unconstrained commands w*, for the diagnostics
   const int code = solve_qp(guess);
   if (code != kSolved) return code;
   const Vec w = x.head(m);
@@ -607,6 +608,7 @@ int Controller::command_dynamics() {
   }
   Vec guess = Vec::Zero(nx_);
   guess.head(ny) = Y;
+  Y0 = Y;  // the unconstrained per-task accelerations, for the diagnostics
   const int code = solve_qp(guess);
   if (code != kSolved) return code;
   Y = x.head(ny);

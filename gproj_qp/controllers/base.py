@@ -67,6 +67,7 @@ class ControlResult:
         alpha: the priority matrix used.
         gravity_exceeds: ``(joint, needed [N m], limit [N m])`` for every joint whose
             gravity torque exceeds its limit (the limits cannot hold the robot there).
+        task_deviation: which task paid for the limits, and how much (see the property).
 
     The per-task lists of a compiled cycle are split from its flat arrays on first access.
     """
@@ -74,6 +75,7 @@ class ControlResult:
     __slots__ = (
         "_active",
         "_commands",
+        "_dev_src",
         "_errors",
         "_flat",
         "_label_fn",
@@ -129,6 +131,7 @@ class ControlResult:
         self._flat: tuple[Any, ...] | None = None
         self._label_fn: Any = None
         self._n_active = -1
+        self._dev_src: tuple[Any, ...] | None = None
 
     @classmethod
     def _compiled(
@@ -152,7 +155,43 @@ class ControlResult:
         res._flat = (E, W, None, rows, 0)
         res._label_fn = None
         res._n_active = -1
+        res._dev_src = None
         return res
+
+    @property
+    def task_deviation(self) -> np.ndarray | None:
+        """How far the QP moved each task from its unconstrained command, ``(nt, 2)``: per
+        task the norm of the change (its units) and that norm relative to the unconstrained
+        command's (``inf`` if that was zero and the task was still moved).
+
+        The wrench formulation: ``|w_i - w_i*|`` [N for a position task, N m for the
+        posture or an orientation] against ``|w_i*|``. The dynamics formulation: the change
+        of the acceleration the task's own joint acceleration produces in it,
+        ``|J_i (ddq_i - ddq_i^0)|`` [m/s^2, rad/s^2], against ``|J_i ddq_i^0|``
+        (``ddq_i^0``: the unconstrained solution). Zeros for a cycle whose unconstrained
+        optimum met every limit; None where no QP decided the torque (the analytical backend,
+        a failed cycle, the floating-base controller).
+        """
+        src = self._dev_src
+        if src is None or self.fallback:
+            return None
+        kind, rows = src[0], src[1]
+        out = np.zeros((len(rows), 2))
+        if kind == "0":
+            return out
+        cmd, cmd0 = src[2], src[3]
+        for i, r in enumerate(rows):
+            if kind == "w":
+                d, base = cmd[r] - cmd0[r], cmd0[r]
+            else:  # "y": per-task joint accelerations (nt * n) and the stacked Jacobian
+                J, n = src[4], src[5]
+                Ji = J[r]
+                base = Ji @ cmd0[i * n : (i + 1) * n]
+                d = Ji @ cmd[i * n : (i + 1) * n] - base
+            a, b = float(np.sqrt(d @ d)), float(np.sqrt(base @ base))
+            out[i, 0] = a
+            out[i, 1] = a / b if b > 1e-12 else (0.0 if a <= 1e-12 else np.inf)
+        return out
 
     @property
     def task_errors(self) -> list[np.ndarray]:

@@ -383,6 +383,12 @@ class QPController(Controller):
         res.ddq = cyc.ddq.copy()
         if self.formulation == "dynamics":
             res._flat = (res._flat[0], res._flat[1], cyc.Y.copy(), self._rows, self.nv)  # type: ignore[index]
+        if code == 0:
+            res._dev_src = ("0", self._rows)
+        elif self.formulation == "wrench":
+            res._dev_src = ("w", self._rows, res._flat[1], c.W0.copy())  # type: ignore[index]
+        else:
+            res._dev_src = ("y", self._rows, res._flat[2], c.Y0.copy(), c.jacobian.copy(), self.nv)  # type: ignore[index]
         if code == 1:
             self.solves += 1
             res.solve_time = c.solve_time
@@ -632,7 +638,9 @@ class QPController(Controller):
         bounds = self._joint_rows(st.q, st.dq)
         commands = [w_star[r] for r in rows]
         if self.skip_solve_when_feasible and self._check_feasible(tau0, ddq0, bounds):
-            return ControlResult(tau0, status="unconstrained", task_commands=commands, ddq=ddq0)
+            res = ControlResult(tau0, status="unconstrained", task_commands=commands, ddq=ddq0)
+            res._dev_src = ("0", rows)
+            return res
 
         K = Minv @ G  # ddq(w) = a_free + K w
         a_free = ddq0 - K @ w_star
@@ -658,7 +666,7 @@ class QPController(Controller):
             return self._fail(solution, commands, inputs)
         w = x[:m]
         tau = self._finish_tau(g + G @ w)
-        return ControlResult(
+        res = ControlResult(
             tau,
             status="ok",
             solve_time=solution.solve_time,
@@ -667,6 +675,8 @@ class QPController(Controller):
             task_commands=[w[r].copy() for r in rows],
             ddq=a_free + K @ w,
         )
+        res._dev_src = ("w", rows, w.copy(), w_star)
+        return res
 
     def _wrench_metric(
         self, task: Any, G_i: np.ndarray, K_i: np.ndarray, J_i: np.ndarray, Minv: np.ndarray
@@ -753,13 +763,15 @@ class QPController(Controller):
         tau0 = Mt @ ddq0 + bias
         bounds = self._joint_rows(st.q, st.dq)
         if self.skip_solve_when_feasible and self._check_feasible(tau0, ddq0, bounds):
-            return ControlResult(
+            res = ControlResult(
                 tau0,
                 status="unconstrained",
                 task_commands=commands,
                 ddq=ddq0,
                 task_accelerations=[y0[i * n : (i + 1) * n] for i in range(nt)],
             )
+            res._dev_src = ("0", self._rows)
+            return res
         ny = nt * n
         ns = n if bounds is not None else 0
         nx = ny + ns
@@ -782,7 +794,7 @@ class QPController(Controller):
             return self._fail(solution, commands, inputs)
         ddq = S @ x[:ny]
         tau = self._finish_tau(Mt @ ddq + bias)
-        return ControlResult(
+        res = ControlResult(
             tau,
             status="ok",
             solve_time=solution.solve_time,
@@ -792,3 +804,5 @@ class QPController(Controller):
             ddq=ddq,
             task_accelerations=[x[i * n : (i + 1) * n].copy() for i in range(nt)],
         )
+        res._dev_src = ("y", self._rows, x[:ny].copy(), y0, inputs.jacobian.copy(), n)
+        return res

@@ -113,6 +113,7 @@ class Controller {
   Vec tau, ddq, safe_tau;
   Vec E, dE, W;  // task errors, error rates, commands (wrenches, or desired accelerations)
   Vec Y;         // dynamics: per-task joint accelerations ddq_i (nt * nv)
+  Vec W0, Y0;    // before the last QP solve: the unconstrained W and Y (diagnostics: who yielded)
   Vec x;         // the QP solution (when solved)
   Eigen::VectorXi active;  // per inequality row: -1 at its lower bound, +1 at its upper, 0
   Vec row_lo, row_hi, row_val;  // the QP's inequality rows at the solution (for diagnostics)
