@@ -19,7 +19,7 @@ import numpy as np
 
 from . import __version__
 from .errors import GprojError
-from .figures import RunData, plot_joints, plot_priorities_errors, plot_task_path, plot_torques
+from .figures import RunData, plot_joints, plot_priorities_errors, plot_task_deviation, plot_task_path, plot_torques
 from .metrics import compute_metrics, table1_markdown, write_metrics
 from .priority import PriorityMatrix
 from .runlog import load_log
@@ -295,6 +295,13 @@ def write_figures(scenario: Scenario, log: dict[str, np.ndarray], ctrl: Any, fol
         plot_torques([data], folder / "torques.png", title=f"{title}: commanded torques and torque rate"),
         plot_joints([data], folder / "joints.png", title=f"{title}: joint positions (dashed: limits)"),
     ]
+    dev = np.asarray(log["task_dev"], dtype=float) if "task_dev" in log else np.zeros(0)
+    if np.any(dev > 0.01):  # a limit moved a task's command: say which and when
+        out.append(
+            plot_task_deviation(
+                data, folder / "task_deviation.png", title=f"{title}: which task paid for the limits, and when"
+            )
+        )
     for task in _moving_position_tasks(scenario):
         windows = [
             (t0, t1) for (lbl, t0, t1), ph in zip(scenario.hold_windows(), scenario_phases_top(scenario)) if task in ph

@@ -21,6 +21,7 @@ __all__ = [
     "plot_joints",
     "plot_priorities_errors",
     "plot_sweep",
+    "plot_task_deviation",
     "plot_task_path",
     "plot_torque_window",
     "plot_torques",
@@ -314,6 +315,58 @@ def plot_torques(runs: Sequence[RunData], path: str | Path, *, title: str = "") 
     axes[0].legend(fontsize=7, ncol=len(runs), loc="upper right")
     axr.set_xlabel("time [s]")
     fig.suptitle(title or "commanded joint torques (dashed: torque limits where approached)", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_task_deviation(run: RunData, path: str | Path, *, title: str = "") -> Path:
+    """Which task paid for the limits: per task, how far the QP moved its command relative to
+    the unconstrained one (the log's ``task_dev``; log axis, moves above 1e-4 drawn; a move
+    of a zero command is drawn at the top), and below it how many constraint rows were
+    active; left the whole run, right a zoom on the cycles where a task was moved by more
+    than 1 % (they are often a few hundred milliseconds of a long run). Grey bands: the
+    transitions (eq. 7)."""
+    log = run.log
+    t = run.t
+    dev = np.asarray(log["task_dev"], dtype=float).reshape(t.size, -1)
+    n_active = np.asarray(log["n_active"], dtype=float).ravel()
+    n_active = np.where(np.isfinite(n_active), n_active, 0.0)
+    moved_any = np.flatnonzero(np.nanmax(np.where(np.isfinite(dev), dev, 1e9), axis=1) > 0.01)
+    fig, axes = plt.subplots(
+        2, 2, figsize=(13, 5.4), sharex="col", gridspec_kw={"height_ratios": [3.0, 1.0], "width_ratios": [1.6, 1.0]}
+    )
+    colors = _task_colors(run.task_names)
+    fin = dev[np.isfinite(dev)]
+    top = max(float(fin.max()) if fin.size else 1.0, 1.0) * 2.0
+    span = (float(t[0]), float(t[-1]))
+    if moved_any.size:
+        z0, z1 = float(t[moved_any[0]]), float(t[moved_any[-1]])
+        pad = max(0.1 * (z1 - z0), 0.05)
+        zoom = (max(span[0], z0 - pad), min(span[1], z1 + pad))
+    else:
+        zoom = span
+    for col, (lo, hi) in enumerate((span, zoom)):
+        ax, axn = axes[0][col], axes[1][col]
+        for k, name in enumerate(run.task_names):
+            d = dev[:, k].copy()
+            d[np.isinf(d)] = top
+            d[~(d > 1e-4)] = np.nan
+            label = f"{name} (moved > 1 % in {int(np.count_nonzero(dev[:, k] > 0.01))} cycles)" if col == 0 else None
+            ax.semilogy(t, d, ".", ms=2.0 if col == 0 else 3.0, color=colors[name], label=label)
+        ax.axhline(0.01, color="k", ls=":", lw=0.8)
+        ax.set_ylim(1e-4, top * 1.5)
+        _shade(ax, run)
+        ax.grid(alpha=0.3, which="both")
+        axn.step(t, n_active, where="post", color="k", lw=0.8)
+        _shade(axn, run)
+        axn.grid(alpha=0.3)
+        axn.set_xlim(lo, hi)
+        axn.set_xlabel("time [s]" + ("" if col == 0 else " (zoom on the moved cycles)"))
+    axes[0][0].set_ylabel("|command change| /\n|unconstrained command|", fontsize=8)
+    axes[1][0].set_ylabel("active\nconstraint rows", fontsize=8)
+    handles, _ = axes[0][0].get_legend_handles_labels()
+    axes[0][0].legend(handles=[*handles, _transition_patch()], fontsize=7, loc="upper left", ncol=2)
+    fig.suptitle(title or "which task paid for the limits", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 

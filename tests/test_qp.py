@@ -570,7 +570,8 @@ def test_task_deviation_says_which_task_paid_for_a_binding_limit(robot, formulat
 
 def test_the_run_summary_names_the_tasks_the_limits_moved(tmp_path):
     sc = load_scenario("icra2015-tight-limits")
-    m = g.experiment.run_scenario(sc, "qp", tmp_path, duration=25.0, figures=False).metrics
+    m = g.experiment.run_scenario(sc, "qp", tmp_path, duration=25.0, figures=True).metrics
+    assert (tmp_path / "task_deviation.png").stat().st_size > 20_000  # drawn because a task was moved
     dev = m["task_deviation"]
     assert set(dev) == {"posture", "ee", "elbow"}
     # the limits bind in the 0.3 s transitions: the Cartesian tasks pay (the posture, at the
