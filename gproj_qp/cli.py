@@ -65,6 +65,8 @@ def _controller_options(args: argparse.Namespace) -> dict:
         opts["formulation"] = args.formulation
     if getattr(args, "solver", None):
         opts["solver"] = args.solver
+    if getattr(args, "priority_mode", None):
+        opts["priority_mode"] = args.priority_mode
     return opts
 
 
@@ -151,7 +153,7 @@ def _install_sigterm() -> None:
 
 def _backend(args: argparse.Namespace) -> str:
     """The backend asked for; QP options without --backend select the QP backend (said so)."""
-    qp_opts = [f"--{k}" for k in ("formulation", "solver") if getattr(args, k, None)]
+    qp_opts = [f"--{k.replace('_', '-')}" for k in ("formulation", "solver", "priority_mode") if getattr(args, k, None)]
     if args.backend is None:
         if qp_opts:
             verb = "select" if len(qp_opts) > 1 else "selects"
@@ -509,6 +511,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="QP formulation: wrench (constrained eq. 5, default) or dynamics (full model, per-task accelerations)",
     )
     run.add_argument("--solver", default=None, help="QP solver: proxqp (default), a qpsolvers name, casadi:<plugin>")
+    run.add_argument(
+        "--priority-mode",
+        choices=("weighted", "lexicographic"),
+        default=None,
+        help="how the QP keeps strict priorities when a limit binds: weighted (one QP, each level 10x the one "
+        "below; default) or lexicographic (a cascade: each level optimal given the limits and the levels above)",
+    )
     run.add_argument("--out", default=None, help="run folder (default runs/<scenario>-<backend>[-<formulation>])")
     run.add_argument(
         "--duration",

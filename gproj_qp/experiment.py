@@ -233,7 +233,10 @@ def run_scenario(
     ctrl = scenario.controller(backend, **options)
     formulation = getattr(ctrl, "formulation", None)
     solver = getattr(getattr(ctrl, "solver", None), "name", None)
+    priority_mode = getattr(ctrl, "priority_mode", None)
     name = f"{scenario.name}-{backend}" + (f"-{formulation}" if formulation else "")
+    if priority_mode == "lexicographic":
+        name += "-lexicographic"
     folder = Path(out) if out is not None else Path("runs") / name
     folder.mkdir(parents=True, exist_ok=True)
     info: dict[str, Any] = {
@@ -242,6 +245,7 @@ def run_scenario(
         "backend": backend,
         "formulation": formulation,
         "solver": solver,
+        "priority_mode": priority_mode,
         "torque_limit_scale": options.get("torque_limit_scale", scenario.torque_limit_scale),
         "requested_duration": T,
         "gproj_qp_version": __version__,

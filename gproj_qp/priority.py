@@ -217,6 +217,32 @@ class PriorityMatrix:
                     out.append((self._names[hi], self._names[lo]))
         return out
 
+    def levels(self) -> tuple[tuple[int, ...], ...]:
+        """The strict levels of the hierarchy, top first, as task indices: a task's level is
+        the length of the longest chain of strict relations above it (``alpha[i, j] == 1``:
+        ``i`` below ``j``). Tasks in a soft or free relation with no strict chain between
+        them share a level; removed tasks (``alpha_ii == 1``) form a last level of their
+        own. The lexicographic QP solves one level after the other (see
+        :class:`~gproj_qp.controllers.qp_controller.QPController`)."""
+        A = self._values
+        nt = self.nt
+        removed = [k for k in range(nt) if A[k, k] == 1.0]
+        depth = [0] * nt
+        for _ in range(nt):  # longest path in a DAG (checked acyclic): at most nt relaxations
+            changed = False
+            for lo in range(nt):
+                for hi in range(nt):
+                    if lo != hi and A[lo, hi] == 1.0 and depth[lo] < depth[hi] + 1:
+                        depth[lo] = depth[hi] + 1
+                        changed = True
+            if not changed:
+                break
+        active = [k for k in range(nt) if k not in removed]
+        out = [tuple(k for k in active if depth[k] == d) for d in sorted({depth[k] for k in active})]
+        if removed:
+            out.append(tuple(removed))
+        return tuple(out)
+
     def relation(self, a: str, b: str) -> str:
         """``"a > b"``, ``"b > a"``, ``"free"`` or ``"soft"`` for a pair of tasks."""
         ab, ba = self[a, b], self[b, a]

@@ -230,6 +230,34 @@ class PrioritySchedule:
     def at(self, t: float) -> PriorityMatrix:
         return PriorityMatrix(self.names, self.values_at(t))
 
+    def vertices_at(self, t: float) -> list[tuple[float, np.ndarray]]:
+        """The matrix at ``t`` as a convex combination of the ends of the transitions under
+        way: ``[(weight, matrix), ...]`` with weights summing to 1 and ``sum weight *
+        matrix == values_at(t)``. With no transition under way, ``[(1.0, values_at(t))]``;
+        with one, its start and end entries (weights ``1 - s``, ``s``); with ``k``
+        overlapping ones (disjoint entries), the ``2^k`` combinations of their ends. Each
+        weight is a product of eq. 7 profiles, so it is continuous in time."""
+        A = self.values_at(t)
+        under_way = [(tr, mask) for tr, mask in zip(self.transitions, self._masks) if tr.t1 < t < tr.t2]
+        if not under_way:
+            return [(1.0, A)]
+        out: list[tuple[float, np.ndarray]] = []
+        for pick in range(1 << len(under_way)):
+            V = A.copy()
+            w = 1.0
+            for k, (tr, mask) in enumerate(under_way):
+                s = transition_profile(t, tr.t1, tr.t2)
+                if pick >> k & 1:
+                    V[mask] = tr.end.values[mask]
+                    w *= s
+                else:
+                    V[mask] = tr.start.values[mask]
+                    w *= 1.0 - s
+            if w > 0.0:
+                V.setflags(write=False)
+                out.append((w, V))
+        return out
+
     def in_transition(self, t: float) -> bool:
         return any(tr.t1 < t < tr.t2 for tr in self.transitions)
 

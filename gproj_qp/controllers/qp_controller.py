@@ -58,13 +58,40 @@ the lower tasks give way first. The factor is continuous in ``alpha``.
 
 An infeasible or failed QP never ends a run: the cycle returns the safe torque, flagged
 (``fallback=True``), unless ``on_fault="raise"``.
+
+Lexicographic mode (``priority_mode="lexicographic"``). The weighted mode meets a binding
+limit by trading every task's deviation at once, so a higher task can still give way to a
+lower one. The lexicographic mode solves the strict levels of the priority matrix
+(:meth:`~gproj_qp.priority.PriorityMatrix.levels`) one after the other: level ``k``
+minimises its own tasks' cost (the same blocks of the objective; tasks sharing a level, a
+soft pair say, keep the weighted factors between them) subject to every constraint, with
+the levels above fixed at their optimum and the levels below free. What the levels below
+can do enters as ``U y`` (``U``: an orthonormal basis of their constraint columns), with a
+cost ``lexicographic_regularisation`` times what the same effect costs through the level's
+own variables, so that each level's problem is strictly convex; its optimum is unique and
+fixed before the next level. Unconstrained (no limit binding), every level's optimum is its
+unconstrained command and the torque is the weighted mode's exactly.
+
+During a transition the matrix is soft and a cascade is not defined by it. The mode then
+uses the two ends: with ``A(t) = (1 - s) A_0 + s A_1`` (eq. 7; with overlapping transitions
+the ``2^k`` combinations of their ends, :meth:`~gproj_qp.transitions.PrioritySchedule.vertices_at`),
+each end's strict controller is solved on its own projectors, and the torques are blended
+with the weights ``1 - s`` and ``s``. Each end meets every limit and the limits are convex
+in the torque, so the blend meets them; it is exactly lexicographic at both ends of the
+transition and as continuous in time as each cascade is in the state. This differs from
+the weighted mode's transition (which interpolates the projectors themselves): unconstrained,
+a lexicographic transition is the blend of the two strict analytical torques. A cascade
+itself is not continuous everywhere: when an active constraint of a higher level is
+released, what the lower levels may use changes at once (measured on
+``icra2015-tight-limits``: a torque step of 2.7 N m against the weighted mode's 0.1 N m;
+the README gives the figures).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -82,9 +109,13 @@ _SOLVER_FAILED = -4  # the core's code for a failed solve (gproj_qp._core.SOLVER
 #: Wall-clock budget of one cycle's QP solve [s]: half of the LWR's 1 ms control period.
 DEFAULT_SOLVER_BUDGET = 5e-4
 
-__all__ = ["DEFAULT_SOLVER_BUDGET", "FORMULATIONS", "LinearConstraint", "QPController"]
+__all__ = ["DEFAULT_SOLVER_BUDGET", "FORMULATIONS", "PRIORITY_MODES", "LinearConstraint", "QPController"]
 
 FORMULATIONS = ("wrench", "dynamics")
+PRIORITY_MODES = ("weighted", "lexicographic")
+#: relative weight of the levels below the one being solved in a lexicographic cascade
+#: (they are free variables there; the weight only makes the level's problem strictly convex)
+LEXICOGRAPHIC_LOWER_WEIGHT = 1e-9
 WRENCH_METRICS = ("acceleration", "torque", "wrench")
 
 
@@ -165,6 +196,18 @@ class QPController(Controller):
         solver_max_iter: ProxQP's cap on outer iterations of a cold solve (a warm solve
             gets ``solver_max_iter // 4``); the inner iterations per outer one are capped
             too (``ProxQPSolver.max_iter_in``), so a solve's work is bounded.
+        priority_mode: ``"weighted"`` (default: one QP, each strict level weighing
+            ``priority_weight_ratio`` times the level below) or ``"lexicographic"`` (a
+            cascade: each strict level optimal under the limits given the levels above;
+            see the module's documentation). The lexicographic mode runs in the Python path.
+        cascade_solver: the solver of the cascade's levels (default ``"quadprog"``: a dual
+            active-set method, robust on the levels' badly scaled problems; ProxQP often
+            fails to converge on them).
+        lexicographic_regularisation: in a level's problem, the weight of what the levels
+            below can do (relative to the same effect bought with the level's own
+            variables); it only makes the problem strictly convex. The level's optimum is
+            exact to about this relative amount; smaller is stricter, larger is smoother
+            (a lexicographic optimum can jump when the active set changes).
         solver_budget: wall-clock budget of the QP solve of one cycle [s] (default 0.5 ms,
             half of the LWR's control period; ``None``: none). A solve that has not
             converged when it runs out stops: the cycle sends the safe torque, flagged
@@ -208,6 +251,9 @@ class QPController(Controller):
         solver_budget: float | None = DEFAULT_SOLVER_BUDGET,
         skip_solve_when_feasible: bool = True,
         warm_active_set: bool = True,
+        priority_mode: str = "weighted",
+        cascade_solver: str | QPSolver = "quadprog",
+        lexicographic_regularisation: float = LEXICOGRAPHIC_LOWER_WEIGHT,
         **kwargs: Any,
     ) -> None:
         if getattr(robot, "floating", False):
@@ -291,10 +337,26 @@ class QPController(Controller):
         self.wrench_regularisation = as_float(wrench_regularisation, "wrench_regularisation", low=0.0, low_open=True)
         self.skip_solve_when_feasible = bool(skip_solve_when_feasible)
         self.warm_active_set = bool(warm_active_set)
+        if priority_mode not in PRIORITY_MODES:
+            from ..errors import UnknownNameError
+
+            raise UnknownNameError(priority_mode, PRIORITY_MODES, what="priority mode")
+        self.priority_mode = priority_mode
+        self._level_cache: dict[bytes, tuple[tuple[int, ...], ...]] = {}
+        self.lexicographic_regularisation = as_float(
+            lexicographic_regularisation, "lexicographic_regularisation", low=0.0, low_open=True, high=1.0
+        )
+        self.cascade_solver = (
+            cascade_solver
+            if isinstance(cascade_solver, QPSolver)
+            else make_solver(
+                cascade_solver, eps=float(getattr(self.solver, "eps", solver_eps)), max_iter=int(solver_max_iter)
+            )
+        )
         self.joint_names = robot.joint_names
         self.last_problem: QPProblem | None = None
         self.solves = 0
-        self._active_prev: np.ndarray | None = None  # the last solve's active set
+        self._warm: dict[Any, np.ndarray] = {}  # the last solve's active set, per problem (cascade levels)
         self._eye = np.eye(n)
         self._zero_n = np.zeros(n)
         self._dt_D = self.dt * np.diag(self.damping)
@@ -305,7 +367,9 @@ class QPController(Controller):
         self._wrench_vars = tuple(f"w_{t.name}[{k}]" for t in stack.tasks for k in range(t.dim)) + slack_names
         self._dynamics_vars = tuple(f"ddq_{t.name}[{j}]" for t in stack.tasks for j in self.joint_names) + slack_names
         why_not = None
-        if self.constraints:
+        if self.priority_mode == "lexicographic":
+            why_not = "priority_mode='lexicographic' runs in the Python path"
+        elif self.constraints:
             why_not = "user constraints run in the Python path"
         elif self.formulation == "wrench" and self.wrench_metric != "acceleration":
             why_not = f"wrench_metric={self.wrench_metric!r} runs in the Python path"
@@ -436,7 +500,8 @@ class QPController(Controller):
         super().reset()
         self.solver.reset()
         self.solves = 0
-        self._active_prev = None
+        self._warm.clear()
+        self.cascade_solver.reset()
         if self._cycle is not None:
             self._cycle.c.reset()
 
@@ -535,25 +600,45 @@ class QPController(Controller):
             self._problems[key] = p
         return p
 
-    def _solve(self, problem: QPProblem, x0: np.ndarray) -> tuple[np.ndarray | None, Any]:
+    def _solve(
+        self,
+        problem: QPProblem,
+        x0: np.ndarray,
+        *,
+        key: Any = None,
+        start: float | None = None,
+        solver: QPSolver | None = None,
+        guess_key: Any = None,
+    ) -> tuple[np.ndarray | None, Any]:
+        """Solve ``problem``: the previous active set of the problem named ``key`` first (kept
+        if it is still optimal), else the solver, then polished to the exact optimum of its
+        active set. ``start``: when the cycle's budget began (a cascade shares one budget);
+        ``guess_key``: another problem (with the same rows) whose active set is tried when
+        ``key`` has none yet."""
         self.last_problem = problem
         self.solves += 1
-        start = time.perf_counter()
+        now = time.perf_counter()
+        start = now if start is None else start
+        solver = self.solver if solver is None else solver
         # the previous cycle's active set, kept if it is still optimal (exactly: the KKT
         # conditions are checked): consecutive cycles rarely change it, and then no solver runs
-        prev = self._active_prev
+        prev = self._warm.get(key)
+        if prev is None and guess_key is not None:
+            prev = self._warm.get(guess_key)
         if self.warm_active_set and prev is not None and prev.shape == (problem.n_in,):
             warm = active_set_solve(problem, prev)
             if warm is not None:
-                x, self._active_prev, passes = warm
-                sol = QPSolution(x, True, "solved (active set)", time.perf_counter() - start, passes)
+                x, self._warm[key], passes = warm
+                if guess_key is not None:
+                    self._warm[guess_key] = self._warm[key]
+                sol = QPSolution(x, True, "solved (active set)", time.perf_counter() - now, passes)
                 sol.extras["active_set"] = True
                 return x, sol
         # the solver gets 3/4 of the budget; the rest is kept to tell an infeasible problem
         # from a slow one if it fails
         budget = self.solver_budget
         deadline = None if budget is None else start + budget
-        sol = self.solver.solve(problem, x0, deadline=None if budget is None else start + 0.75 * budget)
+        sol = solver.solve(problem, x0, deadline=None if budget is None else start + 0.75 * budget)
         time_for_check = budget is None or time.perf_counter() < start + 0.5 * budget
         if sol.x is None and sol.failure != "infeasible" and time_for_check:
             infeasible, violation = elastic_check(problem, deadline=deadline)
@@ -563,17 +648,137 @@ class QPController(Controller):
                 sol.failure = "infeasible"
                 sol.reason = "the constraints cannot all hold: " + ", ".join(rows)
             sol.extras["elastic_check"] = infeasible
-        self._active_prev = None
+        self._warm.pop(key, None)
         if sol.x is not None:
             # the exact optimum of the active set it found
             out = active_set_solve(problem, active_rows_of(problem, sol.x))
             sol.extras["polished"] = out is not None
             if out is not None:
-                sol.x, self._active_prev = out[0], out[1]
+                sol.x, self._warm[key] = out[0], out[1]
+                if guess_key is not None:
+                    self._warm[guess_key] = out[1]
         return sol.x, sol
 
+    def _levels(self, A: np.ndarray) -> tuple[tuple[int, ...], ...]:
+        key = A.tobytes()
+        out = self._level_cache.get(key)
+        if out is None:
+            from ..priority import PriorityMatrix
+
+            out = PriorityMatrix(self.stack.names, A).levels()
+            if len(self._level_cache) > 64:
+                self._level_cache.clear()
+            self._level_cache[key] = out
+        return out
+
+    def _cascade(
+        self,
+        p: QPProblem,
+        x0: np.ndarray,
+        blocks: Sequence[slice],
+        ns: int,
+        levels: tuple[tuple[int, ...], ...],
+        key: bytes,
+        start: float | None,
+    ) -> tuple[np.ndarray | None, Any]:
+        """One lexicographic cascade for one ordering (``levels``, top first).
+
+        Level ``k`` minimises the cost of its own tasks (their blocks of ``p``'s block-diagonal
+        objective, the weighted mode's factors inside the level) over every variable not yet
+        fixed, subject to all of ``p``'s constraints, with the levels above fixed at their
+        optimum; the levels below are free (weight ``LEXICOGRAPHIC_LOWER_WEIGHT``, which only
+        makes the level's problem strictly convex) and the joint-bound slacks keep their
+        weight relative to the level's. A level's own variables are then fixed: their
+        optimum is unique (each task's block is positive definite)."""
+        nx = p.nx
+        m = nx - ns
+        start = time.perf_counter() if start is None else start
+        x = np.array(x0, dtype=float)
+        fixed = np.zeros(nx, dtype=bool)
+        fixed[m:] = True  # the slacks are not a level's: each level gets its own (below)
+        slack = np.arange(m, nx)
+        last = None
+        prev: tuple[np.ndarray, np.ndarray] | None = None  # the help the level above asked of those below
+        for depth, level in enumerate(levels):
+            own = np.zeros(nx, dtype=bool)
+            for i in level:
+                own[blocks[i]] = True
+            low = ~fixed & ~own
+            io = np.flatnonzero(own)
+            Ho = p.H[np.ix_(io, io)]
+            Co = p.C[:, io]
+            # what the levels below can do, as the range of their columns: C_low x_low = U y
+            # (U orthonormal, y in the rows' units), with a cost that only makes the level's
+            # problem strictly convex: a unit of y costs LEXICOGRAPHIC_LOWER_WEIGHT times what
+            # the same effect on the rows costs through the level's own variables
+            U = np.zeros((p.n_in, 0))
+            if low.any() and p.n_in:
+                Uf, sv, _ = np.linalg.svd(p.C[:, low], full_matrices=False)
+                U = Uf[:, sv > 1e-9 * sv[0]] if sv.size and sv[0] > 0.0 else U
+            r = U.shape[1]
+            col2 = float(np.max(np.einsum("ij,ij->j", Co, Co), initial=0.0))
+            hmax = float(np.max(np.diagonal(Ho), initial=1.0))
+            eps = self.lexicographic_regularisation * hmax / max(col2, 1e-300)
+            nsub = io.size + r + ns
+            H = np.zeros((nsub, nsub))
+            H[: io.size, : io.size] = Ho
+            H[io.size : io.size + r, io.size : io.size + r] = eps * np.eye(r)
+            if ns:
+                H[io.size + r :, io.size + r :] = self._eye * (self.slack_weight * hmax)
+            gsub = np.zeros(nsub)
+            gsub[: io.size] = p.g[io]
+            Csub = np.hstack([Co, U, p.C[:, slack]])
+            done = fixed.copy()
+            done[m:] = False
+            shift = p.C[:, done] @ x[done] if done.any() else 0.0
+            lo, hi = p.l - shift, p.u - shift
+            if depth:
+                # the levels above left some rows exactly at their bound: a rounding error
+                # must not make this level's problem infeasible (the torque is clipped to
+                # its limits at the end)
+                lo = lo - 1e-9 * (1.0 + np.abs(p.l))
+                hi = hi + 1e-9 * (1.0 + np.abs(p.u))
+            sub = QPProblem(
+                H,
+                gsub,
+                Csub,
+                lo,
+                hi,
+                row_labels=p.row_labels,
+                var_labels=tuple(p.var_labels[k] for k in io)
+                + tuple(f"lower[{k}]" for k in range(r))
+                + tuple(p.var_labels[k] for k in slack)
+                if p.var_labels
+                else (),
+            )
+            guess = np.concatenate([x[io], np.zeros(r), x[slack]])
+            lkey = (key, depth)
+            solver = self.cascade_solver
+            # a new ordering (a transition begins) starts from the active set of the same
+            # level in the ordering solved last
+            xs, last = self._solve(sub, guess, key=lkey, start=start, solver=solver, guess_key=("level", depth))
+            if xs is None:
+                names = ", ".join(self.stack.names[i] for i in level)
+                why = f"level {depth + 1} of {len(levels)} ({names}): {last.reason or last.status}"
+                if prev is None:
+                    last.reason = why
+                    return None, last
+                # a lower level failed (a rounding error where the levels above left no room):
+                # the level above's answer stands, its help from below realised by least squares
+                cols, help_ = prev
+                x[cols] = np.linalg.lstsq(p.C[:, cols], help_, rcond=None)[0]
+                out = QPSolution(x, True, "solved (lexicographic, stopped)", last.solve_time, last.iterations)
+                out.reason = why
+                return x, out
+            x[io] = xs[: io.size]
+            x[slack] = xs[io.size + r :]
+            prev = (np.flatnonzero(low), U @ xs[io.size : io.size + r]) if r else None
+            fixed |= own
+        return x, last
+
     def _fail(self, sol: Any, commands: list[np.ndarray], inputs: CycleInputs) -> ControlResult:
-        message = f"{self.solver.name}: {sol.reason or sol.status}"
+        who = self.solver.name if self.priority_mode == "weighted" else f"lexicographic ({self.cascade_solver.name})"
+        message = f"{who}: {sol.reason or sol.status}"
         why = self.gravity_diagnosis(inputs.state.gravity)
         if why:
             message += f"; {why}"
@@ -616,11 +821,70 @@ class QPController(Controller):
 
     # ------------------------------------------------------------------ backends
     def _command(self, inputs: CycleInputs) -> ControlResult:
-        if self.formulation == "wrench":
-            return self._command_wrench(inputs)
-        return self._command_dynamics(inputs)
+        run = self._command_wrench if self.formulation == "wrench" else self._command_dynamics
+        if self.priority_mode == "weighted":
+            return run(inputs)
+        start = time.perf_counter()
+        vertices = self.stack.schedule.vertices_at(inputs.t)
+        if len(vertices) == 1:  # a hold: one cascade, on this cycle's own projectors
+            A = vertices[0][1]
+            return run(inputs, self._levels(A), A.tobytes(), start)
+        # a transition under way: each end's strict controller, on its own projectors,
+        # blended with the eq. 7 weights (see the class's documentation)
+        parts = []
+        for weight, A in vertices:
+            P = self.projector.compute_unchecked(inputs.jacobian, A)
+            res = run(replace(inputs, alpha=A, projectors=P), self._levels(A), A.tobytes(), start)
+            if res.fallback:
+                return res
+            parts.append((weight, res))
+        return self._blend(parts)
 
-    def _command_wrench(self, inputs: CycleInputs) -> ControlResult:
+    def _blend(self, parts: list[tuple[float, ControlResult]]) -> ControlResult:
+        """The convex combination of several strict controllers' results (the torque, the
+        predicted acceleration, the task commands and what the limits moved)."""
+        nt = len(self.stack)
+        tau = np.zeros(self.nv)
+        ddq = np.zeros(self.nv)
+        commands = [np.zeros(t.dim) for t in self.stack.tasks]
+        accs = [np.zeros(self.nv) for _ in range(nt)]
+        active: list[str] = []
+        solved: list[ControlResult] = []
+        for w, r in parts:
+            tau += w * r.tau
+            assert r.ddq is not None
+            ddq += w * r.ddq
+            for i, c in enumerate(r.task_commands):
+                commands[i] += w * c
+            for i, a in enumerate(r.task_accelerations or ()):
+                accs[i] += w * a
+            active += [a for a in r.active if a not in active]
+            if r.status != "unconstrained":
+                solved.append(r)
+        res = ControlResult(
+            tau,
+            status="ok" if solved else "unconstrained",
+            solve_time=sum(r.solve_time for _, r in parts),
+            iterations=sum(r.iterations for _, r in parts),
+            active=tuple(active),
+            task_commands=commands,
+            ddq=ddq,
+        )
+        src = solved[0]._dev_src if solved else None
+        if src is None:
+            res._dev_src = ("0", self._rows)
+        elif self.formulation == "wrench":
+            res._dev_src = ("w", self._rows, np.concatenate(commands), src[3])
+        else:
+            res.task_accelerations = accs
+            res._dev_src = ("y", self._rows, np.concatenate(accs), src[3], src[4], src[5])
+        if self.formulation == "dynamics" and src is None:
+            res.task_accelerations = accs
+        return res
+
+    def _command_wrench(
+        self, inputs: CycleInputs, levels: Any = None, key: bytes = b"", start: float | None = None
+    ) -> ControlResult:
         st, P, terms = inputs.state, inputs.projectors, inputs.terms
         tasks = self.stack.tasks
         rows = self._rows
@@ -661,7 +925,7 @@ class QPController(Controller):
         self._fill_rows(p.C, p.l, p.u, m, ns, bounds, (g, G), (a_free, K))
         x0 = np.zeros(nx)
         x0[:m] = w_star
-        x, solution = self._solve(p, x0)
+        x, solution = self._solve(p, x0) if levels is None else self._cascade(p, x0, rows, ns, levels, key, start)
         if x is None:
             return self._fail(solution, commands, inputs)
         w = x[:m]
@@ -749,7 +1013,9 @@ class QPController(Controller):
             out.append((Hi, -(JW @ b)))
         return out, commands
 
-    def _command_dynamics(self, inputs: CycleInputs) -> ControlResult:
+    def _command_dynamics(
+        self, inputs: CycleInputs, levels: Any = None, key: bytes = b"", start: float | None = None
+    ) -> ControlResult:
         st, P = inputs.state, inputs.projectors
         n = self.nv
         nt = len(self.stack)
@@ -789,7 +1055,11 @@ class QPController(Controller):
         self._fill_rows(p.C, p.l, p.u, ny, ns, bounds, (bias, Mt @ S), (self._zero_n, S))
         x0 = np.zeros(nx)
         x0[:ny] = y0
-        x, solution = self._solve(p, x0)
+        if levels is None:
+            x, solution = self._solve(p, x0)
+        else:
+            blocks = [slice(i * n, (i + 1) * n) for i in range(nt)]
+            x, solution = self._cascade(p, x0, blocks, ns, levels, key, start)
         if x is None:
             return self._fail(solution, commands, inputs)
         ddq = S @ x[:ny]

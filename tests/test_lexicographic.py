@@ -1,0 +1,161 @@
+"""The QP's lexicographic priority mode: strict levels under binding limits.
+
+What is checked: the levels of a priority matrix and the convex decomposition of a
+transition; that the mode is the weighted mode exactly when no limit binds (a hold); that
+its top level is the optimum of an independent QP that holds only the limits and the top
+task (built here from the model, solved by another solver); that the torque meets the
+limits and has no step where a transition begins or ends; the CLI switch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import gproj_qp as g
+from gproj_qp.cli import main
+from gproj_qp.priority import PriorityMatrix
+from gproj_qp.scenario import load_scenario
+from gproj_qp.simulation import Simulation
+from gproj_qp.transitions import PrioritySchedule
+
+NAMES = ("posture", "ee", "elbow")
+
+
+def test_levels_follow_the_strict_relations():
+    assert PriorityMatrix.from_order("ee > elbow > posture", names=NAMES).levels() == ((1,), (2,), (0,))
+    A = PriorityMatrix.from_spec(NAMES, "ee > posture", removed=["elbow"])
+    assert A.levels() == ((1,), (0,), (2,))  # the removed task comes last
+    free = PriorityMatrix.from_spec(NAMES, "ee > posture, elbow")  # elbow free of both
+    assert free.levels() == ((1, 2), (0,))
+    soft = PriorityMatrix.from_order("ee > elbow > posture", names=NAMES).with_soft("elbow", "ee", 0.4)
+    assert soft.levels() == ((1, 2), (0,))  # a soft pair shares a level
+
+
+def test_a_transition_is_a_convex_combination_of_its_ends():
+    s = PrioritySchedule(PriorityMatrix.from_order("posture > ee > elbow", names=NAMES))
+    s.add(PriorityMatrix.from_order("ee > elbow > posture", names=NAMES), 1.0, 2.0)
+    for t in (0.5, 1.0, 1.3, 1.999, 2.0, 3.0):
+        parts = s.vertices_at(t)
+        assert sum(w for w, _ in parts) == pytest.approx(1.0, abs=1e-15)
+        np.testing.assert_allclose(sum(w * A for w, A in parts), s.values_at(t), atol=1e-15)
+        assert len(parts) == (2 if 1.0 < t < 2.0 else 1)
+        for _, A in parts:  # every end is a strict matrix with levels
+            assert set(np.unique(A)) <= {0.0, 1.0}
+
+
+def test_lexicographic_is_the_weighted_mode_when_no_limit_binds():
+    sc = load_scenario("icra2015-static")
+    logs = {}
+    for mode in ("weighted", "lexicographic"):
+        ctrl = sc.controller("qp", priority_mode=mode, compiled_cycle=False)
+        logs[mode] = Simulation(ctrl).run(1.0).log  # the first hold: the limits are far
+    assert not logs["weighted"]["n_active"].any()
+    np.testing.assert_array_equal(logs["lexicographic"]["tau_cmd"], logs["weighted"]["tau_cmd"])
+
+
+@pytest.fixture(scope="module")
+def tight_runs():
+    """The tight-limits swap (ee goes on top at 5.0-5.3 s while the limits bind), both modes."""
+    sc = load_scenario("icra2015-tight-limits")
+    out = {}
+    for mode in ("weighted", "lexicographic"):
+        ctrl = sc.controller("qp", priority_mode=mode, compiled_cycle=False, solver_budget=None)
+        out[mode] = (ctrl, Simulation(ctrl).run(5.6).log)
+    return sc, out
+
+
+def test_the_torque_meets_the_limits_and_has_no_step_at_the_transition_ends(tight_runs):
+    _, runs = tight_runs
+    ctrl, log = runs["lexicographic"]
+    assert not log["fallback"].any()
+    assert np.max(np.abs(log["tau_cmd"]) - ctrl.tau_limit) <= 1e-9
+    t = log["t"]
+    assert (log["n_active"][(t > 5.0) & (t < 5.3)] > 0).any(), "the limits must bind during the swap"
+    step = np.abs(np.diff(log["tau_cmd"], axis=0)).max(axis=1)  # step[k]: from cycle k to k + 1
+    for edge in (5.0, 5.3):  # the cycles around where the blend starts and ends
+        k = int(np.searchsorted(t, edge))
+        around = step[k - 3 : k + 3]
+        assert around.max() < 0.2, f"torque step {around.max():.3g} N m at the transition's edge {edge} s"
+
+
+def _oracle_top_wrench(robot, ctrl, q, dq, task, t):
+    """The best wrench of the top task under the limits alone: an independent QP (quadprog
+    through qpsolvers) in (w, z), tau = g + J^T w + N z (N: the top task's null space, by
+    numpy's pinv), torque and joint bounds hard, cost ||w - w*|| in the acceleration metric."""
+    import qpsolvers
+
+    st = g.RobotState(robot)
+    st.update(q, dq)
+    tt = task.compute(st, t)
+    J = tt.jacobian
+    w_star = task.wrench(tt)
+    n = robot.nv
+    Mt = st.mass_matrix + ctrl.dt * np.diag(robot.damping)
+    Minv = np.linalg.inv(Mt)
+    T = J @ Minv @ J.T
+    W = T + 1e-3 * np.trace(T) / J.shape[0] * np.eye(J.shape[0])
+    N = np.eye(n) - np.linalg.pinv(J) @ J
+    B = np.hstack([J.T, N])  # tau - g = B [w; z]
+    m = J.shape[0]
+    H = np.zeros((m + n, m + n))
+    H[:m, :m] = W
+    H[m:, m:] = 1e-12 * np.eye(n)
+    f = np.concatenate([-W @ w_star, np.zeros(n)])
+    bias = st.nonlinear_effects + robot.damping * dq
+    lo, hi = ctrl.joint_bounds.acceleration_bounds(q, dq)
+    K = Minv @ B  # ddq = Minv (g + B x - bias)
+    a0 = Minv @ (st.gravity - bias)
+    lim = ctrl.tau_limit
+    G = np.vstack([B, -B, K, -K])
+    h = np.concatenate([lim - st.gravity, lim + st.gravity, hi - a0, a0 - lo])
+    x = qpsolvers.solve_qp(H, f, G, h, solver="quadprog")
+    return None if x is None else x[:m], w_star
+
+
+def test_the_top_level_is_the_optimum_of_an_independent_qp(tight_runs, robot):
+    """In the hold after the swap's end matrix (ee > elbow > posture) the top task ee gets what
+    an independent QP with only the limits and ee gives it, at states where the limits bind."""
+    sc, runs = tight_runs
+    _, log = runs["weighted"]
+    t = log["t"]
+    final = sc.stack.build_matrix("ee > elbow > posture")
+    stack = g.TaskStack([sc.stack.task(n) for n in sc.stack.names], priority=final)
+    lex = g.make_controller(
+        "qp", robot, stack, priority_mode="lexicographic", solver_budget=None, torque_limit_scale=0.2
+    )
+    wtd = g.make_controller("qp", robot, stack, solver_budget=None, torque_limit_scale=0.2, compiled_cycle=False)
+    ee = stack.task("ee")
+    k_ee = stack.index("ee")
+    checked = worse = 0
+    for k in np.flatnonzero((t > 5.0) & (t < 5.5))[::10]:
+        q, dq, tk = log["q"][k], log["dq"][k], float(t[k])
+        r = lex.compute(q, dq, tk)
+        assert not r.fallback
+        if not r.active:
+            continue
+        w_oracle, w_star = _oracle_top_wrench(robot, lex, q, dq, ee, tk)
+        if w_oracle is None:
+            continue
+        w_lex = r.task_commands[k_ee]
+        scale = 1.0 + np.linalg.norm(w_star)
+        assert np.linalg.norm(w_lex - w_oracle) <= 1e-5 * scale, (tk, w_lex, w_oracle, w_star)
+        w_wtd = wtd.compute(q, dq, tk).task_commands[k_ee]
+        worse += np.linalg.norm(w_wtd - w_oracle) > 1e-3 * scale
+        checked += 1
+    assert checked >= 5, f"only {checked} states with binding limits were checked"
+    assert worse >= 1, "the weighted mode should give the top task less than its best at some state"
+
+
+def test_the_priority_mode_is_a_cli_and_scenario_option(tmp_path, capsys):
+    assert main(["run", "icra2015-static", "--priority-mode", "lexicographic", "--duration", "0.05",
+                 "--out", str(tmp_path / "r"), "--no-figures"]) == 0  # fmt: skip
+    import json
+
+    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert m["backend"] == "qp" and m["priority_mode"] == "lexicographic"
+    assert "selects the QP backend" in capsys.readouterr().err
+    sc = load_scenario("icra2015-tight-limits-lexicographic")
+    assert sc.controller("qp").priority_mode == "lexicographic"
+    with pytest.raises(g.GprojError, match="priority mode"):
+        sc.controller("qp", priority_mode="strict")
