@@ -231,6 +231,39 @@ def core_rows(states, binding, *, reference_cycles: int = 1000) -> list[dict[str
     return out
 
 
+def lexicographic_rows(binding, *, cycles: int = 600) -> list[dict[str, Any]]:
+    """The lexicographic priority mode's cost on the states where a limit binds (the
+    tight-limits run), against the weighted mode on the same states: per cycle median and
+    p99, QP solves per cycle (a cascade solves one QP per strict level, two cascades during a
+    transition), in the Python path (the cascade has no compiled path) and, for the weighted
+    mode, the compiled cycle too."""
+    tight = load_scenario("icra2015-tight-limits")
+    sts = binding[:cycles]
+    out = []
+    for form in ("wrench", "dynamics"):
+        for mode, extra in (
+            ("weighted (compiled)", {}),
+            ("weighted (Python)", {"compiled_cycle": False}),
+            ("lexicographic (Python)", {"priority_mode": "lexicographic"}),
+        ):
+            ctrl = tight.controller("qp", formulation=form, solver_budget=None, **extra)
+            for q, dq, t in sts[:20]:
+                ctrl.compute(q, dq, t)
+            solves0, cycles0 = ctrl.solves, ctrl.cycles
+            us = _time_cycles(ctrl.compute, sts)
+            out.append(
+                {
+                    "formulation": form,
+                    "mode": mode,
+                    "cycles": len(sts),
+                    **_stats(us),
+                    "solves_per_cycle": (ctrl.solves - solves0) / max(ctrl.cycles - cycles0, 1),
+                    "compiled_cycle": ctrl.compiled_cycle,
+                }
+            )
+    return out
+
+
 def stage_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray, float]]) -> list[dict[str, Any]]:
     """Median time of each stage of ``ctrl``'s cycle over ``states`` (where the time goes).
 
@@ -364,7 +397,9 @@ def run_benchmark(
         "soft": [s for s in states if sc.stack.schedule.in_transition(s[2])],
     }
     record: dict[str, Any] = {"machine": machine_info(), "cycles": len(states), "rows": []}
-    record["core"] = core_rows(states, _binding_states(min(cycles, 2000)))
+    binding = _binding_states(min(cycles, 2000))
+    record["core"] = core_rows(states, binding)
+    record["lexicographic"] = lexicographic_rows(binding, cycles=min(cycles, 600))
     if humanoid:
         record["humanoid"] = humanoid_rows(min(cycles, 1000))
 
@@ -498,6 +533,18 @@ def format_table(record: dict[str, Any]) -> str:
                 f"  {r['case']:<40} {r['controller']:<12} {c['median_us']:>12.1f} / {c['p99_us']:<10.1f} "
                 f"{ref['median_us']:>12.1f} / {ref['p99_us']:<11.1f} {r['ratio']:>6.1f}x "
                 f"{r['target_us']:>5.0f} us {mark}"
+            )
+        lines.append("")
+    if record.get("lexicographic"):
+        lines += [
+            "priority modes on the states where a limit binds (tight-limits run; QP solves per cycle: one per strict "
+            "level in a cascade, two cascades in a transition):",
+            f"  {'formulation':<12} {'mode':<24} {'median/p99 [us]':>20} {'solves/cycle':>13}",
+        ]
+        for r in record["lexicographic"]:
+            lines.append(
+                f"  {r['formulation']:<12} {r['mode']:<24} {r['median_us']:>9.1f} / {r['p99_us']:<8.1f} "
+                f"{r['solves_per_cycle']:>13.2f}"
             )
         lines.append("")
     if record.get("humanoid"):

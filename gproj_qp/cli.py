@@ -97,6 +97,18 @@ def _print_outcome(outcome) -> None:
     ]
     if moved:
         print("    the limits moved " + ", ".join(moved))
+    active = m.get("active_constraints") or {}
+    if active:
+        parts = []
+        for name, a in list(active.items())[:4]:
+            paid = [f"{task} {n}" for task, n in (a.get("tasks_moved") or {}).items() if n]
+            parts.append(
+                f"{name} in {a['cycles']} cycles ({a['first_t']:.3f}-{a['last_t']:.3f} s"
+                + (f"; moved: {', '.join(paid)}" if paid else "")
+                + ")"
+            )
+        more = f" and {len(active) - 4} more" if len(active) > 4 else ""
+        print("    active constraints: " + "; ".join(parts) + more)
     sup = m.get("support")
     if sup:
         load = sup["double_support_load_ratio"]

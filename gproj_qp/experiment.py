@@ -88,6 +88,7 @@ def scenario_metrics(
         v_max=scenario.robot.v_max,
         dt=1.0 / scenario.control_rate,
         info=info,
+        constraint_labels=controller.constraint_labels,
     )
     if support is not None:
         out["support"] = support
@@ -293,6 +294,7 @@ def run_scenario(
 
 def write_figures(scenario: Scenario, log: dict[str, np.ndarray], ctrl: Any, folder: Path, *, label: str) -> list[Path]:
     data = run_data(scenario, log, label, ctrl.tau_limit)
+    data.constraint_labels = ctrl.constraint_labels
     title = f"{scenario.name}: {label}"
     out = [
         plot_priorities_errors([data], folder / "priorities_errors.png", title=title),

@@ -47,6 +47,7 @@ class RunData:
     transitions: Sequence[tuple[float, float]] = ()
     holds: Sequence[tuple[str, float, float]] = ()
     contact_names: Sequence[str] = ()  # a floating-base robot's contacts (their activations are logged)
+    constraint_labels: Sequence[str] = ()  # the QP's constraint rows (the log's "active" columns)
 
     @property
     def t(self) -> np.ndarray:
@@ -332,8 +333,19 @@ def plot_task_deviation(run: RunData, path: str | Path, *, title: str = "") -> P
     n_active = np.asarray(log["n_active"], dtype=float).ravel()
     n_active = np.where(np.isfinite(n_active), n_active, 0.0)
     moved_any = np.flatnonzero(np.nanmax(np.where(np.isfinite(dev), dev, 1e9), axis=1) > 0.01)
+    rows_on: list[tuple[int, str]] = []  # (column, label) of the rows ever active
+    act = None
+    if "active" in log and run.constraint_labels:
+        act = np.asarray(log["active"], dtype=float).reshape(t.size, -1)
+        rows_on = [(k, lbl) for k, lbl in enumerate(run.constraint_labels) if np.any(np.abs(act[:, k]) > 0)]
+    n_rows = 3 if rows_on else 2
+    ratios = [3.0, 1.0] + ([max(1.2, 0.28 * len(rows_on))] if rows_on else [])
     fig, axes = plt.subplots(
-        2, 2, figsize=(13, 5.4), sharex="col", gridspec_kw={"height_ratios": [3.0, 1.0], "width_ratios": [1.6, 1.0]}
+        n_rows,
+        2,
+        figsize=(13, 5.4 + (0.22 * len(rows_on) + 0.6 if rows_on else 0.0)),
+        sharex="col",
+        gridspec_kw={"height_ratios": ratios, "width_ratios": [1.6, 1.0]},
     )
     colors = _task_colors(run.task_names)
     fin = dev[np.isfinite(dev)]
@@ -361,9 +373,26 @@ def plot_task_deviation(run: RunData, path: str | Path, *, title: str = "") -> P
         _shade(axn, run)
         axn.grid(alpha=0.3)
         axn.set_xlim(lo, hi)
-        axn.set_xlabel("time [s]" + ("" if col == 0 else " (zoom on the moved cycles)"))
+        last = axn
+        if rows_on and act is not None:
+            axa = axes[2][col]
+            for y, (k, _) in enumerate(rows_on):
+                for side, color in ((-1.0, "tab:blue"), (1.0, "tab:red")):
+                    on = act[:, k] == side
+                    if on.any():
+                        axa.plot(t[on], np.full(int(on.sum()), y), "|", ms=6, color=color)
+            axa.set_yticks(range(len(rows_on)))
+            axa.set_yticklabels([lbl for _, lbl in rows_on] if col == 0 else [], fontsize=7)
+            axa.set_ylim(-0.7, len(rows_on) - 0.3)
+            _shade(axa, run)
+            axa.grid(alpha=0.3, axis="x")
+            axa.set_xlim(lo, hi)
+            last = axa
+        last.set_xlabel("time [s]" + ("" if col == 0 else " (zoom on the moved cycles)"))
     axes[0][0].set_ylabel("|command change| /\n|unconstrained command|", fontsize=8)
     axes[1][0].set_ylabel("active\nconstraint rows", fontsize=8)
+    if rows_on:
+        axes[2][0].set_ylabel("which row\n(red: at its upper bound,\nblue: at its lower)", fontsize=7)
     handles, _ = axes[0][0].get_legend_handles_labels()
     axes[0][0].legend(handles=[*handles, _transition_patch()], fontsize=7, loc="upper left", ncol=2)
     fig.suptitle(title or "which task paid for the limits", fontsize=10)

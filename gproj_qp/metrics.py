@@ -79,6 +79,7 @@ def compute_metrics(
     dt: float,
     info: Mapping[str, Any],
     settle_window: float = 1.0,
+    constraint_labels: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Metrics of a run log; ``phases`` are (label, hold start, hold end) [s]."""
     t = np.asarray(log["t"])
@@ -126,7 +127,35 @@ def compute_metrics(
     out["unconstrained_fraction"] = float(np.nanmean(log["unconstrained"])) if t.size else float("nan")
     if "task_dev" in log and t.size:
         out["task_deviation"] = task_deviation_summary(log, task_names)
+    if "active" in log and constraint_labels and t.size:
+        out["active_constraints"] = active_constraint_summary(log, constraint_labels, task_names)
     return out
+
+
+def active_constraint_summary(
+    log: Mapping[str, np.ndarray], labels: Sequence[str], task_names: Sequence[str]
+) -> dict[str, Any]:
+    """Per constraint row and side that was ever active (``"tau[j2]<="``): the cycles it was
+    active, the first and last time [s], and per task the cycles in which the QP moved that
+    task by more than 1 % while the row was active (who paid for it)."""
+    t = np.asarray(log["t"])
+    act = np.asarray(log["active"], dtype=float).reshape(t.size, -1)
+    dev = np.asarray(log["task_dev"], dtype=float).reshape(t.size, -1) if "task_dev" in log else None
+    out: dict[str, Any] = {}
+    for k, name in enumerate(labels):
+        for side, suffix in ((-1.0, ">="), (1.0, "<=")):
+            on = act[:, k] == side
+            n = int(np.count_nonzero(on))
+            if not n:
+                continue
+            idx = np.flatnonzero(on)
+            entry: dict[str, Any] = {"cycles": n, "first_t": float(t[idx[0]]), "last_t": float(t[idx[-1]])}
+            if dev is not None:
+                entry["tasks_moved"] = {
+                    task: int(np.count_nonzero(dev[on, j] > MOVED)) for j, task in enumerate(task_names)
+                }
+            out[name + suffix] = entry
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]["cycles"]))
 
 
 #: a task counts as moved by the QP in a cycle when its command changed by more than this

@@ -122,9 +122,15 @@ class PlantMismatch:
 def log_columns(controller: Controller) -> dict[str, tuple[int, str]]:
     """The log's columns for a controller's robot and stack."""
     r = controller.robot
-    return columns_for(
+    cols = columns_for(
         r.nv, len(controller.stack), controller.stack.dim, nq=r.nq, n_act=r.n_joints, nc=len(controller.stack.contacts)
     )
+    labels = controller.constraint_labels
+    if labels:
+        # per constraint row (controller.constraint_labels, in the schema's meta): -1 at its
+        # lower bound, 1 at its upper bound, 0 free (NaN: no QP decided the cycle)
+        cols["active"] = (len(labels), "side")
+    return cols
 
 
 def log_bytes_per_second(robot: Any, nt: int, m: int, control_rate: float, nc: int = 0) -> float:
@@ -185,8 +191,10 @@ class FaultSummary:
         self.by_status: dict[str, dict[str, Any]] = {}
         self.gravity: dict[str, dict[str, float]] = {}
 
-    def add(self, t: float, res: ControlResult) -> None:
+    def add(self, t: float, res: ControlResult) -> bool:
+        """Count a failed cycle; True if it is the first of its status in the run."""
         entry = self.by_status.get(res.status)
+        first = entry is None
         if entry is None:
             entry = self.by_status[res.status] = {"cycles": 0, "first_t": t, "first_message": res.message}
         entry["cycles"] += 1
@@ -194,6 +202,7 @@ class FaultSummary:
             g = self.gravity.setdefault(joint, {"cycles": 0, "max_needed": 0.0, "limit": limit})
             g["cycles"] += 1
             g["max_needed"] = max(g["max_needed"], need)
+        return first
 
     @property
     def cycles(self) -> int:
@@ -206,6 +215,7 @@ class FaultSummary:
         """One line per kind of failure and per joint that cannot hold gravity."""
         out = [
             f"{e['cycles']} cycles {status} (first at t = {e['first_t']:.3f} s: {e['first_message']})"
+            + (f"; there, {e['conflict']}" if e.get("conflict") else "")
             for status, e in self.by_status.items()
         ]
         out += [
@@ -414,6 +424,7 @@ class Simulation:
         self.control_dt = k * self.plant.opt.timestep
         self._rng = np.random.default_rng(self.mismatch.seed)
         self.faults = FaultSummary()  #: of the last (or current) run
+        self._active_index: dict[str, int] | None = None  # constraint row by name (the log's "active")
         self.limits = self._new_limits()  #: of the last (or current) run
         self.reset()
 
@@ -505,6 +516,10 @@ class Simulation:
         duration = as_float(duration, "duration", low=0.0, low_open=True)
         ctrl = self.controller
         writer: RunLogWriter | None = None
+        labels = ctrl.constraint_labels
+        self._active_index = {name: k for k, name in enumerate(labels)} if labels else None
+        if labels:
+            meta = {**(meta or {}), "active_labels": list(labels)}
         if log:
             cols = log_columns(ctrl)
             if out is not None:
@@ -549,7 +564,14 @@ class Simulation:
                 row = self._log_cycle(writer, t, tau, res) if writer is not None else None
                 if res.fallback:
                     fallbacks += 1
-                    self.faults.add(t, res)
+                    first = self.faults.add(t, res)
+                    if first and res.status.startswith("qp failed") and hasattr(ctrl, "explain_infeasible"):
+                        # once per kind of failure and run: if the constraints conflict, the
+                        # smallest set of them that does (a diagnosis outside the control
+                        # cycle, tens of milliseconds; '' when they can all hold)
+                        why = ctrl.explain_infeasible(q_meas, dq_meas, t)
+                        if why:
+                            self.faults.by_status[res.status]["conflict"] = why
                 for _k in range(self.steps_per_cycle):
                     mujoco.mj_step(m, d)
                 limits.check(t, tau, d.qvel[self.robot.joint_v_index])
@@ -617,6 +639,14 @@ class Simulation:
         writer.set(row, "fallback", float(res.fallback))
         writer.set(row, "unconstrained", float(res.status == "unconstrained"))
         writer.set(row, "n_active", res.n_active)
+        if self._active_index is not None and not res.fallback:
+            base = writer.offsets["active"].start
+            row[base : base + len(self._active_index)] = 0.0
+            if res.n_active:
+                for label in res.active:
+                    k = self._active_index.get(label[:-2])
+                    if k is not None:
+                        row[base + k] = -1.0 if label.endswith(">=") else 1.0
         dev = res.task_deviation
         if dev is not None:
             writer.set(row, "task_dev", dev[:, 1])

@@ -148,3 +148,17 @@ def test_the_humanoid_cycle_is_timed_with_its_solve(record):
         assert r["cycles"] >= 100 and r["failed_cycles"] == 0 and r["qp_variables"] > 50
         assert 0.0 < r["solve"]["median_us"] < r["cycle"]["median_us"] <= r["cycle"]["p99_us"]
     assert "humanoid's whole-body cycle" in bench.format_table(record)
+
+
+def test_the_priority_modes_are_timed_on_binding_states(record):
+    rows = record["lexicographic"]
+    assert {(r["formulation"], r["mode"]) for r in rows} == {
+        (f, m)
+        for f in ("wrench", "dynamics")
+        for m in ("weighted (compiled)", "weighted (Python)", "lexicographic (Python)")
+    }
+    for r in rows:
+        assert r["cycles"] > 0 and 0.0 < r["median_us"] <= r["p99_us"]
+        # binding states: every mode solves; a cascade solves one QP per strict level (3 here)
+        assert r["solves_per_cycle"] > (1.5 if r["mode"].startswith("lexicographic") else 0.0), r
+    assert "priority modes on the states where a limit binds" in bench.format_table(record)

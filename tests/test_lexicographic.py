@@ -159,3 +159,57 @@ def test_the_priority_mode_is_a_cli_and_scenario_option(tmp_path, capsys):
     assert sc.controller("qp").priority_mode == "lexicographic"
     with pytest.raises(g.GprojError, match="priority mode"):
         sc.controller("qp", priority_mode="strict")
+
+
+def test_the_log_metrics_and_summary_name_the_active_constraints(tmp_path, capsys):
+    """The run log keeps which constraint row was active at which bound, metrics.json who
+    paid for each, the summary says it, and task_deviation.png draws the rows."""
+    import json
+
+    out = tmp_path / "r"
+    assert main(["run", "icra2015-tight-limits", "--backend", "qp", "--duration", "17.7", "--out", str(out)]) == 0
+    from gproj_qp.runlog import load_log
+
+    log = load_log(out)
+    schema = json.loads((out / "log_schema.json").read_text())
+    labels = schema["meta"]["active_labels"]
+    assert labels[:7] == [f"tau[j{k}]" for k in range(1, 8)] and len(labels) == log["active"].shape[1] == 14
+    j2 = labels.index("tau[j2]")
+    on = log["active"][:, j2] == 1.0
+    assert on.sum() > 100 and np.all((log["t"][on] > 17.3) & (log["t"][on] < 17.7))
+    np.testing.assert_array_equal(np.abs(log["active"]).sum(axis=1)[~log["fallback"].astype(bool)],
+                                  log["n_active"][~log["fallback"].astype(bool)])  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text())
+    entry = m["active_constraints"]["tau[j2]<="]
+    assert entry["cycles"] == int(on.sum()) and entry["tasks_moved"]["ee"] > 0 and entry["tasks_moved"]["posture"] == 0
+    assert "active constraints: tau[j2]<= in" in capsys.readouterr().out
+    assert (out / "task_deviation.png").exists()
+
+
+def test_an_infeasible_problem_names_the_smallest_conflicting_set(robot):
+    from gproj_qp.controllers.qp_controller import LinearConstraint
+    from gproj_qp.controllers.qp_problem import QPProblem, conflicting_set
+
+    # rows: x0 >= 1, x0 + x1 <= 0, x1 >= 0 (these three conflict), x1 <= 5 (not part of it)
+    C = np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 1.0]])
+    p = QPProblem(
+        np.eye(2), np.zeros(2), C, np.array([1.0, -np.inf, 0.0, -np.inf]), np.array([np.inf, 0.0, np.inf, 5.0])
+    )
+    assert sorted(conflicting_set(p)) == [(0, -1), (1, 1), (2, -1)]
+    p.u[1] = 2.0  # now they can hold
+    assert conflicting_set(p) is None
+
+    sc = load_scenario("icra2015-static")
+    impossible = LinearConstraint.make("impossible", "tau", np.eye(1, 7), 2 * robot.tau_max[0], np.inf, 7)
+    ctrl = sc.controller("qp", constraints=[impossible])
+    res = sc.simulation(ctrl).run(0.02)
+    ((status, entry),) = res.faults["by_status"].items()
+    assert status.startswith("qp failed")
+    why = entry["conflict"]
+    assert why.startswith("2 constraint(s) cannot hold together")
+    assert "tau[j1] <= +176 N m" in why and "user constraint impossible[0] >= 352 N m" in why
+    counters = (ctrl.cycles, ctrl.solves, ctrl.fallbacks)
+    assert ctrl.explain_infeasible(robot.q0, np.zeros(7), 0.5) == why
+    assert (ctrl.cycles, ctrl.solves, ctrl.fallbacks) == counters  # a diagnosis leaves no trace
+    fine = sc.controller("qp")
+    assert fine.explain_infeasible(robot.q0, np.zeros(7), 0.5) == ""

@@ -597,6 +597,12 @@ class Controller(ABC):
         P = self.projector.compute_unchecked(J, alpha, out=self._P)
         return CycleInputs(st, t, alpha, terms, J, P)
 
+    @property
+    def constraint_labels(self) -> tuple[str, ...]:
+        """The names of the constraint rows a QP backend may report active
+        (``ControlResult.active`` holds them with ``>=`` or ``<=``); none here."""
+        return ()
+
     @abstractmethod
     def _command(self, inputs: CycleInputs) -> ControlResult:
         """Turn the cycle's inputs into a torque."""

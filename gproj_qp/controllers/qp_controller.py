@@ -101,7 +101,7 @@ from ..projector import hierarchy_rank
 from ..validation import as_float, as_matrix, as_vector, readonly
 from .base import Controller, ControlResult, CycleInputs
 from .joint_limits import JointLimitBounds
-from .qp_problem import QPProblem, QPSolution, active_rows_of, active_set_solve, elastic_check
+from .qp_problem import QPProblem, QPSolution, active_rows_of, active_set_solve, conflicting_set, elastic_check
 from .solvers import ProxQPSolver, QPSolver, make_solver
 
 _SOLVER_FAILED = -4  # the core's code for a failed solve (gproj_qp._core.SOLVER_FAILED)
@@ -355,6 +355,7 @@ class QPController(Controller):
         )
         self.joint_names = robot.joint_names
         self.last_problem: QPProblem | None = None
+        self._infeasible_problem: QPProblem | None = None
         self.solves = 0
         self._warm: dict[Any, np.ndarray] = {}  # the last solve's active set, per problem (cascade levels)
         self._eye = np.eye(n)
@@ -468,6 +469,67 @@ class QPController(Controller):
         lo = [f"{labels[k]}>=" for k in np.flatnonzero((flags == -1) | (flags == 2))]
         hi = [f"{labels[k]}<=" for k in np.flatnonzero(flags >= 1)]
         return tuple(lo + hi)
+
+    def explain_infeasible(self, q: Any, dq: Any, t: float) -> str:
+        """Why the QP at state ``(q, dq)`` and time ``t`` [s] has no solution: the smallest set
+        of its constraints that cannot hold together (:func:`~gproj_qp.controllers.qp_problem.conflicting_set`),
+        in a sentence naming each constraint, its bound and what can be changed; '' if the
+        constraints can hold there. A diagnosis, outside the control loop: it rebuilds the
+        cycle's problem in the Python path (tens of milliseconds) and leaves the controller's
+        counters, warm starts and the stack's clock as they were."""
+        q = as_vector(q, self.robot.nq, "q")
+        dq = as_vector(dq, self.nv, "dq")
+        t = as_float(t, "t [s]")
+        saved = (self.solves, self.cycles, self.fallbacks, self.stack._clock, dict(self._warm), self._solver_budget)
+        self._infeasible_problem = None
+        skip = self.skip_solve_when_feasible
+        try:
+            self.solver_budget = None
+            self._skip_solve = False
+            self._python_cycle(q, dq, t)
+            problem = self._infeasible_problem
+        finally:
+            self.solves, self.cycles, self.fallbacks, self.stack._clock, self._warm, budget = saved
+            self.solver_budget = budget
+            self._skip_solve = skip
+            self._infeasible_problem = None
+        if problem is None:
+            return ""
+        rows = conflicting_set(problem)
+        if not rows:
+            return ""
+        labels = problem.row_labels or tuple(f"row{k}" for k in range(problem.n_in))
+        parts = [self._row_text(labels[k], side) for k, side in rows]
+        return f"{len(rows)} constraint(s) cannot hold together (drop any one and the others can): " + "; ".join(parts)
+
+    def _row_text(self, label: str, side: int) -> str:
+        """A constraint row and one of its bounds, in words a user can act on."""
+        bound = ">=" if side < 0 else "<="
+        name, _, rest = label.partition("[")
+        key = rest.rstrip("]")
+        if name == "tau" and key in self.joint_names:
+            j = self.joint_names.index(key)
+            lim = float(self.tau_limit[j])
+            return f"tau[{key}] {bound} {-lim if side < 0 else lim:+.4g} N m (its torque limit; torque_limit_scale)"
+        if name == "ddq" and key in self.joint_names:
+            return (
+                f"ddq[{key}] {bound} its viable bound (the joint's position and velocity limits, as the acceleration "
+                "that can still stop it: joint_deceleration, joint_limit_margin)"
+            )
+        for c in self.constraints:
+            if name == c.name:
+                k = int(key)
+                value = float(c.lower[k] if side < 0 else c.upper[k])
+                unit = "N m" if c.on == "tau" else "rad/s^2"
+                return f"user constraint {label} {bound} {value:.4g} {unit} (on {c.on})"
+        return f"{label} {bound}"
+
+    @property
+    def constraint_labels(self) -> tuple[str, ...]:
+        """The QP's constraint rows: ``tau[j]`` (torque limits), ``ddq[j]`` (the joint's
+        position and velocity limits as viable bounds on its acceleration), then the user
+        constraints' rows ``name[k]``."""
+        return self._labels(self.torque_limits, self.joint_bounds is not None)
 
     def describe(self) -> str:
         return (
@@ -643,11 +705,14 @@ class QPController(Controller):
         if sol.x is None and sol.failure != "infeasible" and time_for_check:
             infeasible, violation = elastic_check(problem, deadline=deadline)
             if infeasible:
+                self._infeasible_problem = problem
                 labels = problem.row_labels or tuple(f"row{k}" for k in range(problem.n_in))
                 rows = [f"{labels[k]} (off by {violation[k]:+.3g})" for k in np.flatnonzero(violation)]
                 sol.failure = "infeasible"
                 sol.reason = "the constraints cannot all hold: " + ", ".join(rows)
             sol.extras["elastic_check"] = infeasible
+        if sol.x is None and sol.failure == "infeasible":
+            self._infeasible_problem = problem
         self._warm.pop(key, None)
         if sol.x is not None:
             # the exact optimum of the active set it found

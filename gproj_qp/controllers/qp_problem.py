@@ -17,7 +17,15 @@ import numpy as np
 
 from ..errors import ShapeError
 
-__all__ = ["QPProblem", "QPSolution", "active_rows_of", "active_set_solve", "elastic_check", "polish"]
+__all__ = [
+    "QPProblem",
+    "QPSolution",
+    "active_rows_of",
+    "active_set_solve",
+    "conflicting_set",
+    "elastic_check",
+    "polish",
+]
 
 
 @dataclass
@@ -289,3 +297,38 @@ def elastic_check(
     bound = np.maximum(np.where(np.isfinite(ln), np.abs(ln), 0.0), np.where(np.isfinite(un), np.abs(un), 0.0))
     bad = np.abs(sv) > 1e-6 * (1.0 + bound)
     return bool(np.any(bad)), np.where(bad, sv * scale, 0.0)
+
+
+def conflicting_set(problem: QPProblem, *, max_iter: int = 400) -> list[tuple[int, int]] | None:
+    """A smallest set of constraint rows of ``problem`` that cannot hold together (an
+    irreducible infeasible subset: drop any one of them and the others can hold), as
+    ``[(row, side), ...]`` with ``side`` -1 for the row's lower bound, 1 for its upper; None
+    when the constraints can all hold (or the check does not converge).
+
+    The deletion filter: starting from every row with a finite bound, each row is dropped
+    for good when the rows left still conflict (:func:`elastic_check` decides). It costs one
+    elastic check per row: for a diagnosis after a failure, not inside a control cycle.
+    """
+    rows = [k for k in range(problem.n_in) if np.isfinite(problem.l[k]) or np.isfinite(problem.u[k])]
+
+    def check(sel: list[int]) -> tuple[bool | None, np.ndarray]:
+        sub = QPProblem(np.eye(problem.nx), np.zeros(problem.nx), problem.C[sel], problem.l[sel], problem.u[sel])
+        return elastic_check(sub, max_iter=max_iter)
+
+    infeasible, _ = check(rows)
+    if not infeasible:
+        return None
+    keep = list(rows)
+    for r in rows:
+        trial = [k for k in keep if k != r]
+        if trial and check(trial)[0]:
+            keep = trial
+    infeasible, violation = check(keep)
+    if not infeasible:  # pragma: no cover - the filter only keeps conflicting sets
+        return None
+    out = []
+    for k in keep:
+        v = violation[keep.index(k)]
+        side = (-1 if v > 0.0 else 1) if v != 0.0 else (1 if np.isfinite(problem.u[k]) else -1)
+        out.append((k, side))
+    return out
