@@ -230,6 +230,20 @@ class PrioritySchedule:
     def at(self, t: float) -> PriorityMatrix:
         return PriorityMatrix(self.names, self.values_at(t))
 
+    def drop_after(self, t: float) -> int:
+        """Cancel the transitions that start after ``t`` [s] (those under way or ended stay):
+        a live change then takes over from a script. Returns how many were cancelled."""
+        keep = [tr for tr in self.transitions if tr.t1 <= t]
+        dropped = len(self.transitions) - len(keep)
+        if dropped:
+            self.transitions, self._masks, self._deltas = [], [], []
+            self._final = self.initial
+            self._starts, self._ends_max = [], []
+            self._hold_cache.clear()
+            for tr in keep:
+                self.add(tr.end, tr.t1, tr.t2, label=tr.label)
+        return dropped
+
     def vertices_at(self, t: float) -> list[tuple[float, np.ndarray]]:
         """The matrix at ``t`` as a convex combination of the ends of the transitions under
         way: ``[(weight, matrix), ...]`` with weights summing to 1 and ``sum weight *

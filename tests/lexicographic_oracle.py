@@ -71,3 +71,60 @@ def lexicographic_solution(
         cons.append(f)
         ubg.append(f_star + slack)
     return x0, values
+
+
+def best_level_wrench(robot, ctrl, stack, q, dq, t, order, fixed):
+    """The best wrench of task ``order[k]`` (``k = len(fixed)``) under the limits alone, the
+    tasks above it holding the wrenches ``fixed`` (name -> w): an independent QP (quadprog
+    through qpsolvers) built here from the model, in ``(w, z)`` with
+    ``tau = g + sum_above P_j J_j^T w_j + P_k J_k^T w + N_k z`` (classical projectors by
+    numpy's pinv: ``P_k`` onto the null space of the tasks above, ``N_k`` of those and the
+    task), torque limits and the controller's joint bounds (``JointLimitBounds``) hard,
+    cost ``||w - w*||`` in the acceleration metric (``(P_k J_k^T)^T M~^-1 (P_k J_k^T)`` plus
+    1e-3 of its mean eigenvalue without the projector, as the wrench formulation defines
+    it). Returns ``(w, w*)``, or ``(None, w*)`` if the QP has no solution."""
+    import qpsolvers
+
+    from gproj_qp import RobotState
+
+    st = RobotState(robot)
+    st.update(q, dq)
+    terms = {name: stack.task(name).compute(st, t) for name in order}
+    n = robot.nv
+    k = len(fixed)
+    name = order[k]
+    J = terms[name].jacobian
+    w_star = stack.task(name).wrench(terms[name])
+
+    def null(rows):
+        if not rows:
+            return np.eye(n)
+        A = np.vstack([terms[r].jacobian for r in rows])
+        return np.eye(n) - np.linalg.pinv(A, rcond=1e-10) @ A
+
+    tau_fixed = st.gravity.copy()
+    for j, other in enumerate(order[:k]):
+        tau_fixed += null(order[:j]) @ terms[other].jacobian.T @ fixed[other]
+    Pk = null(order[:k])
+    Nk = null(order[: k + 1])
+    Mt = st.mass_matrix + ctrl.dt * np.diag(robot.damping)
+    Minv = np.linalg.inv(Mt)
+    G = Pk @ J.T
+    T = G.T @ Minv @ G
+    ref = np.trace(J @ Minv @ J.T) / J.shape[0]
+    W = 0.5 * (T + T.T) + 1e-3 * ref * np.eye(J.shape[0])
+    m = J.shape[0]
+    B = np.hstack([G, Nk])  # tau - tau_fixed = B [w; z]
+    H = np.zeros((m + n, m + n))
+    H[:m, :m] = W
+    H[m:, m:] = 1e-12 * np.eye(n)
+    f = np.concatenate([-W @ w_star, np.zeros(n)])
+    bias = st.nonlinear_effects + robot.damping * dq
+    lo, hi = ctrl.joint_bounds.acceleration_bounds(q, dq)
+    K = Minv @ B
+    a0 = Minv @ (tau_fixed - bias)
+    lim = ctrl.tau_limit
+    Gi = np.vstack([B, -B, K, -K])
+    h = np.concatenate([lim - tau_fixed, lim + tau_fixed, hi - a0, a0 - lo])
+    x = qpsolvers.solve_qp(H, f, Gi, h, solver="quadprog")
+    return (None if x is None else x[:m]), w_star

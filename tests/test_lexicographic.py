@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from lexicographic_oracle import best_level_wrench
 
 import gproj_qp as g
 from gproj_qp.cli import main
@@ -79,40 +80,6 @@ def test_the_torque_meets_the_limits_and_has_no_step_at_the_transition_ends(tigh
         assert around.max() < 0.2, f"torque step {around.max():.3g} N m at the transition's edge {edge} s"
 
 
-def _oracle_top_wrench(robot, ctrl, q, dq, task, t):
-    """The best wrench of the top task under the limits alone: an independent QP (quadprog
-    through qpsolvers) in (w, z), tau = g + J^T w + N z (N: the top task's null space, by
-    numpy's pinv), torque and joint bounds hard, cost ||w - w*|| in the acceleration metric."""
-    import qpsolvers
-
-    st = g.RobotState(robot)
-    st.update(q, dq)
-    tt = task.compute(st, t)
-    J = tt.jacobian
-    w_star = task.wrench(tt)
-    n = robot.nv
-    Mt = st.mass_matrix + ctrl.dt * np.diag(robot.damping)
-    Minv = np.linalg.inv(Mt)
-    T = J @ Minv @ J.T
-    W = T + 1e-3 * np.trace(T) / J.shape[0] * np.eye(J.shape[0])
-    N = np.eye(n) - np.linalg.pinv(J) @ J
-    B = np.hstack([J.T, N])  # tau - g = B [w; z]
-    m = J.shape[0]
-    H = np.zeros((m + n, m + n))
-    H[:m, :m] = W
-    H[m:, m:] = 1e-12 * np.eye(n)
-    f = np.concatenate([-W @ w_star, np.zeros(n)])
-    bias = st.nonlinear_effects + robot.damping * dq
-    lo, hi = ctrl.joint_bounds.acceleration_bounds(q, dq)
-    K = Minv @ B  # ddq = Minv (g + B x - bias)
-    a0 = Minv @ (st.gravity - bias)
-    lim = ctrl.tau_limit
-    G = np.vstack([B, -B, K, -K])
-    h = np.concatenate([lim - st.gravity, lim + st.gravity, hi - a0, a0 - lo])
-    x = qpsolvers.solve_qp(H, f, G, h, solver="quadprog")
-    return None if x is None else x[:m], w_star
-
-
 def test_the_top_level_is_the_optimum_of_an_independent_qp(tight_runs, robot):
     """In the hold after the swap's end matrix (ee > elbow > posture) the top task ee gets what
     an independent QP with only the limits and ee gives it, at states where the limits bind."""
@@ -122,10 +89,11 @@ def test_the_top_level_is_the_optimum_of_an_independent_qp(tight_runs, robot):
     final = sc.stack.build_matrix("ee > elbow > posture")
     stack = g.TaskStack([sc.stack.task(n) for n in sc.stack.names], priority=final)
     lex = g.make_controller(
-        "qp", robot, stack, priority_mode="lexicographic", solver_budget=None, torque_limit_scale=0.2
+        "qp", robot, stack, priority_mode="lexicographic", solver_budget=None, torque_limit_scale=0.2, singular_band=0.0
     )
-    wtd = g.make_controller("qp", robot, stack, solver_budget=None, torque_limit_scale=0.2, compiled_cycle=False)
-    ee = stack.task("ee")
+    wtd = g.make_controller(
+        "qp", robot, stack, solver_budget=None, torque_limit_scale=0.2, compiled_cycle=False, singular_band=0.0
+    )
     k_ee = stack.index("ee")
     checked = worse = 0
     for k in np.flatnonzero((t > 5.0) & (t < 5.5))[::10]:
@@ -134,7 +102,7 @@ def test_the_top_level_is_the_optimum_of_an_independent_qp(tight_runs, robot):
         assert not r.fallback
         if not r.active:
             continue
-        w_oracle, w_star = _oracle_top_wrench(robot, lex, q, dq, ee, tk)
+        w_oracle, w_star = best_level_wrench(robot, lex, stack, q, dq, tk, ["ee", "elbow", "posture"], {})
         if w_oracle is None:
             continue
         w_lex = r.task_commands[k_ee]

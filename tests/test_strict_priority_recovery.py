@@ -175,3 +175,62 @@ def test_steady_states_match_an_independent_lexicographic_solution(paper_runs, b
             tol = 2e-3 if name != "posture" else 3e-2  # [m], [rad]
             assert abs(sim[name] - best[name]) < tol, (ph.label, name, sim[name], best[name])
         assert np.max(np.abs(log["q"][i1] - q_lex)) < 0.05, ph.label
+
+
+@pytest.fixture(scope="module")
+def tight_weighted_run():
+    sc = load_scenario("icra2015-tight-limits")
+    return sc, Simulation(sc.controller("qp")).run(18.2).log
+
+
+@pytest.mark.parametrize(
+    ("window", "order", "min_second"),
+    # in the first swap a joint bound is active at every binding cycle: the second level is
+    # not compared there (see below)
+    [((5.0, 5.6), ["ee", "elbow", "posture"], 0), ((17.3, 18.2), ["elbow", "ee", "posture"], 100)],
+    ids=["first swap, ee on top", "second swap, elbow on top"],
+)
+def test_with_limits_binding_no_higher_task_could_do_better(tight_weighted_run, robot, window, order, min_second):
+    """The lexicographic mode, at every cycle of the tight-limits swaps where a limit binds
+    (the states of the closed-loop run, the swap's end ordering held): the top task's and the
+    second task's wrenches are what an independent QP holding only the limits (and the level
+    above, where there is one) gives them: neither could be improved without violating a
+    limit. With the paper's hard rank decision (``singular_band=0``): the default band ramps
+    nearly dependent directions, which the lower tasks then cannot use (3e-5 relative here)."""
+    from lexicographic_oracle import best_level_wrench
+
+    sc, log = tight_weighted_run
+    stack = g.TaskStack([sc.stack.task(n) for n in sc.stack.names], priority=" > ".join(order))
+    lex = g.make_controller(
+        "qp", robot, stack, priority_mode="lexicographic", solver_budget=None, torque_limit_scale=0.2, singular_band=0.0
+    )
+    wtd = g.make_controller(
+        "qp", robot, stack, solver_budget=None, torque_limit_scale=0.2, compiled_cycle=False, singular_band=0.0
+    )
+    t = log["t"]
+    binding = worse = second = 0
+    for k in np.flatnonzero((t >= window[0]) & (t < window[1])):
+        q, dq, tk = log["q"][k], log["dq"][k], float(t[k])
+        r = lex.compute(q, dq, tk)
+        assert not r.fallback, (tk, r.message)
+        if not r.active:
+            continue
+        binding += 1
+        w = {name: r.task_commands[stack.index(name)] for name in order}
+        # the joint bounds are soft in the QP (a heavily weighted slack) and hard in the
+        # oracle: the second level is compared where no joint bound is active
+        levels = (0, 1) if not any(a.startswith("ddq") for a in r.active) else (0,)
+        second += len(levels) - 1
+        for level in levels:
+            best, w_star = best_level_wrench(robot, lex, stack, q, dq, tk, order, {n: w[n] for n in order[:level]})
+            assert best is not None, (tk, order[level])
+            scale = 1.0 + np.linalg.norm(w_star)
+            assert np.linalg.norm(w[order[level]] - best) <= 1e-5 * scale, (tk, order[level], w[order[level]], best)
+            if level == 0:
+                top_w = wtd.compute(q, dq, tk).task_commands[stack.index(order[0])]
+                worse += bool(np.linalg.norm(top_w - best) > 1e-3 * scale)
+    assert binding >= 50, f"only {binding} cycles with a binding limit in {window}"
+    assert second >= min_second, f"the second level was compared at {second} cycles only"
+    print(
+        f"{window}: {binding} binding cycles, the second level compared at {second}, the weighted mode short at {worse}"
+    )
