@@ -13,6 +13,7 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from . import __version__
 from .errors import GprojError, InputError
@@ -192,6 +193,41 @@ def _check_log_size(scenario, duration: float | None, max_gb: float) -> None:
             f"--duration {T:g} s would write about {size / 1e9:.3g} GB of log ({size / T / 1e6:.2g} MB per simulated "
             f"second), beyond --max-log-gb {max_gb:g}; choose a shorter --duration or raise --max-log-gb"
         )
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from .viewer import LiveViewer, ReplayViewer, serve_forever
+
+    if args.replay is not None:
+        if args.scenario is not None:
+            raise InputError("give a scenario to run live, or --replay RUN_DIR to scrub a recorded run, not both")
+        viewer: Any = ReplayViewer(args.replay, host=args.host, port=args.port).start()
+        return serve_forever(viewer)
+    if args.scenario is None:
+        raise InputError("gproj-qp view needs a scenario (gproj-qp list shows them) or --replay RUN_DIR")
+    from .scenario import load_scenario
+
+    backend = _backend(args)
+    scenario = load_scenario(args.scenario)
+    _check_log_size(scenario, args.duration, 2.0)
+    viewer = LiveViewer(
+        scenario,
+        backend,
+        options=_controller_options(args),
+        out=args.out,
+        duration=args.duration,
+        speed=args.speed,
+        host=args.host,
+        port=args.port,
+        mujoco_viewer=args.mujoco_viewer,
+    )
+    if args.paused:
+        viewer.pause()
+    viewer.start()
+    print(
+        f"  {scenario.name} / {backend}: simulating {viewer.duration:g} s live (x{viewer.speed:g}); log in {viewer.out}"
+    )
+    return serve_forever(viewer)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -602,6 +638,32 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--no-figures", action="store_true", help="skip the figures")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=_cmd_sweep)
+
+    view = sub.add_parser(
+        "view",
+        help="run a scenario live in the browser (robot, targets, priority heatmap, plots), priorities changed live",
+        description="Serve a page on 127.0.0.1 (the port printed) showing the scenario simulated live. Priority "
+        "changes made on the page start an eq. 7 transition at the next cycle. Needs the 'viz' extra: "
+        "pip install 'gproj-qp[viz]'.",
+        epilog=_scenario_list(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    view.add_argument("scenario", nargs="?", default=None, help="a shipped scenario or a TOML file")
+    view.add_argument("--replay", default=None, metavar="RUN_DIR", help="scrub a recorded run folder instead")
+    view.add_argument("--backend", choices=("analytical", "qp"), default=None, help="control backend (as for run)")
+    view.add_argument("--formulation", choices=("wrench", "dynamics"), default=None, help="QP formulation")
+    view.add_argument("--solver", default=None, help="QP solver (as for run)")
+    view.add_argument(
+        "--priority-mode", choices=("weighted", "lexicographic"), default=None, help="QP priority mode (as for run)"
+    )
+    view.add_argument("--speed", type=_number("--speed", low=0.0), default=1.0, help="x real time (default: 1)")
+    view.add_argument("--duration", type=_number("--duration", low=0.0), default=None, help="simulated time [s]")
+    view.add_argument("--paused", action="store_true", help="start paused (resume or step on the page)")
+    view.add_argument("--out", default=None, help="run folder for the log (default runs/view-<scenario>)")
+    view.add_argument("--host", default="127.0.0.1", help="address to serve on (default: %(default)s)")
+    view.add_argument("--port", type=_count("--port", 0), default=0, help="port (default: a free one, printed)")
+    view.add_argument("--mujoco-viewer", action="store_true", help="also open MuJoCo's viewer (needs a display)")
+    view.set_defaults(func=_cmd_view)
 
     soak = sub.add_parser(
         "soak", help="long run with random priority events and targets; invariants checked every cycle"

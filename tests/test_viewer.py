@@ -1,0 +1,133 @@
+"""The live viewer: a priority change through its API starts an eq. 7 transition at the
+next cycle (found in the run log, no torque step), the page shows the robot and the
+priority heatmap in a real headless browser (Chromium), a recorded run is replayed, and
+wrong uses get clear errors."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from gproj_qp.cli import main
+from gproj_qp.errors import ScheduleError
+from gproj_qp.runlog import load_log
+from gproj_qp.scenario import load_scenario
+
+viewer = pytest.importorskip("gproj_qp.viewer")
+pytest.importorskip("viser", reason="the viewer's tests need viser (the 'viz' or 'test' extra)")
+
+
+def _wait_for(pred, timeout: float = 30.0) -> None:
+    end = time.perf_counter() + timeout
+    while not pred():
+        if time.perf_counter() > end:
+            raise AssertionError("timed out")
+        time.sleep(0.02)
+
+
+def test_the_heatmap_draws_each_entry():
+    A = np.array([[0.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    img = viewer.priority_heatmap(A, ["posture", "ee", "elbow"], size=300)
+    assert img.shape == (300, 300, 3) and img.dtype == np.uint8
+    dark = np.all(img < (40, 90, 150), axis=2) & (img[:, :, 2] > 80)  # the colour of alpha = 1
+    assert dark.sum() > 3 * 400  # three cells at 1
+    B = A.copy()
+    B[0, 1] = 0.0
+    dark_b = np.all(viewer.priority_heatmap(B, ["posture", "ee", "elbow"], size=300) < (40, 90, 150), axis=2)
+    assert dark_b.sum() < dark.sum()  # one cell fewer
+
+
+def test_a_priority_change_from_the_viewer_starts_at_the_next_cycle_without_a_step(tmp_path):
+    sc = load_scenario("icra2015-static")
+    v = viewer.LiveViewer(sc, "analytical", out=tmp_path / "run", duration=4.0, speed=4.0).start()
+    try:
+        _wait_for(lambda: v.t > 1.0)
+        req = v.swap("ee", "posture", 0.5).wait()
+        assert req.t_applied is not None and req.t_applied >= 1.0
+        # the same entries again while they move: refused, said why, the run goes on
+        with pytest.raises(ScheduleError, match="overlaps"):
+            v.swap("ee", "posture", 0.5).wait()
+        assert any("cancelled" in m for m in v.messages)  # the scenario's scripted changes
+        assert v.wait(timeout=30.0)
+    finally:
+        v.stop()
+    log = load_log(tmp_path / "run")
+    t, dt = log["t"], 1e-3
+    assert t[-1] == pytest.approx(4.0 - dt)
+    alpha = log["alpha"].reshape(-1, 3, 3)
+    k = int(np.flatnonzero(np.any(alpha != alpha[0], axis=(1, 2)))[0])
+    assert t[k] == pytest.approx(req.t_applied + dt)  # the next cycle, not before
+    names = sc.stack.names
+    i, j = names.index("ee"), names.index("posture")
+    assert alpha[0, i, j] == 1.0 and alpha[-1, i, j] == 0.0 and alpha[-1, j, i] == 1.0  # ee now above posture
+    step = np.abs(np.diff(log["tau_cmd"], axis=0)).max(axis=1)
+    # a swap started 0.5 s in the past jumps by ~10 N m (the first-hour issue); this one is smooth
+    assert step[k - 5 : k + 600].max() < 0.1
+
+
+def _chromium() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+def test_the_page_shows_the_robot_and_the_heatmap_in_a_real_browser(tmp_path):
+    browser = _chromium()
+    if browser is None:
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail("no Chromium on a CI machine (.ci/run installs Debian's chromium)")
+        pytest.skip("no Chromium here: apt-get install chromium to run the browser test")
+    sc = load_scenario("icra2015-static")
+    v = viewer.LiveViewer(sc, "analytical", out=tmp_path / "run", duration=30.0).start()
+    shot = tmp_path / "page.png"
+    try:
+        _wait_for(lambda: v.t > 0.5)
+        cmd = [browser, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+               "--window-size=1400,1000", "--virtual-time-budget=8000", f"--screenshot={shot}", v.url]  # fmt: skip
+        subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+    finally:
+        v.stop()
+    import matplotlib.image as mpimg
+
+    img = (mpimg.imread(shot)[:, :, :3] * 255).astype(int)
+    _, w, _ = img.shape
+    scene, panel = img[:, : int(0.7 * w)], img[:, int(0.72 * w) :]
+    r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
+    orange = (r > 180) & (g > 60) & (g < 170) & (b < 80)  # the LWR's links
+    assert orange.sum() > 2000, f"the robot is not in the 3-D view ({orange.sum()} orange pixels)"
+    dark_blue = (panel[..., 0] < 40) & (panel[..., 1] < 90) & (panel[..., 2] > 80) & (panel[..., 2] < 150)
+    assert dark_blue.sum() > 500, f"the priority heatmap is not on the page ({dark_blue.sum()} pixels)"
+
+
+def test_a_recorded_run_is_replayed(tmp_path):
+    out = tmp_path / "r"
+    assert main(["run", "icra2015-static", "--duration", "0.3", "--out", str(out), "--no-figures"]) == 0
+    rv = viewer.ReplayViewer(out).start()
+    try:
+        assert rv.url.startswith("http://127.0.0.1:")
+        rv.show(0.2)
+        assert "t = 0.200 s" in rv.panels.status.content
+        assert rv.slider.max == pytest.approx(0.299)
+    finally:
+        rv.stop()
+
+
+def test_wrong_uses_get_clear_errors(tmp_path, capsys, monkeypatch):
+    assert main(["view", "--replay", str(tmp_path)]) == 2
+    assert "not a run folder" in capsys.readouterr().err
+    assert main(["view"]) == 2
+    assert "needs a scenario" in capsys.readouterr().err
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["view", "icra2015-static", "--mujoco-viewer"]) == 2
+    assert "needs a display" in capsys.readouterr().err
+    monkeypatch.setitem(__import__("sys").modules, "viser", None)  # as if the extra were not installed
+    with pytest.raises(viewer.ViewerError, match=r"pip install 'gproj-qp\[viz\]'"):
+        viewer.require_viser()
