@@ -208,7 +208,7 @@ class _Panels:
         self.joint_names = list(joint_names)
         self.markers: list[tuple[int, Any, Any]] = []  # (task index, target handle, current handle)
         for k, task in enumerate(scenario.stack.tasks):
-            if getattr(task, "frame_id", None) is None or task.dim != 3:
+            if task.dim != 3 or not (hasattr(task, "frame_id") or type(task).__name__ == "CoMTask"):
                 continue
             rgb = _TASK_RGB[k % len(_TASK_RGB)]
             tgt = server.scene.add_icosphere(f"/targets/{task.name}", radius=0.025, color=rgb, opacity=0.55)
@@ -249,9 +249,17 @@ class _Panels:
             order=3,
         )  # fmt: skip
         self._alpha_key: bytes | None = None
+        self._drawn_at = 0.0
 
     def show(
-        self, t: float, alpha: np.ndarray, markers: Sequence[tuple[np.ndarray, np.ndarray]], status: str, hist: Any
+        self,
+        t: float,
+        alpha: np.ndarray,
+        markers: Sequence[tuple[np.ndarray, np.ndarray]],
+        status: str,
+        hist: Any,
+        *,
+        force: bool = False,
     ) -> None:
         """Update every panel: the markers' ``(target, current)`` positions [m], the heatmap
         (redrawn only when the matrix changed), the status line and the plots."""
@@ -259,8 +267,12 @@ class _Panels:
             tgt.position = p_t
             cur.position = p_c
         key = np.round(alpha, 3).tobytes()
-        if key != self._alpha_key:
+        now = time.perf_counter()
+        # redrawn when the matrix changed, at most 5 times a second (drawing it takes ~20 ms
+        # of the interpreter the simulation thread also needs)
+        if key != self._alpha_key and (force or now - self._drawn_at >= 0.2):
             self._alpha_key = key
+            self._drawn_at = now
             self.heatmap.image = priority_heatmap(alpha, self.names)
         self.status.content = status
         ts, err, tau = hist
@@ -292,6 +304,13 @@ def _priority_line(schedule: Any, t: float) -> str:
         if tr.t1 < t < tr.t2:
             return f"priority: transition to **{tr.label}** ({100 * transition_profile(t, tr.t1, tr.t2):.0f} %)"
     return f"priority: **{schedule.at(t).describe()}**"
+
+
+def _current_position(task: Any, state: Any) -> np.ndarray:
+    """Where a 3-D task's point is now [m, world]: its frame's origin, or the centre of mass."""
+    if hasattr(task, "frame_id"):
+        return np.array(state.frame_position(task.frame_id))
+    return np.array(state.com()[0])
 
 
 def _hex(rgb: tuple[int, int, int]) -> str:
@@ -540,7 +559,7 @@ class LiveViewer:
             st = self.controller.state
             for k, _tgt, _cur in self.panels.markers:
                 task = self.scenario.stack.tasks[k]
-                markers.append((np.array(task.desired(t)[:3]), np.array(st.frame_position(task.frame_id))))
+                markers.append((np.array(task.desired(t)[:3]), _current_position(task, st)))
             with self._lock:
                 self._snapshot = {
                     "t": t,
@@ -762,11 +781,10 @@ class ReplayViewer:
         alpha = np.asarray(log["alpha"][k]).reshape(nt, nt)
         markers = []
         st = robot.state()
-        st.update(log["q"][k], np.zeros(robot.nv))
+        st.update(log["q"][k], np.zeros(robot.nv))  # positions only: the markers
         for idx, _tgt, _cur in self.panels.markers:
             task = self.scenario.stack.tasks[idx]
-            fid = getattr(task, "frame_id", 0)
-            markers.append((np.array(task.desired(float(t[k]))[:3]), np.array(st.frame_position(fid))))
+            markers.append((np.array(task.desired(float(t[k]))[:3]), _current_position(task, st)))
         sel = (t >= t[k] - self.history) & (t <= t[k])
         hist = (t[sel], np.asarray(log["err_norm"])[sel].reshape(int(sel.sum()), -1), np.asarray(log["tau_cmd"])[sel])
         status = (
@@ -777,7 +795,7 @@ class ReplayViewer:
         )
         with self.server.atomic():
             self.scene.update(self.data)
-        self.panels.show(float(t[k]), alpha, markers, status, hist)
+        self.panels.show(float(t[k]), alpha, markers, status, hist, force=True)
 
     def stop(self) -> None:
         if getattr(self, "_stop", None) is not None:
