@@ -181,3 +181,28 @@ def test_an_infeasible_problem_names_the_smallest_conflicting_set(robot):
     assert (ctrl.cycles, ctrl.solves, ctrl.fallbacks) == counters  # a diagnosis leaves no trace
     fine = sc.controller("qp")
     assert fine.explain_infeasible(robot.q0, np.zeros(7), 0.5) == ""
+
+
+def test_the_shipped_scenario_where_the_weighted_mode_sacrifices_the_top_task(robot):
+    """icra2015-ee-on-top-tight-limits, 1 s closed loop in each mode: at every cycle where a
+    limit binds, the ee's wrench against the best an independent QP holding only the limits
+    allows it. Lexicographic: within 1e-6 m of equivalent position error (|dw| / kp);
+    weighted: visibly short of it (more than 1 N, i.e. over 3 mm equivalent)."""
+    sc = load_scenario("icra2015-ee-on-top-tight-limits")
+    kp = 300.0  # the ee's gain [N/m]
+    k_ee = sc.stack.index("ee")
+    short = {}
+    for mode in ("weighted", "lexicographic"):
+        ctrl = sc.controller("qp", priority_mode=mode, singular_band=0.0, solver_budget=None, compiled_cycle=False)
+        log = Simulation(ctrl).run(1.0).log
+        gaps = []
+        for k in np.flatnonzero(log["n_active"] > 0):
+            q, dq, tk = log["q"][k], log["dq"][k], float(log["t"][k])
+            r = ctrl.compute(q, dq, tk)  # the cycle again, at the run's own state
+            best, _ = best_level_wrench(robot, ctrl, sc.stack, q, dq, tk, ["ee", "elbow", "posture"], {})
+            assert best is not None
+            gaps.append(float(np.linalg.norm(r.task_commands[k_ee] - best)))
+        assert len(gaps) >= 20, f"{mode}: only {len(gaps)} binding cycles"
+        short[mode] = max(gaps)
+    assert short["lexicographic"] / kp <= 1e-6, short
+    assert short["weighted"] > 1.0, short
