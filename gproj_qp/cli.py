@@ -103,10 +103,10 @@ def _print_outcome(outcome) -> None:
         parts = []
         for name, a in list(active.items())[:4]:
             paid = [f"{task} {n}" for task, n in (a.get("tasks_moved") or {}).items() if n]
+            which = f" ({a['limit']}: {a['limit_kind']})" if a.get("limit") else ""
             parts.append(
-                f"{name} in {a['cycles']} cycles ({a['first_t']:.3f}-{a['last_t']:.3f} s"
-                + (f"; moved: {', '.join(paid)}" if paid else "")
-                + ")"
+                f"{name}{which} in {a['cycles']} cycles "
+                f"({a['first_t']:.3f}-{a['last_t']:.3f} s" + (f"; moved: {', '.join(paid)}" if paid else "") + ")"
             )
         more = f" and {len(active) - 4} more" if len(active) > 4 else ""
         print("    active constraints: " + "; ".join(parts) + more)

@@ -92,7 +92,38 @@ def scenario_metrics(
     )
     if support is not None:
         out["support"] = support
+    _name_joint_limits(out, log, controller)
     return out
+
+
+def _name_joint_limits(metrics: dict[str, Any], log: dict[str, np.ndarray], controller: Any) -> None:
+    """For each active ``ddq[j]`` row of ``metrics["active_constraints"]``: which joint limit
+    made the bound (``limit``: ``q_max[j4]``, ``v_max[j4]``...; ``limit_kind``), the most
+    frequent over its active cycles, from the logged states."""
+    active = metrics.get("active_constraints")
+    jb = getattr(controller, "joint_bounds", None)
+    if not active or jb is None or "active" not in log:
+        return
+    labels = list(controller.constraint_labels)
+    names = list(controller.joint_names)
+    act = np.asarray(log["active"], dtype=float)
+    for key, entry in active.items():
+        row, side = key[:-2], key[-2:]
+        if not row.startswith("ddq[") or row not in labels:
+            continue
+        joint = row[4:-1]
+        j = names.index(joint)
+        cycles = np.flatnonzero(act[:, labels.index(row)] == (-1.0 if side == ">=" else 1.0))
+        counts: dict[str, int] = {}
+        for k in cycles[:: max(1, cycles.size // 500)]:  # at most ~500 states looked at
+            lo, hi = jb.binding_limits(np.asarray(log["q"][k]), np.asarray(log["dq"][k]))
+            src = (lo if side == ">=" else hi)[j]
+            if src:
+                counts[src] = counts.get(src, 0) + 1
+        if counts:
+            src = max(counts, key=lambda s: counts[s])
+            entry["limit"] = f"{src}[{joint}]"
+            entry["limit_kind"] = "position limit, viability" if src.startswith("q") else "velocity limit"
 
 
 def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: float = 0.5) -> dict[str, Any]:

@@ -206,3 +206,15 @@ def test_the_shipped_scenario_where_the_weighted_mode_sacrifices_the_top_task(ro
         short[mode] = max(gaps)
     assert short["lexicographic"] / kp <= 1e-6, short
     assert short["weighted"] > 1.0, short
+
+
+def test_the_joint_limit_run_names_j4s_bound_while_it_is_active(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "jl"
+    assert main(["run", "joint-limit", "--backend", "qp", "--duration", "2", "--out", str(out), "--no-figures"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    entry = m["active_constraints"]["ddq[j4]<="]
+    assert entry["limit"] == "q_max[j4]" and entry["limit_kind"] == "position limit, viability"
+    assert entry["cycles"] > 1000 and entry["tasks_moved"]["posture"] > 1000
+    assert "ddq[j4]<= (q_max[j4]: position limit, viability) in" in capsys.readouterr().out

@@ -138,6 +138,31 @@ class JointLimitBounds:
             lo[~self._finite_lo] = -np.inf
         return lo, hi
 
+    def binding_limits(self, q: np.ndarray, dq: np.ndarray) -> tuple[list[str], list[str]]:
+        """Per joint, which limit makes the lower and the upper acceleration bound at
+        ``(q, dq)``: ``"q_min"``/``"q_max"`` (the position limit, through viability or the
+        damped approach), ``"v_min"``/``"v_max"`` (the velocity limit), or ``""`` (none)."""
+        s = self._sign
+        sdq = s * dq
+        inf = np.full((2, q.size), np.inf)
+        bp = inf.copy()
+        if self.position:
+            D = s * (self._L - q)
+            bp = (np.sqrt(self._adt2 + self._two_a * np.maximum(D, 0.0)) - self._adt - sdq) / self.dt
+            if self.position_time_constant is not None:
+                w = self._w
+                bp = np.minimum(bp, np.maximum(w * w * D - 2.0 * w * sdq, -self.a_max))
+            if not self._all_finite:
+                bp[self._inf_rows] = np.inf
+        bv = (self._vmax2 - sdq) / self.time_constant if self.velocity else inf
+        names = (("q_min", "v_min"), ("q_max", "v_max"))
+        out: list[list[str]] = [[], []]
+        for side in (0, 1):
+            for j in range(q.size):
+                p_, v_ = bp[side, j], bv[side, j]
+                out[side].append("" if not np.isfinite(min(p_, v_)) else names[side][0] if p_ <= v_ else names[side][1])
+        return out[0], out[1]
+
     def acceleration_bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(ddq_lo, ddq_hi)`` [rad/s^2] for the next control period.
 
