@@ -45,11 +45,12 @@ def test_a_transition_is_a_convex_combination_of_its_ends():
             assert set(np.unique(A)) <= {0.0, 1.0}
 
 
-def test_lexicographic_is_the_weighted_mode_when_no_limit_binds():
+@pytest.mark.parametrize("formulation", ["wrench", "dynamics"])
+def test_lexicographic_is_the_weighted_mode_when_no_limit_binds(formulation):
     sc = load_scenario("icra2015-static")
     logs = {}
     for mode in ("weighted", "lexicographic"):
-        ctrl = sc.controller("qp", priority_mode=mode, compiled_cycle=False)
+        ctrl = sc.controller("qp", formulation=formulation, priority_mode=mode, compiled_cycle=False)
         logs[mode] = Simulation(ctrl).run(1.0).log  # the first hold: the limits are far
     assert not logs["weighted"]["n_active"].any()
     np.testing.assert_array_equal(logs["lexicographic"]["tau_cmd"], logs["weighted"]["tau_cmd"])
@@ -218,3 +219,14 @@ def test_the_joint_limit_run_names_j4s_bound_while_it_is_active(tmp_path, capsys
     assert entry["limit"] == "q_max[j4]" and entry["limit_kind"] == "position limit, viability"
     assert entry["cycles"] > 1000 and entry["tasks_moved"]["posture"] > 1000
     assert "ddq[j4]<= (q_max[j4]: position limit, viability) in" in capsys.readouterr().out
+
+
+def test_the_dynamics_formulation_cascade_meets_the_limits_while_a_joint_bound_binds():
+    sc = load_scenario("joint-limit")  # the posture pushes j4 into its position limit
+    ctrl = sc.controller("qp", formulation="dynamics", priority_mode="lexicographic", solver_budget=None)
+    log = Simulation(ctrl).run(1.0).log
+    assert not log["fallback"].any()
+    assert (log["n_active"] > 0).sum() >= 5, "the limits must bind"
+    assert np.max(np.abs(log["tau_cmd"]) - ctrl.tau_limit) <= 1e-9
+    assert ctrl.solves >= int((log["n_active"] > 0).sum())
+    assert np.max(log["q"][:, 3]) <= sc.robot.q_max[3] + 1e-6  # the bound holds
