@@ -29,7 +29,9 @@ def test_the_compiled_core_is_built_where_it_should_be():
     (a pure-Python install would otherwise pass every test on the reference path)."""
     why = core_expected()
     if why is None:
-        pytest.skip(f"no C++ compiler and not CI: the reference path is expected ({core.status()})")
+        pytest.skip(
+            f"the compiled core is not expected here (not CI, and no C++ compiler or disabled): {core.status()}"
+        )
     assert core.available(), f"the compiled core should be in use ({why}) but is not: {core.status()}"
     assert "compiled core in use" in core.status()
 
@@ -115,6 +117,7 @@ def _exact(backend: str, opts: dict) -> dict:
 
 
 def _pair(backend: str, sc, **opts):
+    require_core()  # a skip only where the core is not expected (GPROJ_QP_NATIVE=0, no compiler), saying why
     opts = _exact(backend, opts)
     fast = sc.controller(backend, **opts)  # with the scenario's options (its torque limits)
     ref = sc.controller(backend, compiled_cycle=False, **opts)
@@ -214,6 +217,7 @@ def test_compiled_qp_is_the_reference_qp(formulation):
 def test_compiled_cycle_serves_a_branched_robot():
     """A tree (a torso carrying two arms): Pinocchio's algorithms in the core serve any model
     it loads, not only serial chains."""
+    require_core()
     robot = g.Robot.from_mjcf(DATA / "branched_arm.xml")
     assert list(robot.model.parents)[1:] == [0, 1, 2, 3, 1, 5, 6]  # two branches off the torso
     gains = {"accel_kp": 100.0, "accel_kd": 20.0}
@@ -237,6 +241,7 @@ def test_compiled_cycle_serves_a_branched_robot():
 
 
 def test_compiled_cycle_sees_gains_and_targets_replaced_on_the_tasks(robot):
+    require_core()
     stack = g.TaskStack(
         [
             g.PostureTask("posture", robot, kp=5.0, kd=0.5, joints=["j2", "j4", "j6"]),
@@ -301,6 +306,7 @@ def _frame_stack(robot):
 
 @pytest.mark.parametrize(("backend", "opts"), [("analytical", {}), ("qp", {}), ("qp", {"formulation": "dynamics"})])
 def test_compiled_cycle_with_pose_and_orientation_tasks_gives_the_reference(robot, backend, opts):
+    require_core()
     opts = _exact(backend, opts)
     stack = _frame_stack(robot)
     fast = g.make_controller(backend, robot, stack, **opts)
@@ -319,6 +325,7 @@ def test_compiled_cycle_with_pose_and_orientation_tasks_gives_the_reference(robo
 
 
 def test_compiled_cycle_says_why_it_does_not_run(robot):
+    require_core()
     scenario = load_scenario("icra2015-static")
 
     class Custom(g.PositionTask):  # a subclass may compute anything: the Python path runs it
