@@ -206,13 +206,20 @@ class _Panels:
         self.scenario = scenario
         self.names = list(scenario.stack.names)
         self.joint_names = list(joint_names)
-        self.markers: list[tuple[int, Any, Any]] = []  # (task index, target handle, current handle)
+        # per task with a place in space: (task index, target handle, current handle); points
+        # (position and CoM tasks) as spheres, frames (pose and orientation tasks) as axes
+        self.markers: list[tuple[int, Any, Any]] = []
         for k, task in enumerate(scenario.stack.tasks):
-            if task.dim != 3 or not (hasattr(task, "frame_id") or type(task).__name__ == "CoMTask"):
-                continue
             rgb = _TASK_RGB[k % len(_TASK_RGB)]
-            tgt = server.scene.add_icosphere(f"/targets/{task.name}", radius=0.025, color=rgb, opacity=0.55)
-            cur = server.scene.add_icosphere(f"/current/{task.name}", radius=0.012, color=rgb)
+            kind = _marker_kind(task)
+            if kind == "point":
+                tgt = server.scene.add_icosphere(f"/targets/{task.name}", radius=0.025, color=rgb, opacity=0.55)
+                cur = server.scene.add_icosphere(f"/current/{task.name}", radius=0.012, color=rgb)
+            elif kind == "frame":
+                tgt = server.scene.add_frame(f"/targets/{task.name}", axes_length=0.12, axes_radius=0.006)
+                cur = server.scene.add_frame(f"/current/{task.name}", axes_length=0.08, axes_radius=0.004)
+            else:
+                continue
             self.markers.append((k, tgt, cur))
         self.status = server.gui.add_markdown("starting...", order=0)
         self.heatmap = server.gui.add_image(
@@ -255,17 +262,19 @@ class _Panels:
         self,
         t: float,
         alpha: np.ndarray,
-        markers: Sequence[tuple[np.ndarray, np.ndarray]],
+        markers: Sequence[tuple[Any, Any]],
         status: str,
         hist: Any,
         *,
         force: bool = False,
     ) -> None:
-        """Update every panel: the markers' ``(target, current)`` positions [m], the heatmap
+        """Update every panel: the markers' ``(target, current)`` poses (see :func:`_marker_poses`), the heatmap
         (redrawn only when the matrix changed), the status line and the plots."""
-        for (_, tgt, cur), (p_t, p_c) in zip(self.markers, markers):
-            tgt.position = p_t
-            cur.position = p_c
+        for (_, tgt, cur), (pose_t, pose_c) in zip(self.markers, markers):
+            for h, (p, q) in ((tgt, pose_t), (cur, pose_c)):
+                h.position = p
+                if q is not None:
+                    h.wxyz = q
         key = np.round(alpha, 3).tobytes()
         now = time.perf_counter()
         # redrawn when the matrix changed, at most 5 times a second (drawing it takes ~20 ms
@@ -306,11 +315,30 @@ def _priority_line(schedule: Any, t: float) -> str:
     return f"priority: **{schedule.at(t).describe()}**"
 
 
-def _current_position(task: Any, state: Any) -> np.ndarray:
-    """Where a 3-D task's point is now [m, world]: its frame's origin, or the centre of mass."""
-    if hasattr(task, "frame_id"):
-        return np.array(state.frame_position(task.frame_id))
-    return np.array(state.com()[0])
+def _marker_kind(task: Any) -> str:
+    """How a task is drawn: ``"point"`` (position, CoM), ``"frame"`` (pose, orientation), ``""``."""
+    kind = type(task).__name__
+    if kind in ("PositionTask", "CoMTask"):
+        return "point"
+    if kind in ("PoseTask", "OrientationTask"):
+        return "frame"
+    return ""
+
+
+def _marker_poses(task: Any, state: Any, t: float) -> tuple[tuple[Any, Any], tuple[Any, Any]]:
+    """``((target position, target wxyz or None), (current position, current wxyz or None))``
+    [m, world] of a drawn task at ``t`` [s]. An orientation task's target is drawn at its
+    frame's current position."""
+    kind = type(task).__name__
+    if kind == "CoMTask":
+        return (np.array(task.desired(t)), None), (np.array(state.com()[0]), None)
+    p = np.array(state.frame_position(task.frame_id))
+    if kind == "PositionTask":
+        return (np.array(task.desired(t)), None), (p, None)
+    q_cur = _quat(state.frame_rotation(task.frame_id))
+    q_tgt = _quat(task.target_rotation)
+    p_tgt = np.array(task.target.position(t)) if kind == "PoseTask" else p
+    return (p_tgt, q_tgt), (p, q_cur)
 
 
 def _hex(rgb: tuple[int, int, int]) -> str:
@@ -420,6 +448,7 @@ class LiveViewer:
         self.error: BaseException | None = None
         self.messages: deque[str] = deque(maxlen=6)
         self._passive: Any = None
+        self._ui_failed = False
 
     # ------------------------------------------------------------------ life
     def start(self) -> LiveViewer:
@@ -555,11 +584,8 @@ class LiveViewer:
         now = time.perf_counter()
         if now - getattr(self, "_last_snap", 0.0) >= self.frame_dt * 0.5:
             self._last_snap = now
-            markers = []
             st = self.controller.state
-            for k, _tgt, _cur in self.panels.markers:
-                task = self.scenario.stack.tasks[k]
-                markers.append((np.array(task.desired(t)[:3]), _current_position(task, st)))
+            markers = [_marker_poses(self.scenario.stack.tasks[k], st, t) for k, _, _ in self.panels.markers]
             with self._lock:
                 self._snapshot = {
                     "t": t,
@@ -614,8 +640,13 @@ class LiveViewer:
                     with self.server.atomic():
                         self.scene.update(data)
                     self._show(snap)
-                except Exception:
-                    logger.debug("viewer update failed", exc_info=True)
+                except Exception as exc:  # a client that went away must not stop the run; said once
+                    if not self._ui_failed:
+                        self._ui_failed = True
+                        logger.warning(
+                            "the viewer's page could not be updated (%s); the run goes on", exc, exc_info=True
+                        )
+                        self.messages.append(f"page update failed: {exc}")
             time.sleep(max(0.0, self.frame_dt - (time.perf_counter() - t0)))
 
     def _show(self, snap: dict[str, Any]) -> None:
@@ -779,12 +810,9 @@ class ReplayViewer:
         mujoco.mj_kinematics(self.model, self.data)
         nt = len(self.scenario.stack)
         alpha = np.asarray(log["alpha"][k]).reshape(nt, nt)
-        markers = []
         st = robot.state()
         st.update(log["q"][k], np.zeros(robot.nv))  # positions only: the markers
-        for idx, _tgt, _cur in self.panels.markers:
-            task = self.scenario.stack.tasks[idx]
-            markers.append((np.array(task.desired(float(t[k]))[:3]), _current_position(task, st)))
+        markers = [_marker_poses(self.scenario.stack.tasks[i], st, float(t[k])) for i, _, _ in self.panels.markers]
         sel = (t >= t[k] - self.history) & (t <= t[k])
         hist = (t[sel], np.asarray(log["err_norm"])[sel].reshape(int(sel.sum()), -1), np.asarray(log["tau_cmd"])[sel])
         status = (
