@@ -138,23 +138,31 @@ class JointLimitBounds:
             lo[~self._finite_lo] = -np.inf
         return lo, hi
 
+    def _signed_bounds(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The position-limit and velocity-limit bounds in signed form (``s * ddq <= b``, row
+        0 the lower limit with ``s = -1``, row 1 the upper), each None when switched off."""
+        s = self._sign
+        sdq = s * dq  # velocity towards each limit [rad/s]
+        bp = None
+        if self.position:
+            D = s * (self._L - q)  # distance to each limit [rad], >= 0 inside
+            bp = (np.sqrt(self._adt2 + self._two_a * np.maximum(D, 0.0)) - self._adt - sdq) / self.dt
+            if self.position_time_constant is not None:
+                w = self._w
+                np.minimum(bp, np.maximum(w * w * D - 2.0 * w * sdq, -self.a_max), out=bp)
+            if not self._all_finite:
+                bp[self._inf_rows] = np.inf
+        bv = (self._vmax2 - sdq) / self.time_constant if self.velocity else None
+        return bp, bv
+
     def binding_limits(self, q: np.ndarray, dq: np.ndarray) -> tuple[list[str], list[str]]:
         """Per joint, which limit makes the lower and the upper acceleration bound at
         ``(q, dq)``: ``"q_min"``/``"q_max"`` (the position limit, through viability or the
         damped approach), ``"v_min"``/``"v_max"`` (the velocity limit), or ``""`` (none)."""
-        s = self._sign
-        sdq = s * dq
+        bp, bv = self._signed_bounds(q, dq)
         inf = np.full((2, q.size), np.inf)
-        bp = inf.copy()
-        if self.position:
-            D = s * (self._L - q)
-            bp = (np.sqrt(self._adt2 + self._two_a * np.maximum(D, 0.0)) - self._adt - sdq) / self.dt
-            if self.position_time_constant is not None:
-                w = self._w
-                bp = np.minimum(bp, np.maximum(w * w * D - 2.0 * w * sdq, -self.a_max))
-            if not self._all_finite:
-                bp[self._inf_rows] = np.inf
-        bv = (self._vmax2 - sdq) / self.time_constant if self.velocity else inf
+        bp = inf if bp is None else bp
+        bv = inf if bv is None else bv
         names = (("q_min", "v_min"), ("q_max", "v_max"))
         out: list[list[str]] = [[], []]
         for side in (0, 1):
@@ -171,20 +179,8 @@ class JointLimitBounds:
         formulas of the module docstring (the compiled cycle computes them in C++, the
         same operations in the same order).
         """
-        s = self._sign
-        sdq = s * dq  # velocity towards each limit [rad/s]
-        b = None
-        if self.position:
-            D = s * (self._L - q)  # distance to each limit [rad], >= 0 inside
-            b = (np.sqrt(self._adt2 + self._two_a * np.maximum(D, 0.0)) - self._adt - sdq) / self.dt
-            if self.position_time_constant is not None:
-                w = self._w
-                np.minimum(b, np.maximum(w * w * D - 2.0 * w * sdq, -self.a_max), out=b)
-            if not self._all_finite:
-                b[self._inf_rows] = np.inf
-        if self.velocity:
-            bv = (self._vmax2 - sdq) / self.time_constant
-            b = bv if b is None else np.minimum(b, bv, out=b)
+        bp, bv = self._signed_bounds(q, dq)
+        b = bp if bv is None else bv if bp is None else np.minimum(bp, bv, out=bp)
         if b is None:
             return np.full_like(q, -np.inf), np.full_like(q, np.inf)
         return -b[0], b[1]
