@@ -230,3 +230,21 @@ def test_the_dynamics_formulation_cascade_meets_the_limits_while_a_joint_bound_b
     assert np.max(np.abs(log["tau_cmd"]) - ctrl.tau_limit) <= 1e-9
     assert ctrl.solves >= int((log["n_active"] > 0).sum())
     assert np.max(log["q"][:, 3]) <= sc.robot.q_max[3] + 1e-6  # the bound holds
+
+
+def test_a_cascade_out_of_its_budget_fails_the_cycle_safely(robot):
+    """The budget is checked after each level: out of it, the cycle fails like any solve out
+    of its budget (flagged, the safe torque), the stop counted; the default budget of the
+    mode is a 20 ms stall guard."""
+    sc = load_scenario("icra2015-ee-on-top-tight-limits")
+    log = Simulation(sc.controller("qp")).run(0.02).log
+    k = int(np.flatnonzero(log["n_active"] > 0)[0])
+    q, dq, t = log["q"][k], log["dq"][k], float(log["t"][k])
+    assert sc.controller("qp", priority_mode="lexicographic").solver_budget == 2e-2
+    full = sc.controller("qp", priority_mode="lexicographic", solver_budget=None)
+    tight = sc.controller("qp", priority_mode="lexicographic", solver_budget=1e-9)
+    a, b = full.compute(q, dq, t), tight.compute(q, dq, t)
+    assert not a.fallback and a.active
+    assert b.fallback and b.status == "qp failed (budget exceeded)" and "after level 1 of 3" in b.message
+    assert (full.cascades_stopped, tight.cascades_stopped) == (0, 1)
+    np.testing.assert_array_equal(b.tau, tight.safe_torque())

@@ -108,8 +108,21 @@ _SOLVER_FAILED = -4  # the core's code for a failed solve (gproj_qp._core.SOLVER
 
 #: Wall-clock budget of one cycle's QP solve [s]: half of the LWR's 1 ms control period.
 DEFAULT_SOLVER_BUDGET = 5e-4
+#: The lexicographic cascade's default budget [s]: it runs in the Python path, one QP per
+#: strict level, two cascades in a transition (p99 ~3.5 ms on binding states of the LWR,
+#: gproj-qp bench; over 5 ms in 5 % of the cycles of a fast transition): a stall guard, not
+#: a real-time bound (a cascade out of its budget fails the cycle, see QPController)
+LEXICOGRAPHIC_SOLVER_BUDGET = 2e-2
+_DEFAULT_BUDGET: Any = object()  # "not given": the priority mode's default
 
-__all__ = ["DEFAULT_SOLVER_BUDGET", "FORMULATIONS", "PRIORITY_MODES", "LinearConstraint", "QPController"]
+__all__ = [
+    "DEFAULT_SOLVER_BUDGET",
+    "FORMULATIONS",
+    "LEXICOGRAPHIC_SOLVER_BUDGET",
+    "PRIORITY_MODES",
+    "LinearConstraint",
+    "QPController",
+]
 
 FORMULATIONS = ("wrench", "dynamics")
 PRIORITY_MODES = ("weighted", "lexicographic")
@@ -207,9 +220,13 @@ class QPController(Controller):
             below can do (relative to the same effect bought with the level's own
             variables); it only makes the problem strictly convex. The level's optimum is
             exact to about this relative amount; smaller is stricter, larger is smoother
-            (a lexicographic optimum can jump when the active set changes).
+            (a lexicographic optimum can jump when the active set changes). The cascade
+            checks ``solver_budget`` after each level: out of it, the cycle fails (the safe
+            torque, flagged; counted in ``cascades_stopped``); a level's solve itself
+            (quadprog, a finite active-set method) is not interrupted.
         solver_budget: wall-clock budget of the QP solve of one cycle [s] (default 0.5 ms,
-            half of the LWR's control period; ``None``: none). A solve that has not
+            half of the LWR's control period; 20 ms in the lexicographic mode, a stall guard
+            for its Python cascade; ``None``: none). A solve that has not
             converged when it runs out stops: the cycle sends the safe torque, flagged
             (status ``"qp failed (budget exceeded)"``), and says why. The solver gets three
             quarters of it; the rest tells an infeasible problem from a slow one when it
@@ -248,7 +265,7 @@ class QPController(Controller):
         wrench_regularisation: float = 1e-3,
         solver_eps: float = 1e-9,
         solver_max_iter: int = 200,
-        solver_budget: float | None = DEFAULT_SOLVER_BUDGET,
+        solver_budget: Any = _DEFAULT_BUDGET,
         skip_solve_when_feasible: bool = True,
         warm_active_set: bool = True,
         priority_mode: str = "weighted",
@@ -292,6 +309,9 @@ class QPController(Controller):
                 solver, eps=as_float(solver_eps, "solver_eps", low=0.0, low_open=True), max_iter=int(solver_max_iter)
             )
         )
+        if solver_budget is _DEFAULT_BUDGET:
+            lexicographic = priority_mode == "lexicographic"
+            solver_budget = LEXICOGRAPHIC_SOLVER_BUDGET if lexicographic else DEFAULT_SOLVER_BUDGET
         self.solver_budget = solver_budget
         self.torque_limits = bool(torque_limits)
         self.dt = self.control_dt  # the joint bounds and the implicit damping model use it
@@ -343,6 +363,11 @@ class QPController(Controller):
             raise UnknownNameError(priority_mode, PRIORITY_MODES, what="priority mode")
         self.priority_mode = priority_mode
         self._level_cache: dict[bytes, tuple[tuple[int, ...], ...]] = {}
+        #: cascades stopped after a level because the cycle's solver_budget ran out (those
+        #: cycles failed: safe torque); and cascades whose lower level failed on rounding
+        #: (the level above's answer kept; see _cascade)
+        self.cascades_stopped = 0
+        self.cascades_rescued = 0
         self.lexicographic_regularisation = as_float(
             lexicographic_regularisation, "lexicographic_regularisation", low=0.0, low_open=True, high=1.0
         )
@@ -562,6 +587,7 @@ class QPController(Controller):
         super().reset()
         self.solver.reset()
         self.solves = 0
+        self.cascades_stopped = self.cascades_rescued = 0
         self._warm.clear()
         self.cascade_solver.reset()
         if self._cycle is not None:
@@ -830,6 +856,7 @@ class QPController(Controller):
                     return None, last
                 # a lower level failed (a rounding error where the levels above left no room):
                 # the level above's answer stands, its help from below realised by least squares
+                self.cascades_rescued += 1
                 cols, help_ = prev
                 x[cols] = np.linalg.lstsq(p.C[:, cols], help_, rcond=None)[0]
                 out = QPSolution(x, True, "solved (lexicographic, stopped)", last.solve_time, last.iterations)
@@ -839,6 +866,19 @@ class QPController(Controller):
             x[slack] = xs[io.size + r :]
             prev = (np.flatnonzero(low), U @ xs[io.size : io.size + r]) if r else None
             fixed |= own
+            budget = self.solver_budget
+            if depth + 1 < len(levels) and budget is not None and time.perf_counter() > start + budget:
+                # out of the cycle's budget: the cycle fails like any solve out of its budget
+                # (the safe torque: the last valid one, flagged). Keeping the levels solved
+                # and realising the rest by least squares was tried: it meets the limits but
+                # jumped by up to 48 N m against the next full cascade
+                self.cascades_stopped += 1
+                out = QPSolution(None, False, "budget exceeded", last.solve_time, last.iterations)
+                out.failure = "budget exceeded"
+                out.reason = (
+                    f"out of the cycle's time budget ({budget * 1e3:g} ms) after level {depth + 1} of {len(levels)}"
+                )
+                return None, out
         return x, last
 
     def _fail(self, sol: Any, commands: list[np.ndarray], inputs: CycleInputs) -> ControlResult:
