@@ -494,6 +494,31 @@ def _scenario_list() -> str:
     return "shipped scenarios:\n" + "\n".join(rows)
 
 
+def _add_controller_arguments(parser: argparse.ArgumentParser) -> None:
+    """--backend, --formulation, --solver, --priority-mode: the same for run and view."""
+    parser.add_argument(
+        "--backend",
+        choices=("analytical", "qp"),
+        default=None,
+        help="analytical: the paper's eq. 5 (no limits); qp: the projector in a QP with torque and joint "
+        "limits (default: analytical, or qp when --formulation or --solver is given)",
+    )
+    parser.add_argument(
+        "--formulation",
+        choices=("wrench", "dynamics"),
+        default=None,
+        help="QP formulation: wrench (constrained eq. 5, default) or dynamics (full model, per-task accelerations)",
+    )
+    parser.add_argument("--solver", default=None, help="QP solver: proxqp (default), a qpsolvers name, casadi:<plugin>")
+    parser.add_argument(
+        "--priority-mode",
+        choices=("weighted", "lexicographic"),
+        default=None,
+        help="how the QP keeps strict priorities when a limit binds: weighted (one QP, each level 10x the one "
+        "below; default) or lexicographic (a cascade: each level optimal given the limits and the levels above)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="gproj-qp",
@@ -545,27 +570,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     run.add_argument("scenario", help="a shipped scenario (listed below) or a TOML file")
-    run.add_argument(
-        "--backend",
-        choices=("analytical", "qp"),
-        default=None,
-        help="analytical: the paper's eq. 5 (no limits); qp: the projector in a QP with torque and joint "
-        "limits (default: analytical, or qp when --formulation or --solver is given)",
-    )
-    run.add_argument(
-        "--formulation",
-        choices=("wrench", "dynamics"),
-        default=None,
-        help="QP formulation: wrench (constrained eq. 5, default) or dynamics (full model, per-task accelerations)",
-    )
-    run.add_argument("--solver", default=None, help="QP solver: proxqp (default), a qpsolvers name, casadi:<plugin>")
-    run.add_argument(
-        "--priority-mode",
-        choices=("weighted", "lexicographic"),
-        default=None,
-        help="how the QP keeps strict priorities when a limit binds: weighted (one QP, each level 10x the one "
-        "below; default) or lexicographic (a cascade: each level optimal given the limits and the levels above)",
-    )
+    _add_controller_arguments(run)
     run.add_argument("--out", default=None, help="run folder (default runs/<scenario>-<backend>[-<formulation>])")
     run.add_argument(
         "--duration",
@@ -650,12 +655,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     view.add_argument("scenario", nargs="?", default=None, help="a shipped scenario or a TOML file")
     view.add_argument("--replay", default=None, metavar="RUN_DIR", help="scrub a recorded run folder instead")
-    view.add_argument("--backend", choices=("analytical", "qp"), default=None, help="control backend (as for run)")
-    view.add_argument("--formulation", choices=("wrench", "dynamics"), default=None, help="QP formulation")
-    view.add_argument("--solver", default=None, help="QP solver (as for run)")
-    view.add_argument(
-        "--priority-mode", choices=("weighted", "lexicographic"), default=None, help="QP priority mode (as for run)"
-    )
+    _add_controller_arguments(view)
     view.add_argument("--speed", type=_number("--speed", low=0.0), default=1.0, help="x real time (default: 1)")
     view.add_argument("--duration", type=_number("--duration", low=0.0), default=None, help="simulated time [s]")
     view.add_argument("--paused", action="store_true", help="start paused (resume or step on the page)")

@@ -200,7 +200,6 @@ class _Panels:
     """The page's 3-D markers, heatmap and plots, for the live and the replay viewer."""
 
     def __init__(self, server: Any, scenario: Any, joint_names: Sequence[str]) -> None:
-        from viser import uplot
 
         self.server = server
         self.scenario = scenario
@@ -225,36 +224,8 @@ class _Panels:
         self.heatmap = server.gui.add_image(
             priority_heatmap(scenario.stack.alpha_at(0.0), self.names), label="priority matrix", format="png", order=1
         )
-        nt = len(self.names)
-        self.err_plot = server.gui.add_uplot(
-            data=(np.zeros(1), *[np.zeros(1) for _ in range(nt)]),
-            series=(
-                uplot.Series(label="t [s]"),
-                *[
-                    uplot.Series(label=n, stroke=_hex(_TASK_RGB[k % len(_TASK_RGB)]), width=1.5)
-                    for k, n in enumerate(self.names)
-                ],
-            ),
-            scales={"x": uplot.Scale(time=False)},
-            title="task errors: log10 of |e| [m | rad]",
-            aspect=2.0,
-            order=2,
-        )  # fmt: skip
-        nj = len(self.joint_names)
-        self.tau_plot = server.gui.add_uplot(
-            data=(np.zeros(1), *[np.zeros(1) for _ in range(nj)]),
-            series=(
-                uplot.Series(label="t [s]"),
-                *[
-                    uplot.Series(label=j, stroke=_hex(_JOINT_RGB[k % len(_JOINT_RGB)]), width=1.0)
-                    for k, j in enumerate(self.joint_names)
-                ],
-            ),
-            scales={"x": uplot.Scale(time=False)},
-            title="joint torques [N m]",
-            aspect=2.0,
-            order=3,
-        )  # fmt: skip
+        self.err_plot = _time_plot(server, "task errors: log10 of |e| [m | rad]", self.names, _TASK_RGB, 1.5, 2)
+        self.tau_plot = _time_plot(server, "joint torques [N m]", self.joint_names, _JOINT_RGB, 1.0, 3)
         self._alpha_key: bytes | None = None
         self._drawn_at = 0.0
 
@@ -303,6 +274,23 @@ _JOINT_RGB = [
     (140, 86, 75),
     (227, 119, 194),
 ]
+
+
+def _time_plot(server: Any, title: str, names: Sequence[str], colours: Sequence[Any], width: float, order: int) -> Any:
+    """A uPlot panel of one series per name against time [s] (data set by the caller)."""
+    from viser import uplot
+
+    return server.gui.add_uplot(
+        data=(np.zeros(1), *[np.zeros(1) for _ in names]),
+        series=(
+            uplot.Series(label="t [s]"),
+            *[uplot.Series(label=n, stroke=_hex(colours[k % len(colours)]), width=width) for k, n in enumerate(names)],
+        ),
+        scales={"x": uplot.Scale(time=False)},
+        title=title,
+        aspect=2.0,
+        order=order,
+    )
 
 
 def _priority_line(schedule: Any, t: float) -> str:
