@@ -126,9 +126,15 @@ def _print_outcome(outcome) -> None:
                 f"point outside the cone, {sup['light_load_cycles_cop_outside']} with the CoP outside the force points"
             )
         for sw in sup["switches"]:
+            own = sw.get("switch_torque_step")
             print(
                 f"    {sw['kind']} {sw['contact']} at {sw['t_start']:g} s over {sw['duration']:g} s: largest torque "
                 f"step {sw['max_torque_step']:.2f} N m, largest normal force rate {sw['max_force_rate']:.3g} N/s"
+                + (
+                    f"; the switch's own step {own:.3f} N m, load rate {sw['switch_load_rate']:.3g} N/s"
+                    if own is not None
+                    else ""
+                )
             )
     faults = m.get("faults") or {}
     if faults.get("fallback_cycles"):

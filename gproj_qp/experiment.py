@@ -146,7 +146,14 @@ def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: f
       mass at rest (slower than 1 mm/s);
     * ``switches``: per contact release or engagement, the largest torque step in one
       cycle [N m] and the largest rate of the plant's normal force on that contact [N/s]
-      (and of the QP's commanded one), over the switch and the 0.5 s after it;
+      (and of the QP's commanded one), over the switch and the 0.5 s after it; and the
+      switch's own step (``switch_torque_step`` [N m], ``switch_load_rate`` [N/s]): over
+      the switch, the largest difference between the command and a twin controller's whose
+      contact activations lag one cycle, on the same measured state (``Simulation.shadow``):
+      what the switching law alone does in one cycle, without the plant's answer (a foot
+      touching or bouncing on the floor); ``twin_agreement_before``: their largest
+      difference in the 20 ms before the switch, where they must agree (the solver's
+      tolerance); None without a twin;
     * ``fell``: the base more than 0.1 m below its start.
     """
     stack = scenario.stack
@@ -159,6 +166,8 @@ def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: f
     plant = np.asarray(log["plant_force"]).reshape(len(t), len(contacts), 3)
     tau = np.asarray(log["tau_cmd"])
     cmd = np.asarray(log["contact_force"]).reshape(len(t), len(contacts), 3)  # the QP's (NaN on failed cycles)
+    shadow_step = np.asarray(log["shadow_step"]).reshape(len(t)) if "shadow_step" in log else None
+    shadow_load = np.asarray(log["shadow_load"]).reshape(len(t), len(contacts)) if "shadow_load" in log else None
     dz = q[:, 2] - q[0, 2]
     slip: dict[str, float] = {}
     for k, c in enumerate(contacts):
@@ -197,6 +206,14 @@ def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: f
             rate = float(np.max(np.abs(plant[idx, k, 2] - plant[idx - 1, k, 2])) / dt) if idx.size else float("nan")
             dcmd = np.abs(cmd[idx, k, 2] - cmd[idx - 1, k, 2]) if idx.size else np.array([np.nan])
             cmd_rate = float(np.nanmax(dcmd) / dt) if np.any(np.isfinite(dcmd)) else float("nan")
+            # the switch's own step: the command against a twin's one cycle behind on the
+            # contacts, on the same state (the twin agrees elsewhere: outside, the floor of
+            # the solver's tolerance)
+            own = (t > sw.t1 - dt / 2) & (t <= sw.t2 + dt + dt / 2)
+            floor_win = (t >= sw.t1 - 0.02) & (t <= sw.t1 - dt / 2)
+            own_step = _nanmax(shadow_step[own]) if shadow_step is not None else None
+            own_load = _nanmax(np.abs(shadow_load[own, k])) if shadow_load is not None else None
+            agree = _nanmax(shadow_step[floor_win]) if shadow_step is not None else None
             switches.append(
                 {
                     "contact": c.name,
@@ -207,6 +224,9 @@ def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: f
                     "max_torque_step": step,
                     "max_force_rate": rate,
                     "max_commanded_force_rate": cmd_rate,
+                    "switch_torque_step": own_step,
+                    "switch_load_rate": None if own_load is None else own_load / dt,
+                    "twin_agreement_before": agree,
                 }
             )
     # cycles where an engaged contact bore no load in the plant (a foot engaged under a
@@ -229,6 +249,12 @@ def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: f
     }
 
 
+def _nanmax(x: np.ndarray) -> float | None:
+    """The largest finite value, None when there is none."""
+    x = x[np.isfinite(x)]
+    return float(x.max()) if x.size else None
+
+
 def _nanmin(x: np.ndarray) -> float | None:
     """The smallest finite value, None when there is none."""
     x = x[np.isfinite(x)]
@@ -238,6 +264,23 @@ def _nanmin(x: np.ndarray) -> float | None:
 def _moving_position_tasks(scenario: Scenario) -> list[str]:
     return [
         t.name for t in scenario.stack.tasks if isinstance(t, PositionTask) and not isinstance(t.target, ConstantTarget)
+    ]
+
+
+#: [s] a switch's twin runs from this long before the switch to this long after it
+SWITCH_MARGIN = 0.02
+
+
+def switch_windows(scenario: Scenario, ctrl: Any) -> list[tuple[float, float]]:
+    """The time windows around the contact switches of a floating-base QP run where a
+    one-cycle-lagged twin is computed (none for the other runs)."""
+    if not hasattr(ctrl, "activation_lag"):
+        return []
+    stack = scenario.stack
+    return [
+        (sw.t1 - SWITCH_MARGIN, sw.t2 + ctrl.control_dt + SWITCH_MARGIN)
+        for c in stack.contacts
+        for sw in stack.contact_schedule(c.name).switches
     ]
 
 
@@ -285,6 +328,13 @@ def run_scenario(
         "machine": platform.machine(),
     }
     sim = scenario.simulation(ctrl)
+    windows = switch_windows(scenario, ctrl)
+    if windows:
+        # a twin whose contact activations lag one cycle: what each switch alone does to the
+        # command (metrics: switches[*].switch_torque_step)
+        twin = scenario.controller(backend, **options)
+        twin.activation_lag = ctrl.control_dt
+        sim.shadow(twin, windows)
     files: list[Path] = []
     interrupted = False
     error: BaseException | None = None

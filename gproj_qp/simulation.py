@@ -177,6 +177,10 @@ def columns_for(
                 "contact_pos": (3 * nc, "m"),  # each contact frame's position
                 "cop_margin": (nc, "m"),  # how far inside its sole the plant's centre of pressure is
                 "cone_margin": (nc, "1"),  # min over the contact's points of mu f_n - |f_t| (plant) / f_n
+                # a shadow controller's difference on the same state (Simulation.shadow; NaN outside
+                # its windows): the largest torque difference, and per contact the normal loads'
+                "shadow_step": (1, "N m"),
+                "shadow_load": (nc, "N"),
             }
         )
     return cols
@@ -399,6 +403,8 @@ class Simulation:
         self.q0 = as_vector(robot.q0 if q0 is None else q0, robot.nq, "q0")
         self.dq0 = as_vector(np.zeros(n) if dq0 is None else dq0, n, "dq0")
         self._contact_geoms = self._find_contact_geoms()
+        self._shadow: Controller | None = None
+        self._shadow_windows: tuple[tuple[float, float], ...] = ()
         self._weight = float(robot.mass) * 9.81 if getattr(robot, "floating", False) else 0.0  # [N]
         plant_rate = 1.0 / float(self.plant.opt.timestep)
         ctrl_rate = 1.0 / controller.control_dt
@@ -552,6 +558,9 @@ class Simulation:
                 if latency and not self._in_flight:  # until the first command arrives: the safe torque
                     self._in_flight.extend(ctrl.safe_torque() for _ in range(latency))
                 res: ControlResult = ctrl.compute(q_meas, dq_meas, t)
+                shadow_res = None
+                if self._shadow is not None and any(a <= t <= b for a, b in self._shadow_windows):
+                    shadow_res = self._shadow.compute(q_meas, dq_meas, t)  # never applied
                 tau = res.tau
                 if not np.all(np.isfinite(tau)):  # defence in depth: never send NaN
                     tau = ctrl.safe_torque() if prev_tau is None else prev_tau
@@ -562,6 +571,8 @@ class Simulation:
                 else:
                     d.ctrl[:] = tau
                 row = self._log_cycle(writer, t, tau, res) if writer is not None else None
+                if row is not None and shadow_res is not None:
+                    self._log_shadow(writer, row, res, shadow_res)  # type: ignore[arg-type]
                 if res.fallback:
                     fallbacks += 1
                     first = self.faults.add(t, res)
@@ -651,6 +662,36 @@ class Simulation:
         if dev is not None:
             writer.set(row, "task_dev", dev[:, 1])
         return row
+
+    def shadow(self, controller: Controller, windows: Any) -> None:
+        """Compute ``controller`` too, at every cycle inside ``windows`` (``(t1, t2)`` pairs
+        [s]), on the same measured state as the controller in the loop; its torque is never
+        applied. The log gets ``shadow_step``, the largest difference of the two torques [N m],
+        and ``shadow_load``, per contact the difference of their commanded normal loads [N]
+        (NaN outside the windows, or where either cycle failed).
+
+        A twin whose contact activations lag by one control period
+        (``WholeBodyController.activation_lag``) measures what a contact switch alone does
+        to the command in one cycle, all else (state, targets, priorities) equal: the step
+        the switching law makes, apart from the plant's answer to it."""
+        if controller.robot.nv != self.robot.nv or controller.control_dt != self.controller.control_dt:
+            raise InputError("a shadow controller must drive the same robot at the same control period")
+        if not self.controller.stack.contacts:
+            raise InputError("a shadow controller is compared on contacts: the robot in the loop has none")
+        self._shadow = controller
+        self._shadow_windows = tuple((float(a), float(b)) for a, b in windows)
+
+    def _log_shadow(self, writer: RunLogWriter, row: np.ndarray, res: ControlResult, other: ControlResult) -> None:
+        if res.fallback or other.fallback:
+            return
+        writer.set(row, "shadow_step", float(np.max(np.abs(res.tau - other.tau))))
+        if res.contact_forces is not None and other.contact_forces is not None:
+            names = [c.name for c in self.controller.stack.contacts]
+            writer.set(
+                row,
+                "shadow_load",
+                [float(res.contact_forces[n][:, 2].sum() - other.contact_forces[n][:, 2].sum()) for n in names],
+            )
 
     def _log_contacts(self, writer: RunLogWriter, row: np.ndarray, res: ControlResult) -> None:
         st = self.controller.state

@@ -38,23 +38,53 @@ def test_a_foot_released_and_engaged_through_eq7_against_the_abrupt_switch(tmp_p
     """The same weight shift, foot release and engagement, smooth (0.5 s, eq. 7) and abrupt
     (one cycle, what the peers do): smooth, the torque never steps by more than a fraction
     of a newton metre and the feet stay where they are; abrupt, the engagement steps the
-    torque by several N m and the foot slides on the floor."""
-    smooth = _run(tmp_path / "smooth", "g1-foot-switch")
-    abrupt = _run(tmp_path / "abrupt", "g1-foot-switch", overrides={"contact_transition": 0.0})
+    torque by several N m and the foot slides on the floor. The switch's own step (against
+    a twin one cycle behind on the contacts, on the same state) is at least 10 times smaller
+    smooth than abrupt, at the release and at the engagement; its commanded load rate 10
+    times at the engagement, 5 times at the release.
+
+    No solver budget: the runs are deterministic, whatever the machine's load (the budget
+    has its own tests)."""
+    smooth = _run(tmp_path / "smooth", "g1-foot-switch", options={"solver_budget": None})
+    abrupt = _run(
+        tmp_path / "abrupt", "g1-foot-switch", overrides={"contact_transition": 0.0}, options={"solver_budget": None}
+    )
     s, a = smooth["support"], abrupt["support"]
     assert not s["fell"] and not a["fell"]
     for sw_s, sw_a in zip(s["switches"], a["switches"], strict=True):
         assert sw_s["kind"] == sw_a["kind"] and sw_s["duration"] == 0.5 and sw_a["duration"] == 0.0
         assert sw_s["max_torque_step"] < 2.0  # [N m] in one 1 ms cycle
-        # measured: release 0.17 against 1.47 N m, engagement 1.17 against 3.43 N m
+        # measured: release 0.17 against 1.47 N m, engagement 1.17 against 3.43 N m (the
+        # smooth engagement's is the plant's answer to the foot touching the floor)
         ratio = {"release": 5.0, "engage": 2.0}[sw_s["kind"]]
         assert sw_a["max_torque_step"] > ratio * sw_s["max_torque_step"], (sw_s, sw_a)
+        # the switching law's own step: measured release 0.134 against 1.48 N m (11x),
+        # engagement 0.125 against 3.43 N m (27x)
+        for sw in (sw_s, sw_a):
+            assert sw["twin_agreement_before"] < 1e-4  # [N m]: the twin is the controller, before the switch
+        assert sw_a["switch_torque_step"] > 0.9 * sw_a["max_torque_step"]  # the abrupt step is the switch's own
+        assert sw_a["switch_torque_step"] > 10.0 * sw_s["switch_torque_step"], (sw_s, sw_a)
+        # the commanded normal load's rate: measured 21x at the engagement, 7.3x at the release
+        # (its first cycles: the command's sensitivity to s is concentrated near s = 1)
+        load_ratio = {"release": 5.0, "engage": 10.0}[sw_s["kind"]]
+        assert sw_a["switch_load_rate"] > load_ratio * sw_s["switch_load_rate"], (sw_s, sw_a)
     assert s["max_slip_m"] < 0.5e-3 < 10e-3 < a["max_slip_m"]
     assert s["min_cone_margin"] > 0.0 and a["min_cone_margin"] < 0.0  # the abrupt run leaves the cone
     assert smooth["fallback_cycles"] <= 5
     # the top task (the centre of mass) at its target in every phase
     for ph in smooth["phases"]:
         assert ph["steady_state_error"]["com"] < 3e-3  # [m]
+
+
+def test_a_shadow_controller_must_match_the_loop_and_have_contacts():
+    sc = g.load_scenario("g1-foot-switch")
+    sim = sc.simulation(sc.controller("qp", solver_budget=None))
+    arm = g.load_scenario("icra2015-static")
+    with pytest.raises(g.InputError, match="same robot"):
+        sim.shadow(arm.controller("analytical"), [(0.0, 1.0)])
+    arm_sim = arm.simulation(arm.controller("analytical"))
+    with pytest.raises(g.InputError, match="has none"):
+        arm_sim.shadow(arm.controller("analytical"), [(0.0, 1.0)])
 
 
 @pytest.mark.slow

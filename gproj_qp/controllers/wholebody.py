@@ -213,6 +213,10 @@ class WholeBodyController(Controller):
         self._release_load = np.full(nc, np.nan)  # the load when a running release started
         self._s_prev = np.full(nc, np.nan)
         self._warned_release: set[int] = set()
+        #: [s] the contacts' activations are read this long before the cycle's time (the
+        #: rest of the cycle at its time): 0 in control; a twin with one control period
+        #: measures what a switch alone does to the command (``Simulation.shadow``)
+        self.activation_lag = 0.0
         self.last_problem: QPProblem | None = None
         self.solves = 0
         self.compiled_cycle_reason = "the floating-base cycle runs in Python (the reference implementation)"
@@ -235,7 +239,7 @@ class WholeBodyController(Controller):
         st.update(q, dq, t, check=False)
         stack = self.stack
         alpha = stack.alpha_at(t)
-        s = stack.contact_activation(t)
+        s = stack.contact_activation(t - self.activation_lag)
         terms = stack.evaluate(st, t, with_drift=self.needs_drift)
         nt = len(terms)
         r = 0
