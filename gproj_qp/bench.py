@@ -348,28 +348,45 @@ def humanoid_rows(cycles: int = 1000) -> list[dict[str, Any]]:
         q, v = robot.model_state(sim.data.qpos, sim.data.qvel)  # the state the next cycle measures
         states.append((q, v, t + ctrl.control_dt))
 
-    sim.run(min(4.6, sc.duration), on_cycle=keep, log=False)
-    if len(states) > cycles:
-        step = max(1, len(states) // cycles)
-        states = states[::step][:cycles]
+    sim.run(min(6.6, sc.duration), on_cycle=keep, log=False)
+    # a fifth of the states in the two switches (the blend solves two QPs there), in runs of
+    # consecutive cycles (warm starts as in a run), the others spread over the rest
+    switching = [0.0 < float(v) < 1.0 for v in (sc.stack.contact_activation(t)[1] for _, _, t in states)]
+    sw = [x for x, f in zip(states, switching) if f]
+    rest = [x for x, f in zip(states, switching) if not f]
+    n_sw = min(len(sw), cycles // 5)
+    if n_sw:  # blocks of 10 consecutive cycles, spread over the switches
+        starts = np.linspace(0, len(sw) - 10, max(n_sw // 10, 1)).astype(int)
+        sw = [sw[i] for s0 in starts for i in range(s0, min(s0 + 10, len(sw)))]
+    else:
+        sw = []
+    n_sw = len(sw)
+    rest = [rest[i] for i in np.linspace(0, len(rest) - 1, min(len(rest), cycles - n_sw)).astype(int)]
+    states = sorted(sw + rest, key=lambda x: x[2])
     out = []
     for form in ("dynamics", "wrench"):
         c = sc.controller("qp", formulation=form, solver_budget=None)
         solve = np.empty(len(states))
         total = np.empty(len(states))
         failed = 0
+        in_switch = np.zeros(len(states), dtype=bool)
         for k, (q, dq, t) in enumerate(states):
             t0 = time.perf_counter()
             res = c.compute(q, dq, t)
             total[k] = time.perf_counter() - t0
             solve[k] = res.solve_time
             failed += bool(res.fallback)
+            act = res.activation
+            in_switch[k] = act is not None and bool(np.any((act > 0.0) & (act < 1.0)))
         n_x = c.last_problem.nx if c.last_problem is not None else 0
         out.append(
             {
                 "controller": f"qp/{form} (proxqp), reference implementation",
                 "cycle": _stats(total * 1e6),
                 "solve": _stats(solve * 1e6),
+                # the cycles of a contact switch: the blend solves the QP at both ends
+                "switch_cycle": _stats(total[in_switch] * 1e6) if in_switch.any() else None,
+                "switch_cycles": int(in_switch.sum()),
                 "cycles": len(states),
                 "failed_cycles": failed,
                 "qp_variables": n_x,
@@ -562,6 +579,12 @@ def format_table(record: dict[str, Any]) -> str:
                 f"{so['p99_us']:<10.0f} {r['qp_variables']:>10d} {r['target_us']:>5.0f} us {mark}"
                 + (f"  ({r['failed_cycles']} failed)" if r["failed_cycles"] else "")
             )
+            if r.get("switch_cycle"):
+                w = r["switch_cycle"]
+                lines.append(
+                    f"  {'  of which: cycles of a contact switch':<46} {w['median_us']:>10.0f} / {w['p99_us']:<10.0f} "
+                    f"({r['switch_cycles']} cycles; the blend solves the QP at both ends)"
+                )
         lines.append("")
     lines += [
         f"{'per control cycle (LWR paper stack: posture 7 + ee 3 + elbow 3)':<58} "

@@ -247,8 +247,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.contact_transition is not None:
         overrides["contact_transition"] = args.contact_transition
     scenario = load_scenario(args.scenario, **overrides)
-    if args.contact_transition is not None and not scenario.stack.contacts:
-        raise InputError(f"--contact-transition: scenario {scenario.name!r} has no contacts (a floating-base robot's)")
+    contact_flags = (("--contact-transition", args.contact_transition), ("--contact-switching", args.contact_switching))
+    for flag, value in contact_flags:
+        if value is not None and not scenario.stack.contacts:
+            raise InputError(f"{flag}: scenario {scenario.name!r} has no contacts (a floating-base robot's)")
     _check_log_size(scenario, args.duration, args.max_log_gb)
     changes = {
         k: v
@@ -273,7 +275,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         figures=not args.no_figures,
         video=args.video,
         progress=not args.quiet,
-        controller_options=_controller_options(args),
+        controller_options=_controller_options(args)
+        | ({"contact_switching": args.contact_switching} if args.contact_switching else {}),
     )
     _print_outcome(outcome)
     return 130 if outcome.interrupted else 0
@@ -601,6 +604,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=_number("--contact-transition", low=0.0, open_low=False),
         default=None,
         help="duration [s] of every contact release and engagement (eq. 7); 0 switches them abruptly",
+    )
+    run.add_argument(
+        "--contact-switching",
+        choices=("blend", "interpolate"),
+        default=None,
+        help="how a contact switch enters the whole-body QP: blend (the QP at both ends of the switch, torques "
+        "blended with s; default) or interpolate (one QP at the interpolated activation)",
     )
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
     run.add_argument("--video", action="store_true", help="render an MP4 offscreen (needs the 'video' extra)")

@@ -28,6 +28,7 @@ def test_every_example_is_covered():
         "priority_network.py",
         "insertion_deletion.py",
         "soft_priorities.py",
+        "contact_switching.py",
     }
 
 
@@ -59,3 +60,17 @@ def test_small_examples(tmp_path, name, expected):
     assert out.returncode == 0, out.stdout + out.stderr
     for f in expected:
         assert (tmp_path / f).exists(), f
+
+
+def test_contact_switching(tmp_path):
+    """The G1's release, blended, interpolated and abrupt: the table and the figure."""
+    out = _run("contact_switching.py", tmp_path)
+    assert out.returncode == 0, out.stderr
+    md = (tmp_path / "contact_switching.md").read_text()
+    rows = [r for r in md.splitlines() if r.startswith("| right_foot release")]
+    assert len(rows) == 3, md  # the short mode: the release only
+    steps = {r.split("|")[2].strip(): float(r.split("|")[4]) for r in rows}  # variant -> own step [N m]
+    blend = next(v for k, v in steps.items() if k.startswith("blend"))
+    abrupt = next(v for k, v in steps.items() if k.startswith("abrupt"))
+    assert abrupt > 10.0 * blend, steps
+    assert (tmp_path / "contact_switching.png").stat().st_size > 20_000

@@ -13,6 +13,7 @@ import pytest
 
 import gproj_qp as g
 from gproj_qp.experiment import run_scenario
+from gproj_qp.resources import scenarios_dir
 
 
 def _run(tmp_path, name, *, duration=None, overrides=None, options=None):
@@ -34,46 +35,71 @@ def test_the_g1_stands_on_its_feet_with_the_weight_on_the_contacts(tmp_path, for
     assert sup["min_cone_margin"] > 0.0 and sup["min_cop_margin_m"] > 0.0
 
 
-def test_a_foot_released_and_engaged_through_eq7_against_the_abrupt_switch(tmp_path):
-    """The same weight shift, foot release and engagement, smooth (0.5 s, eq. 7) and abrupt
-    (one cycle, what the peers do): smooth, the torque never steps by more than a fraction
-    of a newton metre and the feet stay where they are; abrupt, the engagement steps the
-    torque by several N m and the foot slides on the floor. The switch's own step (against
-    a twin one cycle behind on the contacts, on the same state) is at least 10 times smaller
-    smooth than abrupt, at the release and at the engagement; its commanded load rate 10
-    times at the engagement, 5 times at the release.
+def test_a_foot_released_and_engaged_through_eq7_against_the_abrupt_switch(tmp_path, caplog):
+    """The same weight shift, foot release, lift, placement and engagement, smooth (0.5 s,
+    eq. 7, the default blend of the switch's two ends) and abrupt (one cycle, what the peers
+    do), and smooth with the one-QP interpolation: the blend is at least 10 times smoother
+    than the abrupt switch, in closed loop at the release and in the switch's own step (the
+    command against a twin one cycle behind on the contacts, on the same state) and load
+    rate at both; and smoother than the interpolation, which makes most of the switch in its
+    first cycles.
 
     No solver budget: the runs are deterministic, whatever the machine's load (the budget
     has its own tests)."""
-    smooth = _run(tmp_path / "smooth", "g1-foot-switch", options={"solver_budget": None})
-    abrupt = _run(
-        tmp_path / "abrupt", "g1-foot-switch", overrides={"contact_transition": 0.0}, options={"solver_budget": None}
-    )
-    s, a = smooth["support"], abrupt["support"]
-    assert not s["fell"] and not a["fell"]
-    for sw_s, sw_a in zip(s["switches"], a["switches"], strict=True):
-        assert sw_s["kind"] == sw_a["kind"] and sw_s["duration"] == 0.5 and sw_a["duration"] == 0.0
-        assert sw_s["max_torque_step"] < 2.0  # [N m] in one 1 ms cycle
-        # measured: release 0.17 against 1.47 N m, engagement 1.17 against 3.43 N m (the
-        # smooth engagement's is the plant's answer to the foot touching the floor)
-        ratio = {"release": 5.0, "engage": 2.0}[sw_s["kind"]]
-        assert sw_a["max_torque_step"] > ratio * sw_s["max_torque_step"], (sw_s, sw_a)
-        # the switching law's own step: measured release 0.134 against 1.48 N m (11x),
-        # engagement 0.125 against 3.43 N m (27x)
-        for sw in (sw_s, sw_a):
+    opts = {"solver_budget": None}
+    with caplog.at_level("WARNING", logger="gproj_qp.controllers.wholebody"):
+        blend = _run(tmp_path / "blend", "g1-foot-switch", options=opts)
+    assert not [r for r in caplog.records if "above the floor" in r.getMessage()]  # the foot is put down first
+    abrupt = _run(tmp_path / "abrupt", "g1-foot-switch", overrides={"contact_transition": 0.0}, options=opts)
+    interp = _run(tmp_path / "interp", "g1-foot-switch", options=dict(opts, contact_switching="interpolate"))
+    b, a, i = blend["support"], abrupt["support"], interp["support"]
+    for m in (blend, abrupt, interp):
+        sup = m["support"]
+        assert not sup["fell"] and m["fallback_cycles"] == 0
+        assert sup["max_slip_m"] < 0.5e-3
+        # every loaded contact inside its cone (measured >= 0.51; the interpolated switch's
+        # release leaves it briefly: -0.03, at the right foot's corner impact)
+        assert sup["min_cone_margin"] > (-0.1 if m is interp else 0.0)
+        for sw in sup["switches"]:
             assert sw["twin_agreement_before"] < 1e-4  # [N m]: the twin is the controller, before the switch
+        for ph in m["phases"]:  # the top task (the centre of mass) at its target in every phase
+            assert ph["steady_state_error"]["com"] < 5e-3  # [m]
+    for sw_b, sw_a, sw_i in zip(b["switches"], a["switches"], i["switches"], strict=True):
+        kind = sw_b["kind"]
+        assert kind == sw_a["kind"] == sw_i["kind"] and sw_b["duration"] == 0.5 and sw_a["duration"] == 0.0
+        # measured (N m): closed loop release 0.07 / 1.62, engagement 0.02 / 0.19 (the abrupt
+        # engagement of a foot the centre of mass does not load steps little); own step
+        # 0.024 / 1.48 and 0.015 / 0.19; load rate 9.0 / 4280 and 8.9 / 518 N/s;
+        # interpolated: own step 0.36 and 0.12, closed loop 9.9 N m at the release
         assert sw_a["switch_torque_step"] > 0.9 * sw_a["max_torque_step"]  # the abrupt step is the switch's own
-        assert sw_a["switch_torque_step"] > 10.0 * sw_s["switch_torque_step"], (sw_s, sw_a)
-        # the commanded normal load's rate: measured 21x at the engagement, 7.3x at the release
-        # (its first cycles: the command's sensitivity to s is concentrated near s = 1)
-        load_ratio = {"release": 5.0, "engage": 10.0}[sw_s["kind"]]
-        assert sw_a["switch_load_rate"] > load_ratio * sw_s["switch_load_rate"], (sw_s, sw_a)
-    assert s["max_slip_m"] < 0.5e-3 < 10e-3 < a["max_slip_m"]
-    assert s["min_cone_margin"] > 0.0 and a["min_cone_margin"] < 0.0  # the abrupt run leaves the cone
-    assert smooth["fallback_cycles"] <= 5
-    # the top task (the centre of mass) at its target in every phase
-    for ph in smooth["phases"]:
-        assert ph["steady_state_error"]["com"] < 3e-3  # [m]
+        assert sw_a["max_torque_step"] > {"release": 10.0, "engage": 5.0}[kind] * sw_b["max_torque_step"], kind
+        assert sw_a["switch_torque_step"] > 10.0 * sw_b["switch_torque_step"], (sw_b, sw_a)
+        assert sw_a["switch_load_rate"] > 10.0 * sw_b["switch_load_rate"], (sw_b, sw_a)
+        assert sw_i["switch_torque_step"] > 3.0 * sw_b["switch_torque_step"], (sw_b, sw_i)
+        assert sw_b["max_torque_step"] < 0.2  # [N m] in one 1 ms cycle
+
+
+def test_an_engagement_of_a_foot_above_the_floor_warns(tmp_path, caplog):
+    """Without the swing task the released foot drifts up (the posture moves the leg), and
+    engaging it puts it down on the floor, an impact: the controller says so."""
+    text = (scenarios_dir() / "g1_foot_switch.toml").read_text()
+    a, b = text.index('[[tasks]]\nname = "swing"'), text.index('[[tasks]]\nname = "posture"')
+    text = text[:a] + text[b:]
+    for old, new in (
+        ('priority = "swing > com > torso > posture"\ninsert = ["swing"]', 'priority = "com > torso > posture"'),
+        ('remove = ["swing"]\n', ""),
+        ("hold = 3.0 ", "hold = 1.0 "),
+    ):
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / "hover.toml"
+    path.write_text(text)
+    sc = g.load_scenario(path)
+    sim = sc.simulation(sc.controller("qp", solver_budget=None))
+    with caplog.at_level("WARNING", logger="gproj_qp.controllers.wholebody"):
+        sim.run(4.02, log=False)
+    msgs = [r.getMessage() for r in caplog.records if "engaging contact 'right_foot'" in r.getMessage()]
+    assert len(msgs) == 1 and "above the floor" in msgs[0], msgs
 
 
 def test_a_shadow_controller_must_match_the_loop_and_have_contacts():
@@ -117,6 +143,8 @@ def test_the_whole_body_controller_refuses_what_it_cannot_do():
     sc = g.load_scenario("g1-foot-switch")
     with pytest.raises(g.InputError, match="release_acceleration"):
         sc.controller("qp", release_acceleration=-1.0)
+    with pytest.raises(g.GprojError, match="blend"):
+        sc.controller("qp", contact_switching="smooth")
     with pytest.raises(g.GprojError, match="floating"):
         g.make_controller("analytical", sc.robot, sc.stack)
     arm = g.load_robot("lwr4")

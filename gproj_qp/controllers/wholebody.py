@@ -60,6 +60,8 @@ base has no safe gravity compensation).
 
 from __future__ import annotations
 
+import copy
+import itertools
 import logging
 import time
 from typing import Any
@@ -79,6 +81,7 @@ __all__ = ["WholeBodyController"]
 logger = logging.getLogger(__name__)
 
 FORMULATIONS = ("dynamics", "wrench")
+CONTACT_SWITCHING = ("blend", "interpolate")
 _INF = 1e20  # a bound ProxQP treats as none
 
 
@@ -104,6 +107,16 @@ class WholeBodyController(Controller):
         release_acceleration: :math:`a_r` [m/s^2, rad/s^2]: the acceleration of a contact
             being released stays within :math:`a_r (1 - s) / s` of zero (held at ``s = 1``,
             free at ``s = 0``); one being engaged is held from its first cycle.
+        contact_switching: how a contact being switched (``0 < s < 1``) enters the cycle:
+            ``"blend"`` (default): the QP is solved at both ends of each running switch
+            (the contact engaged, ``s = 1``, and released, ``s = 0``; ``2^k`` ends for ``k``
+            switches at once), each on its own projectors, and the torques, forces and
+            accelerations are blended with the weights ``s`` and ``1 - s``: the command
+            is linear in ``s``, so eq. 7's profile sets its rate; ``"interpolate"``: one QP
+            at the interpolated ``s`` (the load bound, force regularisation, projector
+            entries and release slack above), whose optimum moves almost entirely while
+            ``1 - s < 0.01``, so that most of the switch happens in its first cycles
+            (measured: README).
         implicit_damping: model the plant's implicit joint damping (``M + T D``).
         solver_eps, solver_max_iter, solver_budget: as for the arm's QP.
     """
@@ -130,6 +143,7 @@ class WholeBodyController(Controller):
         force_regularisation: float = 1e-2,
         release_weight: float = 10.0,
         release_acceleration: float = 1.0,
+        contact_switching: str = "blend",
         implicit_damping: bool = True,
         solver_eps: float = 1e-9,
         solver_max_iter: int = 200,
@@ -191,6 +205,20 @@ class WholeBodyController(Controller):
         self.release_acceleration = as_float(
             release_acceleration, "release_acceleration [m/s^2, rad/s^2]", low=0.0, low_open=True
         )
+        if contact_switching not in CONTACT_SWITCHING:
+            from ..errors import UnknownNameError
+
+            raise UnknownNameError(contact_switching, CONTACT_SWITCHING, what="contact_switching")
+        self.contact_switching = contact_switching
+        self._end_solvers: dict[tuple[float, ...], QPSolver] = {}
+        self._end_solvers_of: QPSolver | None = None
+        self._end_used: dict[tuple[float, ...], int] = {}  # the cycle each was last used at
+        self._tril = np.tril_indices(robot.nv, -1)
+        self._diag = np.diag_indices(robot.nv)
+        self._factor_cache: tuple | None = None
+        self._labels: tuple[str, ...] | None = None
+        self._friction: dict[int, tuple[tuple[float, int], np.ndarray]] = {}  # per contact: its force rows
+        self._joint_names = robot.joint_names
         self.implicit_damping = bool(implicit_damping)
         self.gain_levels = ("acceleration",) if formulation == "dynamics" else ("torque",)
         self.gain_margins = self.check_gains()
@@ -213,6 +241,9 @@ class WholeBodyController(Controller):
         self._release_load = np.full(nc, np.nan)  # the load when a running release started
         self._s_prev = np.full(nc, np.nan)
         self._warned_release: set[int] = set()
+        # each contact's lowest point at q0 (standing: on the floor) [m], world z
+        st0 = robot.state(robot.q0)
+        self._floor_z = np.array([float(c.support_polygon(st0)[:, 2].min()) for c in self.contacts])
         #: [s] the contacts' activations are read this long before the cycle's time (the
         #: rest of the cycle at its time): 0 in control; a twin with one control period
         #: measures what a switch alone does to the command (``Simulation.shadow``)
@@ -268,79 +299,216 @@ class WholeBodyController(Controller):
         return self.priority_weight_ratio ** (expo - expo.min())
 
     def _command(self, inputs: CycleInputs) -> ControlResult:
+        s = inputs.contacts[0]
+        switching = [k for k in range(len(self.contacts)) if 0.0 < s[k] < 1.0]
+        deadline: list[float | None] = [None]  # set when the cycle's first solve starts
+        common = self._state_terms(inputs)
+        if switching and self.contact_switching == "blend":
+            res = self._blend_ends(inputs, switching, deadline, common)
+        elif switching or self.contact_switching == "interpolate":
+            res = self._solve(inputs, s, self.solver, deadline, common)
+        else:  # every contact engaged or released: the solver of that set, warm from its last cycle
+            res = self._solve(inputs, s, self._end_solver(s), deadline, common)
+        if not res.fallback:
+            assert res.contact_forces is not None
+            self._update_loads(s, res.contact_forces, inputs)
+            res.activation = s.copy()
+        return res
+
+    def _engaging(self, k: int, t: float) -> bool:
+        """Whether contact ``k``'s running switch at ``t`` is an engagement."""
+        t = t - self.activation_lag
+        for sw in self.stack.contact_schedule(self.contacts[k].name).switches:
+            if sw.t1 < t < sw.t2:
+                return sw.target == 1.0
+        return False
+
+    def _state_terms(self, inputs: CycleInputs) -> tuple:
+        """What every QP of the cycle shares: M (with the implicit damping), h, M^-1
+        (``wrench``), the priority factors, and the ``dynamics`` damping scales (each task's
+        unprojected largest J J^T eigenvalue, the QP's scale)."""
+        st = inputs.state
+        M = st.mass_matrix.copy()
+        il = self._tril
+        M[il] = M.T[il]  # Pinocchio fills the upper triangle
+        if self.implicit_damping:
+            M[self._diag] += self.control_dt * self._D
+        h = st.nonlinear_effects + self._D * st.dq
+        Minv = np.linalg.inv(M) if self.formulation == "wrench" else None
+        key = (inputs.alpha.tobytes(), tuple(t._rev for t in self.stack.tasks))
+        if self._factor_cache is None or self._factor_cache[0] != key:
+            factors = self.priority_factors(inputs.alpha)
+            wmaxes = [factors[i] * float(np.max(np.diag(t.weight.matrix))) for i, t in enumerate(self.stack.tasks)]
+            self._factor_cache = (key, factors, wmaxes)
+        factors, wmaxes = self._factor_cache[1], self._factor_cache[2]
+        gmaxes: list[float] = []
+        hscale = 1.0
+        if self.formulation == "dynamics":
+            gmaxes = [max(float(np.linalg.eigvalsh(tt.jacobian @ tt.jacobian.T)[-1]), 1e-12) for tt in inputs.terms]
+            hscale = max((w * gm**2 for w, gm in zip(wmaxes, gmaxes)), default=1.0)
+        return M, h, Minv, factors, gmaxes, hscale, {}
+
+    def _end_solver(self, s_end: np.ndarray) -> QPSolver:
+        """The solver of one set of engaged contacts (each keeps its own warm start: a blend's
+        ends are the sets before and after the switch, solved at every cycle of it); the
+        controller's ``solver`` serves the first set, copies of it the others."""
+        key = tuple(float(v) for v in s_end)
+        if self._end_solvers and self._end_solvers_of is not self.solver:
+            self._end_solvers.clear()  # the controller's solver was replaced
+        self._end_solvers_of = self.solver
+        solver = self._end_solvers.get(key)
+        if solver is None:
+            if not self._end_solvers:
+                solver = self.solver
+            else:
+                solver = copy.copy(self.solver)
+                solver.reset()
+            self._end_solvers[key] = solver
+        elif self._end_used.get(key, -2) < self.cycles - 1:
+            solver.reset()  # its warm start is from another time: a cold start converges sooner
+        self._end_used[key] = self.cycles
+        return solver
+
+    def _blend_ends(
+        self, inputs: CycleInputs, switching: list[int], deadline: list[float | None], common: tuple
+    ) -> ControlResult:
+        """The cycle of ``contact_switching="blend"``: the QP at every end of the running
+        switches, blended with the product of ``s`` (engaged end) or ``1 - s``.
+
+        The ends of a release: the contact engaged, and released (the foot free, no force).
+        The ends of an engagement: the contact engaged, and held without a load (the foot
+        is on the floor: it stays still while its load grows from zero)."""
+        s, cterms = inputs.contacts
+        nt = len(self.stack)
+        engaging = {k: self._engaging(k, inputs.t) for k in switching}
+        A = self._alpha.copy()
+        projectors: dict[bytes, np.ndarray] = {}
+        results = []
+        weights = []
+        for end in itertools.product((0.0, 1.0), repeat=len(switching)):
+            s_end = s.copy()  # the contacts held (1) or free (0): projectors, drift, rows
+            load = s.copy()  # their load bounds' factor
+            for k, v in zip(switching, end):
+                s_end[k] = 1.0 if (v or engaging[k]) else 0.0
+                load[k] = v
+            weights.append(float(np.prod([s[k] if v else 1.0 - s[k] for k, v in zip(switching, end)])))
+            key = s_end.tobytes()
+            if key not in projectors:
+                A[:nt, nt:] = s_end[None, :]
+                projectors[key] = self.projector.compute_unchecked(self._Jall, A)[:nt]
+            sub = CycleInputs(inputs.state, inputs.t, inputs.alpha, inputs.terms, inputs.jacobian, projectors[key])
+            sub.contacts = (s_end, cterms)
+            res = self._solve(sub, s_end, self._end_solver(load), deadline, common, load=load)
+            if res.fallback:
+                res.message += f" (at the end s = {s_end.tolist()} of a contact switch)"
+                return res
+            results.append(res)
+        w = np.asarray(weights)
+        main = results[int(np.argmax(w))]
+        tau = sum(wi * r.tau for wi, r in zip(w, results))
+        ddq = sum(wi * r.ddq for wi, r in zip(w, results))
+        forces: dict[str, np.ndarray] = {
+            c.name: np.asarray(sum(wi * r.contact_forces[c.name] for wi, r in zip(w, results)))  # type: ignore[index]
+            for c in self.contacts
+        }
+        commands = [sum(wi * r.task_commands[i] for wi, r in zip(w, results)) for i in range(nt)]
+        out = ControlResult(
+            np.asarray(tau),
+            status="ok",
+            solve_time=sum(r.solve_time for r in results),
+            iterations=sum(r.iterations for r in results),
+            active=main.active,
+            task_commands=commands,
+            ddq=np.asarray(ddq),
+        )
+        out.contact_forces = forces
+        return out
+
+    def _solve(
+        self,
+        inputs: CycleInputs,
+        s: np.ndarray,
+        solver: QPSolver,
+        deadline: list[float | None],
+        common: tuple,
+        load: np.ndarray | None = None,
+    ) -> ControlResult:
+        """Assemble and solve the QP at activations ``s`` (on ``inputs.projectors``); the
+        contacts' load bounds ``load * F`` (default ``s * F``)."""
+        if load is None:
+            load = s
         st = inputs.state
         stack = self.stack
-        s, cterms = inputs.contacts
+        cterms = inputs.contacts[1]
         nv, n = self.robot.nv, self.n_act
         ny, nf = self._ny, self._nf
         wrench = self.formulation == "wrench"
         nl = self._nl if wrench else 0
         nx = ny + nf + nl
-        M = np.triu(st.mass_matrix) + np.triu(st.mass_matrix, 1).T
-        if self.implicit_damping:
-            M = M + self.control_dt * np.diag(self._D)
-        h = st.nonlinear_effects + self._D * st.dq
+        M, h, Minv, factors, gmaxes, hscale = common[:6]
         # the drift compensation a0: J_c a0 = -dJ_c v exactly for the fully engaged contacts
         # (their rows are then redundant), and for a contact being switched (0 < s < 1) its
         # s-scaled drift -s dJ_c v with the weight s / (1 - s): a0 is continuous in s (exact
         # as s -> 1, no constraint as s -> 0; a contact joining or leaving the set at once
         # would step the torque)
-        engaged = [k for k in range(len(self.contacts)) if s[k] > 0.0]
-        a0 = np.zeros(nv)
-        if engaged and not wrench:
-            a0 = self._drift_compensation(s, cterms, engaged)
-        factors = self.priority_factors(inputs.alpha)
-        H = np.zeros((nx, nx))
-        g = np.zeros(nx)
-        B = np.zeros((nv, ny))  # ddq = a0 + B y
-        MB = np.zeros((nv, ny))  # M ddq's part in y
-        Minv = None if self.formulation == "dynamics" else np.linalg.inv(M)
-        commands = []
-        if not wrench:  # each task's damping scale (its unprojected J J^T) and the QP's scale
-            gmaxes = [max(float(np.linalg.eigvalsh(tt.jacobian @ tt.jacobian.T)[-1]), 1e-12) for tt in inputs.terms]
-            wmaxes = [factors[i] * float(np.max(np.diag(task.weight.matrix))) for i, task in enumerate(stack.tasks)]
-            hscale = max((w * gm**2 for w, gm in zip(wmaxes, gmaxes)), default=1.0)
-        r = 0
-        for i, (task, tt) in enumerate(zip(stack.tasks, inputs.terms)):
-            m = tt.jacobian.shape[0]
-            J = tt.jacobian
-            PJt = inputs.projectors[i] @ J.T
-            W = task.weight.matrix * factors[i]
-            sl = slice(r, r + m)
-            if self.formulation == "dynamics":
-                B[:, sl] = PJt
-                MB[:, sl] = M @ PJt
-                a_star = task.acceleration(tt)
-                b = a_star - tt.drift - J @ a0
-                Gm = J @ PJt
-                Gm = 0.5 * (Gm + Gm.T)
-                ev, U = np.linalg.eigh(Gm)
-                ev = np.clip(ev, 0.0, None)
-                # the damping of the weak directions (below the band, relative to the task's
-                # unprojected J J^T: a task the contacts or the tasks above leave no authority
-                # is damped towards y = 0), and a floor on the QP's own scale (the top task's
-                # curvature): the directions P_i J_i^T maps to nothing (an inactive or blocked
-                # task) have no cost of their own, and the QP stays strictly convex with a
-                # condition number of at most 1 / regularisation
-                gmax = gmaxes[i]
-                lam2 = np.maximum(0.0, (self.singularity_band**2) * gmax - ev)
-                R = (U * (ev * lam2 + self.regularisation * hscale)) @ U.T
-                H[sl, sl] = Gm @ W @ Gm + R
-                g[sl] = -Gm @ W @ b
-                commands.append(a_star)
-            else:
-                assert Minv is not None
-                B[:, sl] = Minv @ PJt
-                MB[:, sl] = PJt
-                w_star = task.wrench(tt)
-                Hw = PJt.T @ Minv @ PJt
-                scale = max(float(np.trace(Hw)) / m, 1e-12 / self._mass)
-                Hm = W @ Hw + self.wrench_regularisation * scale * np.eye(m) * float(np.max(np.diag(W)))
-                Hm = 0.5 * (Hm + Hm.T)
-                H[sl, sl] = Hm
-                g[sl] = -Hm @ w_star
-                commands.append(w_star)
-            r += m
+        parts = common[6]  # the task part depends on s only: shared by a blend's ends of equal s
+        key = s.tobytes()
+        cached = parts.get(key)
+        if cached is not None:
+            a0, H0, g, B, MB, commands = cached
+            H = H0.copy()
+        else:
+            engaged = [k for k in range(len(self.contacts)) if s[k] > 0.0]
+            a0 = np.zeros(nv)
+            if engaged and not wrench:
+                a0 = self._drift_compensation(s, cterms, engaged)
+            H = np.zeros((nx, nx))
+            g = np.zeros(nx)
+            B = np.zeros((nv, ny))  # ddq = a0 + B y
+            MB = np.zeros((nv, ny))  # M ddq's part in y
+            commands = []
+            r = 0
+            for i, (task, tt) in enumerate(zip(stack.tasks, inputs.terms)):
+                m = tt.jacobian.shape[0]
+                J = tt.jacobian
+                PJt = inputs.projectors[i] @ J.T
+                W = task.weight.matrix * factors[i]
+                sl = slice(r, r + m)
+                if self.formulation == "dynamics":
+                    B[:, sl] = PJt
+                    MB[:, sl] = M @ PJt
+                    a_star = task.acceleration(tt)
+                    b = a_star - tt.drift - J @ a0
+                    Gm = J @ PJt
+                    Gm = 0.5 * (Gm + Gm.T)
+                    ev, U = np.linalg.eigh(Gm)
+                    ev = np.clip(ev, 0.0, None)
+                    # the damping of the weak directions (below the band, relative to the task's
+                    # unprojected J J^T: a task the contacts or the tasks above leave no authority
+                    # is damped towards y = 0), and a floor on the QP's own scale (the top task's
+                    # curvature): the directions P_i J_i^T maps to nothing (an inactive or blocked
+                    # task) have no cost of their own, and the QP stays strictly convex with a
+                    # condition number of at most 1 / regularisation
+                    gmax = gmaxes[i]
+                    lam2 = np.maximum(0.0, (self.singularity_band**2) * gmax - ev)
+                    R = (U * (ev * lam2 + self.regularisation * hscale)) @ U.T
+                    H[sl, sl] = Gm @ W @ Gm + R
+                    g[sl] = -Gm @ W @ b
+                    commands.append(a_star)
+                else:
+                    assert Minv is not None
+                    B[:, sl] = Minv @ PJt
+                    MB[:, sl] = PJt
+                    w_star = task.wrench(tt)
+                    Hw = PJt.T @ Minv @ PJt
+                    scale = max(float(np.trace(Hw)) / m, 1e-12 / self._mass)
+                    Hm = W @ Hw + self.wrench_regularisation * scale * np.eye(m) * float(np.max(np.diag(W)))
+                    Hm = 0.5 * (Hm + Hm.T)
+                    H[sl, sl] = Hm
+                    g[sl] = -Hm @ w_star
+                    commands.append(w_star)
+                r += m
+            parts[key] = (a0, H.copy(), g, B, MB, commands)
         # contact forces: the generalized force of the floor, regularisation
         F = np.zeros((nv, nf))
         off = ny
@@ -351,7 +519,7 @@ class WholeBodyController(Controller):
             Jc, drift, G = cterms[k]
             sl = slice(off, off + c.n_forces)
             F[:, sl.start - ny : sl.stop - ny] = Jc.T @ G
-            H[sl, sl] += reg * (1.0 + self.release_weight * (1.0 - s[k])) * np.eye(c.n_forces)
+            H[sl, sl] += reg * (1.0 + self.release_weight * (1.0 - load[k])) * np.eye(c.n_forces)
             fsl.append(sl)
             off += c.n_forces
         # generalized force Gamma = K x + k0 (base rows 0, actuated rows tau)
@@ -379,12 +547,14 @@ class WholeBodyController(Controller):
         lo: list[np.ndarray] = []
         hi: list[np.ndarray] = []
         labels: list[str] = []
-        names = self.robot.joint_names
+        want = self._labels is None  # the rows' names: the same at every cycle
+        names = self._joint_names
         if self.torque_limits:
             rows.append(K[6:])
             lo.append(-self.tau_limit - k0[6:])
             hi.append(self.tau_limit - k0[6:])
-            labels += [f"tau[{j}]" for j in names]
+            if want:
+                labels += [f"tau[{j}]" for j in names]
         if self.joint_bounds is not None:
             ql, qh = self.joint_bounds.acceleration_bounds(st.q[7:], st.dq[6:])
             Cj = np.zeros((n, nx))
@@ -393,7 +563,8 @@ class WholeBodyController(Controller):
             rows.append(Cj)
             lo.append(np.maximum(ql - a0[6:], -_INF))
             hi.append(np.minimum(qh - a0[6:], _INF))
-            labels += [f"ddq[{j}]" for j in names]
+            if want:
+                labels += [f"ddq[{j}]" for j in names]
         for k, c in enumerate(self.contacts):
             Jc, drift, G = cterms[k]
             Cc = np.zeros((c.dim, nx))
@@ -423,29 +594,23 @@ class WholeBodyController(Controller):
             lo.append(np.where(keep, np.maximum((rhs - slack) / nn, -_INF), -_INF))
             hi.append(np.where(keep, np.minimum((rhs + slack) / nn, _INF), _INF))
             rows.append(Cc)
-            labels += [f"contact[{c.name}][{a}]" for a in range(c.dim)]
+            if want:
+                labels += [f"contact[{c.name}][{a}]" for a in range(c.dim)]
             # point forces: f_z >= 0, the inscribed friction pyramid; the contact's load bound
-            mu = c.mu / np.sqrt(2.0)
-            sl = fsl[k]
-            Cf = np.zeros((5 * c.n_points + 1, nx))
-            for p in range(c.n_points):
-                ix, iy, iz = sl.start + 3 * p, sl.start + 3 * p + 1, sl.start + 3 * p + 2
-                Cf[5 * p, iz] = 1.0
-                Cf[5 * p + 1, [ix, iz]] = [1.0, -mu]
-                Cf[5 * p + 2, [ix, iz]] = [-1.0, -mu]
-                Cf[5 * p + 3, [iy, iz]] = [1.0, -mu]
-                Cf[5 * p + 4, [iy, iz]] = [-1.0, -mu]
-                Cf[-1, iz] = 1.0
+            Cf = self._friction_rows(k, fsl[k], nx)
             lf = np.full(5 * c.n_points + 1, -_INF)
             uf = np.zeros(5 * c.n_points + 1)
             lf[0:-1:5] = 0.0
             uf[0:-1:5] = _INF
-            uf[-1] = s[k] * self._load_bound(k, s[k], c.f_max)
+            uf[-1] = load[k] * self._load_bound(k, s[k], c.f_max)
             rows.append(Cf)
             lo.append(lf)
             hi.append(uf)
-            labels += [f"force[{c.name}][{p}]{e}" for p in range(c.n_points) for e in ("fz", "+x", "-x", "+y", "-y")]
-            labels.append(f"load[{c.name}]")
+            if want:
+                labels += [
+                    f"force[{c.name}][{p}]{e}" for p in range(c.n_points) for e in ("fz", "+x", "-x", "+y", "-y")
+                ]
+                labels.append(f"load[{c.name}]")
         if wrench:  # a released contact's lambda is zero
             off = ny + nf
             Cl = np.zeros((nl, nx))
@@ -456,18 +621,27 @@ class WholeBodyController(Controller):
             for k, c in enumerate(self.contacts):
                 if s[k] <= 0.0:
                     lo_l[r0 : r0 + c.dim] = hi_l[r0 : r0 + c.dim] = 0.0
-                labels += [f"lambda[{c.name}][{a}]" for a in range(c.dim)]
+                if want:
+                    labels += [f"lambda[{c.name}][{a}]" for a in range(c.dim)]
                 r0 += c.dim
             rows.append(Cl)
             lo.append(lo_l)
             hi.append(hi_l)
         C = np.vstack(rows)
         problem = QPProblem(
-            0.5 * (H + H.T), g, C, np.concatenate(lo), np.concatenate(hi), A=A_eq, b=b_eq, row_labels=tuple(labels)
+            0.5 * (H + H.T),
+            g,
+            C,
+            np.concatenate(lo),
+            np.concatenate(hi),
+            A=A_eq,
+            b=b_eq,
+            row_labels=self._row_labels(labels),
         )
         self.last_problem = problem
-        deadline = None if self.solver_budget is None else time.perf_counter() + self.solver_budget
-        sol = self.solver.solve(problem, deadline=deadline)
+        if deadline[0] is None and self.solver_budget is not None:
+            deadline[0] = time.perf_counter() + self.solver_budget  # the cycle's solves share it
+        sol = solver.solve(problem, deadline=deadline[0])
         self.solves += 1
         if not sol.found or sol.x is None:
             return ControlResult(
@@ -483,7 +657,6 @@ class WholeBodyController(Controller):
         tau = K[6:] @ x + k0[6:]
         ddq = a0 + B @ x[:ny] + Bl @ x[ny + nf :]
         forces = {c.name: x[fsl[k]].reshape(-1, 3).copy() for k, c in enumerate(self.contacts)}
-        self._update_loads(s, forces, inputs)
         res = ControlResult(
             tau,
             status="ok",
@@ -494,8 +667,33 @@ class WholeBodyController(Controller):
             ddq=ddq,
         )
         res.contact_forces = forces
-        res.activation = s.copy()
         return res
+
+    def _friction_rows(self, k: int, sl: slice, nx: int) -> np.ndarray:
+        """Contact ``k``'s force rows (f_z >= 0 at each point, its friction pyramid, the
+        load), built once per friction coefficient."""
+        c = self.contacts[k]
+        cached = self._friction.get(k)
+        if cached is not None and cached[0] == (c.mu, nx):
+            return cached[1]
+        mu = c.mu / np.sqrt(2.0)
+        Cf = np.zeros((5 * c.n_points + 1, nx))
+        for p in range(c.n_points):
+            ix, iy, iz = sl.start + 3 * p, sl.start + 3 * p + 1, sl.start + 3 * p + 2
+            Cf[5 * p, iz] = 1.0
+            Cf[5 * p + 1, [ix, iz]] = [1.0, -mu]
+            Cf[5 * p + 2, [ix, iz]] = [-1.0, -mu]
+            Cf[5 * p + 3, [iy, iz]] = [1.0, -mu]
+            Cf[5 * p + 4, [iy, iz]] = [-1.0, -mu]
+            Cf[-1, iz] = 1.0
+        Cf.setflags(write=False)
+        self._friction[k] = ((c.mu, nx), Cf)
+        return Cf
+
+    def _row_labels(self, labels: list[str]) -> tuple[str, ...]:
+        if self._labels is None:
+            self._labels = tuple(labels)
+        return self._labels
 
     def _drift_compensation(self, s: np.ndarray, cterms: list, engaged: list[int]) -> np.ndarray:
         nv = self.robot.nv
@@ -504,9 +702,22 @@ class WholeBodyController(Controller):
         if full:
             JF = np.vstack([cterms[k][0] for k in full])
             dF = np.concatenate([cterms[k][1] for k in full])
-            U, sv, Vt = np.linalg.svd(JF, full_matrices=True)
+            if not part:
+                # the least-norm a with J_F a = -dJ_F v; by the normal equations when J_F
+                # has full row rank and is well conditioned (4x cheaper than an SVD)
+                A = JF @ JF.T
+                try:
+                    L = np.linalg.cholesky(A)
+                    d = np.diag(L)
+                    if float(d.min()) > 1e-5 * float(d.max()):
+                        return -JF.T @ np.linalg.solve(A, dF)
+                except np.linalg.LinAlgError:
+                    pass  # dependent contact rows: the SVD below
+            U, sv, Vt = np.linalg.svd(JF, full_matrices=bool(part))  # the null space only if needed
             rank = int(np.sum(sv > 1e-10 * max(float(sv[0]), 1e-300)))
             aF = -Vt[:rank].T @ ((U[:, :rank].T @ dF) / sv[:rank])
+            if not part:
+                return aF
             N = Vt[rank:].T  # an orthonormal basis of J_F's null space
         else:
             aF, N = np.zeros(nv), np.eye(nv)
@@ -536,17 +747,35 @@ class WholeBodyController(Controller):
                 # a release starts: keep the load it starts from (a margin for the cycle's own change)
                 self._release_load[k] = 1.05 * self._loads[k] + 1e-3
                 self._check_support(k, inputs)
+            if s[k] > 0.0 and prev == 0.0:
+                self._check_touching(k, inputs)  # an engagement starts
             if s[k] >= 1.0 or s[k] == 0.0:
                 self._release_load[k] = np.nan
             self._loads[k] = load
             self._s_prev[k] = s[k]
+
+    #: [m] how far above the floor a contact may start an engagement without a warning
+    TOUCH_TOLERANCE = 2e-3
+
+    def _check_touching(self, k: int, inputs: CycleInputs) -> None:
+        """Warn when a contact's engagement starts with it above the floor (its lowest point
+        higher than at q0, standing): the controller holds it where it is and loads it, the
+        plant lets it fall on the floor, an impact however smooth the switch."""
+        c = self.contacts[k]
+        h = float(c.support_polygon(inputs.state)[:, 2].min()) - self._floor_z[k]
+        if h > self.TOUCH_TOLERANCE and self.activation_lag == 0.0:  # (a lagging twin measures, silently)
+            logger.warning(
+                "engaging contact %r at t = %.3f s with it %.1f mm above the floor: it will hit the floor "
+                "(put it down first, with a task)",
+                c.name, inputs.t, 1e3 * h,
+            )  # fmt: skip
 
     def _check_support(self, k: int, inputs: CycleInputs) -> None:
         """Warn once when a contact is released while the centre of mass is outside the
         support left by the other engaged contacts (the robot will fall)."""
         s, _ = inputs.contacts
         others = [j for j in range(len(self.contacts)) if j != k and s[j] >= 1.0]
-        if not others or k in self._warned_release:
+        if not others or k in self._warned_release or self.activation_lag != 0.0:
             return
         pts = np.vstack([self.contacts[j].support_polygon(inputs.state)[:, :2] for j in others])
         com = inputs.state.com()[0][:2]
@@ -573,6 +802,8 @@ class WholeBodyController(Controller):
     def reset(self) -> None:
         super().reset()
         self.solver.reset()
+        self._end_solvers.clear()
+        self._end_used.clear()
         self._loads[:] = 0.0
         self._release_load[:] = np.nan
         self._s_prev[:] = np.nan
