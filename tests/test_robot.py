@@ -3,6 +3,7 @@ carries the facts' limits."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -244,8 +245,18 @@ def test_generated_urdf_gives_the_same_pinocchio_model(robot, rng, tmp_path):
 
     text = mjcf_to_urdf(robot)
     shipped = Path(robot.path).with_suffix(".urdf")
-    assert shipped.read_text() == text, (
-        "robots/lwr4/lwr4.urdf is stale: run gproj-qp urdf lwr4 --out robots/lwr4/lwr4.urdf"
+    # the same text up to the last digits of its numbers (an inertia's principal axes come
+    # from an eigendecomposition, whose last bits vary with numpy's LAPACK)
+    number = re.compile(r"-?\d+\.?\d*(?:e-?\d+)?")
+    old, new = shipped.read_text(), text
+    stale = "robots/lwr4/lwr4.urdf is stale: run gproj-qp urdf lwr4 --out robots/lwr4/lwr4.urdf"
+    assert number.sub("#", old) == number.sub("#", new), stale
+    np.testing.assert_allclose(
+        [float(x) for x in number.findall(old)],
+        [float(x) for x in number.findall(new)],
+        rtol=1e-12,
+        atol=1e-12,
+        err_msg=stale,
     )
     path = tmp_path / "lwr4.urdf"
     path.write_text(text)

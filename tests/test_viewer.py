@@ -87,20 +87,31 @@ def test_the_page_shows_the_robot_and_the_heatmap_in_a_real_browser(tmp_path):
     sc = load_scenario("icra2015-static")
     v = viewer.LiveViewer(sc, "analytical", out=tmp_path / "run", duration=30.0).start()
     shot = tmp_path / "page.png"
-    try:
-        _wait_for(lambda: v.t > 0.5)
-        cmd = [browser, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-               "--window-size=1400,1000", "--virtual-time-budget=8000", f"--screenshot={shot}", v.url]  # fmt: skip
-        subprocess.run(cmd, check=True, capture_output=True, timeout=120)
-    finally:
-        v.stop()
     import matplotlib.image as mpimg
 
-    img = (mpimg.imread(shot)[:, :, :3] * 255).astype(int)
-    _, w, _ = img.shape
-    scene, panel = img[:, : int(0.7 * w)], img[:, int(0.72 * w) :]
-    r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
-    orange = (r > 180) & (g > 60) & (g < 170) & (b < 80)  # the LWR's links
+    def robot_pixels() -> tuple:
+        img = (mpimg.imread(shot)[:, :, :3] * 255).astype(int)
+        _, w, _ = img.shape
+        scene, panel = img[:, : int(0.7 * w)], img[:, int(0.72 * w) :]
+        r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
+        return (r > 180) & (g > 60) & (g < 170) & (b < 80), panel  # the LWR's links
+
+    try:
+        _wait_for(lambda: v.t > 0.5)
+        # headless Chromium's virtual time may run out before the page's websocket has
+        # delivered the scene (a race with the machine's load: the screenshot then shows the
+        # scene fading in, the panel empty): a few more page loads, each a new screenshot
+        for budget in (8000, 12000, 16000, 24000, 32000):
+            cmd = [browser, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                   "--window-size=1400,1000", f"--virtual-time-budget={budget}", f"--screenshot={shot}",
+                   v.url]  # fmt: skip
+            subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+            orange, panel = robot_pixels()
+            print(f"screenshot with {budget} ms of virtual time: {orange.sum()} orange pixels")
+            if orange.sum() > 2000:
+                break
+    finally:
+        v.stop()
     assert orange.sum() > 2000, f"the robot is not in the 3-D view ({orange.sum()} orange pixels)"
     dark_blue = (panel[..., 0] < 40) & (panel[..., 1] < 90) & (panel[..., 2] > 80) & (panel[..., 2] < 150)
     assert dark_blue.sum() > 500, f"the priority heatmap is not on the page ({dark_blue.sum()} pixels)"
