@@ -210,7 +210,7 @@ def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: f
             # contacts, on the same state (the twin agrees elsewhere: outside, the floor of
             # the solver's tolerance)
             own = (t > sw.t1 - dt / 2) & (t <= sw.t2 + dt + dt / 2)
-            floor_win = (t >= sw.t1 - 0.02) & (t <= sw.t1 - dt / 2)
+            floor_win = (t >= sw.t1 - SWITCH_MARGIN) & (t <= sw.t1 - dt / 2)
             own_step = _nanmax(shadow_step[own]) if shadow_step is not None else None
             own_load = _nanmax(np.abs(shadow_load[own, k])) if shadow_load is not None else None
             agree = _nanmax(shadow_step[floor_win]) if shadow_step is not None else None
@@ -332,7 +332,7 @@ def run_scenario(
     if windows:
         # a twin whose contact activations lag one cycle: what each switch alone does to the
         # command (metrics: switches[*].switch_torque_step)
-        twin = scenario.controller(backend, **options)
+        twin = scenario.controller(backend, **dict(options, on_fault="fallback"))  # a measurement never stops a run
         twin.activation_lag = ctrl.control_dt
         sim.shadow(twin, windows)
     files: list[Path] = []

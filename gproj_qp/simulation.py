@@ -678,8 +678,17 @@ class Simulation:
             raise InputError("a shadow controller must drive the same robot at the same control period")
         if not self.controller.stack.contacts:
             raise InputError("a shadow controller is compared on contacts: the robot in the loop has none")
+        pairs = []
+        for w in windows:
+            try:
+                a, b = (float(x) for x in w)
+            except (TypeError, ValueError):
+                raise InputError(f"shadow windows are (t1, t2) pairs of times [s], got {w!r}") from None
+            if not (np.isfinite(a) and np.isfinite(b) and a <= b):
+                raise InputError(f"a shadow window needs finite times t1 <= t2 [s], got ({a:g}, {b:g})")
+            pairs.append((a, b))
         self._shadow = controller
-        self._shadow_windows = tuple((float(a), float(b)) for a, b in windows)
+        self._shadow_windows = tuple(pairs)
 
     def _log_shadow(self, writer: RunLogWriter, row: np.ndarray, res: ControlResult, other: ControlResult) -> None:
         if res.fallback or other.fallback:

@@ -79,6 +79,37 @@ def test_a_foot_released_and_engaged_through_eq7_against_the_abrupt_switch(tmp_p
         assert sw_b["max_torque_step"] < 0.2  # [N m] in one 1 ms cycle
 
 
+def test_a_blended_switch_whose_solver_never_converges_fails_safely():
+    """In the middle of the release the QP of one end fails: the cycle is flagged with why
+    and which end, and repeats the last valid torque; the next cycle with a working solver
+    recovers."""
+    from gproj_qp.controllers.solvers import QPSolution, QPSolver
+
+    class Never(QPSolver):
+        name = "never"
+
+        def solve(self, problem, x0=None, *, deadline=None):
+            sol = QPSolution(None, False, "MAX_ITER_REACHED", 0.0, 200, {})
+            sol.failure, sol.reason = "not converged", "no convergence (a test solver)"
+            return sol
+
+    sc = g.load_scenario("g1-foot-switch")
+    ctrl = sc.controller("qp", solver_budget=None)
+    sim = sc.simulation(ctrl)
+    sim.run(2.6, log=False)  # the release runs at 2.5-3.0 s
+    q, dq = sc.robot.model_state(sim.data.qpos, sim.data.qvel)
+    good = ctrl.compute(q, dq, 2.6)
+    assert not good.fallback and 0.0 < good.activation[1] < 1.0
+    working = ctrl.solver
+    ctrl.solver = Never()
+    res = ctrl.compute(q, dq, 2.601)
+    assert res.fallback and res.status == "QP not converged"
+    assert "no convergence" in res.message and "end s = " in res.message
+    np.testing.assert_array_equal(res.tau, good.tau)
+    ctrl.solver = working
+    assert not ctrl.compute(q, dq, 2.602).fallback
+
+
 def test_an_engagement_of_a_foot_above_the_floor_warns(tmp_path, caplog):
     """Without the swing task the released foot drifts up (the posture moves the leg), and
     engaging it puts it down on the floor, an impact: the controller says so."""
@@ -104,7 +135,14 @@ def test_an_engagement_of_a_foot_above_the_floor_warns(tmp_path, caplog):
 
 def test_a_shadow_controller_must_match_the_loop_and_have_contacts():
     sc = g.load_scenario("g1-foot-switch")
-    sim = sc.simulation(sc.controller("qp", solver_budget=None))
+    ctrl = sc.controller("qp", solver_budget=None)
+    sim = sc.simulation(ctrl)
+    for bad in ([(1.0,)], [(2.0, 1.0)], [(0.0, float("nan"))], [("a", 1.0)]):
+        with pytest.raises(g.InputError, match="shadow window"):
+            sim.shadow(sc.controller("qp", solver_budget=None), bad)
+    for lag in (-1e-3, float("nan"), float("inf")):
+        with pytest.raises(g.InputError, match="activation_lag"):
+            ctrl.activation_lag = lag
     arm = g.load_scenario("icra2015-static")
     with pytest.raises(g.InputError, match="same robot"):
         sim.shadow(arm.controller("analytical"), [(0.0, 1.0)])

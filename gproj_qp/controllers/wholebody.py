@@ -244,10 +244,7 @@ class WholeBodyController(Controller):
         # each contact's lowest point at q0 (standing: on the floor) [m], world z
         st0 = robot.state(robot.q0)
         self._floor_z = np.array([float(c.support_polygon(st0)[:, 2].min()) for c in self.contacts])
-        #: [s] the contacts' activations are read this long before the cycle's time (the
-        #: rest of the cycle at its time): 0 in control; a twin with one control period
-        #: measures what a switch alone does to the command (``Simulation.shadow``)
-        self.activation_lag = 0.0
+        self._activation_lag = 0.0
         self.last_problem: QPProblem | None = None
         self.solves = 0
         self.compiled_cycle_reason = "the floating-base cycle runs in Python (the reference implementation)"
@@ -314,6 +311,17 @@ class WholeBodyController(Controller):
             self._update_loads(s, res.contact_forces, inputs)
             res.activation = s.copy()
         return res
+
+    @property
+    def activation_lag(self) -> float:
+        """[s] the contacts' activations are read this long before the cycle's time (the
+        rest of the cycle at its time): 0 in control; a twin with one control period
+        measures what a switch alone does to the command (``Simulation.shadow``)."""
+        return self._activation_lag
+
+    @activation_lag.setter
+    def activation_lag(self, value: float) -> None:
+        self._activation_lag = as_float(value, "activation_lag [s]", low=0.0)
 
     def _engaging(self, k: int, t: float) -> bool:
         """Whether contact ``k``'s running switch at ``t`` is an engagement."""
