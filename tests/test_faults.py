@@ -289,3 +289,55 @@ def test_a_library_planted_in_the_cache_folders_is_never_loaded(tmp_path):
     assert sorted(p.name for p in (cache / "gproj_qp").iterdir()) == sorted(
         ["libgproj_qp_0000000000000000.so", "libgproj_qp.so"]
     )  # nothing written there either
+
+
+class _CountingQP:
+    """A ProxQP object whose solve() calls are counted (everything else forwarded)."""
+
+    def __init__(self, qp):
+        self._qp = qp
+        self.calls = 0
+
+    def solve(self):
+        self.calls += 1
+        return self._qp.solve()
+
+    def __getattr__(self, name):
+        return getattr(self._qp, name)
+
+
+def test_a_budgeted_solve_runs_in_as_few_proxqp_calls_as_the_budget_allows():
+    """Each call into ProxQP restarts its inner tolerance schedule: a warm solve cut into
+    calls of one outer iteration each (to check the budget between them) took 91 outer
+    iterations on a G1 wrench QP where one call took 3 to 6. Once the time per outer
+    iteration is measured, a solve with time to spare is one call, and converges in the
+    iterations of a solve without a budget; a budget it cannot meet still stops it."""
+    import time
+
+    from gproj_qp.controllers.qp_problem import QPProblem
+    from gproj_qp.controllers.solvers import ProxQPSolver
+
+    rng = np.random.default_rng(0)
+    n, ni = 40, 60
+    A = rng.normal(size=(n, n))
+    H = A @ A.T + 1e-2 * np.eye(n)
+    C = rng.normal(size=(ni, n))
+    first = QPProblem(H, np.ones(n), C, np.full(ni, -1.0), np.full(ni, 1.0))
+    moved = QPProblem(H, 10.0 * rng.normal(size=n), C, np.full(ni, -1.0), np.full(ni, 1.0))
+    runs = {}
+    for label, budget in (("none", None), ("budget", 10.0)):
+        s = ProxQPSolver()
+        s.solve(first, deadline=None if budget is None else time.perf_counter() + budget)
+        assert budget is None or (s.outer_time is not None and s.outer_time > 0.0)
+        s._qp = _CountingQP(s._qp)
+        sol = s.solve(moved, deadline=None if budget is None else time.perf_counter() + budget)
+        assert sol.found
+        runs[label] = (sol.iterations, s._qp.calls, sol.x)
+    assert runs["budget"][1] == 1 and runs["none"][1] == 1  # one call each (the warm solve converged)
+    assert runs["budget"][0] == runs["none"][0]  # the same iterations, the same solution
+    assert np.allclose(runs["budget"][2], runs["none"][2], rtol=0.0, atol=1e-7)  # eps 1e-9; first solves differ
+    # a deadline already passed: the solve stops after its min_outer iterations, flagged
+    s = ProxQPSolver()
+    s.solve(first)
+    sol = s.solve(moved, deadline=time.perf_counter() - 1.0)
+    assert not sol.found and sol.failure == "budget exceeded"

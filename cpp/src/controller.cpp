@@ -49,6 +49,7 @@ struct Controller::Impl {
   ProjectorKernel kernel;
   std::unique_ptr<px::dense::QP<double>> qp;
   bool qp_warm = false;
+  double outer_time = -1.0;  // [s] per outer iteration: the largest measured, decaying 10 % a call
   // per task
   std::vector<Mat> kp, kd, kpa, kda;
   std::vector<Vec> ff, tp, tv, ta;
@@ -622,8 +623,7 @@ int Controller::command_dynamics() {
 
 // ------------------------------------------------------------------------------ solver
 // gproj_qp/controllers/solvers.py: ProxQPSolver.solve (warm start, cold retry), each solve
-// run in chunks of chunk_iter outer iterations so that the cycle's budget is checked
-// between them.
+// run in as few calls as the cycle's budget allows, the budget checked between them.
 int Controller::solve_qp(const Vec& /*x_guess*/) {
   Impl& s = *impl_;
   const Clock::time_point t0 = Clock::now();
@@ -649,21 +649,37 @@ int Controller::solve_qp(const Vec& /*x_guess*/) {
   const double budget = o_.budget;
   // the solver gets 3/4 of the budget; the rest tells an infeasible problem from a slow one
   auto out_of_time = [&]() { return budget > 0.0 && seconds_since(t0) > 0.75 * budget; };
+  // the outer iterations of the next call: all that are left without a budget; with one, as
+  // many as the solver's share of it still fits at the measured time per outer iteration (80 %),
+  // at least min_outer in all, chunk_iter while that time is unknown. Each call into ProxQP
+  // restarts its inner tolerance schedule (calls of one iteration each made a warm solve of a
+  // whole-body QP take 91 outer iterations where one call takes 3 to 6).
+  auto batch = [&](int left, int outer) -> int {
+    if (budget <= 0.0) return left;
+    const int floor_ = std::max(o_.min_outer - outer, 1);
+    if (s.outer_time <= 0.0) return std::min(left, std::max(o_.chunk_iter, floor_));
+    const double fits = 0.8 * (0.75 * budget - seconds_since(t0)) / s.outer_time;
+    const int n = fits > (double)left ? left : (int)std::max(fits, 0.0);
+    return std::min(left, std::max(n, floor_));
+  };
   auto run = [&](int max_outer) -> px::QPSolverOutput {
     int outer = 0;
     for (;;) {
-      const int chunk = std::min(o_.chunk_iter, max_outer - outer);
-      s.qp->settings.max_iter = chunk;
+      s.qp->settings.max_iter = batch(max_outer - outer, outer);
+      const Clock::time_point c0 = Clock::now();
       s.qp->solve();
+      const double dt = seconds_since(c0);
+      const int done = (int)s.qp->results.info.iter_ext;
       iterations += (int)s.qp->results.info.iter;
-      outer += (int)s.qp->results.info.iter_ext;
+      outer += done;
+      if (done > 0) s.outer_time = std::max(dt / done, 0.9 * s.outer_time);
       const px::QPSolverOutput st = s.qp->results.info.status;
       if (st != px::QPSolverOutput::PROXQP_MAX_ITER_REACHED) return st;
       if (outer >= max_outer) return st;
       // the budget stops a solve only after its first min_outer iterations, so that a pause
       // of the machine does not fail a solve that would converge in a few
       if (outer >= o_.min_outer && out_of_time()) return px::QPSolverOutput::PROXQP_NOT_RUN;  // marks the budget
-      if (s.qp->results.info.iter_ext == 0) return st;  // no progress possible
+      if (done == 0) return st;  // no progress possible
     }
   };
   px::QPSolverOutput st = px::QPSolverOutput::PROXQP_NOT_RUN;

@@ -118,8 +118,12 @@ class ProxQPSolver(QPSolver):
         warm_max_iter: outer iterations of a warm solve before the cold retry.
         max_iter_in: inner iterations per outer iteration (ProxQP's ``max_iter_in``,
             whose default 1500 let one failing solve run 300 000 iterations).
-        chunk_iter: outer iterations per batch; the deadline is checked between batches
-            (1: every outer iteration, some tens of microseconds apart).
+        chunk_iter: outer iterations of the first batch of a solve before the time per outer
+            iteration has been measured; after that a batch is as many outer iterations as
+            the time left fits (measured, with a margin), the deadline checked between
+            batches. Each call into ProxQP restarts its inner tolerance schedule: batches of
+            one iteration (what this solver did first) made a warm solve of the G1's
+            ``wrench`` QP take 91 outer iterations where one call takes 3 to 6.
         min_outer: outer iterations a solve always gets before the deadline can stop it (a
             pause of the machine then does not fail a solve that converges in a few).
     """
@@ -158,6 +162,8 @@ class ProxQPSolver(QPSolver):
         self.update_preconditioner = bool(update_preconditioner)
         self._qp: Any = None
         self._dims: tuple[int, int, int] | None = None
+        #: the time of one outer iteration [s]: the largest measured, decaying by 10 % a solve
+        self.outer_time: float | None = None
 
     def reset(self) -> None:
         self._qp = None
@@ -168,32 +174,50 @@ class ProxQPSolver(QPSolver):
         s = qp.settings
         s.eps_abs = self.eps
         s.eps_rel = 0.0
-        s.max_iter = self.chunk_iter
+        s.max_iter = self.max_iter
         s.max_iter_in = self.max_iter_in
         s.verbose = False
         s.initial_guess = self._px.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         qp.init(p.H, p.g, p.A if p.n_eq else None, p.b if p.n_eq else None, p.C, p.l, p.u)
         return qp
 
+    def _batch(self, left: int, outer: int, deadline: float | None) -> int:
+        """The outer iterations of the next call: all that are left without a deadline; with
+        one, as many as the time left fits at the measured time per outer iteration (80 %
+        of it, at least ``min_outer`` in all), ``chunk_iter`` while that time is unknown."""
+        if deadline is None:
+            return left
+        if self.outer_time is None:
+            return min(left, max(self.chunk_iter, self.min_outer - outer, 1))
+        fits = int(0.8 * (deadline - time.perf_counter()) / self.outer_time)
+        return min(left, max(fits, self.min_outer - outer, 1))
+
     def _run(self, max_outer: int, deadline: float | None) -> tuple[Any, int, bool]:
-        """Solve in batches of ``chunk_iter`` outer iterations until solved, ``max_outer``
-        or the deadline: (ProxQP status, iterations, whether the deadline stopped it)."""
+        """Solve in as few calls as the deadline allows until solved, ``max_outer`` or the
+        deadline: (ProxQP status, iterations, whether the deadline stopped it)."""
         qp = self._qp
         max_it = self._px.PROXQP_MAX_ITER_REACHED
         outer = iters = 0
+        clock = time.perf_counter
         while True:
-            qp.settings.max_iter = min(self.chunk_iter, max_outer - outer)
+            qp.settings.max_iter = self._batch(max_outer - outer, outer, deadline)
+            t0 = clock()
             qp.solve()
+            dt = clock() - t0
             info = qp.results.info
+            done = int(info.iter_ext)
             iters += int(info.iter)
-            outer += int(info.iter_ext)
+            outer += done
+            if done > 0:
+                per = dt / done
+                self.outer_time = per if self.outer_time is None else max(per, 0.9 * self.outer_time)
             if info.status != max_it:
                 return info.status, iters, False
-            if outer >= max_outer or int(info.iter_ext) == 0:
+            if outer >= max_outer or done == 0:
                 return info.status, iters, False
             # the deadline stops a solve only after its first min_outer iterations, so that
             # a pause of the machine does not fail a solve that would converge in a few
-            if outer >= self.min_outer and deadline is not None and time.perf_counter() > deadline:
+            if outer >= self.min_outer and deadline is not None and clock() > deadline:
                 return info.status, iters, True
 
     def solve(self, problem: QPProblem, x0: np.ndarray | None = None, *, deadline: float | None = None) -> QPSolution:
