@@ -348,11 +348,25 @@ def auto_gains(
     Minv = np.linalg.inv(_sym(state.mass_matrix))
     J = task.compute(state, 0.0).jacobian
     A = J @ Minv @ J.T
-    ev, V = np.linalg.eigh(0.5 * (A + A.T))
-    if ev.max() <= 0.0:
+    A = 0.5 * (A + A.T)
+    # rows of different units (a pose task's m and rad) are floored each against its own
+    # group: A is scaled by each group's mean mobility first (the floor of a mixed A, relative
+    # to its largest eigenvalue, an angular one in rad/s^2 per N m, flattened a foot's linear
+    # mobilities, in m/s^2 per N, to that scale: its position gains came out 6 to 45 times too
+    # low, and a swing foot under the wrench formulation hung 3 cm above its target)
+    d = np.ones(A.shape[0])
+    groups = task.unit_groups or (A.shape[0],)
+    r = 0
+    for size in groups:
+        d[r : r + size] = max(float(np.trace(A[r : r + size, r : r + size])) / size, 0.0)
+        r += size
+    if d.max() <= 0.0:
         raise GainError(f"task {task.name!r} cannot move at this configuration (J = 0): no gains to scale")
+    d = np.where(d > 0.0, d, d.max())  # a group that cannot move: floored on the others' scale
+    sc = 1.0 / np.sqrt(d)
+    ev, V = np.linalg.eigh((A * sc[:, None]) * sc[None, :])
     ev = np.clip(ev, ev.max() * max(float(task.auto_mobility_floor), 1e-9), None)
-    Lam = (V / ev) @ V.T
+    Lam = ((V / ev) @ V.T) * sc[:, None] * sc[None, :]
     Lam = 0.5 * (Lam + Lam.T)
     return AutoGains(w * w * Lam, 2.0 * z * w * Lam, w * w, 2.0 * z * w, Lam, w, z)
 

@@ -156,6 +156,29 @@ def test_auto_gains_make_a_critically_damped_task_scaled_to_the_robot():
         g.PositionTask("ee", robot, "panda_hand_tcp", p0, kp=100.0)
 
 
+def test_auto_gains_of_a_pose_task_floor_its_metres_and_radians_apart():
+    """A pose task's rows are in m and rad: the mobility floor (5 % of the largest) is taken
+    in each group, not across them. Across them, the G1 foot's angular mobility (~97 rad/s^2
+    per N m) floored its linear ones (0.11-0.74 m/s^2 per N) to 4.8: its position gains came
+    out 6 to 45 times too low, and under the wrench formulation the swing foot hung 3 cm
+    above its target. The floor still acts within a group, and a one-unit task is as before."""
+    robot = g.load_robot("g1")
+    pose = g.PoseTask("swing", robot, "right_sole", [0.0, 0.0, 0.0], np.eye(3), gains="auto", bandwidth=8.0)
+    pos = g.PositionTask("p", robot, "right_sole", [0.0, 0.0, 0.0], gains="auto", bandwidth=8.0)
+    ag_pose = auto_gains(robot, pose, bandwidth=8.0)
+    ag_pos = auto_gains(robot, pos, bandwidth=8.0)
+    lin = ag_pose.inertia[:3, :3]
+    # the linear block of the pose task's inertia is of the position task's size (the 6 x 6
+    # inverse couples them; unfloored, it is at least the 3 x 3 one's)
+    ev_pose = np.linalg.eigvalsh(lin)
+    ev_pos = np.linalg.eigvalsh(ag_pos.inertia)
+    assert ev_pose.min() > 0.5 * ev_pos.min(), (ev_pose, ev_pos)
+    assert ev_pose.max() < 20.0 * ev_pos.max()
+    assert np.diag(pose.kp.matrix)[:3].min() > 64.0 * 0.5 * ev_pos.min()  # [N/m]: 116 .. 545 (13 before)
+    # within one group the floor acts as before: the position task is 20 x at most
+    assert ev_pos.max() / ev_pos.min() <= 20.0 + 1e-9
+
+
 # ------------------------------------------------------------------ URDF, MJCF, models
 @pytest.mark.parametrize(("name", "nv", "ee"), [("panda", 7, "panda_hand_tcp"), ("ur5", 6, "tool0")])
 def test_shipped_urdf_arms_load_with_agreeing_models(name, nv, ee):

@@ -136,6 +136,9 @@ class Task(ABC):
     #: ``gains="auto"``: smallest mobility of a direction, relative to the largest, scaled
     #: to (see :func:`gproj_qp.gains.auto_gains`).
     auto_mobility_floor: float = 0.05
+    #: Sizes of the groups of rows that share a unit (``None``: all rows, one unit; a pose
+    #: task: 3 in m and 3 in rad): ``gains="auto"`` floors each group's mobility on its own.
+    unit_groups: tuple[int, ...] | None = None
 
     def __init__(
         self,

@@ -26,6 +26,7 @@ class PoseTask(Task):
     (units N/m and N m/rad for kp)."""
 
     units = "m | rad"
+    unit_groups = (3, 3)
 
     def __init__(self, name: str, robot: Robot, frame: str, position: Any, rotation: Any, **gains: Any) -> None:
         self.frame = frame
