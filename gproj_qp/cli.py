@@ -247,7 +247,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.contact_transition is not None:
         overrides["contact_transition"] = args.contact_transition
     scenario = load_scenario(args.scenario, **overrides)
-    contact_flags = (("--contact-transition", args.contact_transition), ("--contact-switching", args.contact_switching))
+    contact_flags = (
+        ("--contact-transition", args.contact_transition),
+        ("--contact-switching", args.contact_switching),
+        ("--wrench-projector", args.wrench_projector),
+    )
     for flag, value in contact_flags:
         if value is not None and not scenario.stack.contacts:
             raise InputError(f"{flag}: scenario {scenario.name!r} has no contacts (a floating-base robot's)")
@@ -276,7 +280,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         video=args.video,
         progress=not args.quiet,
         controller_options=_controller_options(args)
-        | ({"contact_switching": args.contact_switching} if args.contact_switching else {}),
+        | ({"contact_switching": args.contact_switching} if args.contact_switching else {})
+        | ({"wrench_projector": args.wrench_projector} if args.wrench_projector else {}),
     )
     _print_outcome(outcome)
     return 130 if outcome.interrupted else 0
@@ -611,6 +616,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="how a contact switch enters the whole-body QP: blend (the QP at both ends of the switch, torques "
         "blended with s; default) or interpolate (one QP at the interpolated activation)",
+    )
+    run.add_argument(
+        "--wrench-projector",
+        choices=("dynamic", "kinematic"),
+        default=None,
+        help="the whole-body wrench formulation's projectors: dynamic (in the contact-constrained inertia's "
+        "metric; default) or kinematic (paper eq. 5's joint-space projector; falls on the shipped G1 scenarios)",
     )
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
     run.add_argument("--video", action="store_true", help="render an MP4 offscreen (needs the 'video' extra)")

@@ -321,6 +321,8 @@ def run_scenario(
         "formulation": formulation,
         "solver": solver,
         "priority_mode": priority_mode,
+        "contact_switching": getattr(ctrl, "contact_switching", None),
+        "wrench_projector": getattr(ctrl, "wrench_projector", None) if formulation == "wrench" else None,
         "torque_limit_scale": options.get("torque_limit_scale", scenario.torque_limit_scale),
         "requested_duration": T,
         "gproj_qp_version": __version__,

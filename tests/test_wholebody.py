@@ -237,3 +237,87 @@ def test_a_floating_base_run_draws_its_figures_with_the_contact_activations(tmp_
 
     data = run_data(sc, load_log(out.folder), "qp", sc.controller("qp").tau_limit)
     assert list(data.contact_names) == ["left_foot", "right_foot"] and "contact_s" in data.log
+
+
+def _solved_at(ctrl, q, v, t):
+    """A cycle at a state (the controller primed at q0), its result and the QP's maps."""
+    res = ctrl.compute(q, v, t)
+    assert res.status == "ok", res.message
+    return res
+
+
+def test_the_wrench_projector_in_the_constrained_metric_keeps_the_priorities_and_the_contacts():
+    """The whole-body wrench formulation's default projector: whatever wrench the QP gives a
+    task, it does not accelerate the tasks the task yields to (J_h B_l = 0), and the held
+    contacts do not move (J_c B_i = 0, J_c a0 = -dJ_c v). Paper eq. 5's joint-space projector
+    ('kinematic') has neither property on a floating base with contacts: its lower tasks push
+    the higher ones through the robot's inertia."""
+    sc = g.load_scenario("g1-foot-switch")
+    robot = sc.robot
+    rng = np.random.default_rng(3)
+    q = robot.q0.copy()
+    q[7:] += rng.uniform(-0.1, 0.1, robot.nv - 6)
+    v = rng.uniform(-0.3, 0.3, robot.nv)
+    maps = {}
+    for projector in ("dynamic", "kinematic"):
+        ctrl = sc.controller("qp", formulation="wrench", wrench_projector=projector, solver_budget=None)
+        assert ctrl.wrench_projector == projector
+        t = 2.0  # com > torso > posture, both feet held
+        _solved_at(ctrl, q, v, t)
+        inputs = ctrl._front_end(q, v, t)
+        common = ctrl._state_terms(inputs)
+        engaged = [0, 1]
+        if projector == "dynamic":
+            a0, B = ctrl._dynamic_task_part(inputs, engaged, common[7])
+            cterms = inputs.contacts[1]
+            Jc = np.vstack([c[0] for c in cterms])
+            drift = np.concatenate([c[1] for c in cterms])
+            assert np.abs(Jc @ a0 + drift).max() < 1e-9 * max(1.0, np.abs(drift).max())
+        else:
+            # the accelerations of eq. 5's wrenches with the contacts held (by the consistency
+            # wrenches lambda): the contact-constrained inverse inertia N times P_i J_i^T
+            Minv = common[2]
+            Jc = np.vstack([c[0] for c in inputs.contacts[1]])
+            N = Minv - Minv @ Jc.T @ np.linalg.solve(Jc @ Minv @ Jc.T, Jc @ Minv)
+            B = [N @ P @ tt.jacobian.T for P, tt in zip(inputs.projectors, inputs.terms)]
+        names = [task.name for task in ctrl.stack.tasks]
+        J = {n: tt.jacobian for n, tt in zip(names, inputs.terms)}
+        Bn = dict(zip(names, B))
+        # relative sizes: each pair against the higher task's own response to its own wrench
+        maps[projector] = {
+            (h, lo): np.abs(J[h] @ Bn[lo]).max() / np.abs(J[lo] @ Bn[lo]).max()
+            for h, lo in (("com", "torso"), ("com", "posture"), ("torso", "posture"))
+        }
+        if projector == "dynamic":  # the feet do not move, without consistency wrenches
+            for n in ("com", "torso", "posture"):
+                assert np.abs(Jc @ Bn[n]).max() < 1e-9 * np.abs(Jc).max() * np.abs(Bn[n]).max(), n
+    for key, value in maps["dynamic"].items():
+        assert value < 1e-9, (key, value)  # measured 3e-17 .. 7e-17
+    # the joint-space projector: the posture's and the torso's wrenches move the centre of mass
+    # and the torso (measured 7.0e-4 .. 8.5e-2 of the higher task's own response)
+    for key, value in maps["kinematic"].items():
+        assert value > 1e-4, (key, value)
+
+
+def test_the_wrench_formulation_carries_the_weight_shift_release_and_engagement(tmp_path):
+    """g1-foot-switch with the wrench formulation (task wrenches, eq. 5 in the QP): it stands
+    through the shift onto the left sole, the release, the lift, the placement and the
+    engagement, contacts inside their cones, switches smooth. With paper eq. 5's joint-space
+    projector the same run falls at the end of the weight shift (the lower tasks' wrenches
+    push the centre of mass and the torso once the left sole's centre of pressure binds)."""
+    opts = {"formulation": "wrench", "solver_budget": None}
+    m = _run(tmp_path / "dynamic", "g1-foot-switch", options=opts)
+    sup = m["support"]
+    assert not sup["fell"] and m["fallback_cycles"] == 0
+    assert sup["base_height_deviation_m"] < 0.02  # [m], the issue's bound (measured 13 mm)
+    assert sup["max_slip_m"] < 1e-3
+    assert sup["min_cone_margin"] > 0.0
+    assert m["max_torque_ratio"] <= 1.0 + 1e-9
+    for sw in sup["switches"]:
+        assert sw["switch_torque_step"] < 0.05, sw  # [N m], measured 0.003 and 0.006
+        assert sw["max_torque_step"] < 0.5, sw  # closed loop, measured 0.12 and 0.01
+    for ph in m["phases"]:
+        for name in ph["top_tasks"]:
+            assert ph["steady_state_error"][name] < 1e-2, (ph["label"], name)  # measured <= 6.4e-3
+    kin = _run(tmp_path / "kinematic", "g1-foot-switch", duration=3.0, options=dict(opts, wrench_projector="kinematic"))
+    assert kin["support"]["fell"] or kin["fallback_cycles"] > 0

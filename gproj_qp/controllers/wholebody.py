@@ -32,10 +32,18 @@ is continuous in :math:`s_c`) with one variable block :math:`y_i` per task (``m_
   the projector even the top task's :math:`P_i` is not :math:`I`), plus a selective damping
   of each task's weak directions (``singularity_band``, as on the arm) and a floor on the
   QP's own scale (``regularisation``);
-* ``wrench``: :math:`B_i = \tilde M^{-1} P_i J_i^T`, :math:`y_i = w_i` the task wrench of
-  eq. 5 (GHCJT-like: the tasks push with :math:`P_i J_i^T w_i`, the contact forces are not
-  projected); cost :math:`\sum_i w_i \|w_i - w_i^*\|^2` in the acceleration metric
-  :math:`(P_i J_i^T)^T \tilde M^{-1} (P_i J_i^T)`.
+* ``wrench``: :math:`y_i = w_i` the task wrench of eq. 5 (GHCJT-like; the contact forces
+  are not projected), cost :math:`\sum_i w_i \|w_i - w_i^*\|^2` in the metric of the
+  kinetic energy of the task's acceleration :math:`B_i^T \tilde M B_i`. By default
+  (``wrench_projector="dynamic"``) the generalized projector is computed in the metric of
+  the contact-constrained inverse inertia :math:`N` (:math:`L L^T = N`, :math:`\hat J_i =
+  J_i L`, :math:`B_i = L \hat P_i \hat J_i^T`, the drift compensation :math:`a_0` of the
+  held contacts): a task's wrench, whatever the QP makes of it, does not accelerate the
+  tasks it yields to, and the held contacts need no rows. The joint-space projector of
+  eq. 5 (``"kinematic"``: :math:`B_i = \tilde M^{-1} P_i J_i^T`, the contacts held by
+  consistency wrenches :math:`\lambda`) lets a lower task's wrench push the tasks above
+  through the robot's inertia: on the arm a disturbance the paper accepts, on one foot a
+  fall (measured: README).
 
 Contact forces are variables, never projected. The contacts' kinematic constraints
 :math:`J_c \ddot q + \dot J_c v = 0` hold while ``s_c > 0`` (a contact being released within
@@ -117,6 +125,16 @@ class WholeBodyController(Controller):
             entries and release slack above), whose optimum moves almost entirely while
             ``1 - s < 0.01``, so that most of the switch happens in its first cycles
             (measured: README).
+        wrench_projector: the ``wrench`` formulation's projectors: ``"dynamic"`` (default
+            with ``contact_switching="blend"``): the generalized projector in the metric of
+            the contact-constrained inverse inertia (a task's wrench, whatever the QP makes
+            of it, does not accelerate the tasks above it, and the contacts hold by
+            construction; see :meth:`_dynamic_task_part`); ``"kinematic"`` (the only one
+            with ``"interpolate"``, whose fractional activations have no constrained
+            inertia): the joint-space projector of paper eq. 5, the contacts held by the
+            consistency wrenches :math:`\\lambda`; lower tasks' wrenches then push the
+            higher tasks through the robot's inertia (measured on ``g1-foot-switch``: the
+            robot falls at the end of its weight shift).
         implicit_damping: model the plant's implicit joint damping (``M + T D``).
         solver_eps, solver_max_iter, solver_budget: as for the arm's QP.
     """
@@ -144,6 +162,7 @@ class WholeBodyController(Controller):
         release_weight: float = 10.0,
         release_acceleration: float = 1.0,
         contact_switching: str = "blend",
+        wrench_projector: str | None = None,
         implicit_damping: bool = True,
         solver_eps: float = 1e-9,
         solver_max_iter: int = 200,
@@ -210,6 +229,20 @@ class WholeBodyController(Controller):
 
             raise UnknownNameError(contact_switching, CONTACT_SWITCHING, what="contact_switching")
         self.contact_switching = contact_switching
+        if wrench_projector is None:
+            wrench_projector = "kinematic" if contact_switching == "interpolate" else "dynamic"
+        if wrench_projector not in ("dynamic", "kinematic"):
+            from ..errors import UnknownNameError
+
+            raise UnknownNameError(wrench_projector, ("dynamic", "kinematic"), what="wrench_projector")
+        if wrench_projector == "dynamic" and contact_switching == "interpolate":
+            raise InputError(
+                "wrench_projector='dynamic' needs contact_switching='blend': an interpolated switch's "
+                "fractional activation has no constrained inertia (use wrench_projector='kinematic')"
+            )
+        self.wrench_projector = wrench_projector
+        #: whether the cycle needs the joint-space projectors over the tasks and the contacts
+        self._joint_space_projectors = not (formulation == "wrench" and wrench_projector == "dynamic")
         self._end_solvers: dict[tuple[float, ...], QPSolver] = {}
         self._end_solvers_of: QPSolver | None = None
         self._end_used: dict[tuple[float, ...], int] = {}  # the cycle each was last used at
@@ -230,11 +263,17 @@ class WholeBodyController(Controller):
         )
         nt, nc = len(stack), len(self.contacts)
         self._alpha = np.zeros((nt + nc, nt + nc))
-        self._Pall = np.empty((nt + nc, robot.nv, robot.nv))
+        self._Pall = np.full((nt + nc, robot.nv, robot.nv), np.nan)
         self._Jall = np.empty((sum(blocks), robot.nv))
         self._ny = stack.dim
         self._nf = sum(c.n_forces for c in self.contacts)
         self._nl = sum(c.dim for c in self.contacts)  # the wrench formulation's lambda
+        # the wrench formulation's projectors in the constrained inertia's metric (over the
+        # tasks only: the contacts are in the metric)
+        self._task_projector = StackProjector(
+            tuple(stack.block_sizes), robot.nv, rtol=self.projector.rtol,
+            singular_band=self.projector.singular_band, backend=self.kernels,
+        )  # fmt: skip
         self._D = np.concatenate([np.zeros(6), robot.damping])
         self._mass = robot.mass
         self._loads = np.zeros(nc)  # each contact's normal load [N] at the last valid cycle
@@ -284,7 +323,10 @@ class WholeBodyController(Controller):
         A = self._alpha
         A[:nt, :nt] = alpha
         A[:nt, nt:] = s[None, :]  # every task yields to an engaged contact
-        P = self.projector.compute_unchecked(self._Jall, A, out=self._Pall)
+        if self._joint_space_projectors:
+            P = self.projector.compute_unchecked(self._Jall, A, out=self._Pall)
+        else:  # the wrench formulation's own, in the constrained metric (_dynamic_task_part)
+            P = self._Pall  # NaN: not computed
         inputs = CycleInputs(st, t, alpha, terms, self._Jall[: stack.dim], P[:nt])
         inputs.contacts = (s, cterms)
         return inputs
@@ -342,7 +384,10 @@ class WholeBodyController(Controller):
         if self.implicit_damping:
             M[self._diag] += self.control_dt * self._D
         h = st.nonlinear_effects + self._D * st.dq
-        Minv = np.linalg.inv(M) if self.formulation == "wrench" else None
+        Minv = Lm = None
+        if self.formulation == "wrench":  # M^-1 = Lm Lm^T, Lm = C^-T (Cholesky M = C C^T)
+            Lm = np.linalg.inv(np.linalg.cholesky(M)).T
+            Minv = Lm @ Lm.T
         key = (inputs.alpha.tobytes(), tuple(t._rev for t in self.stack.tasks))
         if self._factor_cache is None or self._factor_cache[0] != key:
             factors = self.priority_factors(inputs.alpha)
@@ -354,7 +399,7 @@ class WholeBodyController(Controller):
         if self.formulation == "dynamics":
             gmaxes = [max(float(np.linalg.eigvalsh(tt.jacobian @ tt.jacobian.T)[-1]), 1e-12) for tt in inputs.terms]
             hscale = max((w * gm**2 for w, gm in zip(wmaxes, gmaxes)), default=1.0)
-        return M, h, Minv, factors, gmaxes, hscale, {}
+        return M, h, Minv, factors, gmaxes, hscale, {}, Lm
 
     def _end_solver(self, s_end: np.ndarray) -> QPSolver:
         """The solver of one set of engaged contacts (each keeps its own warm start: a blend's
@@ -401,6 +446,8 @@ class WholeBodyController(Controller):
                 load[k] = v
             weights.append(float(np.prod([s[k] if v else 1.0 - s[k] for k, v in zip(switching, end)])))
             key = s_end.tobytes()
+            if key not in projectors and not self._joint_space_projectors:
+                projectors[key] = self._Pall[:nt]  # not used (NaN): _dynamic_task_part's
             if key not in projectors:
                 A[:nt, nt:] = s_end[None, :]
                 projectors[key] = self.projector.compute_unchecked(self._Jall, A)[:nt]
@@ -451,7 +498,12 @@ class WholeBodyController(Controller):
         nv, n = self.robot.nv, self.n_act
         ny, nf = self._ny, self._nf
         wrench = self.formulation == "wrench"
-        nl = self._nl if wrench else 0
+        # the wrench formulation's projectors in the constrained dynamics' metric (see
+        # _dynamic_task_part) when every contact is held or free; otherwise (an interpolated
+        # switch) in the joint space, the contacts held by lambda
+        dyn = wrench and self.wrench_projector == "dynamic" and bool(np.all((s == 0.0) | (s == 1.0)))
+        lam = wrench and not dyn
+        nl = self._nl if lam else 0
         nx = ny + nf + nl
         M, h, Minv, factors, gmaxes, hscale = common[:6]
         # the drift compensation a0: J_c a0 = -dJ_c v exactly for the fully engaged contacts
@@ -470,6 +522,8 @@ class WholeBodyController(Controller):
             a0 = np.zeros(nv)
             if engaged and not wrench:
                 a0 = self._drift_compensation(s, cterms, engaged)
+            if dyn:
+                a0, dyn_maps = self._dynamic_task_part(inputs, engaged, common[7])
             H = np.zeros((nx, nx))
             g = np.zeros(nx)
             B = np.zeros((nv, ny))  # ddq = a0 + B y
@@ -479,10 +533,11 @@ class WholeBodyController(Controller):
             for i, (task, tt) in enumerate(zip(stack.tasks, inputs.terms)):
                 m = tt.jacobian.shape[0]
                 J = tt.jacobian
-                PJt = inputs.projectors[i] @ J.T
+                PJt = None if dyn else inputs.projectors[i] @ J.T
                 W = task.weight.matrix * factors[i]
                 sl = slice(r, r + m)
                 if self.formulation == "dynamics":
+                    assert PJt is not None
                     B[:, sl] = PJt
                     MB[:, sl] = M @ PJt
                     a_star = task.acceleration(tt)
@@ -505,11 +560,23 @@ class WholeBodyController(Controller):
                     commands.append(a_star)
                 else:
                     assert Minv is not None
-                    B[:, sl] = Minv @ PJt
-                    MB[:, sl] = PJt
+                    if dyn:
+                        B[:, sl] = dyn_maps[i]
+                        MB[:, sl] = M @ dyn_maps[i]
+                        Hw = dyn_maps[i].T @ MB[:, sl]
+                    else:
+                        assert PJt is not None
+                        B[:, sl] = Minv @ PJt
+                        MB[:, sl] = PJt
+                        Hw = PJt.T @ Minv @ PJt
                     w_star = task.wrench(tt)
-                    Hw = PJt.T @ Minv @ PJt
-                    scale = max(float(np.trace(Hw)) / m, 1e-12 / self._mass)
+                    # the regularisation on the task's own, unprojected mobility (J M^-1 J^T):
+                    # a task the contacts or the tasks above block (P_i J_i^T = 0: a swing foot's
+                    # task while that foot is a contact) keeps a strictly convex block; on the
+                    # projected one its wrench is a free variable of no cost (arbitrary: 67 N in
+                    # the task commands at a measured state of g1-foot-switch, whose QP's
+                    # condition number was 1.6e18; 5.3e7 with this floor)
+                    scale = max(float(np.einsum("ij,jk,ik->", J, Minv, J)) / m, 1e-12 / self._mass)
                     Hm = W @ Hw + self.wrench_regularisation * scale * np.eye(m) * float(np.max(np.diag(W)))
                     Hm = 0.5 * (Hm + Hm.T)
                     H[sl, sl] = Hm
@@ -535,7 +602,7 @@ class WholeBodyController(Controller):
         # push; pulled to zero as a contact is released), acceleration M^-1 J_c^T lambda
         L = np.zeros((nv, nl))
         Bl = np.zeros((nv, nl))
-        if wrench:
+        if lam:
             off = ny + nf
             for k, c in enumerate(self.contacts):
                 Jc = cterms[k][0]
@@ -579,7 +646,7 @@ class WholeBodyController(Controller):
             Cc[:, :ny] = Jc @ B
             Cc[:, ny + nf :] = Jc @ Bl
             rhs = -(Jc @ a0 + drift)
-            redundant = s[k] >= 1.0 and self.formulation == "dynamics"
+            redundant = s[k] >= 1.0 and (self.formulation == "dynamics" or dyn)
             active = s[k] > 0.0 and not redundant
             # rows normalised: while a contact is being released or engaged the tasks'
             # projectors leave it a share ~ (1 - s) of their motion, and the rows are that
@@ -619,7 +686,7 @@ class WholeBodyController(Controller):
                     f"force[{c.name}][{p}]{e}" for p in range(c.n_points) for e in ("fz", "+x", "-x", "+y", "-y")
                 ]
                 labels.append(f"load[{c.name}]")
-        if wrench:  # a released contact's lambda is zero
+        if lam:  # a released contact's lambda is zero
             off = ny + nf
             Cl = np.zeros((nl, nx))
             Cl[:, off:] = np.eye(nl)
@@ -676,6 +743,45 @@ class WholeBodyController(Controller):
         )
         res.contact_forces = forces
         return res
+
+    def _dynamic_task_part(
+        self, inputs: CycleInputs, engaged: list[int], Lm: np.ndarray
+    ) -> tuple[np.ndarray, list[np.ndarray]]:
+        r"""The ``wrench`` formulation's task maps in the constrained dynamics' metric.
+
+        With the contacts ``c`` held, a generalized force ``G`` accelerates the robot by
+        :math:`\ddot q = N G + a_0`, :math:`N = M^{-1} - M^{-1} J_c^T (J_c M^{-1} J_c^T)^{-1}
+        J_c M^{-1}` (the contact-consistent inverse inertia, symmetric, positive
+        semi-definite), :math:`a_0 = -M^{-1} J_c^T (J_c M^{-1} J_c^T)^{-1} \dot J_c v`. The
+        generalized projector is computed on :math:`\hat J_i = J_i L` (:math:`L L^T = N`)
+        and task ``i`` pushes with the generalized force :math:`G_i = M B_i w_i`, whose
+        acceleration is :math:`N G_i = B_i w_i`, :math:`B_i = L \hat P_i \hat J_i^T` (:math:`N M
+        L = L`): a task ``h``
+        above it (:math:`\alpha_{h,i} = 1`) sees :math:`J_h B_i = \hat J_h \hat P_i
+        \hat J_i^T = 0`, whatever wrench the QP gives task ``i``, and the contacts hold by
+        construction (:math:`J_c L = 0`). Any factor :math:`L L^T = N` serves (the proof
+        uses nothing else): with :math:`M^{-1} = L_m L_m^T` (Cholesky) and :math:`Y = J_c
+        L_m`, :math:`L = L_m (I - Y^T (Y Y^T)^{-1} Y)`. Returns ``a0`` and the maps ``B_i``."""
+        a0 = np.zeros(self.robot.nv)
+        L = Lm
+        if engaged:
+            cterms = inputs.contacts[1]
+            Jc = np.vstack([cterms[k][0] for k in engaged])
+            dr = np.concatenate([cterms[k][1] for k in engaged])
+            Y = Jc @ Lm
+            S = Y @ Y.T  # J_c M^-1 J_c^T
+            LY = Lm @ Y.T  # M^-1 J_c^T
+            L = Lm - LY @ np.linalg.solve(S, Y)
+            a0 = -LY @ np.linalg.solve(S, dr)
+        Jh = inputs.jacobian @ L
+        P = self._task_projector.compute_unchecked(Jh, inputs.alpha)
+        maps = []
+        r = 0
+        for i, tt in enumerate(inputs.terms):
+            m = tt.jacobian.shape[0]
+            maps.append(L @ (P[i] @ Jh[r : r + m].T))
+            r += m
+        return a0, maps
 
     def _friction_rows(self, k: int, sl: slice, nx: int) -> np.ndarray:
         """Contact ``k``'s force rows (f_z >= 0 at each point, its friction pyramid, the
