@@ -30,6 +30,8 @@ import os
 from pathlib import Path
 from types import ModuleType
 
+import numpy as np
+
 __all__ = ["available", "load", "require", "status"]
 
 logger = logging.getLogger(__name__)
@@ -128,6 +130,22 @@ def status() -> str:
     """Which implementation runs the control cycle, and why."""
     load()
     return _STATUS
+
+
+def symmetric_eig(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and eigenvectors (columns) of a symmetric matrix, as
+    :func:`numpy.linalg.eigh`: in the compiled core (Eigen, one thread) when it is in use.
+    numpy's LAPACK is OpenBLAS, threaded: on the project's 2-core machine a 29 x 29
+    decomposition took 5.9 to 15 ms while another process ran (114 us in one thread, 51 us
+    in the core), which put a humanoid's whole-body cycle out of its 5 ms budget."""
+    mod = load()
+    if mod is None:
+        return np.linalg.eigh(A)
+    n = A.shape[0]
+    w = np.empty(n)
+    V = np.empty((n, n))
+    mod.sym_eig(np.ascontiguousarray(A, dtype=float), w, V)
+    return w, V
 
 
 def require() -> ModuleType:

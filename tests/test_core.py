@@ -368,3 +368,38 @@ def test_the_package_has_no_ctypes_and_writes_no_cache():
         assert "import ctypes" not in text, path
         assert "XDG_CACHE_HOME" not in text and "GPROJ_QP_CACHE" not in text, path
     assert not (root / "native").exists()
+
+
+def test_the_cores_symmetric_eigendecomposition_is_numpys():
+    """core.symmetric_eig (Eigen, one thread; numpy's threaded LAPACK stalled a humanoid's
+    cycle on a busy machine) gives numpy's eigenvalues and a valid eigenbasis, refuses
+    wrong shapes, and the whole-body cycle gives the same torque with it and with numpy."""
+    import gproj_qp as g
+    from gproj_qp import core
+
+    mod = require_core()
+    rng = np.random.default_rng(5)
+    for n in (1, 3, 6, 29, 35):
+        A = rng.normal(size=(n, n))
+        A = A @ A.T
+        w, V = core.symmetric_eig(A)
+        w0 = np.linalg.eigvalsh(A)
+        assert np.all(np.diff(w) >= 0.0)
+        assert np.abs(w - w0).max() <= 1e-12 * np.abs(w0).max()
+        assert np.abs(V @ np.diag(w) @ V.T - A).max() <= 1e-12 * np.abs(A).max()
+        assert np.abs(V.T @ V - np.eye(n)).max() < 1e-12
+    with pytest.raises(ValueError, match="square"):
+        mod.sym_eig(np.zeros((2, 3)), np.empty(2), np.empty((2, 2)))
+    with pytest.raises(ValueError, match="w"):
+        mod.sym_eig(np.eye(3), np.empty(2), np.empty((3, 3)))
+    sc = g.load_scenario("g1-foot-switch")
+    q = sc.robot.q0.copy()
+    q[7:] += rng.uniform(-0.05, 0.05, sc.robot.nv - 6)
+    v = rng.uniform(-0.2, 0.2, sc.robot.nv)
+    taus = []
+    for kernels in ("auto", "numpy"):
+        ctrl = sc.controller("qp", solver_budget=None, kernels=kernels)
+        res = ctrl.compute(q, v, 1.5)
+        assert res.status == "ok", res.message
+        taus.append(res.tau)
+    assert np.abs(taus[0] - taus[1]).max() < 1e-7  # [N m]; the solver's tolerance, 1e-9 in its variables

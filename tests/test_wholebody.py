@@ -152,8 +152,10 @@ def test_a_shadow_controller_must_match_the_loop_and_have_contacts():
 
 
 @pytest.mark.slow
-def test_the_g1_balances_steps_and_reaches_without_falling(tmp_path):
-    m = _run(tmp_path, "g1-balance-reach")
+@pytest.mark.parametrize("formulation", ["dynamics", "wrench"])
+def test_the_g1_balances_steps_and_reaches_without_falling(tmp_path, formulation):
+    # no solver budget: deterministic whatever the machine's load (the budget has its own tests)
+    m = _run(tmp_path, "g1-balance-reach", options={"formulation": formulation, "solver_budget": None})
     sup = m["support"]
     assert not sup["fell"]
     assert sup["base_height_deviation_m"] < 0.02  # [m], the issue's bound
@@ -163,11 +165,14 @@ def test_the_g1_balances_steps_and_reaches_without_falling(tmp_path):
     lo, hi = sup["double_support_load_ratio"]
     assert 0.99 < lo <= hi < 1.01
     assert m["max_torque_ratio"] <= 1.0 + 1e-9 and not m["limit_exceedances"]["torque"]
-    assert m["fallback_cycles"] <= 10
+    assert m["fallback_cycles"] == 0
     tops = {ph["label"]: {n: ph["steady_state_error"][n] for n in ph["top_tasks"]} for ph in m["phases"]}
+    # [m] or [rad]; the wrench formulation's PD wrenches have no acceleration feed-forward
+    # (measured: the centre of mass 5.4e-3 behind its moving target, the lifted foot 9.3e-3)
+    bound = 5e-3 if formulation == "dynamics" else 1.5e-2
     for label, errs in tops.items():
         for name, err in errs.items():
-            assert err < 5e-3, (label, name, err)  # [m] or [rad]
+            assert err < bound, (label, name, err)
     reach = next(ph for ph in m["phases"] if ph["label"].startswith("reach"))
     assert reach["steady_state_error"]["hand"] < 0.05  # the hand reaches while the G1 balances on one foot
     # measured: engagement 0.33 N m; release 5.2 N m, the controller's answer to the right
@@ -207,11 +212,12 @@ def test_a_release_with_the_centre_of_mass_outside_the_other_foot_warns(caplog):
     assert np.isfinite(sim.data.qpos).all()
 
 
-def test_the_go2_stands_on_four_feet_and_lifts_one(tmp_path):
+@pytest.mark.parametrize("formulation", ["dynamics", "wrench"])
+def test_the_go2_stands_on_four_feet_and_lifts_one(tmp_path, formulation):
     """A second floating-base robot (point contacts, a quadruped): nothing is G1-specific."""
-    m = _run(tmp_path, "go2-stand-lift")
+    m = _run(tmp_path, "go2-stand-lift", options={"formulation": formulation, "solver_budget": None})
     sup = m["support"]
-    assert not sup["fell"] and m["fallback_cycles"] <= 3
+    assert not sup["fell"] and m["fallback_cycles"] == 0
     assert sup["base_height_deviation_m"] < 0.01
     # the feet are spheres (22 mm) and their centres the contact points: they roll as the
     # legs turn under the shifted body (measured 6 mm, and back to 0.4 mm at the end)
@@ -222,7 +228,8 @@ def test_the_go2_stands_on_four_feet_and_lifts_one(tmp_path):
     for sw in sup["switches"]:
         assert sw["max_torque_step"] < 1.0, sw  # measured 0.03 and 0.07 N m
     lifted = next(ph for ph in m["phases"] if ph["label"].startswith("FR released"))
-    assert lifted["steady_state_error"]["swing"] < 1e-3  # [m], the foot held 5 cm up
+    # [m], the foot held 5 cm up (measured 1e-5 with dynamics, 1.4e-3 with the PD wrenches)
+    assert lifted["steady_state_error"]["swing"] < (1e-3 if formulation == "dynamics" else 3e-3)
 
 
 def test_a_floating_base_run_draws_its_figures_with_the_contact_activations(tmp_path):

@@ -4,6 +4,7 @@
 #include <stdexcept>
 #include <string>
 
+#include <Eigen/Eigenvalues>
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
@@ -110,6 +111,29 @@ NB_MODULE(_core, m) {
         gproj::generalized_projector(J.data(), w.data(), (int)mm, (int)n, rtol, zero_tol, band, P.data());
       },
       "J"_a, "weights"_a, "rtol"_a, "zero_tol"_a, "band"_a, "out"_a);
+
+  // ---------------------------------------------------------------- dense kernels
+  // the eigendecomposition of a symmetric matrix in one thread (Eigen's): numpy's LAPACK
+  // (OpenBLAS, threaded) took 5.9 to 15 ms for a 29 x 29 one on the 2-core machine while
+  // another process ran, 114 us in one thread
+  m.def(
+      "sym_eig",
+      [](const In& A, Out& w, Out& V) {
+        if (A.ndim() != 2 || A.shape(0) != A.shape(1)) throw nb::value_error("A must be square");
+        const size_t n = A.shape(0);
+        need_out(w, {n}, "w");
+        need_out(V, {n, n}, "V");
+        using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+        nb::gil_scoped_release release;
+        const Eigen::Map<const RowMat> a(A.data(), (Eigen::Index)n, (Eigen::Index)n);
+        Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(Eigen::MatrixXd(a), Eigen::ComputeEigenvectors);
+        if (es.info() != Eigen::Success) throw nb::value_error("sym_eig: no convergence");
+        Eigen::Map<Eigen::VectorXd>(w.data(), (Eigen::Index)n) = es.eigenvalues();
+        Eigen::Map<RowMat>(V.data(), (Eigen::Index)n, (Eigen::Index)n) = es.eigenvectors();
+      },
+      "A"_a, "w"_a, "V"_a,
+      "Eigenvalues (ascending) into w and eigenvectors (columns) into V of a symmetric matrix (its lower "
+      "triangle read).");
 
   // ---------------------------------------------------------------- controller
   nb::class_<gproj::TaskSpec>(m, "TaskSpec")

@@ -241,6 +241,10 @@ class WholeBodyController(Controller):
                 "fractional activation has no constrained inertia (use wrench_projector='kinematic')"
             )
         self.wrench_projector = wrench_projector
+        # symmetric eigendecompositions in the compiled core (one thread) unless kernels='numpy'
+        from .. import core
+
+        self._eigh = core.symmetric_eig if self.kernels != "numpy" else np.linalg.eigh
         #: whether the cycle needs the joint-space projectors over the tasks and the contacts
         self._joint_space_projectors = not (formulation == "wrench" and wrench_projector == "dynamic")
         self._end_solvers: dict[tuple[float, ...], QPSolver] = {}
@@ -397,7 +401,8 @@ class WholeBodyController(Controller):
         gmaxes: list[float] = []
         hscale = 1.0
         if self.formulation == "dynamics":
-            gmaxes = [max(float(np.linalg.eigvalsh(tt.jacobian @ tt.jacobian.T)[-1]), 1e-12) for tt in inputs.terms]
+            eigh = self._eigh
+            gmaxes = [max(float(eigh(tt.jacobian @ tt.jacobian.T)[0][-1]), 1e-12) for tt in inputs.terms]
             hscale = max((w * gm**2 for w, gm in zip(wmaxes, gmaxes)), default=1.0)
         return M, h, Minv, factors, gmaxes, hscale, {}, Lm
 
@@ -544,7 +549,7 @@ class WholeBodyController(Controller):
                     b = a_star - tt.drift - J @ a0
                     Gm = J @ PJt
                     Gm = 0.5 * (Gm + Gm.T)
-                    ev, U = np.linalg.eigh(Gm)
+                    ev, U = self._eigh(Gm)
                     ev = np.clip(ev, 0.0, None)
                     # the damping of the weak directions (below the band, relative to the task's
                     # unprojected J J^T: a task the contacts or the tasks above leave no authority
