@@ -706,6 +706,8 @@ int Controller::solve_qp(const Vec& /*x_guess*/) {
     px::Settings<double>& set = s.qp->settings;
     set.eps_abs = o_.eps;
     set.eps_rel = 0.0;
+    set.eps_primal_inf = 1e-8;  // solvers.py INFEASIBILITY_EPS (ProxQP's 1e-4 declared feasible QPs infeasible)
+    set.eps_dual_inf = 1e-8;
     set.verbose = false;
     set.max_iter_in = o_.max_iter_in;
     set.initial_guess = px::InitialGuessStatus::WARM_START_WITH_PREVIOUS_RESULT;

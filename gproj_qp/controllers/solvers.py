@@ -108,6 +108,10 @@ class QPSolver(ABC):
         """Forget warm-start data."""
 
 
+#: ProxQP's tolerance on its primal and dual infeasibility certificates (its default: 1e-4)
+INFEASIBILITY_EPS = 1e-8
+
+
 class ProxQPSolver(QPSolver):
     """Dense ProxQP, re-initialised only when the problem's dimensions change, warm
     started from the previous solution; a failed solve resets it.
@@ -174,6 +178,12 @@ class ProxQPSolver(QPSolver):
         s = qp.settings
         s.eps_abs = self.eps
         s.eps_rel = 0.0
+        # the infeasibility certificates' tolerance (ProxQP's default 1e-4 declared a
+        # feasible whole-body QP of the G1, forces of hundreds of N, primal infeasible after 8
+        # iterations; at 1e-8 it solves in 11): infeasibility is then declared later, and
+        # the elastic check names the conflicting rows
+        s.eps_primal_inf = INFEASIBILITY_EPS
+        s.eps_dual_inf = INFEASIBILITY_EPS
         s.max_iter = self.max_iter
         s.max_iter_in = self.max_iter_in
         s.verbose = False
