@@ -341,3 +341,27 @@ def test_a_budgeted_solve_runs_in_as_few_proxqp_calls_as_the_budget_allows():
     s.solve(first)
     sol = s.solve(moved, deadline=time.perf_counter() - 1.0)
     assert not sol.found and sol.failure == "budget exceeded"
+
+
+def test_a_feasible_whole_body_qp_is_not_declared_infeasible():
+    """A G1 whole-body QP (an engagement's end, g1-foot-switch at t = 6.28 s; 65 variables,
+    6 equalities, 112 inequalities; forces of hundreds of N) that DAQP solves: ProxQP with
+    its default infeasibility tolerance (1e-4) declared it primal infeasible after 8
+    iterations, cold; the solver's 1e-8 solves it."""
+    from gproj_qp.controllers import solvers as S
+    from gproj_qp.controllers.qp_problem import QPProblem
+
+    d = np.load(Path(__file__).parent / "data" / "g1_wholebody_qp_feasible.npz")
+    p = QPProblem(d["H"], d["g"], d["C"], d["l"], d["u"], A=d["A"], b=d["b"])
+    sol = S.ProxQPSolver().solve(p)
+    assert sol.found, sol.reason
+    assert np.all(p.C @ sol.x >= p.l - 1e-6) and np.all(p.C @ sol.x <= p.u + 1e-6)
+    assert np.abs(p.A @ sol.x - p.b).max() < 1e-6
+    daqp = S.make_solver("daqp").solve(p)
+    assert daqp.found and np.abs(daqp.x - sol.x).max() < 1e-4 * max(1.0, np.abs(sol.x).max())
+    old = S.INFEASIBILITY_EPS
+    try:
+        S.INFEASIBILITY_EPS = 1e-4  # ProxQP's default: the false certificate
+        assert S.ProxQPSolver().solve(p).failure == "infeasible"
+    finally:
+        S.INFEASIBILITY_EPS = old
