@@ -164,11 +164,12 @@ DERIVED_METRICS: dict[str, Callable[[Mapping[str, Any]], float]] = {
 #: metric path starts with one of them (tests/test_sweep.py checks them against a run).
 METRICS_KEYS = frozenset(
     {
-        "backend", "budget_overruns", "control_time_us", "cycles", "dt", "duration", "fallback_cycles", "faults",
+        "backend", "budget_overruns", "contact_switching", "control_time_us", "cycles", "dt", "duration",
+        "fallback_cycles", "faults",
         "formulation", "gproj_qp_version", "joint_limit_violation", "limit_exceedances", "machine",
         "max_torque_rate", "max_torque_ratio", "max_velocity_ratio", "partial", "phases", "priority_mode", "python",
         "requested_duration", "scenario", "scenario_file", "solve_time_us", "solver", "support", "task_deviation",
-        "tasks", "torque_limit_scale", "torque_limits", "unconstrained_fraction", "units",
+        "tasks", "torque_limit_scale", "torque_limits", "unconstrained_fraction", "units", "wrench_projector",
     }
 )  # fmt: skip
 
