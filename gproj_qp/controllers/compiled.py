@@ -103,7 +103,10 @@ class CoreCycle:
         self._has_rotation = [isinstance(t, (OrientationTask, PoseTask)) for t in self.tasks]
         self._moving = [False] * nt
         self._moving_tasks: list[tuple[int, Any]] = []
+        # views of the core's buffers (sized once, never reallocated): made once, each
+        # property read makes a new one (~1-2 us)
         self.tau, self.E, self.W, self.Y, self.ddq = self.c.tau, self.c.E, self.c.W, self.c.Y, self.c.ddq
+        self.W0, self.Y0, self.jacobian = self.c.W0, self.c.Y0, self.c.jacobian
         self.active = self.c.active
 
     def _bind_task(self, i: int, task: Any) -> None:

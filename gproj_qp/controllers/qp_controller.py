@@ -476,9 +476,9 @@ class QPController(Controller):
         if code == 0:
             res._dev_src = ("0", self._rows)
         elif self.formulation == "wrench":
-            res._dev_src = ("w", self._rows, res._flat[1], c.W0.copy())  # type: ignore[index]
+            res._dev_src = ("w", self._rows, res._flat[1], cyc.W0.copy())  # type: ignore[index]
         else:
-            res._dev_src = ("y", self._rows, res._flat[2], c.Y0.copy(), c.jacobian.copy(), self.nv)  # type: ignore[index]
+            res._dev_src = ("y", self._rows, res._flat[2], cyc.Y0.copy(), cyc.jacobian.copy(), self.nv)  # type: ignore[index]
         if code == 1:
             self.solves += 1
             res.solve_time = c.solve_time
