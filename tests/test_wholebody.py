@@ -79,7 +79,8 @@ def test_a_foot_released_and_engaged_through_eq7_against_the_abrupt_switch(tmp_p
         assert sw_b["max_torque_step"] < 0.2  # [N m] in one 1 ms cycle
 
 
-def test_a_blended_switch_whose_solver_never_converges_fails_safely():
+@pytest.mark.parametrize("formulation", ["dynamics", "wrench"])
+def test_a_blended_switch_whose_solver_never_converges_fails_safely(formulation):
     """In the middle of the release the QP of one end fails: the cycle is flagged with why
     and which end, and repeats the last valid torque; the next cycle with a working solver
     recovers."""
@@ -94,7 +95,7 @@ def test_a_blended_switch_whose_solver_never_converges_fails_safely():
             return sol
 
     sc = g.load_scenario("g1-foot-switch")
-    ctrl = sc.controller("qp", solver_budget=None)
+    ctrl = sc.controller("qp", solver_budget=None, formulation=formulation)
     sim = sc.simulation(ctrl)
     sim.run(2.6, log=False)  # the release runs at 2.5-3.0 s
     q, dq = sc.robot.model_state(sim.data.qpos, sim.data.qvel)
@@ -188,6 +189,11 @@ def test_the_whole_body_controller_refuses_what_it_cannot_do():
         sc.controller("qp", release_acceleration=-1.0)
     with pytest.raises(g.GprojError, match="blend"):
         sc.controller("qp", contact_switching="smooth")
+    with pytest.raises(g.GprojError, match="kinematic"):
+        sc.controller("qp", formulation="wrench", wrench_projector="metric")
+    with pytest.raises(g.InputError, match="needs contact_switching='blend'"):
+        sc.controller("qp", formulation="wrench", wrench_projector="dynamic", contact_switching="interpolate")
+    assert sc.controller("qp", formulation="wrench", contact_switching="interpolate").wrench_projector == "kinematic"
     with pytest.raises(g.GprojError, match="floating"):
         g.make_controller("analytical", sc.robot, sc.stack)
     arm = g.load_robot("lwr4")

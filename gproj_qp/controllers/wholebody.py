@@ -451,11 +451,12 @@ class WholeBodyController(Controller):
                 load[k] = v
             weights.append(float(np.prod([s[k] if v else 1.0 - s[k] for k, v in zip(switching, end)])))
             key = s_end.tobytes()
-            if key not in projectors and not self._joint_space_projectors:
-                projectors[key] = self._Pall[:nt]  # not used (NaN): _dynamic_task_part's
             if key not in projectors:
-                A[:nt, nt:] = s_end[None, :]
-                projectors[key] = self.projector.compute_unchecked(self._Jall, A)[:nt]
+                if self._joint_space_projectors:
+                    A[:nt, nt:] = s_end[None, :]
+                    projectors[key] = self.projector.compute_unchecked(self._Jall, A)[:nt]
+                else:  # not used (NaN): _dynamic_task_part computes its own
+                    projectors[key] = self._Pall[:nt]
             sub = CycleInputs(inputs.state, inputs.t, inputs.alpha, inputs.terms, inputs.jacobian, projectors[key])
             sub.contacts = (s_end, cterms)
             res = self._solve(sub, s_end, self._end_solver(load), deadline, common, load=load)
@@ -504,9 +505,9 @@ class WholeBodyController(Controller):
         ny, nf = self._ny, self._nf
         wrench = self.formulation == "wrench"
         # the wrench formulation's projectors in the constrained dynamics' metric (see
-        # _dynamic_task_part) when every contact is held or free; otherwise (an interpolated
-        # switch) in the joint space, the contacts held by lambda
-        dyn = wrench and self.wrench_projector == "dynamic" and bool(np.all((s == 0.0) | (s == 1.0)))
+        # _dynamic_task_part; only with blend switching, whose ends hold or free each contact)
+        # or in the joint space, the contacts held by lambda
+        dyn = wrench and not self._joint_space_projectors
         lam = wrench and not dyn
         nl = self._nl if lam else 0
         nx = ny + nf + nl
