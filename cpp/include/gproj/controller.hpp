@@ -17,30 +17,15 @@
 
 #include <Eigen/Core>
 
+#include "gproj/limits.hpp"
 #include "gproj/projector.hpp"
-
-#include <pinocchio/multibody/fwd.hpp>
+#include "gproj/qp_solve.hpp"
+#include "gproj/tasks.hpp"
 
 namespace gproj {
 
-using Model = pinocchio::Model;
-using Data = pinocchio::Data;
-using Vec = Eigen::VectorXd;
-using Mat = Eigen::MatrixXd;
-using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-
 // Load a model serialised by pinocchio.Model.saveToString().
 std::shared_ptr<Model> model_from_string(const std::string& text);
-
-enum TaskType { kPosture = 0, kPosition = 1, kOrientation = 2, kPose = 3 };
-
-struct TaskSpec {
-  int type = kPosture;
-  int frame = -1;           // Pinocchio frame id (frame tasks)
-  std::vector<int> rows;    // position: world axes kept (0, 1, 2); posture: joint velocity indices
-  std::vector<int> q_rows;  // posture: the joints' configuration indices
-  double weight = 1.0;      // scalar task weight of the QP formulations
-};
 
 enum Mode { kAnalytical = 0, kWrench = 1, kDynamics = 2 };
 
@@ -139,10 +124,8 @@ class Controller {
   struct Impl;
   std::unique_ptr<Impl> impl_;
   int nv_, m_, nt_, nx_, n_in_, ns_;
-  std::vector<TaskSpec> tasks_;
   Options o_;
   std::vector<int> row0_;
-  std::vector<int> frames_;  // the frames the tasks read (their placements are updated every cycle)
   std::vector<std::pair<int, int>> hblocks_;  // the QP Hessian's diagonal blocks (start, size)
   RowMat J_;
   std::vector<double> P_;
@@ -156,17 +139,11 @@ class Controller {
   int command_analytical();
   int command_wrench();
   int command_dynamics();
-  int solve_qp(const Vec& x_guess);
-  bool polish();
-  void prepare_active_set();
-  bool active_set(std::vector<int>& side, int& passes);
-  void sides_from_x(std::vector<int>& side) const;
-  int elastic_check(std::chrono::steady_clock::time_point t0, std::string& rows);
+  int solve_qp();
   std::string row_label(int k) const;
   int fail(int code, const std::string& st, const std::string& msg);
   std::string gravity_diagnosis();
   void compute_safe_torque();
-  void mark_active();
 };
 
 }  // namespace gproj

@@ -1,0 +1,387 @@
+// The budgeted, warm-started, polished ProxQP solve of every compiled cycle: see qp_solve.hpp.
+#include "gproj/qp_solve.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <map>
+#include <sstream>
+
+#include <Eigen/Cholesky>
+#include <proxsuite/proxqp/dense/dense.hpp>
+
+namespace gproj {
+
+namespace px = proxsuite::proxqp;
+using Vec = Eigen::VectorXd;
+using Mat = Eigen::MatrixXd;
+
+namespace {
+
+double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+bool all_finite(const double* a, int n) {
+  for (int k = 0; k < n; ++k)
+    if (!std::isfinite(a[k])) return false;
+  return true;
+}
+
+std::string fmt(const char* f, double x) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, f, x);
+  return buf;
+}
+
+}  // namespace
+
+struct BudgetedQP::Impl {
+  std::vector<std::pair<int, int>> hblocks;
+  std::unique_ptr<px::dense::QP<double>> qp;
+  bool qp_warm = false;
+  // the active-set solves (exact optimum of a guessed active set) over the rows [A; C]
+  // (the equalities first, always held), preallocated
+  Mat Call;
+  Vec lall, uall;
+  Vec D, Y0, Y, X, Cp, Lam, R;
+  Mat Cs, HiCt, S;
+  std::map<int, Mat> Hb;
+  std::map<int, Eigen::LLT<Mat>> LLT;
+  Eigen::LDLT<Mat> LDLT;
+  std::vector<int> side, prev, idx;
+  bool warm = false, ok = false;
+};
+
+BudgetedQP::BudgetedQP(int nx, int n_eq, int n_in, std::vector<std::pair<int, int>> hblocks)
+    : impl_(std::make_unique<Impl>()), nx_(nx), n_eq_(n_eq), n_in_(n_in) {
+  Impl& s = *impl_;
+  s.hblocks = std::move(hblocks);
+  const int nr = n_eq + n_in;
+  s.Call = Mat::Zero(nr, nx);
+  s.lall = s.uall = s.Cp = s.Lam = s.R = Vec::Zero(nr);
+  s.D = s.Y0 = s.Y = s.X = Vec::Zero(nx);
+  s.Cs = Mat::Zero(nr, nx);
+  s.HiCt = Mat::Zero(nx, nr);
+  s.S = Mat::Zero(nr, nr);
+  s.LDLT = Eigen::LDLT<Mat>(nr);
+  for (const auto& blk : s.hblocks) {
+    s.Hb[blk.second] = Mat::Zero(blk.second, blk.second);
+    s.LLT.emplace(blk.second, Eigen::LLT<Mat>(blk.second));
+  }
+  s.side.assign(nr, 0);
+  s.prev.assign(nr, 0);
+  x = Vec::Zero(nx);
+  active = Eigen::VectorXi::Zero(n_in);
+  row_val = Vec::Zero(n_in);
+}
+
+BudgetedQP::~BudgetedQP() = default;
+BudgetedQP::BudgetedQP(BudgetedQP&&) noexcept = default;
+BudgetedQP& BudgetedQP::operator=(BudgetedQP&&) noexcept = default;
+
+void BudgetedQP::reset() {
+  impl_->qp.reset();
+  impl_->qp_warm = false;
+  impl_->warm = false;
+}
+
+namespace {
+
+// gproj_qp/controllers/qp_problem.py: active_set_solve. Given a guess of the rows at a
+// bound (side: -1 lower, 1 upper, 2 both, 0 free), the exact optimum with those rows held
+// as equalities solves an equality-constrained QP, computed in variables scaled to a unit
+// Hessian diagonal through the Schur complement of the block-diagonal Hessian's inverse.
+// Rows the exact point violates (by more than 1e-9 (1 + |bound|)) join the set, rows whose
+// multiplier has the wrong sign leave it, for at most 4 passes. True (x and side set) when
+// that settles: the KKT conditions then hold and x is the QP's unique optimum.
+void prepare(BudgetedQP::Impl& s, const Mat& H, const Vec& g) {
+  s.D = H.diagonal().cwiseMax(1e-300).cwiseSqrt().cwiseInverse();
+  s.Cs.noalias() = s.Call * s.D.asDiagonal();
+  s.ok = true;
+  for (const auto& blk : s.hblocks) {  // H^-1, y0 = -H^-1 g and H^-1 C^T block by block
+    const int b0 = blk.first, bn = blk.second;
+    Mat& Hb = s.Hb[bn];
+    Hb.noalias() = s.D.segment(b0, bn).asDiagonal() * H.block(b0, b0, bn, bn) * s.D.segment(b0, bn).asDiagonal();
+    Eigen::LLT<Mat>& llt = s.LLT[bn];
+    llt.compute(Hb);
+    if (llt.info() != Eigen::Success) {
+      s.ok = false;
+      return;
+    }
+    auto y0 = s.Y0.segment(b0, bn);
+    y0 = -(s.D.segment(b0, bn).cwiseProduct(g.segment(b0, bn)));
+    llt.solveInPlace(y0);
+    auto hict = s.HiCt.middleRows(b0, bn);
+    hict = s.Cs.middleCols(b0, bn).transpose();
+    llt.solveInPlace(hict);
+  }
+}
+
+bool active_set(BudgetedQP::Impl& s, int n_eq, std::vector<int>& side, int& passes, Vec& x) {
+  const int nx = (int)s.D.size(), nr = (int)s.Call.rows();
+  passes = 0;
+  if (nr == n_eq || nx == 0 || !s.ok) return false;
+  for (int k = 0; k < n_eq; ++k) side[k] = 2;
+  const Vec& l = s.lall;
+  const Vec& u = s.uall;
+  std::vector<int>& idx = s.idx;
+  for (int pass = 0; pass < 4; ++pass) {
+    ++passes;
+    idx.clear();
+    for (int k = 0; k < nr; ++k)
+      if (side[k] != 0) idx.push_back(k);
+    const int na = (int)idx.size();
+    Vec& y = s.Y;
+    y = s.Y0;
+    auto lam = s.Lam.head(na);
+    if (na > 0) {
+      auto S = s.S.topLeftCorner(na, na);
+      auto r = s.R.head(na);
+      for (int a = 0; a < na; ++a) {
+        const double bnd = side[idx[a]] == -1 ? l[idx[a]] : u[idx[a]];
+        r[a] = s.Cs.row(idx[a]).dot(s.Y0) - bnd;
+        for (int c = 0; c < na; ++c) S(a, c) = s.Cs.row(idx[a]).dot(s.HiCt.col(idx[c]));
+      }
+      s.LDLT.compute(S);
+      if (s.LDLT.info() != Eigen::Success) return false;
+      lam = s.LDLT.solve(r);
+      if (!((S * lam - r).norm() <= 1e-9 * (1.0 + r.norm())) || !all_finite(lam.data(), na)) return false;
+      for (int a = 0; a < na; ++a) y.noalias() -= s.HiCt.col(idx[a]) * lam[a];
+    }
+    Vec& xp = s.X;
+    xp = s.D.cwiseProduct(y);
+    s.Cp.noalias() = s.Call * xp;
+    bool changed = false;
+    const double lmax = na ? lam.cwiseAbs().maxCoeff() : 0.0;
+    const double tol_lam = 1e-9 * (1.0 + lmax);
+    for (int a = 0; a < na; ++a) {
+      const int k = idx[a];
+      if ((side[k] == -1 && lam[a] > tol_lam) || (side[k] == 1 && lam[a] < -tol_lam)) {
+        side[k] = 0;
+        changed = true;
+      }
+    }
+    for (int k = n_eq; k < nr; ++k) {
+      if (side[k] != 0) continue;
+      if (std::isfinite(l[k]) && s.Cp[k] < l[k] - 1e-9 * (1.0 + std::fabs(l[k]))) {
+        side[k] = -1;
+        changed = true;
+      } else if (std::isfinite(u[k]) && s.Cp[k] > u[k] + 1e-9 * (1.0 + std::fabs(u[k]))) {
+        side[k] = 1;
+        changed = true;
+      }
+    }
+    if (!changed) {
+      if (!all_finite(xp.data(), nx)) return false;
+      x = xp;
+      return true;
+    }
+  }
+  return false;
+}
+
+// the rows a solver's answer x leaves at a finite bound (within 1e-6 (1 + |bound|))
+void sides_from_x(BudgetedQP::Impl& s, int n_eq, const Vec& x, std::vector<int>& side) {
+  const Vec cx = s.Call * x;
+  const int nr = (int)s.Call.rows();
+  for (int k = 0; k < nr; ++k) {
+    const double l = s.lall[k], u = s.uall[k];
+    side[k] = 0;
+    const bool fl = std::isfinite(l), fu = std::isfinite(u);
+    if (fu && u - cx[k] <= 1e-6 * (1.0 + std::fabs(u))) side[k] = 1;
+    if (fl && cx[k] - l <= 1e-6 * (1.0 + std::fabs(l))) side[k] = -1;
+    if ((fl && fu && l == u) || k < n_eq) side[k] = 2;
+  }
+}
+
+}  // namespace
+
+// gproj_qp/controllers/solvers.py: ProxQPSolver.solve (warm start, cold retry), each solve
+// run in as few calls as the budget allows, the budget checked between them; then the
+// polish (qp_problem.py: polish).
+int BudgetedQP::solve(const Mat& H, const Vec& g, const Mat& A, const Vec& b, const Mat& C, const Vec& l,
+                      const Vec& u, const SolverSettings& set, Clock::time_point t0, double budget) {
+  Impl& s = *impl_;
+  const Clock::time_point ts = Clock::now();
+  iterations = 0;
+  polished = false;
+  solved_by_active_set = false;
+  if (n_eq_) {
+    s.Call.topRows(n_eq_) = A;
+    s.lall.head(n_eq_) = b;
+    s.uall.head(n_eq_) = b;
+  }
+  s.Call.bottomRows(n_in_) = C;
+  s.lall.tail(n_in_) = l;
+  s.uall.tail(n_in_) = u;
+  prepare(s, H, g);
+  auto finish = [&]() {
+    solve_time = seconds_since(ts);
+    n_active = 0;
+    row_val.noalias() = C * x;
+    const double tol = 1e-7;
+    for (int k = 0; k < n_in_; ++k) {
+      active[k] = 0;
+      if (row_val[k] - l[k] <= tol * (1.0 + std::fabs(l[k]))) active[k] = -1;
+      if (u[k] - row_val[k] <= tol * (1.0 + std::fabs(u[k]))) active[k] = active[k] == -1 ? 2 : 1;
+      n_active += active[k] == 0 ? 0 : (active[k] == 2 ? 2 : 1);
+    }
+    return kQPSolved;
+  };
+  // the previous solve's active set, kept if it is still optimal (exactly: the KKT
+  // conditions are checked): consecutive cycles rarely change it, and then no solver runs
+  if (s.warm && set.warm_active_set) {
+    std::vector<int> side = s.prev;
+    int passes = 0;
+    if (active_set(s, n_eq_, side, passes, x)) {
+      s.prev = side;
+      iterations = passes;
+      polished = solved_by_active_set = true;
+      return finish();
+    }
+  }
+  // the solver gets 3/4 of the budget; the rest tells an infeasible problem from a slow one
+  auto out_of_time = [&]() { return budget > 0.0 && seconds_since(t0) > 0.75 * budget; };
+  // the outer iterations of the next call: all that are left without a budget; with one, as
+  // many as the solver's share of it still fits at the measured time per outer iteration (80 %),
+  // at least min_outer in all, chunk_iter while that time is unknown. Each call into ProxQP
+  // restarts its inner tolerance schedule (calls of one iteration each made a warm solve of a
+  // whole-body QP take 91 outer iterations where one call takes 3 to 6).
+  auto batch = [&](int left, int outer) -> int {
+    if (budget <= 0.0) return left;
+    const int floor_ = std::max(set.min_outer - outer, 1);
+    if (outer_time <= 0.0) return std::min(left, std::max(set.chunk_iter, floor_));
+    const double fits = 0.8 * (0.75 * budget - seconds_since(t0)) / outer_time;
+    const int n = fits > (double)left ? left : (int)std::max(fits, 0.0);
+    return std::min(left, std::max(n, floor_));
+  };
+  auto run = [&](int max_outer) -> px::QPSolverOutput {
+    int outer = 0;
+    for (;;) {
+      s.qp->settings.max_iter = batch(max_outer - outer, outer);
+      const Clock::time_point c0 = Clock::now();
+      s.qp->solve();
+      const double dt = seconds_since(c0);
+      const int done = (int)s.qp->results.info.iter_ext;
+      iterations += (int)s.qp->results.info.iter;
+      outer += done;
+      if (done > 0) outer_time = std::max(dt / done, 0.9 * outer_time);
+      const px::QPSolverOutput st = s.qp->results.info.status;
+      if (st != px::QPSolverOutput::PROXQP_MAX_ITER_REACHED) return st;
+      if (outer >= max_outer) return st;
+      // the budget stops a solve only after its first min_outer iterations, so that a pause
+      // of the machine does not fail a solve that would converge in a few
+      if (outer >= set.min_outer && out_of_time()) return px::QPSolverOutput::PROXQP_NOT_RUN;  // marks the budget
+      if (done == 0) return st;  // no progress possible
+    }
+  };
+  auto solved = [&]() {
+    x = s.qp->results.x;
+    sides_from_x(s, n_eq_, x, s.side);
+    int passes = 0;
+    polished = active_set(s, n_eq_, s.side, passes, x);
+    s.warm = polished;
+    if (polished) s.prev = s.side;
+    return finish();
+  };
+  // the equalities (none: ProxQP's nullopt)
+  proxsuite::optional<px::dense::MatRef<double>> Ao;
+  proxsuite::optional<px::dense::VecRef<double>> bo;
+  if (n_eq_) {
+    Ao.emplace(A);
+    bo.emplace(b);
+  }
+  px::QPSolverOutput st = px::QPSolverOutput::PROXQP_NOT_RUN;
+  const bool warm = s.qp != nullptr && s.qp_warm;
+  if (warm) {
+    s.qp->update(H, g, Ao, bo, C, l, u, false);
+    st = run(set.warm_max_iter);
+    if (st == px::QPSolverOutput::PROXQP_SOLVED) return solved();
+    if (iterations > 0 && out_of_time()) st = px::QPSolverOutput::PROXQP_NOT_RUN;
+  }
+  // a cold start (equilibration and a first factorization: a few hundred microseconds on a
+  // hard problem) only if most of the budget is left
+  const bool time_for_cold = !warm || budget <= 0.0 || seconds_since(t0) < 0.25 * budget;
+  if (!(warm && st == px::QPSolverOutput::PROXQP_NOT_RUN) && time_for_cold) {
+    s.qp = std::make_unique<px::dense::QP<double>>(nx_, n_eq_, n_in_);
+    px::Settings<double>& ps = s.qp->settings;
+    ps.eps_abs = set.eps;
+    ps.eps_rel = 0.0;
+    ps.eps_primal_inf = 1e-8;  // solvers.py INFEASIBILITY_EPS (ProxQP's 1e-4 declared feasible QPs infeasible)
+    ps.eps_dual_inf = 1e-8;
+    ps.verbose = false;
+    ps.max_iter_in = set.max_iter_in;
+    ps.initial_guess = px::InitialGuessStatus::WARM_START_WITH_PREVIOUS_RESULT;
+    s.qp->init(H, g, Ao, bo, C, l, u);
+    st = run(set.max_iter);
+  }
+  if (st == px::QPSolverOutput::PROXQP_SOLVED) {
+    s.qp_warm = true;
+    return solved();
+  }
+  s.warm = false;
+  solve_time = seconds_since(ts);
+  s.qp.reset();  // a failed solve must not poison the next warm start
+  s.qp_warm = false;
+  if (!time_for_cold && st == px::QPSolverOutput::PROXQP_MAX_ITER_REACHED) st = px::QPSolverOutput::PROXQP_NOT_RUN;
+  switch (st) {
+    case px::QPSolverOutput::PROXQP_NOT_RUN:
+      return kQPOutOfTime;
+    case px::QPSolverOutput::PROXQP_PRIMAL_INFEASIBLE:
+      return kQPPrimalInfeasible;
+    case px::QPSolverOutput::PROXQP_DUAL_INFEASIBLE:
+      return kQPDualInfeasible;
+    default:
+      return kQPMaxIter;
+  }
+}
+
+// gproj_qp/controllers/qp_problem.py: elastic_check.
+int elastic_check(const Mat& C, const Vec& l, const Vec& u, Clock::time_point t0, double budget,
+                  const std::function<std::string(int)>& label, std::string& rows) {
+  const int nx = (int)C.cols(), ni = (int)C.rows();
+  if (ni == 0) return 0;
+  Vec scale(ni);
+  for (int k = 0; k < ni; ++k) {
+    const double nr = C.row(k).norm();
+    scale[k] = nr > 0.0 ? nr : 1.0;
+  }
+  Mat He = Mat::Zero(nx + ni, nx + ni);
+  He.diagonal().head(nx).setConstant(1e-12);
+  He.diagonal().tail(ni).setOnes();
+  Mat Ce(ni, nx + ni);
+  Ce.leftCols(nx) = scale.cwiseInverse().asDiagonal() * C;
+  Ce.rightCols(ni).setIdentity();
+  const Vec ln = l.cwiseQuotient(scale), un = u.cwiseQuotient(scale);
+  px::dense::QP<double> qp(nx + ni, 0, ni);
+  qp.settings.eps_abs = 1e-8;
+  qp.settings.eps_rel = 0.0;
+  qp.settings.verbose = false;
+  qp.settings.max_iter_in = 20;
+  qp.settings.initial_guess = px::InitialGuessStatus::WARM_START_WITH_PREVIOUS_RESULT;
+  qp.init(He, Vec::Zero(nx + ni), proxsuite::nullopt, proxsuite::nullopt, Ce, ln, un);
+  int outer = 0;
+  for (;;) {
+    qp.settings.max_iter = 1;
+    qp.solve();
+    outer += (int)qp.results.info.iter_ext;
+    const px::QPSolverOutput st = qp.results.info.status;
+    if (st == px::QPSolverOutput::PROXQP_SOLVED) break;
+    if (st != px::QPSolverOutput::PROXQP_MAX_ITER_REACHED || outer >= 200 || qp.results.info.iter_ext == 0) return -1;
+    if (budget > 0.0 && seconds_since(t0) > budget) return -1;
+  }
+  bool any = false;
+  std::ostringstream os;
+  for (int k = 0; k < ni; ++k) {
+    const double sv = qp.results.x[nx + k];
+    const double bd =
+        std::max(std::isfinite(ln[k]) ? std::fabs(ln[k]) : 0.0, std::isfinite(un[k]) ? std::fabs(un[k]) : 0.0);
+    if (std::fabs(sv) > 1e-6 * (1.0 + bd)) {
+      os << (any ? ", " : "") << label(k) << " (off by " << fmt("%+.3g", sv * scale[k]) << ")";
+      any = true;
+    }
+  }
+  rows = os.str();
+  return any ? 1 : 0;
+}
+
+}  // namespace gproj
