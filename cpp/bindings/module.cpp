@@ -16,6 +16,7 @@
 #include <proxsuite/config.hpp>
 
 #include "gproj/controller.hpp"
+#include "gproj/wholebody.hpp"
 #include "gproj/projector.hpp"
 
 namespace nb = nanobind;
@@ -45,6 +46,55 @@ void need_out(const Out& a, std::initializer_list<size_t> shape, const char* nam
 template <typename T>
 View view(T& self, double* data, std::initializer_list<size_t> shape) {
   return View(data, shape, nb::find(&self));
+}
+
+template <typename T>
+View vec_view(T& self, Eigen::VectorXd& x) {
+  return View(x.data(), {(size_t)x.size()}, nb::find(&self));
+}
+
+// what both compiled cycles take from Python: the tasks' gains and targets
+template <typename C, typename Cls>
+void bind_task_setters(Cls& cls) {
+  cls.def(
+         "set_gains",
+         [](C& c, int i, const In& kp, const In& kd, nb::object kpa, nb::object kda, const In& ff) {
+           if (i < 0 || i >= c.nt()) throw nb::index_error("task index out of range");
+           const size_t d = ff.ndim() == 1 ? ff.shape(0) : 0;
+           need(kp, {d, d}, "kp");
+           need(kd, {d, d}, "kd");
+           const bool accel = !kpa.is_none() && !kda.is_none();
+           In a, b;
+           if (accel) {
+             a = nb::cast<In>(kpa);
+             b = nb::cast<In>(kda);
+             need(a, {d, d}, "accel_kp");
+             need(b, {d, d}, "accel_kd");
+           }
+           c.set_gains(i, kp.data(), kd.data(), accel ? a.data() : nullptr, accel ? b.data() : nullptr, ff.data(),
+                       accel);
+         },
+         "i"_a, "kp"_a, "kd"_a, "accel_kp"_a.none(), "accel_kd"_a.none(), "ff"_a)
+      .def(
+          "set_target",
+          [](C& c, int i, const In& p, const In& v, const In& a) {
+            if (i < 0 || i >= c.nt()) throw nb::index_error("task index out of range");
+            if (p.ndim() != 1 || v.ndim() != 1 || a.ndim() != 1 || v.shape(0) != p.shape(0) ||
+                a.shape(0) != p.shape(0))
+              throw nb::value_error("target: p, v, a must be 1-D of one size");
+            c.set_target(i, p.data(), v.data(), a.data());
+          },
+          "i"_a, "p"_a, "v"_a, "a"_a)
+      .def(
+          "set_rotation",
+          [](C& c, int i, const In& R) {
+            if (i < 0 || i >= c.nt()) throw nb::index_error("task index out of range");
+            need(R, {3, 3}, "rotation");
+            c.set_rotation(i, R.data());
+          },
+          "i"_a, "R"_a)
+      .def("reset", &C::reset)
+      .def_prop_rw("budget", &C::budget, &C::set_budget, "The QP solve's wall-clock budget [s] (<= 0: none).");
 }
 
 }  // namespace
@@ -171,6 +221,10 @@ NB_MODULE(_core, m) {
       .def_rw("singularity_band", &gproj::Options::singularity_band)
       .def_rw("wrench_regularisation", &gproj::Options::wrench_regularisation)
       .def_rw("slack_weight", &gproj::Options::slack_weight)
+      .def_rw("regularisation", &gproj::Options::regularisation)
+      .def_rw("force_regularisation", &gproj::Options::force_regularisation)
+      .def_rw("release_weight", &gproj::Options::release_weight)
+      .def_rw("mass", &gproj::Options::mass)
       .def_rw("skip_solve_when_feasible", &gproj::Options::skip_solve_when_feasible)
       .def_rw("warm_active_set", &gproj::Options::warm_active_set)
       .def_rw("eps", &gproj::Options::eps)
@@ -182,54 +236,17 @@ NB_MODULE(_core, m) {
       .def_rw("budget", &gproj::Options::budget);
 
   using C = gproj::Controller;
-  nb::class_<C>(m, "Controller")
+  nb::class_<C> ctrl(m, "Controller");
+  ctrl
       .def(nb::init<std::shared_ptr<gproj::Model>, std::vector<gproj::TaskSpec>, gproj::Options>(), "model"_a,
            "tasks"_a, "options"_a)
       .def_prop_ro("nv", &C::nv)
       .def_prop_ro("m", &C::m)
       .def_prop_ro("nt", &C::nt)
       .def_prop_ro("nx", &C::nx)
-      .def_prop_ro("n_in", &C::n_in)
-      .def(
-          "set_gains",
-          [](C& c, int i, const In& kp, const In& kd, nb::object kpa, nb::object kda, const In& ff) {
-            if (i < 0 || i >= c.nt()) throw nb::index_error("task index out of range");
-            const size_t d = ff.ndim() == 1 ? ff.shape(0) : 0;
-            need(kp, {d, d}, "kp");
-            need(kd, {d, d}, "kd");
-            const bool accel = !kpa.is_none() && !kda.is_none();
-            In a, b;
-            if (accel) {
-              a = nb::cast<In>(kpa);
-              b = nb::cast<In>(kda);
-              need(a, {d, d}, "accel_kp");
-              need(b, {d, d}, "accel_kd");
-            }
-            c.set_gains(i, kp.data(), kd.data(), accel ? a.data() : nullptr, accel ? b.data() : nullptr, ff.data(),
-                        accel);
-          },
-          "i"_a, "kp"_a, "kd"_a, "accel_kp"_a.none(), "accel_kd"_a.none(), "ff"_a)
-      .def(
-          "set_target",
-          [](C& c, int i, const In& p, const In& v, const In& a) {
-            if (i < 0 || i >= c.nt()) throw nb::index_error("task index out of range");
-            if (p.ndim() != 1 || v.ndim() != 1 || a.ndim() != 1 || v.shape(0) != p.shape(0) ||
-                a.shape(0) != p.shape(0))
-              throw nb::value_error("target: p, v, a must be 1-D of one size");
-            c.set_target(i, p.data(), v.data(), a.data());
-          },
-          "i"_a, "p"_a, "v"_a, "a"_a)
-      .def(
-          "set_rotation",
-          [](C& c, int i, const In& R) {
-            if (i < 0 || i >= c.nt()) throw nb::index_error("task index out of range");
-            need(R, {3, 3}, "rotation");
-            c.set_rotation(i, R.data());
-          },
-          "i"_a, "R"_a)
-      .def("reset", &C::reset)
-      .def_prop_rw("budget", &C::budget, &C::set_budget, "The QP solve's wall-clock budget [s] (<= 0: none).")
-      .def_prop_rw("skip_solve_when_feasible", &C::skip_solve, &C::set_skip_solve,
+      .def_prop_ro("n_in", &C::n_in);
+  bind_task_setters<C>(ctrl);
+  ctrl.def_prop_rw("skip_solve_when_feasible", &C::skip_solve, &C::set_skip_solve,
                    "Whether a cycle whose unconstrained optimum meets every limit skips the solver.")
       .def(
           "step",
@@ -281,6 +298,79 @@ NB_MODULE(_core, m) {
       .def_ro("cycle_time", &C::cycle_time)
       .def_ro("status", &C::status)
       .def_ro("message", &C::message);
+
+  // ---------------------------------------------------------------- floating base
+  nb::class_<gproj::ContactSpec>(m, "ContactSpec")
+      .def(nb::init<>())
+      .def_rw("frame", &gproj::ContactSpec::frame)
+      .def_rw("kind", &gproj::ContactSpec::kind)
+      .def_rw("points", &gproj::ContactSpec::points)
+      .def_rw("mu", &gproj::ContactSpec::mu)
+      .def_rw("f_max", &gproj::ContactSpec::f_max);
+
+  using WB = gproj::WholeBody;
+  nb::class_<WB> wb(m, "WholeBody");
+  wb.def(nb::init<std::shared_ptr<gproj::Model>, std::vector<gproj::TaskSpec>, std::vector<gproj::ContactSpec>,
+                  gproj::Options>(),
+         "model"_a, "tasks"_a, "contacts"_a, "options"_a)
+      .def_prop_ro("nv", &WB::nv)
+      .def_prop_ro("nq", &WB::nq)
+      .def_prop_ro("n_act", &WB::n_act)
+      .def_prop_ro("m", &WB::m)
+      .def_prop_ro("nt", &WB::nt)
+      .def_prop_ro("nc", &WB::nc)
+      .def_prop_ro("nf", &WB::nf)
+      .def_prop_ro("n_in", &WB::n_in);
+  bind_task_setters<WB>(wb);
+  wb.def(
+        "step",
+        [](WB& c, const In& q, const In& v, const In& alpha, const In& s, const In& engaging) {
+          need(q, {(size_t)c.nq()}, "q");
+          need(v, {(size_t)c.nv()}, "dq");
+          need(alpha, {(size_t)c.nt(), (size_t)c.nt()}, "alpha");
+          need(s, {(size_t)c.nc()}, "s");
+          need(engaging, {(size_t)c.nc()}, "engaging");
+          nb::gil_scoped_release release;
+          return c.step(q.data(), v.data(), alpha.data(), s.data(), engaging.data());
+        },
+        "q"_a, "v"_a, "alpha"_a, "s"_a, "engaging"_a)
+      .def_prop_ro("tau", [](WB& c) { return vec_view(c, c.tau); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("ddq", [](WB& c) { return vec_view(c, c.ddq); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("forces", [](WB& c) { return vec_view(c, c.forces); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("E", [](WB& c) { return vec_view(c, c.E); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("dE", [](WB& c) { return vec_view(c, c.dE); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("W", [](WB& c) { return vec_view(c, c.W); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("active", [](WB& c) { return IView(c.active.data(), {(size_t)c.active.size()}, nb::find(&c)); },
+                   nb::rv_policy::reference_internal)
+      .def_prop_ro("projectors",
+                   [](WB& c) {
+                     return View(const_cast<double*>(c.projectors().data()),
+                                 {(size_t)c.nt(), (size_t)c.nv(), (size_t)c.nv()}, nb::find(&c));
+                   },
+                   nb::rv_policy::reference_internal)
+      .def_prop_ro("jacobian",
+                   [](WB& c) {
+                     return View(const_cast<double*>(c.jacobian().data()), {(size_t)c.m(), (size_t)c.nv()},
+                                 nb::find(&c));
+                   },
+                   nb::rv_policy::reference_internal)
+      .def_prop_ro("qp_H", [](WB& c) { return gproj::Mat(c.qp_H()); })
+      .def_prop_ro("qp_g", [](WB& c) { return gproj::Vec(c.qp_g()); })
+      .def_prop_ro("qp_A", [](WB& c) { return gproj::Mat(c.qp_A()); })
+      .def_prop_ro("qp_b", [](WB& c) { return gproj::Vec(c.qp_b()); })
+      .def_prop_ro("qp_C", [](WB& c) { return gproj::Mat(c.qp_C()); })
+      .def_prop_ro("qp_l", [](WB& c) { return gproj::Vec(c.qp_l()); })
+      .def_prop_ro("qp_u", [](WB& c) { return gproj::Vec(c.qp_u()); })
+      .def_ro("iterations", &WB::iterations)
+      .def_ro("n_active", &WB::n_active)
+      .def_ro("solves", &WB::solves)
+      .def_ro("ends", &WB::ends)
+      .def_ro("polished", &WB::polished)
+      .def_ro("solved_by_active_set", &WB::solved_by_active_set)
+      .def_ro("solve_time", &WB::solve_time)
+      .def_ro("cycle_time", &WB::cycle_time)
+      .def_ro("status", &WB::status)
+      .def_ro("message", &WB::message);
 
   m.attr("UNCONSTRAINED") = (int)gproj::kUnconstrained;
   m.attr("SOLVED") = (int)gproj::kSolved;

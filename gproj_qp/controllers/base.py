@@ -480,6 +480,30 @@ class Controller(ABC):
                 raise InputError(f"compiled_cycle=True, but the compiled cycle cannot run: {reason}")
             return
         self._cycle = compiled.CoreCycle(self, self._core_options(int(mode)))  # type: ignore[arg-type]
+        self._cycle_built = self._cycle
+        self._cycle_solver = getattr(self, "_solver", None)
+
+    @property
+    def solver(self) -> Any:
+        """The QP solver (QP backends; None otherwise). The compiled cycle solves with its own
+        ProxQP, set up from this one: replacing the solver after construction moves the cycle
+        to the Python path (:attr:`compiled_cycle_reason` says so) until the original solver
+        is set back."""
+        return getattr(self, "_solver", None)
+
+    @solver.setter
+    def solver(self, value: Any) -> None:
+        self._solver = value
+        built = getattr(self, "_cycle_built", None)
+        if built is not None:
+            back = value is self._cycle_solver
+            self._cycle = built if back else None
+            self.compiled_cycle_reason = (
+                "in use"
+                if back
+                else f"the solver was replaced by {getattr(value, 'name', type(value).__name__)!r} after construction "
+                "(the compiled cycle solves with ProxQP): the Python path runs until the original is set back"
+            )
 
     def _core_options(self, mode: int) -> Any:
         """The core's options shared by every backend (mode: 0 analytical, 1 wrench, 2 dynamics)."""

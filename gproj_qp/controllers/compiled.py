@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..tasks.com_task import CoMTask
 from ..tasks.orientation_task import OrientationTask
 from ..tasks.pose_task import PoseTask
 from ..tasks.position_task import PositionTask
@@ -37,19 +38,26 @@ if TYPE_CHECKING:
 __all__ = ["CoreCycle", "core_model", "unsupported_reason"]
 
 _COMPILED_TASKS = (PostureTask, PositionTask, OrientationTask, PoseTask)
-_TYPES: dict[type, int] = {PostureTask: 0, PositionTask: 1, OrientationTask: 2, PoseTask: 3}
+_TYPES: dict[type, int] = {PostureTask: 0, PositionTask: 1, OrientationTask: 2, PoseTask: 3, CoMTask: 4}
 
 
 def unsupported_reason(robot: Robot, stack: TaskStack) -> str | None:
-    """Why a robot and stack cannot run the compiled cycle (None: they can)."""
-    if robot.model.nq != robot.model.nv:
+    """Why a robot and stack cannot run the compiled cycle (None: they can): a fixed base
+    with joints whose configuration is their velocity, or a free-flyer root followed by
+    1-DoF joints (the floating-base cycle, which also takes centre-of-mass tasks)."""
+    model = robot.model
+    tasks: tuple[type, ...] = _COMPILED_TASKS
+    if getattr(robot, "floating", False):
+        one_dof = all(model.joints[j].nq == 1 and model.joints[j].nv == 1 for j in range(2, model.njoints))
+        if model.nq != model.nv + 1 or not one_dof:
+            return "the floating-base cycle needs a free-flyer root followed by 1-DoF joints"
+        tasks = (*tasks, CoMTask)
+    elif model.nq != model.nv:
         return "the model has joints whose configuration is not their velocity (free-flyer, spherical): nq != nv"
     for task in stack.tasks:
-        if type(task) not in _COMPILED_TASKS:
-            return (
-                f"task {task.name!r} is a {type(task).__name__} "
-                "(compiled: PostureTask, PositionTask, OrientationTask, PoseTask)"
-            )
+        if type(task) not in tasks:
+            names = ", ".join(t.__name__ for t in tasks)
+            return f"task {task.name!r} is a {type(task).__name__} (compiled: {names})"
         if not task.weight.is_scalar:
             return f"task {task.name!r} has a matrix weight (the compiled cycle takes scalar weights)"
     if len(stack) > 64:
@@ -76,9 +84,21 @@ def _spec(core: Any, task: Any) -> Any:
     if isinstance(task, PostureTask):
         s.rows = [int(i) for i in task.v_indices]
         s.q_rows = [int(i) for i in task.q_indices]
+    elif isinstance(task, CoMTask):
+        s.rows = [int(i) for i in task.rows]
     else:
         s.frame = int(task.frame_id)
         s.rows = [int(i) for i in task.rows] if isinstance(task, PositionTask) else []
+    return s
+
+
+def _contact_spec(core: Any, contact: Any) -> Any:
+    s = core.ContactSpec()
+    s.frame = int(contact.frame_id)
+    s.kind = 0 if contact.kind == "surface" else 1
+    s.points = [float(x) for x in np.asarray(contact.points, dtype=float).ravel()]
+    s.mu = float(contact.mu)
+    s.f_max = float(contact.f_max)
     return s
 
 
@@ -86,7 +106,8 @@ class CoreCycle:
     """A controller's compiled cycle: the core object and the binding of its tasks.
 
     ``options`` is a ``gproj_qp._core.Options`` filled by the controller (mode, limits,
-    formulation settings, solver and budget).
+    formulation settings, solver and budget). A floating-base robot gets the core's
+    ``WholeBody`` (its stack's contacts too), a fixed base its ``Controller``.
     """
 
     def __init__(self, ctrl: Any, options: Any) -> None:
@@ -95,7 +116,12 @@ class CoreCycle:
         mod = core.require()
         robot, stack = ctrl.robot, ctrl.stack
         self.tasks = stack.tasks
-        self.c = mod.Controller(core_model(robot), [_spec(mod, t) for t in self.tasks], options)
+        specs = [_spec(mod, t) for t in self.tasks]
+        if getattr(robot, "floating", False):
+            contacts = [_contact_spec(mod, c) for c in stack.contacts]
+            self.c = mod.WholeBody(core_model(robot), specs, contacts, options)
+        else:
+            self.c = mod.Controller(core_model(robot), specs, options)
         self.accel = options.mode == 2
         nt = len(self.tasks)
         self._revs: list[int] = [-1] * nt  # each task's revision when it was handed to the core
@@ -105,9 +131,12 @@ class CoreCycle:
         self._moving_tasks: list[tuple[int, Any]] = []
         # views of the core's buffers (sized once, never reallocated): made once, each
         # property read makes a new one (~1-2 us)
-        self.tau, self.E, self.W, self.Y, self.ddq = self.c.tau, self.c.E, self.c.W, self.c.Y, self.c.ddq
-        self.W0, self.Y0, self.jacobian = self.c.W0, self.c.Y0, self.c.jacobian
-        self.active = self.c.active
+        c = self.c
+        self.tau, self.E, self.W, self.ddq, self.jacobian, self.active = c.tau, c.E, c.W, c.ddq, c.jacobian, c.active
+        if hasattr(c, "forces"):
+            self.forces = c.forces
+        else:
+            self.Y, self.W0, self.Y0 = c.Y, c.W0, c.Y0
 
     def _bind_task(self, i: int, task: Any) -> None:
         """Hand the core a task's gains, feed-forward and (constant) target."""
@@ -145,8 +174,9 @@ class CoreCycle:
             p, v, a = target.sample(t)
             c.set_target(i, p, v, a)
 
-    def run(self, q: np.ndarray, dq: np.ndarray, t: float, alpha: np.ndarray) -> int:
-        """One cycle: :meth:`prepare`, then the core's step (its outcome code)."""
+    def run(self, q: np.ndarray, dq: np.ndarray, t: float, alpha: np.ndarray, *contacts: np.ndarray) -> int:
+        """One cycle: :meth:`prepare`, then the core's step (its outcome code); a floating
+        base's also takes the contacts' activations and which of them are being engaged."""
         revs = self._revs
         for i, task in enumerate(self.tasks):  # prepare(t), inlined: this is the per-cycle path
             if task._rev != revs[i]:
@@ -155,8 +185,8 @@ class CoreCycle:
         for i, target in self._moving_tasks:
             p, v, a = target.sample(t)
             c.set_target(i, p, v, a)
-        return c.step(q, dq, alpha)
+        return c.step(q, dq, alpha, *contacts)
 
-    def kernel(self, q: np.ndarray, dq: np.ndarray, alpha: np.ndarray) -> int:
+    def kernel(self, q: np.ndarray, dq: np.ndarray, alpha: np.ndarray, *contacts: np.ndarray) -> int:
         """The compiled part alone, on the inputs :meth:`prepare` gave (for the benchmark)."""
-        return self.c.step(q, dq, alpha)
+        return self.c.step(q, dq, alpha, *contacts)

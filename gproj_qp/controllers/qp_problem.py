@@ -178,13 +178,20 @@ def active_set_solve(
     join the set, rows whose multiplier has the wrong sign leave it, for at most ``passes``
     rounds. When that settles the KKT conditions hold, so ``x`` is the unique optimum of the
     (strictly convex) QP. None if it does not settle or a system is singular. Equality rows
-    ``A x = b`` are not supported here (the controllers' problems have none). The compiled
+    ``A x = b`` are held throughout (``side`` covers the inequality rows only). The compiled
     core runs the same algorithm.
     """
     H, g, C, lo, hi = problem.H, problem.g, problem.C, problem.l, problem.u
     ni = C.shape[0]
-    if ni == 0 or problem.n_eq:
+    if ni == 0:
         return None
+    n_eq = problem.n_eq
+    if n_eq:
+        assert problem.A is not None and problem.b is not None
+        C = np.vstack([problem.A, C])
+        lo = np.concatenate([problem.b, lo])
+        hi = np.concatenate([problem.b, hi])
+        side = np.concatenate([np.full(n_eq, 2), side])
     D = 1.0 / np.sqrt(np.maximum(np.diagonal(H), 1e-300))
     try:
         L = np.linalg.cholesky(H * np.outer(D, D))
@@ -232,7 +239,7 @@ def active_set_solve(
             side[above] = 1
             changed = True
         if not changed:
-            return (xp, side, k) if np.all(np.isfinite(xp)) else None
+            return (xp, side[n_eq:], k) if np.all(np.isfinite(xp)) else None
     return None
 
 

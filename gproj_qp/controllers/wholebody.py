@@ -81,8 +81,10 @@ from ..projector import StackProjector, hierarchy_rank
 from ..validation import as_float, as_vector
 from .base import Controller, ControlResult, CycleInputs
 from .joint_limits import JointLimitBounds
-from .qp_problem import QPProblem
+from .qp_problem import QPProblem, polish
 from .solvers import ProxQPSolver, QPSolver, make_solver
+
+_SOLVER_FAILED = -4  # gproj_qp._core.SOLVER_FAILED
 
 __all__ = ["WholeBodyController"]
 
@@ -290,8 +292,16 @@ class WholeBodyController(Controller):
         self._activation_lag = 0.0
         self.last_problem: QPProblem | None = None
         self.solves = 0
-        self.compiled_cycle_reason = "the floating-base cycle runs in Python (the reference implementation)"
-        self._setup_compiled_cycle(None, self.compiled_cycle_reason)
+        self._engaging_now = np.zeros(nc)  # the compiled cycle's input: which running switches engage
+        self._check_state: Any = None  # the compiled cycle's state for the contacts' warnings
+        why_not = None
+        if formulation == "wrench":
+            why_not = "the floating-base wrench formulation runs in Python (the reference implementation)"
+        elif contact_switching == "interpolate":
+            why_not = "contact_switching='interpolate' runs in Python (the reference implementation)"
+        elif type(self.solver) is not ProxQPSolver:
+            why_not = f"the solver {self.solver.name!r} runs in the Python path (the compiled cycle solves with ProxQP)"
+        self._setup_compiled_cycle(2, why_not)
         res = self._prime()
         self._initial_tau = None if res.fallback else res.tau.copy()
 
@@ -303,6 +313,120 @@ class WholeBodyController(Controller):
         self._release_load[:] = np.nan
         self._s_prev[:] = np.nan
         return res
+
+    # ------------------------------------------------------------------ compiled cycle
+    def _core_options(self, mode: int) -> Any:
+        o = super()._core_options(mode)
+        o.torque_limits = self.torque_limits
+        jb = self.joint_bounds
+        o.bounds = jb is not None
+        if jb is not None:
+            o.bound_position = jb.position
+            o.bound_velocity = jb.velocity
+            o.bound_damped = jb.position_time_constant is not None
+            o.q_min = np.array(jb.q_min, dtype=float)
+            o.q_max = np.array(jb.q_max, dtype=float)
+            o.v_max = np.array(jb.v_max, dtype=float)
+            o.a_max = np.array(jb.a_max, dtype=float)
+            o.bound_dt = jb.dt
+            o.bound_w = jb._w if jb.position_time_constant is not None else 0.0
+            o.bound_tau_v = jb.time_constant
+        o.damping = np.array(self._D[6:], dtype=float)
+        o.control_dt = self.control_dt
+        o.implicit_damping = self.implicit_damping
+        o.priority_weight_ratio = self.priority_weight_ratio
+        o.singularity_band = self.singularity_band
+        o.regularisation = self.regularisation
+        o.force_regularisation = self.force_regularisation
+        o.release_weight = self.release_weight
+        o.mass = float(self._mass)
+        o.budget = -1.0 if self.solver_budget is None else self.solver_budget
+        sv = self.solver
+        o.eps = sv.eps
+        o.max_iter = sv.max_iter
+        o.warm_max_iter = sv.warm_max_iter
+        o.max_iter_in = sv.max_iter_in
+        o.chunk_iter = sv.chunk_iter
+        o.min_outer = sv.min_outer
+        return o
+
+    def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
+        stack = self.stack
+        alpha = stack.alpha_at(t)
+        s = stack.contact_activation(t - self.activation_lag)
+        eng = self._engaging_now
+        for k in range(len(self.contacts)):
+            eng[k] = 1.0 if 0.0 < s[k] < 1.0 and self._engaging(k, t) else 0.0
+        cyc = self._cycle
+        code = cyc.run(q, dq, t, alpha, s, eng)
+        c = cyc.c
+        self.solves += c.ends
+        if code == _SOLVER_FAILED:
+            W = cyc.W.copy()
+            res = ControlResult(
+                np.zeros(self.n_act),
+                status=c.status,
+                fallback=True,
+                solve_time=c.solve_time,
+                iterations=c.iterations,
+                message=c.message,
+                task_commands=[W[r] for r in self._rows],
+            )
+            E = cyc.E.copy()
+            res.task_errors = [E[r] for r in self._rows]
+            res.alpha = alpha
+            return res
+        if code < 0:
+            return None  # a non-finite state or term: the Python path reports it
+        res = ControlResult._compiled(cyc.tau.copy(), "ok", cyc.E.copy(), cyc.W.copy(), self._rows, alpha)
+        res.ddq = cyc.ddq.copy()
+        res.solve_time = c.solve_time
+        res.iterations = c.iterations
+        f = cyc.forces
+        forces: dict[str, np.ndarray] = {}
+        off = 0
+        for ct in self.contacts:
+            forces[ct.name] = f[off : off + ct.n_forces].reshape(-1, 3).copy()
+            off += ct.n_forces
+        res.contact_forces = forces
+        res.activation = s.copy()
+        flags = cyc.active.copy()
+        res._n_active = c.n_active
+        res._label_fn = lambda: self._active_labels(flags)
+        self._update_loads(s, forces, t, lambda: self._compiled_state(q, dq))
+        return res
+
+    def _compiled_state(self, q: np.ndarray, dq: np.ndarray) -> Any:
+        """The model at the compiled cycle's state (for the contacts' warnings at a switch)."""
+        if self._check_state is None:
+            from ..state import RobotState
+
+            self._check_state = RobotState(self.robot)
+        self._check_state.update(q, dq, check=False)
+        return self._check_state
+
+    def _compiled_labels(self) -> tuple[str, ...]:
+        """The compiled QP's inequality rows: torque limits, joint bounds, then per contact its
+        point forces' rows and its load (its kinematic rows, never bounded in the ``dynamics``
+        formulation with blend switching, are not rows there)."""
+        labels = getattr(self, "_compiled_label_cache", None)
+        if labels is None:
+            out: list[str] = []
+            if self.torque_limits:
+                out += [f"tau[{j}]" for j in self._joint_names]
+            if self.joint_bounds is not None:
+                out += [f"ddq[{j}]" for j in self._joint_names]
+            for c in self.contacts:
+                out += [f"force[{c.name}][{p}]{e}" for p in range(c.n_points) for e in ("fz", "+x", "-x", "+y", "-y")]
+                out.append(f"load[{c.name}]")
+            labels = self._compiled_label_cache = tuple(out)
+        return labels
+
+    def _active_labels(self, flags: np.ndarray) -> tuple[str, ...]:
+        labels = self._compiled_labels()
+        lo = [f"{labels[k]}>=" for k in np.flatnonzero((flags == -1) | (flags == 2))]
+        hi = [f"{labels[k]}<=" for k in np.flatnonzero(flags >= 1)]
+        return tuple(lo + hi)
 
     # ------------------------------------------------------------------ front end
     def _front_end(self, q: np.ndarray, dq: np.ndarray, t: float) -> CycleInputs:
@@ -354,7 +478,7 @@ class WholeBodyController(Controller):
             res = self._solve(inputs, s, self._end_solver(s), deadline, common)
         if not res.fallback:
             assert res.contact_forces is not None
-            self._update_loads(s, res.contact_forces, inputs)
+            self._update_loads(s, res.contact_forces, inputs.t, lambda: inputs.state)
             res.activation = s.copy()
         return res
 
@@ -734,7 +858,10 @@ class WholeBodyController(Controller):
                 message=f"the whole-body QP failed: {sol.reason or sol.status}",
                 task_commands=commands,
             )
-        x = sol.x
+        # the exact optimum of the solver's active set (the compiled cycle's too: the two
+        # agree to rounding, not to the solver's tolerance)
+        xp = polish(problem, sol.x)
+        x = sol.x if xp is None else xp
         tau = K[6:] @ x + k0[6:]
         ddq = a0 + B @ x[:ny] + Bl @ x[ny + nf :]
         forces = {c.name: x[fsl[k]].reshape(-1, 3).copy() for k, c in enumerate(self.contacts)}
@@ -859,16 +986,18 @@ class WholeBodyController(Controller):
             return float(min(f_max, self._release_load[k]))
         return f_max
 
-    def _update_loads(self, s: np.ndarray, forces: dict[str, np.ndarray], inputs: CycleInputs) -> None:
+    def _update_loads(self, s: np.ndarray, forces: dict[str, np.ndarray], t: float, state: Any) -> None:
+        """Each contact's load memory after a valid cycle at ``t`` (``state()``: the cycle's
+        :class:`~gproj_qp.RobotState`, read only when a switch starts)."""
         for k, c in enumerate(self.contacts):
             load = float(forces[c.name][:, 2].sum())
             prev = self._s_prev[k]
             if s[k] < 1.0 and (not np.isfinite(prev) or prev >= 1.0) and not np.isfinite(self._release_load[k]):
                 # a release starts: keep the load it starts from (a margin for the cycle's own change)
                 self._release_load[k] = 1.05 * self._loads[k] + 1e-3
-                self._check_support(k, inputs)
+                self._check_support(k, s, t, state())
             if s[k] > 0.0 and prev == 0.0:
-                self._check_touching(k, inputs)  # an engagement starts
+                self._check_touching(k, t, state())  # an engagement starts
             if s[k] >= 1.0 or s[k] == 0.0:
                 self._release_load[k] = np.nan
             self._loads[k] = load
@@ -877,35 +1006,34 @@ class WholeBodyController(Controller):
     #: [m] how far above the floor a contact may start an engagement without a warning
     TOUCH_TOLERANCE = 2e-3
 
-    def _check_touching(self, k: int, inputs: CycleInputs) -> None:
+    def _check_touching(self, k: int, t: float, state: Any) -> None:
         """Warn when a contact's engagement starts with it above the floor (its lowest point
         higher than at q0, standing): the controller holds it where it is and loads it, the
         plant lets it fall on the floor, an impact however smooth the switch."""
         c = self.contacts[k]
-        h = float(c.support_polygon(inputs.state)[:, 2].min()) - self._floor_z[k]
+        h = float(c.support_polygon(state)[:, 2].min()) - self._floor_z[k]
         if h > self.TOUCH_TOLERANCE and self.activation_lag == 0.0:  # (a lagging twin measures, silently)
             logger.warning(
                 "engaging contact %r at t = %.3f s with it %.1f mm above the floor: it will hit the floor "
                 "(put it down first, with a task)",
-                c.name, inputs.t, 1e3 * h,
+                c.name, t, 1e3 * h,
             )  # fmt: skip
 
-    def _check_support(self, k: int, inputs: CycleInputs) -> None:
+    def _check_support(self, k: int, s: np.ndarray, t: float, state: Any) -> None:
         """Warn once when a contact is released while the centre of mass is outside the
         support left by the other engaged contacts (the robot will fall)."""
-        s, _ = inputs.contacts
         others = [j for j in range(len(self.contacts)) if j != k and s[j] >= 1.0]
         if not others or k in self._warned_release or self.activation_lag != 0.0:
             return
-        pts = np.vstack([self.contacts[j].support_polygon(inputs.state)[:, :2] for j in others])
-        com = inputs.state.com()[0][:2]
+        pts = np.vstack([self.contacts[j].support_polygon(state)[:, :2] for j in others])
+        com = state.com()[0][:2]
         d = _distance_outside(pts, com)
         if d > 0.0:
             self._warned_release.add(k)
             logger.warning(
                 "releasing contact %r at t = %.3f s with the centre of mass %.3f m outside the support of %s: "
                 "the robot will fall (move the centre of mass over the support first)",
-                self.contacts[k].name, inputs.t, d, [self.contacts[j].name for j in others],
+                self.contacts[k].name, t, d, [self.contacts[j].name for j in others],
             )  # fmt: skip
 
     # ------------------------------------------------------------------ faults
@@ -928,6 +1056,8 @@ class WholeBodyController(Controller):
         self._release_load[:] = np.nan
         self._s_prev[:] = np.nan
         self._warned_release.clear()
+        if self._cycle is not None:
+            self._cycle.c.reset()
 
     def describe(self) -> str:
         return (

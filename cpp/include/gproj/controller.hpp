@@ -47,6 +47,10 @@ struct Options {
   // formulations
   double priority_weight_ratio = 10.0, nullspace_regularisation = 1.0, singularity_band = 0.1;
   double wrench_regularisation = 1e-3, slack_weight = 1e6;
+  // the floating-base cycle (WholeBody): the dynamics formulation's floor on its QP's scale,
+  // the force regularisation (rho_f, relative to the accelerations' scale, per kg^2), the
+  // extra force weight of a contact released (kappa), the robot's mass [kg]
+  double regularisation = 1e-8, force_regularisation = 1e-2, release_weight = 10.0, mass = 1.0;
   bool skip_solve_when_feasible = true;
   bool warm_active_set = true;  // try the previous cycle's active set before the solver
   // solver (ProxQP dense) and the cycle's wall-clock budget

@@ -1,0 +1,571 @@
+// The compiled floating-base cycle: see wholebody.hpp. Every formula mirrors
+// gproj_qp/controllers/wholebody.py (WholeBodyController: _state_terms, _blend_ends,
+// _solve, _drift_compensation, _friction_rows) and gproj_qp/contacts.py (Contact.terms).
+#include "gproj/wholebody.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <map>
+#include <sstream>
+#include <stdexcept>
+
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+#include <Eigen/SVD>
+#include <pinocchio/algorithm/crba.hpp>
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/rnea.hpp>
+#include <pinocchio/multibody.hpp>
+#include <pinocchio/spatial.hpp>
+
+namespace gproj {
+
+namespace {
+
+constexpr double kInf = 1e20;  // a bound ProxQP treats as none (wholebody.py: _INF)
+
+double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+bool all_finite(const double* a, Eigen::Index n) {
+  for (Eigen::Index k = 0; k < n; ++k)
+    if (!std::isfinite(a[k])) return false;
+  return true;
+}
+
+struct EndSolver {
+  std::unique_ptr<BudgetedQP> qp;
+  long used = -2;  // the cycle it was last used at
+};
+
+}  // namespace
+
+struct WholeBody::Impl {
+  std::shared_ptr<Model> model;
+  Data data, data_com;
+  TaskSet tasks;
+  std::vector<ContactSpec> contacts;
+  ProjectorKernel kernel;  // blocks: the tasks, then the contacts
+  JointBoundSpec bounds;
+  SolverSettings solver;
+  std::vector<std::pair<int, int>> hblocks;
+  std::map<std::vector<char>, EndSolver> ends;  // one solver per set of loaded contacts
+  long cycle = 0;
+  std::vector<int> cdim, cnp, crow0, cf0;  // per contact: rows, points, first row in Jall, first force
+  std::vector<int> frames;                  // every frame read (tasks and contacts)
+  // cycle terms
+  Vec q, v, drift, Dv, h, factors, gmax, lo, hi, a0, k0, wend;
+  Mat M, F, B, MB, Hy;
+  Vec gy;
+  RowMat Jall;
+  std::vector<Eigen::Matrix<double, 6, Eigen::Dynamic>> J6, dJ6;
+  std::vector<Mat> Gc;
+  std::vector<Vec> dc;
+  std::vector<RowMat> gJ;  // each task's Jacobian when its gmax was computed (gmax is cached on it)
+  std::vector<double> Pall, alpha_all;
+  std::vector<char> part_key;  // the engaged contacts the task part (a0, B, MB, Hy, gy) was computed for
+  bool part_valid = false;
+  // the QP of one end
+  Mat H, A, C;
+  Vec g, b, l, u;
+  Eigen::SelfAdjointEigenSolver<Mat> es;
+  Clock::time_point t_start;
+  double hscale = 1.0;
+
+  Impl(std::shared_ptr<Model> m, std::vector<TaskSpec> specs, std::vector<ContactSpec> cs, const Options& o,
+       const std::vector<int>& block_sizes)
+      : model(std::move(m)),
+        data(*model),
+        data_com(*model),
+        tasks(*model, std::move(specs)),
+        contacts(std::move(cs)),
+        kernel(block_sizes, model->nv, o.rtol, o.zero_tol, o.band) {}
+};
+
+namespace {
+
+std::vector<int> all_blocks(const Model& model, const std::vector<TaskSpec>& specs,
+                            const std::vector<ContactSpec>& contacts) {
+  std::vector<int> sizes = TaskSet(model, specs).sizes();
+  for (const ContactSpec& c : contacts) sizes.push_back(c.kind == 0 ? 6 : 3);
+  return sizes;
+}
+
+}  // namespace
+
+WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, std::vector<ContactSpec> contacts,
+                     Options options)
+    : nv_(model->nv), nq_(model->nq), na_(model->nv - 6), m_(0), nt_((int)tasks.size()), nc_((int)contacts.size()),
+      nf_(0), nx_(0), n_in_(0), o_(std::move(options)) {
+  const Model& mo = *model;
+  if (mo.njoints < 2 || mo.joints[1].shortname() != "JointModelFreeFlyer" || mo.nq != mo.nv + 1)
+    throw std::invalid_argument("the floating-base cycle needs a free-flyer root joint and 1-DoF joints after it");
+  for (int j = 2; j < (int)mo.njoints; ++j)
+    if (mo.joints[(size_t)j].nq() != 1 || mo.joints[(size_t)j].nv() != 1)
+      throw std::invalid_argument("the floating-base cycle needs 1-DoF joints after the root");
+  if (o_.mode != kDynamics) throw std::invalid_argument("the floating-base cycle runs the dynamics formulation");
+  const int n = na_;
+  auto check = [n](const Vec& x, const char* name) {
+    if (x.size() != n) throw std::invalid_argument(std::string(name) + " must have one entry per actuated joint");
+  };
+  check(o_.damping, "damping");
+  if (o_.torque_limits) check(o_.tau_limit, "tau_limit");
+  if (o_.bounds) {
+    check(o_.q_min, "q_min");
+    check(o_.q_max, "q_max");
+    check(o_.v_max, "v_max");
+    check(o_.a_max, "a_max");
+  }
+  for (const ContactSpec& c : contacts) {
+    if (c.frame < 0 || c.frame >= (int)mo.nframes) throw std::invalid_argument("contact: frame id out of range");
+    if (c.kind != 0 && c.kind != 1) throw std::invalid_argument("contact: kind must be 0 (surface) or 1 (point)");
+    const size_t np = c.points.size() / 3;
+    if (c.points.size() % 3 != 0 || (c.kind == 0 && np < 3) || (c.kind == 1 && np != 1))
+      throw std::invalid_argument("contact: points must be k x 3 (k >= 3 for a surface, 1 for a point)");
+    if (!(c.mu > 0.0) || !(c.f_max > 0.0)) throw std::invalid_argument("contact: mu and f_max must be > 0");
+  }
+  if (nc_ > 16) throw std::invalid_argument("at most 16 contacts");
+  const std::vector<int> sizes = all_blocks(mo, tasks, contacts);
+  impl_ = std::make_unique<Impl>(std::move(model), std::move(tasks), std::move(contacts), o_, sizes);
+  Impl& s = *impl_;
+  m_ = s.tasks.m();
+  JointBoundSpec& jb = s.bounds;
+  jb.position = o_.bound_position;
+  jb.velocity = o_.bound_velocity;
+  jb.damped = o_.bound_damped;
+  jb.q_min = o_.q_min;
+  jb.q_max = o_.q_max;
+  jb.v_max = o_.v_max;
+  jb.a_max = o_.a_max;
+  jb.dt = o_.bound_dt;
+  jb.w = o_.bound_w;
+  jb.tau_v = o_.bound_tau_v;
+  s.solver.eps = o_.eps;
+  s.solver.max_iter = o_.max_iter;
+  s.solver.warm_max_iter = o_.warm_max_iter;
+  s.solver.max_iter_in = o_.max_iter_in;
+  s.solver.chunk_iter = o_.chunk_iter;
+  s.solver.min_outer = o_.min_outer;
+  s.solver.warm_active_set = o_.warm_active_set;
+  s.frames = s.tasks.frames();
+  int row = m_;
+  for (const ContactSpec& c : s.contacts) {
+    const int dim = c.kind == 0 ? 6 : 3, np = (int)c.points.size() / 3;
+    s.cdim.push_back(dim);
+    s.cnp.push_back(np);
+    s.crow0.push_back(row);
+    s.cf0.push_back(nf_);
+    row += dim;
+    nf_ += 3 * np;
+    if (std::find(s.frames.begin(), s.frames.end(), c.frame) == s.frames.end()) s.frames.push_back(c.frame);
+    s.J6.push_back(Eigen::Matrix<double, 6, Eigen::Dynamic>::Zero(6, nv_));
+    s.dJ6.push_back(Eigen::Matrix<double, 6, Eigen::Dynamic>::Zero(6, nv_));
+    s.Gc.push_back(Mat::Zero(dim, 3 * np));
+    s.dc.push_back(Vec::Zero(dim));
+  }
+  const int ny = m_;
+  nx_ = ny + nf_;
+  int nfric = 0;
+  for (int k = 0; k < nc_; ++k) nfric += 5 * s.cnp[k] + 1;
+  n_in_ = (o_.torque_limits ? n : 0) + (o_.bounds ? n : 0) + nfric;
+  // the Hessian's blocks: one per task, one per contact's forces
+  for (int i = 0; i < nt_; ++i) s.hblocks.emplace_back(s.tasks.row0()[i], s.tasks.sizes()[i]);
+  for (int k = 0; k < nc_; ++k) s.hblocks.emplace_back(ny + s.cf0[k], 3 * s.cnp[k]);
+  J_ = RowMat::Zero(m_, nv_);
+  s.Jall = RowMat::Zero(row, nv_);
+  P_.assign((size_t)nt_ * nv_ * nv_, 0.0);
+  s.Pall.assign((size_t)(nt_ + nc_) * nv_ * nv_, 0.0);
+  s.alpha_all.assign((size_t)(nt_ + nc_) * (nt_ + nc_), 0.0);
+  tau = Vec::Zero(n);
+  ddq = Vec::Zero(nv_);
+  forces = Vec::Zero(nf_);
+  E = dE = W = Vec::Zero(m_);
+  active = Eigen::VectorXi::Zero(n_in_);
+  s.q = Vec::Zero(nq_);
+  s.v = s.Dv = s.h = s.a0 = s.k0 = Vec::Zero(nv_);
+  s.Dv.tail(n) = o_.damping;
+  s.drift = Vec::Zero(m_);
+  s.factors = s.gmax = Vec::Ones(nt_);
+  s.gJ.assign(nt_, RowMat());
+  s.lo = s.hi = Vec::Zero(n);
+  s.M = Mat::Zero(nv_, nv_);
+  s.F = Mat::Zero(nv_, nf_);
+  s.B = s.MB = Mat::Zero(nv_, ny);
+  s.Hy = Mat::Zero(ny, ny);
+  s.gy = Vec::Zero(ny);
+  s.H = Mat::Zero(nx_, nx_);
+  s.g = Vec::Zero(nx_);
+  s.A = Mat::Zero(6, nx_);
+  s.b = Vec::Zero(6);
+  s.C = Mat::Zero(n_in_, nx_);
+  s.l = Vec::Constant(n_in_, -kInf);
+  s.u = Vec::Constant(n_in_, kInf);
+  // the force rows (wholebody.py: _friction_rows): per point f_z >= 0 and the pyramid
+  // inscribed in the friction cone, then the contact's load; fixed
+  int r = (o_.torque_limits ? n : 0) + (o_.bounds ? n : 0);
+  for (int k = 0; k < nc_; ++k) {
+    const double mu = s.contacts[k].mu / std::sqrt(2.0);
+    const int f0 = ny + s.cf0[k], np = s.cnp[k];
+    for (int p = 0; p < np; ++p) {
+      const int ix = f0 + 3 * p, iy = ix + 1, iz = ix + 2, r0 = r + 5 * p;
+      s.C(r0, iz) = 1.0;
+      s.l[r0] = 0.0;
+      s.u[r0] = kInf;
+      s.C(r0 + 1, ix) = 1.0;
+      s.C(r0 + 1, iz) = -mu;
+      s.C(r0 + 2, ix) = -1.0;
+      s.C(r0 + 2, iz) = -mu;
+      s.C(r0 + 3, iy) = 1.0;
+      s.C(r0 + 3, iz) = -mu;
+      s.C(r0 + 4, iy) = -1.0;
+      s.C(r0 + 4, iz) = -mu;
+      for (int e = 1; e < 5; ++e) {
+        s.l[r0 + e] = -kInf;
+        s.u[r0 + e] = 0.0;
+      }
+      s.C(r + 5 * np, iz) = 1.0;
+    }
+    s.l[r + 5 * np] = -kInf;
+    s.u[r + 5 * np] = 0.0;
+    r += 5 * np + 1;
+  }
+}
+
+WholeBody::~WholeBody() = default;
+
+void WholeBody::set_gains(int i, const double* kp, const double* kd, const double* kpa, const double* kda,
+                          const double* ff, bool has_accel) {
+  impl_->tasks.set_gains(i, kp, kd, kpa, kda, ff, has_accel);
+}
+
+void WholeBody::set_target(int i, const double* p, const double* v, const double* a) {
+  impl_->tasks.set_target(i, p, v, a);
+}
+
+void WholeBody::set_rotation(int i, const double* R) { impl_->tasks.set_rotation(i, R); }
+
+void WholeBody::reset() {
+  impl_->ends.clear();
+  impl_->part_valid = false;
+  solves = 0;
+}
+
+const Mat& WholeBody::qp_H() const { return impl_->H; }
+const Vec& WholeBody::qp_g() const { return impl_->g; }
+const Mat& WholeBody::qp_A() const { return impl_->A; }
+const Vec& WholeBody::qp_b() const { return impl_->b; }
+const Mat& WholeBody::qp_C() const { return impl_->C; }
+const Vec& WholeBody::qp_l() const { return impl_->l; }
+const Vec& WholeBody::qp_u() const { return impl_->u; }
+
+namespace {
+
+// wholebody.py: _drift_compensation, every engaged contact fully engaged: the least-norm a
+// with J_F a = -dJ_F v; by the normal equations when J_F has full row rank and is well
+// conditioned, else by the SVD.
+void drift_compensation(const Mat& JF, const Vec& dF, Vec& a0) {
+  const Mat A = JF * JF.transpose();
+  Eigen::LLT<Mat> llt(A);
+  if (llt.info() == Eigen::Success) {
+    const Vec d = Mat(llt.matrixL()).diagonal();
+    if (d.minCoeff() > 1e-5 * d.maxCoeff()) {
+      a0.noalias() = -(JF.transpose() * llt.solve(dF));
+      return;
+    }
+  }
+  Eigen::JacobiSVD<Mat> svd(JF, Eigen::ComputeThinU | Eigen::ComputeThinV);
+  const Vec& sv = svd.singularValues();
+  const double top = sv.size() ? std::max(sv[0], 1e-300) : 1e-300;
+  int rank = 0;
+  for (int k = 0; k < sv.size(); ++k) rank += sv[k] > 1e-10 * top;
+  const Vec c = (svd.matrixU().leftCols(rank).transpose() * dF).cwiseQuotient(sv.head(rank));
+  a0.noalias() = -(svd.matrixV().leftCols(rank) * c);
+}
+
+}  // namespace
+
+int WholeBody::step(const double* q, const double* v, const double* alpha, const double* s_act,
+                    const double* engaging) {
+  Impl& s = *impl_;
+  s.t_start = Clock::now();
+  status.clear();
+  message.clear();
+  iterations = 0;
+  ends = 0;
+  n_active = 0;
+  solve_time = 0.0;
+  polished = solved_by_active_set = false;
+  active.setZero();
+  ++s.cycle;
+  auto fail = [&](int code, const std::string& st, const std::string& msg) {
+    status = st;
+    message = msg;
+    cycle_time = seconds_since(s.t_start);
+    return code;
+  };
+  if (!all_finite(q, nq_) || !all_finite(v, nv_))
+    return fail(kNonFiniteState, "non-finite state", "the measured q or dq contains NaN or inf");
+  if (!all_finite(alpha, (Eigen::Index)nt_ * nt_) || !all_finite(s_act, nc_))
+    return fail(kNonFiniteCommand, "non-finite task", "a priority or an activation is not finite");
+  const Model& model = *s.model;
+  Data& data = s.data;
+  s.q = Eigen::Map<const Vec>(q, nq_);
+  s.v = Eigen::Map<const Vec>(v, nv_);
+  // gproj_qp/state.py: computeAllTerms' model terms, the frames, the Jacobians' time variation
+  pinocchio::computeJointJacobians(model, data, s.q);
+  for (int f : s.frames) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);
+  pinocchio::crba(model, data, s.q);
+  data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
+  pinocchio::nonLinearEffects(model, data, s.q, s.v);
+  pinocchio::computeJointJacobiansTimeVariation(model, data, s.q, s.v);
+  if (s.tasks.compute(model, data, s.data_com, s.q, s.v, true, E, dE, J_, s.drift, W) != 0)
+    return fail(kNonFiniteCommand, "non-finite task", "a task gave a non-finite term");
+  // contacts.py: Contact.terms: J_c (LOCAL_WORLD_ALIGNED), dJ_c v, G (point forces to the
+  // wrench at the frame origin)
+  s.Jall.topRows(m_) = J_;
+  s.F.setZero();
+  for (int k = 0; k < nc_; ++k) {
+    const ContactSpec& c = s.contacts[k];
+    auto& J6 = s.J6[k];
+    auto& dJ6 = s.dJ6[k];
+    J6.setZero();
+    dJ6.setZero();
+    pinocchio::getFrameJacobian(model, data, (pinocchio::FrameIndex)c.frame, pinocchio::LOCAL_WORLD_ALIGNED, J6);
+    pinocchio::getFrameJacobianTimeVariation(model, data, (pinocchio::FrameIndex)c.frame,
+                                             pinocchio::LOCAL_WORLD_ALIGNED, dJ6);
+    const int dim = s.cdim[k], np = s.cnp[k];
+    s.Jall.middleRows(s.crow0[k], dim) = J6.topRows(dim);
+    s.dc[k].noalias() = dJ6.topRows(dim) * s.v;
+    Mat& G = s.Gc[k];
+    if (c.kind == 1) {
+      G.setIdentity();
+    } else {
+      const Eigen::Matrix3d R = data.oMf[(size_t)c.frame].rotation();
+      for (int p = 0; p < np; ++p) {
+        const Eigen::Vector3d r = R * Eigen::Map<const Eigen::Vector3d>(c.points.data() + 3 * p);
+        G.block(0, 3 * p, 3, 3).setIdentity();
+        G.block(3, 3 * p, 3, 3) << 0.0, -r[2], r[1], r[2], 0.0, -r[0], -r[1], r[0], 0.0;
+      }
+    }
+    s.F.middleCols(s.cf0[k], 3 * np).noalias() = J6.topRows(dim).transpose() * G;
+  }
+  // wholebody.py: _state_terms: M~ = M + T D, h = nle + D v, the priority factors, each
+  // task's unprojected largest J J^T eigenvalue and the QP's scale
+  s.M = data.M;
+  if (o_.implicit_damping) s.M.diagonal() += o_.control_dt * s.Dv;
+  s.h = data.nle + s.Dv.cwiseProduct(s.v);
+  priority_factors(alpha, nt_, o_.priority_weight_ratio, s.factors);
+  s.hscale = -1.0;
+  for (int i = 0; i < nt_; ++i) {
+    const int r0 = s.tasks.row0()[i], d = s.tasks.sizes()[i];
+    const auto Ji = J_.middleRows(r0, d);
+    if (s.gJ[i].rows() != d || s.gJ[i] != Ji) {  // J J^T's eigenvalues only when J changed (a posture's never)
+      s.gJ[i] = Ji;
+      s.es.compute(Mat(Ji * Ji.transpose()), Eigen::EigenvaluesOnly);
+      s.gmax[i] = std::max(s.es.eigenvalues()[d - 1], 1e-12);
+    }
+    const double w = s.factors[i] * s.tasks.specs()[i].weight;
+    s.hscale = std::max(s.hscale, w * s.gmax[i] * s.gmax[i]);
+  }
+  if (nt_ == 0) s.hscale = 1.0;
+  s.part_valid = false;
+  // the ends: each running switch's contact engaged (1) or released / held without a load
+  // (0); none running: the cycle's own activations (each 0 or 1)
+  std::vector<int> switching;
+  for (int k = 0; k < nc_; ++k)
+    if (s_act[k] > 0.0 && s_act[k] < 1.0) switching.push_back(k);
+  const int n_ends = 1 << (int)switching.size();
+  std::vector<double> weight(n_ends, 1.0);
+  int main = 0;
+  for (int e = 0; e < n_ends; ++e) {
+    for (size_t j = 0; j < switching.size(); ++j) {
+      const bool on = (e >> (switching.size() - 1 - j)) & 1;  // itertools.product's order
+      weight[e] *= on ? s_act[switching[j]] : 1.0 - s_act[switching[j]];
+    }
+    if (weight[e] > weight[main]) main = e;
+  }
+  const Clock::time_point t0 = Clock::now();  // the cycle's solves share its budget
+  tau.setZero();
+  ddq.setZero();
+  forces.setZero();
+  std::vector<double> s_end(nc_), load(nc_);
+  const int n = na_, ny = m_;
+  for (int e = 0; e < n_ends; ++e) {
+    for (int k = 0; k < nc_; ++k) s_end[k] = load[k] = s_act[k];
+    for (size_t j = 0; j < switching.size(); ++j) {
+      const int k = switching[j];
+      const bool on = (e >> (switching.size() - 1 - j)) & 1;
+      s_end[k] = (on || engaging[k] != 0.0) ? 1.0 : 0.0;
+      load[k] = on ? 1.0 : 0.0;
+    }
+    // the task part, shared by the ends of equal engaged contacts (wholebody.py: _solve)
+    std::vector<char> key(nc_);
+    for (int k = 0; k < nc_; ++k) key[k] = s_end[k] > 0.0;
+    if (!s.part_valid || key != s.part_key) {
+      s.part_key = key;
+      s.part_valid = true;
+      s.a0.setZero();
+      int rows = 0;
+      for (int k = 0; k < nc_; ++k) rows += key[k] ? s.cdim[k] : 0;
+      if (rows) {
+        Mat JF(rows, nv_);
+        Vec dF(rows);
+        int r = 0;
+        for (int k = 0; k < nc_; ++k) {
+          if (!key[k]) continue;
+          JF.middleRows(r, s.cdim[k]) = s.Jall.middleRows(s.crow0[k], s.cdim[k]);
+          dF.segment(r, s.cdim[k]) = s.dc[k];
+          r += s.cdim[k];
+        }
+        drift_compensation(JF, dF, s.a0);
+      }
+      // the projectors over the tasks and the contacts: every task yields to an engaged one
+      const int na = nt_ + nc_;
+      std::fill(s.alpha_all.begin(), s.alpha_all.end(), 0.0);
+      for (int i = 0; i < nt_; ++i) {
+        for (int j = 0; j < nt_; ++j) s.alpha_all[(size_t)i * na + j] = alpha[i * nt_ + j];
+        for (int k = 0; k < nc_; ++k) s.alpha_all[(size_t)i * na + nt_ + k] = s_end[k];
+      }
+      s.kernel.stack_projectors(s.Jall.data(), s.alpha_all.data(), s.Pall.data());
+      if (e == main) std::copy(s.Pall.begin(), s.Pall.begin() + (long)nt_ * nv_ * nv_, P_.begin());
+      s.Hy.setZero();
+      const double reg = o_.regularisation * s.hscale;
+      const double band2 = o_.singularity_band * o_.singularity_band;
+      for (int i = 0; i < nt_; ++i) {
+        const int r0 = s.tasks.row0()[i], d = s.tasks.sizes()[i];
+        const auto Ji = J_.middleRows(r0, d);
+        const Eigen::Map<const RowMat> Pi(s.Pall.data() + (size_t)i * nv_ * nv_, nv_, nv_);
+        auto PJt = s.B.middleCols(r0, d);
+        PJt.noalias() = Pi * Ji.transpose();
+        s.MB.middleCols(r0, d).noalias() = s.M * PJt;
+        Vec bi = W.segment(r0, d) - s.drift.segment(r0, d);
+        bi.noalias() -= Ji * s.a0;
+        Mat Gm = Ji * PJt;
+        Gm = (0.5 * (Gm + Gm.transpose())).eval();
+        // the damping of the weak directions (below the band, relative to the task's
+        // unprojected J J^T) and the floor on the QP's own scale: R = U (ev lam2 + reg) U^T.
+        // Its eigenvectors are needed only where ev (band^2 gmax - ev) > 0: the eigenvalues
+        // first, the vectors only if one lies inside the band (a term below 1e-9 reg is
+        // dropped: R = reg I to rounding)
+        const double cb = band2 * s.gmax[i];
+        s.es.compute(Gm, Eigen::EigenvaluesOnly);
+        bool inside = false;
+        for (int k = 0; k < d; ++k) {
+          const double ev = std::max(s.es.eigenvalues()[k], 0.0);
+          inside = inside || ev * std::max(0.0, cb - ev) > 1e-9 * reg;
+        }
+        Mat R;
+        if (inside) {
+          s.es.compute(Gm, Eigen::ComputeEigenvectors);
+          Vec f(d);
+          for (int k = 0; k < d; ++k) {
+            const double ev = std::max(s.es.eigenvalues()[k], 0.0);
+            f[k] = ev * std::max(0.0, cb - ev) + reg;
+          }
+          R = s.es.eigenvectors() * f.asDiagonal() * s.es.eigenvectors().transpose();
+        } else {
+          R = reg * Mat::Identity(d, d);
+        }
+        const double wi = s.factors[i] * s.tasks.specs()[i].weight;
+        s.Hy.block(r0, r0, d, d).noalias() = wi * (Gm * Gm);
+        s.Hy.block(r0, r0, d, d) += R;
+        s.gy.segment(r0, d).noalias() = -wi * (Gm * bi);
+      }
+    } else if (e == main) {
+      std::copy(s.Pall.begin(), s.Pall.begin() + (long)nt_ * nv_ * nv_, P_.begin());
+    }
+    // the QP of this end: H, g; the base rows; the limits; the forces' rows
+    s.H.setZero();
+    s.H.topLeftCorner(ny, ny) = s.Hy;
+    s.g.head(ny) = s.gy;
+    s.g.tail(nf_).setZero();
+    const double regf = o_.force_regularisation / (o_.mass * o_.mass);
+    for (int k = 0; k < nc_; ++k)
+      s.H.diagonal().segment(ny + s.cf0[k], 3 * s.cnp[k]).array() += regf * (1.0 + o_.release_weight * (1.0 - load[k]));
+    // Gamma = K x + k0, K = [M B, -F]
+    s.k0.noalias() = s.M * s.a0;
+    s.k0 += s.h;
+    s.A.leftCols(ny) = s.MB.topRows(6);
+    s.A.rightCols(nf_) = -s.F.topRows(6);
+    s.b = -s.k0.head(6);
+    int r = 0;
+    if (o_.torque_limits) {
+      s.C.block(0, 0, n, ny) = s.MB.bottomRows(n);
+      s.C.block(0, ny, n, nf_) = -s.F.bottomRows(n);
+      s.l.head(n) = -o_.tau_limit - s.k0.tail(n);
+      s.u.head(n) = o_.tau_limit - s.k0.tail(n);
+      r = n;
+    }
+    if (o_.bounds) {
+      joint_bounds(s.bounds, s.q.data() + 7, s.v.data() + 6, n, s.lo, s.hi);
+      s.C.block(r, 0, n, ny) = s.B.bottomRows(n);
+      s.l.segment(r, n) = (s.lo - s.a0.tail(n)).cwiseMax(-kInf);
+      s.u.segment(r, n) = (s.hi - s.a0.tail(n)).cwiseMin(kInf);
+      r += n;
+    }
+    for (int k = 0; k < nc_; ++k) {
+      r += 5 * s.cnp[k];
+      s.u[r] = load[k] * s.contacts[k].f_max;
+      r += 1;
+    }
+    std::vector<char> lkey(nc_);
+    for (int k = 0; k < nc_; ++k) lkey[k] = load[k] > 0.0;
+    EndSolver& end = s.ends[lkey];
+    if (!end.qp) end.qp = std::make_unique<BudgetedQP>(nx_, 6, n_in_, s.hblocks);
+    if (end.used < s.cycle - 1) end.qp->reset();  // its warm start is from another time
+    end.used = s.cycle;
+    BudgetedQP& qp = *end.qp;
+    const int out = qp.solve(s.H, s.g, s.A, s.b, s.C, s.l, s.u, s.solver, t0, o_.budget);
+    ++solves;
+    ++ends;
+    iterations += qp.iterations;
+    solve_time += qp.solve_time;
+    if (out != kQPSolved) {
+      std::string failure = "max iterations", reason;
+      if (out == kQPOutOfTime) {
+        failure = "budget exceeded";
+        reason = "out of the cycle's time budget after " + std::to_string(qp.iterations) +
+                 " iterations (not converged)";
+      } else if (out == kQPPrimalInfeasible || out == kQPDualInfeasible) {
+        failure = "infeasible";
+        reason = out == kQPPrimalInfeasible ? "the problem is infeasible (PROXQP_PRIMAL_INFEASIBLE)"
+                                            : "the problem is infeasible (PROXQP_DUAL_INFEASIBLE)";
+      } else {
+        reason = "no convergence within " + std::to_string(qp.iterations) + " iterations";
+      }
+      std::string msg = "the whole-body QP failed: " + reason;
+      if (!switching.empty()) {
+        std::ostringstream os;
+        os << " (at the end s = [";
+        for (int k = 0; k < nc_; ++k) os << (k ? ", " : "") << (s_end[k] > 0.0 ? "1.0" : "0.0");
+        os << "] of a contact switch)";
+        msg += os.str();
+      }
+      return fail(kSolverFailed, "QP " + failure, msg);
+    }
+    const Vec& x = qp.x;
+    const double w = weight[e];
+    Vec te = s.MB.bottomRows(n) * x.head(ny);
+    te.noalias() -= s.F.bottomRows(n) * x.tail(nf_);
+    te += s.k0.tail(n);
+    tau += w * te;
+    Vec de = s.a0;
+    de.noalias() += s.B * x.head(ny);
+    ddq += w * de;
+    forces += w * x.tail(nf_);
+    if (e == main) {
+      active = qp.active;
+      n_active = qp.n_active;
+      polished = qp.polished;
+      solved_by_active_set = qp.solved_by_active_set;
+    }
+  }
+  if (!all_finite(tau.data(), n)) return fail(kNonFiniteCommand, "non-finite command", "the command is not finite");
+  status = "ok";
+  cycle_time = seconds_since(s.t_start);
+  return kSolved;
+}
+
+}  // namespace gproj
