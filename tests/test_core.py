@@ -19,6 +19,7 @@ import gproj_qp as g
 from gproj_qp import core
 from gproj_qp.controllers.compiled import unsupported_reason
 from gproj_qp.controllers.qp_controller import LinearConstraint
+from gproj_qp.controllers.solvers import make_solver
 from gproj_qp.scenario import load_scenario
 
 DATA = Path(__file__).with_name("data")
@@ -403,3 +404,95 @@ def test_the_cores_symmetric_eigendecomposition_is_numpys():
         assert res.status == "ok", res.message
         taus.append(res.tau)
     assert np.abs(taus[0] - taus[1]).max() < 1e-7  # [N m]; the solver's tolerance, 1e-9 in its variables
+
+
+# ---------------------------------------------------------------------- floating base
+def _assert_same_wholebody(a: g.ControlResult, b: g.ControlResult, atol: float) -> float:
+    """Both paths polish their QP's solution to the exact optimum of its active set and then
+    agree to rounding (2e-13 N m standing); where the polish does not settle in one of them
+    (degenerate rows: an unloaded contact point's five on its three forces) the solver's
+    tolerance decides (measured <= 1.7e-6 N m). Returns the largest torque difference [N m]."""
+    assert a.status == b.status and a.fallback == b.fallback, (a.status, b.status, a.message, b.message)
+    np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=atol)
+    np.testing.assert_allclose(a.ddq, b.ddq, rtol=0, atol=10 * atol)
+    assert a.contact_forces.keys() == b.contact_forces.keys()
+    for name in a.contact_forces:
+        np.testing.assert_allclose(a.contact_forces[name], b.contact_forces[name], rtol=0, atol=10 * atol)
+    np.testing.assert_array_equal(a.activation, b.activation)
+    np.testing.assert_array_equal(a.alpha, b.alpha)
+    for x, y in zip(a.task_errors, b.task_errors, strict=True):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+    for x, y in zip(a.task_commands, b.task_commands, strict=True):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9)
+    # the compiled QP has no rows for the contacts' kinematic constraints (never bounded in
+    # this formulation); every other active row is the same
+    if float(np.max(np.abs(a.tau - b.tau))) < 1e-9:  # both exact: the same active rows
+        assert set(a.active) == {r for r in b.active if not r.startswith("contact[")}
+    return float(np.max(np.abs(a.tau - b.tau)))
+
+
+@pytest.mark.parametrize(("scenario", "seconds"), [("g1-foot-switch", 6.6), ("go2-stand-lift", 6.4)])
+def test_compiled_floating_base_cycle_gives_the_reference_along_a_closed_loop_run(scenario, seconds):
+    """Through a weight shift, a foot's release (blended: two QPs a cycle) and its
+    engagement, the G1 (two soles of 4 points) and the Go2 (four point feet)."""
+    require_core()
+    sc = load_scenario(scenario)
+    fast = sc.controller("qp", solver_budget=None)
+    ref = sc.controller("qp", solver_budget=None, compiled_cycle=False)
+    assert fast.compiled_cycle, fast.compiled_cycle_reason
+    assert not ref.compiled_cycle
+    log = sc.simulation(sc.controller("qp", solver_budget=None)).run(seconds).log
+    switching = 0
+    diffs = []
+    for q, dq, t in zip(log["q"][::5], log["dq"][::5], log["t"][::5], strict=True):
+        a, b = fast.compute(q, dq, float(t)), ref.compute(q, dq, float(t))
+        assert not a.fallback, a.message
+        diffs.append(_assert_same_wholebody(a, b, atol=1e-5))
+        switching += bool(np.any((a.activation > 0.0) & (a.activation < 1.0)))
+    assert switching > 100  # both switches' blends were exercised (0.5 s or 0.3 s each, every 5th cycle)
+    assert np.mean(np.asarray(diffs) < 1e-9) > 0.9  # mostly both polished: equal to rounding
+    assert fast.solves == ref.solves
+
+
+def test_compiled_floating_base_cycle_fails_safely_and_says_why():
+    """A budget no solve can meet, in the middle of the G1's blended release, from a cold
+    start: the compiled cycle fails as the reference does (the same status and message,
+    which end), flagged, with the safe torque; with its budget back the next cycle solves."""
+    require_core()
+    sc = load_scenario("g1-foot-switch")
+    sim = sc.simulation(sc.controller("qp", solver_budget=None))
+    sim.run(2.6, log=False)  # the release runs at 2.5-3.0 s
+    q, dq = sc.robot.model_state(sim.data.qpos, sim.data.qvel)
+    fast = sc.controller("qp", solver_budget=1e-9)
+    ref = sc.controller("qp", solver_budget=1e-9, compiled_cycle=False)
+    assert fast.compiled_cycle
+    for c in (fast, ref):
+        c.reset()  # no warm start: ProxQP runs (its first min_outer iterations), then the budget stops it
+    a, b = fast.compute(q, dq, 2.6), ref.compute(q, dq, 2.6)
+    assert a.fallback and b.fallback
+    assert a.status == b.status == "QP budget exceeded", (a.status, b.status)
+    assert a.message == b.message and "end s = [1.0, 0.0]" in a.message, (a.message, b.message)
+    np.testing.assert_array_equal(a.tau, fast._initial_tau)  # no valid cycle yet: the priming cycle's
+    assert fast.fallbacks == 1
+    fast.solver_budget = None
+    assert not fast.compute(q, dq, 2.601).fallback
+
+
+def test_compiled_floating_base_cycle_says_why_it_does_not_run():
+    require_core()
+    sc = load_scenario("g1-foot-switch")
+    wrench = sc.controller("qp", formulation="wrench")
+    assert not wrench.compiled_cycle and "wrench" in wrench.compiled_cycle_reason
+    interp = sc.controller("qp", contact_switching="interpolate")
+    assert not interp.compiled_cycle and "interpolate" in interp.compiled_cycle_reason
+    with pytest.raises(g.InputError, match="compiled_cycle=True.*wrench"):
+        sc.controller("qp", formulation="wrench", compiled_cycle=True)
+    ctrl = sc.controller("qp")
+    assert ctrl.compiled_cycle
+    original = ctrl.solver
+    ctrl.solver = make_solver("daqp")  # the Python path runs it
+    assert not ctrl.compiled_cycle and "replaced" in ctrl.compiled_cycle_reason
+    q, dq = sc.robot.q0.copy(), np.zeros(sc.robot.nv)
+    assert not ctrl.compute(q, dq, 0.1).fallback
+    ctrl.solver = original
+    assert ctrl.compiled_cycle and ctrl.compiled_cycle_reason == "in use"

@@ -91,7 +91,7 @@ namespace {
 // as equalities solves an equality-constrained QP, computed in variables scaled to a unit
 // Hessian diagonal through the Schur complement of the block-diagonal Hessian's inverse.
 // Rows the exact point violates (by more than 1e-9 (1 + |bound|)) join the set, rows whose
-// multiplier has the wrong sign leave it, for at most 4 passes. True (x and side set) when
+// multiplier has the wrong sign leave it, for at most 8 passes. True (x and side set) when
 // that settles: the KKT conditions then hold and x is the QP's unique optimum.
 void prepare(BudgetedQP::Impl& s, const Mat& H, const Vec& g) {
   s.D = H.diagonal().cwiseMax(1e-300).cwiseSqrt().cwiseInverse();
@@ -124,14 +124,45 @@ bool active_set(BudgetedQP::Impl& s, int n_eq, std::vector<int>& side, int& pass
   const Vec& l = s.lall;
   const Vec& u = s.uall;
   std::vector<int>& idx = s.idx;
-  for (int pass = 0; pass < 4; ++pass) {
+  for (int pass = 0; pass < 8; ++pass) {
     ++passes;
     idx.clear();
     for (int k = 0; k < nr; ++k)
       if (side[k] != 0) idx.push_back(k);
-    const int na = (int)idx.size();
+    int na = (int)idx.size();
     Vec& y = s.Y;
     y = s.Y0;
+    if (na > 0) {
+      // rows at a bound that depend on others (an unloaded contact point: f_z >= 0 and its
+      // four pyramid rows on three forces) leave the optimum unique and its multipliers not:
+      // the pivoted LDLT's (near-)zero pivots name them, and they are set free (they hold
+      // with the others; a violated one rejoins below)
+      for (int attempt = 0; attempt < 2; ++attempt) {
+        auto S = s.S.topLeftCorner(na, na);
+        for (int a = 0; a < na; ++a)
+          for (int c = 0; c < na; ++c) S(a, c) = s.Cs.row(idx[a]).dot(s.HiCt.col(idx[c]));
+        s.LDLT.compute(S);
+        if (s.LDLT.info() != Eigen::Success) return false;
+        if (attempt == 1 || na < 2) break;
+        const Vec D = s.LDLT.vectorD();
+        const double d0 = std::fabs(D[0]);  // the largest: the pivots are by the largest diagonal
+        const Eigen::PermutationMatrix<Eigen::Dynamic, Eigen::Dynamic, int> P(s.LDLT.transpositionsP());
+        bool dropped = false;
+        for (int a = 0; a < na; ++a) {
+          const int k = P.indices()[a];  // row a's pivot
+          if (idx[a] >= n_eq && k > 0 && std::fabs(D[k]) <= 1e-10 * d0) {
+            side[idx[a]] = 0;
+            dropped = true;
+          }
+        }
+        if (!dropped) break;
+        idx.clear();
+        for (int k = 0; k < nr; ++k)
+          if (side[k] != 0) idx.push_back(k);
+        na = (int)idx.size();
+        if (na == 0) break;
+      }
+    }
     auto lam = s.Lam.head(na);
     if (na > 0) {
       auto S = s.S.topLeftCorner(na, na);
@@ -139,10 +170,7 @@ bool active_set(BudgetedQP::Impl& s, int n_eq, std::vector<int>& side, int& pass
       for (int a = 0; a < na; ++a) {
         const double bnd = side[idx[a]] == -1 ? l[idx[a]] : u[idx[a]];
         r[a] = s.Cs.row(idx[a]).dot(s.Y0) - bnd;
-        for (int c = 0; c < na; ++c) S(a, c) = s.Cs.row(idx[a]).dot(s.HiCt.col(idx[c]));
       }
-      s.LDLT.compute(S);
-      if (s.LDLT.info() != Eigen::Success) return false;
       lam = s.LDLT.solve(r);
       if (!((S * lam - r).norm() <= 1e-9 * (1.0 + r.norm())) || !all_finite(lam.data(), na)) return false;
       for (int a = 0; a < na; ++a) y.noalias() -= s.HiCt.col(idx[a]) * lam[a];

@@ -166,7 +166,7 @@ def active_rows_of(problem: QPProblem, x: np.ndarray) -> np.ndarray:
 
 
 def active_set_solve(
-    problem: QPProblem, side: np.ndarray, *, passes: int = 4
+    problem: QPProblem, side: np.ndarray, *, passes: int = 8
 ) -> tuple[np.ndarray, np.ndarray, int] | None:
     """The exact optimum of ``problem`` from a guess of its active set: ``(x, side, passes)``
     or None.
@@ -215,6 +215,19 @@ def active_set_solve(
             b = np.where(sa == -1, lo[idx], hi[idx])
             r = Cs[idx] @ y0 - b
             S = Cs[idx] @ HiCt[:, idx]
+            # rows at a bound that depend on others (an unloaded contact point: f_z >= 0 and
+            # its four pyramid rows on three forces) leave the optimum unique and its
+            # multipliers not: a pivoted factorisation's (near-)zero pivots name them, and they
+            # are set free (they hold with the others; a violated one rejoins below)
+            dep = _dependent_rows(S)
+            dep = dep[idx[dep] >= n_eq]
+            if dep.size:
+                side[idx[dep]] = 0
+                idx = np.flatnonzero(side)
+                sa = side[idx]
+                b = np.where(sa == -1, lo[idx], hi[idx])
+                r = Cs[idx] @ y0 - b
+                S = Cs[idx] @ HiCt[:, idx]
             try:
                 lam = np.linalg.solve(S, r)
             except np.linalg.LinAlgError:
@@ -243,7 +256,37 @@ def active_set_solve(
     return None
 
 
-def polish(problem: QPProblem, x: np.ndarray, *, passes: int = 4) -> np.ndarray | None:
+def _dependent_rows(S: np.ndarray, rel: float = 1e-10) -> np.ndarray:
+    """The rows of a positive semi-definite ``S`` that depend on the others: those left when
+    a Cholesky factorisation pivoting on the largest remaining diagonal (Eigen's LDLT, the
+    compiled core's) meets pivots at or below ``rel`` times its first."""
+    A = np.array(S, dtype=float)
+    n = A.shape[0]
+    try:  # the common case, no dependent row: one factorisation says so
+        dL = np.diagonal(np.linalg.cholesky(A))
+        if n == 0 or float(dL.min()) ** 2 > 10.0 * rel * float(np.max(np.abs(np.diagonal(A)))):
+            return np.zeros(0, dtype=int)
+    except np.linalg.LinAlgError:
+        pass
+    perm = np.arange(n)
+    d0 = 0.0
+    for k in range(n):
+        j = k + int(np.argmax(np.abs(np.diagonal(A)[k:])))
+        if j != k:
+            A[[k, j]] = A[[j, k]]
+            A[:, [k, j]] = A[:, [j, k]]
+            perm[[k, j]] = perm[[j, k]]
+        d = A[k, k]
+        if k == 0:
+            d0 = abs(d)
+        if abs(d) <= rel * d0:
+            return np.sort(perm[k:])
+        col = A[k + 1 :, k] / d
+        A[k + 1 :, k + 1 :] -= np.outer(col, A[k, k + 1 :])
+    return np.zeros(0, dtype=int)
+
+
+def polish(problem: QPProblem, x: np.ndarray, *, passes: int = 8) -> np.ndarray | None:
     """The exact optimum on the active set of a solver's answer ``x`` (accurate only to the
     solver's tolerance), or None (the caller then keeps ``x``): :func:`active_set_solve`
     started from the rows ``x`` leaves at a bound."""
