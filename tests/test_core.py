@@ -485,7 +485,7 @@ def test_compiled_floating_base_cycle_says_why_it_does_not_run():
     assert not wrench.compiled_cycle and "wrench" in wrench.compiled_cycle_reason
     interp = sc.controller("qp", contact_switching="interpolate")
     assert not interp.compiled_cycle and "interpolate" in interp.compiled_cycle_reason
-    with pytest.raises(g.InputError, match="compiled_cycle=True.*wrench"):
+    with pytest.raises(g.InputError, match=r"compiled_cycle=True.*wrench"):
         sc.controller("qp", formulation="wrench", compiled_cycle=True)
     ctrl = sc.controller("qp")
     assert ctrl.compiled_cycle
