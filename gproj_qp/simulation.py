@@ -703,7 +703,7 @@ class Simulation:
             )
 
     def _log_contacts(self, writer: RunLogWriter, row: np.ndarray, res: ControlResult) -> None:
-        st = self.controller.state
+        st = self.controller.cycle_state()  # (the compiled cycle leaves controller.state as it was)
         contacts = self.controller.stack.contacts
         st_ok = getattr(st, "_valid", False)
         if st_ok:

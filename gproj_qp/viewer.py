@@ -572,7 +572,7 @@ class LiveViewer:
         now = time.perf_counter()
         if now - getattr(self, "_last_snap", 0.0) >= self.frame_dt * 0.5:
             self._last_snap = now
-            st = self.controller.state
+            st = self.controller.cycle_state()  # (a compiled cycle leaves controller.state as it was)
             markers = [_marker_poses(self.scenario.stack.tasks[k], st, t) for k, _, _ in self.panels.markers]
             with self._lock:
                 self._snapshot = {

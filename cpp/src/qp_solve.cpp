@@ -15,6 +15,7 @@ namespace gproj {
 namespace px = proxsuite::proxqp;
 using Vec = Eigen::VectorXd;
 using Mat = Eigen::MatrixXd;
+using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
 namespace {
 
@@ -43,9 +44,11 @@ struct BudgetedQP::Impl {
   Mat Call;
   Vec lall, uall;
   Vec D, Y0, Y, X, Cp, Lam, R;
-  Mat Cs, HiCt, S;
-  std::map<int, Mat> Hb;
-  std::map<int, Eigen::LLT<Mat>> LLT;
+  Mat Cs, S;
+  RowMat Ca;  // the held rows of Cs (na x nx)
+  Mat HiCa;   // H^-1 Ca^T (nx x na)
+  std::vector<Mat> Hb;                 // per block of H: its scaled block
+  std::vector<Eigen::LLT<Mat>> LLT;    // and its factor
   Eigen::LDLT<Mat> LDLT;
   std::vector<int> side, prev, idx;
   bool warm = false, ok = false;
@@ -60,12 +63,13 @@ BudgetedQP::BudgetedQP(int nx, int n_eq, int n_in, std::vector<std::pair<int, in
   s.lall = s.uall = s.Cp = s.Lam = s.R = Vec::Zero(nr);
   s.D = s.Y0 = s.Y = s.X = Vec::Zero(nx);
   s.Cs = Mat::Zero(nr, nx);
-  s.HiCt = Mat::Zero(nx, nr);
+  s.Ca = RowMat::Zero(nr, nx);
+  s.HiCa = Mat::Zero(nx, nr);
   s.S = Mat::Zero(nr, nr);
   s.LDLT = Eigen::LDLT<Mat>(nr);
   for (const auto& blk : s.hblocks) {
-    s.Hb[blk.second] = Mat::Zero(blk.second, blk.second);
-    s.LLT.emplace(blk.second, Eigen::LLT<Mat>(blk.second));
+    s.Hb.push_back(Mat::Zero(blk.second, blk.second));
+    s.LLT.emplace_back(blk.second);
   }
   s.side.assign(nr, 0);
   s.prev.assign(nr, 0);
@@ -97,11 +101,11 @@ void prepare(BudgetedQP::Impl& s, const Mat& H, const Vec& g) {
   s.D = H.diagonal().cwiseMax(1e-300).cwiseSqrt().cwiseInverse();
   s.Cs.noalias() = s.Call * s.D.asDiagonal();
   s.ok = true;
-  for (const auto& blk : s.hblocks) {  // H^-1, y0 = -H^-1 g and H^-1 C^T block by block
-    const int b0 = blk.first, bn = blk.second;
-    Mat& Hb = s.Hb[bn];
+  for (size_t b = 0; b < s.hblocks.size(); ++b) {  // H's factor and y0 = -H^-1 g block by block
+    const int b0 = s.hblocks[b].first, bn = s.hblocks[b].second;
+    Mat& Hb = s.Hb[b];
     Hb.noalias() = s.D.segment(b0, bn).asDiagonal() * H.block(b0, b0, bn, bn) * s.D.segment(b0, bn).asDiagonal();
-    Eigen::LLT<Mat>& llt = s.LLT[bn];
+    Eigen::LLT<Mat>& llt = s.LLT[b];
     llt.compute(Hb);
     if (llt.info() != Eigen::Success) {
       s.ok = false;
@@ -110,10 +114,22 @@ void prepare(BudgetedQP::Impl& s, const Mat& H, const Vec& g) {
     auto y0 = s.Y0.segment(b0, bn);
     y0 = -(s.D.segment(b0, bn).cwiseProduct(g.segment(b0, bn)));
     llt.solveInPlace(y0);
-    auto hict = s.HiCt.middleRows(b0, bn);
-    hict = s.Cs.middleCols(b0, bn).transpose();
-    llt.solveInPlace(hict);
   }
+}
+
+// the held rows idx of Cs into Ca, H^-1 Ca^T into HiCa, and S = Ca H^-1 Ca^T
+void held_rows(BudgetedQP::Impl& s, const std::vector<int>& idx) {
+  const int na = (int)idx.size(), nx = (int)s.D.size();
+  auto Ca = s.Ca.topRows(na);
+  for (int a = 0; a < na; ++a) Ca.row(a) = s.Cs.row(idx[a]);
+  auto HiCa = s.HiCa.leftCols(na);
+  HiCa = Ca.transpose();
+  for (size_t b = 0; b < s.hblocks.size(); ++b) {
+    auto blk = HiCa.middleRows(s.hblocks[b].first, s.hblocks[b].second);
+    s.LLT[b].solveInPlace(blk);
+  }
+  s.S.topLeftCorner(na, na).noalias() = Ca * HiCa;
+  (void)nx;
 }
 
 bool active_set(BudgetedQP::Impl& s, int n_eq, std::vector<int>& side, int& passes, Vec& x) {
@@ -138,9 +154,8 @@ bool active_set(BudgetedQP::Impl& s, int n_eq, std::vector<int>& side, int& pass
       // the pivoted LDLT's (near-)zero pivots name them, and they are set free (they hold
       // with the others; a violated one rejoins below)
       for (int attempt = 0; attempt < 2; ++attempt) {
+        held_rows(s, idx);
         auto S = s.S.topLeftCorner(na, na);
-        for (int a = 0; a < na; ++a)
-          for (int c = 0; c < na; ++c) S(a, c) = s.Cs.row(idx[a]).dot(s.HiCt.col(idx[c]));
         s.LDLT.compute(S);
         if (s.LDLT.info() != Eigen::Success) return false;
         if (attempt == 1 || na < 2) break;
@@ -167,13 +182,11 @@ bool active_set(BudgetedQP::Impl& s, int n_eq, std::vector<int>& side, int& pass
     if (na > 0) {
       auto S = s.S.topLeftCorner(na, na);
       auto r = s.R.head(na);
-      for (int a = 0; a < na; ++a) {
-        const double bnd = side[idx[a]] == -1 ? l[idx[a]] : u[idx[a]];
-        r[a] = s.Cs.row(idx[a]).dot(s.Y0) - bnd;
-      }
+      r.noalias() = s.Ca.topRows(na) * s.Y0;
+      for (int a = 0; a < na; ++a) r[a] -= side[idx[a]] == -1 ? l[idx[a]] : u[idx[a]];
       lam = s.LDLT.solve(r);
       if (!((S * lam - r).norm() <= 1e-9 * (1.0 + r.norm())) || !all_finite(lam.data(), na)) return false;
-      for (int a = 0; a < na; ++a) y.noalias() -= s.HiCt.col(idx[a]) * lam[a];
+      y.noalias() -= s.HiCa.leftCols(na) * lam;
     }
     Vec& xp = s.X;
     xp = s.D.cwiseProduct(y);

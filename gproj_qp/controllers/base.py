@@ -416,6 +416,7 @@ class Controller(ABC):
         q0, v0 = np.array(self.robot.q0, dtype=float), np.zeros(self.nv)
         self.solver_budget = None
         try:
+            self._cycle_input = (q0, v0, 0.0)
             res = self._compiled(q0, v0, 0.0) if self._cycle is not None else None
             if res is None:
                 res = self._python_cycle(q0, v0, 0.0)
@@ -450,6 +451,27 @@ class Controller(ABC):
         """Every task's projector of the last cycle (``(nt, n, n)``, read-only view)."""
         P = self._cycle.c.projectors if self._last_compiled else self._P
         return _ro(P)
+
+    def cycle_state(self) -> RobotState:
+        """The model at the last cycle's measured ``q``, ``dq`` (kinematics: frame poses, the
+        centre of mass): :attr:`state` after a cycle of the Python path; after a compiled
+        cycle, which leaves :attr:`state` as it was, a state of its own updated here (once
+        per cycle)."""
+        if not self._last_compiled:
+            return self.state
+        return self._kinematic_state()
+
+    def _kinematic_state(self) -> RobotState:
+        """A kinematic :class:`RobotState` at the compiled cycle's input (once per cycle)."""
+        st = getattr(self, "_kin_state", None)
+        if st is None:
+            st = self._kin_state = RobotState(self.robot, dynamics=False)
+            self._kin_cycle = -1
+        if self._kin_cycle != self.cycles:
+            q, dq, t = self._cycle_input
+            st.update(q, dq, t, check=False)
+            self._kin_cycle = self.cycles
+        return st
 
     @property
     def compiled_cycle(self) -> bool:
@@ -553,6 +575,7 @@ class Controller(ABC):
             stack._clock = t  # the stack's clock: no transition may start before it
         res: ControlResult | None = None
         if self._cycle is not None:  # checks q and dq itself
+            self._cycle_input = (q.copy(), dq.copy(), t)  # for cycle_state()
             res = self._compiled(q, dq, t)
             # None: a non-finite state or torque, a non-PD M: the Python path diagnoses it
         self._last_compiled = res is not None

@@ -293,7 +293,6 @@ class WholeBodyController(Controller):
         self.last_problem: QPProblem | None = None
         self.solves = 0
         self._engaging_now = np.zeros(nc)  # the compiled cycle's input: which running switches engage
-        self._check_state: Any = None  # the compiled cycle's state for the contacts' warnings
         why_not = None
         if formulation == "wrench":
             why_not = "the floating-base wrench formulation runs in Python (the reference implementation)"
@@ -393,17 +392,8 @@ class WholeBodyController(Controller):
         flags = cyc.active.copy()
         res._n_active = c.n_active
         res._label_fn = lambda: self._active_labels(flags)
-        self._update_loads(s, forces, t, lambda: self._compiled_state(q, dq))
+        self._update_loads(s, forces, t, self._kinematic_state)
         return res
-
-    def _compiled_state(self, q: np.ndarray, dq: np.ndarray) -> Any:
-        """The model at the compiled cycle's state (for the contacts' warnings at a switch)."""
-        if self._check_state is None:
-            from ..state import RobotState
-
-            self._check_state = RobotState(self.robot)
-        self._check_state.update(q, dq, check=False)
-        return self._check_state
 
     def _compiled_labels(self) -> tuple[str, ...]:
         """The compiled QP's inequality rows: torque limits, joint bounds, then per contact its
