@@ -364,8 +364,11 @@ def humanoid_rows(cycles: int = 1000) -> list[dict[str, Any]]:
     rest = [rest[i] for i in np.linspace(0, len(rest) - 1, min(len(rest), cycles - n_sw)).astype(int)]
     states = sorted(sw + rest, key=lambda x: x[2])
     out = []
-    for form in ("dynamics", "wrench"):
-        c = sc.controller("qp", formulation=form, solver_budget=None)
+    variants = [("dynamics", True), ("dynamics", False), ("wrench", False)]
+    for form, compiled in variants:
+        c = sc.controller("qp", formulation=form, solver_budget=None, compiled_cycle=compiled or None)
+        if compiled and not c.compiled_cycle:  # no core here: the reference rows only
+            continue
         solve = np.empty(len(states))
         total = np.empty(len(states))
         failed = 0
@@ -378,10 +381,14 @@ def humanoid_rows(cycles: int = 1000) -> list[dict[str, Any]]:
             failed += bool(res.fallback)
             act = res.activation
             in_switch[k] = act is not None and bool(np.any((act > 0.0) & (act < 1.0)))
-        n_x = c.last_problem.nx if c.last_problem is not None else 0
+        if compiled:
+            n_x = int(c._cycle.c.m + c._cycle.c.nf)
+        else:
+            n_x = c.last_problem.nx if c.last_problem is not None else 0
+        where = "compiled core" if compiled else "reference implementation"
         out.append(
             {
-                "controller": f"qp/{form} (proxqp), reference implementation",
+                "controller": f"qp/{form} (proxqp), {where}",
                 "cycle": _stats(total * 1e6),
                 "solve": _stats(solve * 1e6),
                 # the cycles of a contact switch: the blend solves the QP at both ends
@@ -391,9 +398,14 @@ def humanoid_rows(cycles: int = 1000) -> list[dict[str, Any]]:
                 "failed_cycles": failed,
                 "qp_variables": n_x,
                 "target_us": HUMANOID_TARGET_US,
-                "compiled": False,
+                "compiled": compiled,
+                "formulation": form,
             }
         )
+    fast: dict[str, float] = {str(r["formulation"]): float(r["cycle"]["median_us"]) for r in out if r["compiled"]}  # type: ignore[index]
+    for r in out:  # the reference's median against the compiled one, the same states, side by side
+        if not r["compiled"] and r["formulation"] in fast:
+            r["ratio_to_compiled"] = float(r["cycle"]["median_us"]) / fast[str(r["formulation"])]  # type: ignore[index]
     return out
 
 
@@ -573,10 +585,15 @@ def format_table(record: dict[str, Any]) -> str:
         ]
         for r in record["humanoid"]:
             c, so = r["cycle"], r["solve"]
-            mark = "met" if c["median_us"] <= r["target_us"] else "missed"
+            if r.get("compiled"):
+                mark = f"{r['target_us']:>5.0f} us " + ("met" if c["median_us"] <= r["target_us"] else "missed")
+            elif "ratio_to_compiled" in r:
+                mark = f"{r['ratio_to_compiled']:.1f}x the compiled"
+            else:
+                mark = ""
             lines.append(
                 f"  {r['controller']:<46} {c['median_us']:>10.0f} / {c['p99_us']:<10.0f} {so['median_us']:>10.0f} / "
-                f"{so['p99_us']:<10.0f} {r['qp_variables']:>10d} {r['target_us']:>5.0f} us {mark}"
+                f"{so['p99_us']:<10.0f} {r['qp_variables']:>10d} {mark}"
                 + (f"  ({r['failed_cycles']} failed)" if r["failed_cycles"] else "")
             )
             if r.get("switch_cycle"):

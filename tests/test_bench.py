@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from conftest import require_core
 
-from gproj_qp import bench
+from gproj_qp import bench, core
 from gproj_qp.scenario import load_scenario
 
 
@@ -143,7 +143,11 @@ def test_compiled_breakdown_times_the_real_kernel(record):
 
 def test_the_humanoid_cycle_is_timed_with_its_solve(record):
     rows = record["humanoid"]
-    assert [r["controller"].split()[0] for r in rows] == ["qp/dynamics", "qp/wrench"]
+    expected = [("qp/dynamics", False), ("qp/wrench", False)]
+    if core.load() is not None:  # the compiled floating-base cycle, side by side with its reference
+        expected.insert(0, ("qp/dynamics", True))
+        assert rows[1]["ratio_to_compiled"] > 1.0
+    assert [(r["controller"].split()[0], r["compiled"]) for r in rows] == expected
     for r in rows:
         assert r["cycles"] >= 100 and r["failed_cycles"] == 0 and r["qp_variables"] > 50
         assert 0.0 < r["solve"]["median_us"] < r["cycle"]["median_us"] <= r["cycle"]["p99_us"]

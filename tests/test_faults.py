@@ -144,11 +144,15 @@ def test_infeasible_constraints_are_named_in_every_failed_cycle(robot):
 @pytest.mark.parametrize("compiled", [True, False])
 def test_the_solver_budget_stops_a_solve_and_the_cycle_says_so(compiled):
     """A budget far below what the binding cycles need: every solve it stops is flagged,
-    after its first iterations (min_outer), with the budget named."""
+    after its first iterations (min_outer), with the budget named. (Without the warm
+    active-set step, whose few passes of linear algebra run before the solver and may find
+    the optimum without it.)"""
     if compiled:
         require_core()
     sc = load_scenario("icra2015-tight-limits")
-    ctrl = sc.controller("qp", solver_budget=1e-7, compiled_cycle=compiled, skip_solve_when_feasible=False)
+    ctrl = sc.controller(
+        "qp", solver_budget=1e-7, compiled_cycle=compiled, skip_solve_when_feasible=False, warm_active_set=False
+    )
     q, dq = sc.robot.q0 + 0.4, np.full(7, 0.3)
     res = ctrl.compute(q, dq, 12.0)
     assert res.fallback and res.status == "qp failed (budget exceeded)"

@@ -71,6 +71,10 @@ struct WholeBody::Impl {
   Mat H, A, C;
   Vec g, b, l, u;
   Eigen::SelfAdjointEigenSolver<Mat> es;
+  // per task, preallocated: J P J^T (symmetrised), its damping R, b, the eigensolver
+  std::vector<Mat> Gm, Rt, GG;
+  std::vector<Vec> bt, ft;
+  std::vector<Eigen::SelfAdjointEigenSolver<Mat>> est;
   Clock::time_point t_start;
   double hscale = 1.0;
 
@@ -188,6 +192,15 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
   s.Dv.tail(n) = o_.damping;
   s.drift = Vec::Zero(m_);
   s.factors = s.gmax = Vec::Ones(nt_);
+  for (int i = 0; i < nt_; ++i) {
+    const int d = s.tasks.sizes()[i];
+    s.Gm.push_back(Mat::Zero(d, d));
+    s.Rt.push_back(Mat::Zero(d, d));
+    s.GG.push_back(Mat::Zero(d, d));
+    s.bt.push_back(Vec::Zero(d));
+    s.ft.push_back(Vec::Zero(d));
+    s.est.emplace_back(d);
+  }
   s.gJ.assign(nt_, RowMat());
   s.lo = s.hi = Vec::Zero(n);
   s.M = Mat::Zero(nv_, nv_);
@@ -440,37 +453,43 @@ int WholeBody::step(const double* q, const double* v, const double* alpha, const
         auto PJt = s.B.middleCols(r0, d);
         PJt.noalias() = Pi * Ji.transpose();
         s.MB.middleCols(r0, d).noalias() = s.M * PJt;
-        Vec bi = W.segment(r0, d) - s.drift.segment(r0, d);
+        Vec& bi = s.bt[i];
+        bi = W.segment(r0, d) - s.drift.segment(r0, d);
         bi.noalias() -= Ji * s.a0;
-        Mat Gm = Ji * PJt;
-        Gm = (0.5 * (Gm + Gm.transpose())).eval();
+        Mat& Gm = s.Gm[i];
+        Mat& GG = s.GG[i];
+        GG.noalias() = Ji * PJt;
+        Gm = 0.5 * (GG + GG.transpose());
         // the damping of the weak directions (below the band, relative to the task's
         // unprojected J J^T) and the floor on the QP's own scale: R = U (ev lam2 + reg) U^T.
         // Its eigenvectors are needed only where ev (band^2 gmax - ev) > 0: the eigenvalues
         // first, the vectors only if one lies inside the band (a term below 1e-9 reg is
         // dropped: R = reg I to rounding)
         const double cb = band2 * s.gmax[i];
-        s.es.compute(Gm, Eigen::EigenvaluesOnly);
+        Eigen::SelfAdjointEigenSolver<Mat>& es = s.est[i];
+        es.compute(Gm, Eigen::EigenvaluesOnly);
         bool inside = false;
         for (int k = 0; k < d; ++k) {
-          const double ev = std::max(s.es.eigenvalues()[k], 0.0);
+          const double ev = std::max(es.eigenvalues()[k], 0.0);
           inside = inside || ev * std::max(0.0, cb - ev) > 1e-9 * reg;
         }
-        Mat R;
+        Mat& R = s.Rt[i];
         if (inside) {
-          s.es.compute(Gm, Eigen::ComputeEigenvectors);
-          Vec f(d);
+          es.compute(Gm, Eigen::ComputeEigenvectors);
+          Vec& f = s.ft[i];
           for (int k = 0; k < d; ++k) {
-            const double ev = std::max(s.es.eigenvalues()[k], 0.0);
+            const double ev = std::max(es.eigenvalues()[k], 0.0);
             f[k] = ev * std::max(0.0, cb - ev) + reg;
           }
-          R = s.es.eigenvectors() * f.asDiagonal() * s.es.eigenvectors().transpose();
+          GG.noalias() = es.eigenvectors() * f.asDiagonal();
+          R.noalias() = GG * es.eigenvectors().transpose();
         } else {
-          R = reg * Mat::Identity(d, d);
+          R.setZero();
+          R.diagonal().setConstant(reg);
         }
         const double wi = s.factors[i] * s.tasks.specs()[i].weight;
-        s.Hy.block(r0, r0, d, d).noalias() = wi * (Gm * Gm);
-        s.Hy.block(r0, r0, d, d) += R;
+        GG.noalias() = Gm * Gm;
+        s.Hy.block(r0, r0, d, d) = wi * GG + R;
         s.gy.segment(r0, d).noalias() = -wi * (Gm * bi);
       }
     } else if (e == main) {

@@ -293,6 +293,10 @@ class WholeBodyController(Controller):
         self.last_problem: QPProblem | None = None
         self.solves = 0
         self._engaging_now = np.zeros(nc)  # the compiled cycle's input: which running switches engage
+        # the compiled cycle's forces: each contact's slice, and where its normal forces start
+        offs = np.cumsum([0] + [c.n_forces for c in self.contacts])
+        self._force_slices = [(c.name, slice(int(a), int(b))) for c, a, b in zip(self.contacts, offs[:-1], offs[1:])]
+        self._load_starts = (offs[:-1] // 3).astype(np.intp)
         why_not = None
         if formulation == "wrench":
             why_not = "the floating-base wrench formulation runs in Python (the reference implementation)"
@@ -381,18 +385,13 @@ class WholeBodyController(Controller):
         res.ddq = cyc.ddq.copy()
         res.solve_time = c.solve_time
         res.iterations = c.iterations
-        f = cyc.forces
-        forces: dict[str, np.ndarray] = {}
-        off = 0
-        for ct in self.contacts:
-            forces[ct.name] = f[off : off + ct.n_forces].reshape(-1, 3).copy()
-            off += ct.n_forces
-        res.contact_forces = forces
+        f = cyc.forces.copy()
+        res.contact_forces = {name: f[sl].reshape(-1, 3) for name, sl in self._force_slices}
         res.activation = s.copy()
         flags = cyc.active.copy()
         res._n_active = c.n_active
         res._label_fn = lambda: self._active_labels(flags)
-        self._update_loads(s, forces, t, self._kinematic_state)
+        self._update_loads(s, np.add.reduceat(f[2::3], self._load_starts), t, self._kinematic_state)
         return res
 
     def _compiled_labels(self) -> tuple[str, ...]:
@@ -468,7 +467,8 @@ class WholeBodyController(Controller):
             res = self._solve(inputs, s, self._end_solver(s), deadline, common)
         if not res.fallback:
             assert res.contact_forces is not None
-            self._update_loads(s, res.contact_forces, inputs.t, lambda: inputs.state)
+            loads = np.array([float(res.contact_forces[c.name][:, 2].sum()) for c in self.contacts])
+            self._update_loads(s, loads, inputs.t, lambda: inputs.state)
             res.activation = s.copy()
         return res
 
@@ -976,11 +976,12 @@ class WholeBodyController(Controller):
             return float(min(f_max, self._release_load[k]))
         return f_max
 
-    def _update_loads(self, s: np.ndarray, forces: dict[str, np.ndarray], t: float, state: Any) -> None:
-        """Each contact's load memory after a valid cycle at ``t`` (``state()``: the cycle's
-        :class:`~gproj_qp.RobotState`, read only when a switch starts)."""
-        for k, c in enumerate(self.contacts):
-            load = float(forces[c.name][:, 2].sum())
+    def _update_loads(self, s: np.ndarray, loads: np.ndarray, t: float, state: Any) -> None:
+        """Each contact's load memory after a valid cycle at ``t`` (``loads``: the commanded
+        normal loads [N]; ``state()``: the cycle's :class:`~gproj_qp.RobotState`, read only
+        when a switch starts)."""
+        for k in range(len(self.contacts)):
+            load = float(loads[k])
             prev = self._s_prev[k]
             if s[k] < 1.0 and (not np.isfinite(prev) or prev >= 1.0) and not np.isfinite(self._release_load[k]):
                 # a release starts: keep the load it starts from (a margin for the cycle's own change)
