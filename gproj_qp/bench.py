@@ -366,7 +366,7 @@ def humanoid_rows(cycles: int = 1000) -> list[dict[str, Any]]:
     out = []
     variants = [("dynamics", True), ("dynamics", False), ("wrench", False)]
     for form, compiled in variants:
-        c = sc.controller("qp", formulation=form, solver_budget=None, compiled_cycle=compiled or None)
+        c = sc.controller("qp", formulation=form, solver_budget=None, compiled_cycle=None if compiled else False)
         if compiled and not c.compiled_cycle:  # no core here: the reference rows only
             continue
         solve = np.empty(len(states))

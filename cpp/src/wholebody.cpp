@@ -326,13 +326,13 @@ int WholeBody::step(const double* q, const double* v, const double* alpha, const
   Data& data = s.data;
   s.q = Eigen::Map<const Vec>(q, nq_);
   s.v = Eigen::Map<const Vec>(v, nv_);
-  // gproj_qp/state.py: computeAllTerms' model terms, the frames, the Jacobians' time variation
-  pinocchio::computeJointJacobians(model, data, s.q);
-  for (int f : s.frames) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);
+  // gproj_qp/state.py: computeAllTerms' model terms (M, h), the joint Jacobians and their
+  // time variation (one pass: it leaves the placements the frames read), the frames
   pinocchio::crba(model, data, s.q);
   data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
   pinocchio::nonLinearEffects(model, data, s.q, s.v);
   pinocchio::computeJointJacobiansTimeVariation(model, data, s.q, s.v);
+  for (int f : s.frames) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);
   if (s.tasks.compute(model, data, s.data_com, s.q, s.v, true, E, dE, J_, s.drift, W) != 0)
     return fail(kNonFiniteCommand, "non-finite task", "a task gave a non-finite term");
   // contacts.py: Contact.terms: J_c (LOCAL_WORLD_ALIGNED), dJ_c v, G (point forces to the
@@ -451,14 +451,21 @@ int WholeBody::step(const double* q, const double* v, const double* alpha, const
         const auto Ji = J_.middleRows(r0, d);
         const Eigen::Map<const RowMat> Pi(s.Pall.data() + (size_t)i * nv_ * nv_, nv_, nv_);
         auto PJt = s.B.middleCols(r0, d);
-        PJt.noalias() = Pi * Ji.transpose();
-        s.MB.middleCols(r0, d).noalias() = s.M * PJt;
         Vec& bi = s.bt[i];
         bi = W.segment(r0, d) - s.drift.segment(r0, d);
-        bi.noalias() -= Ji * s.a0;
         Mat& Gm = s.Gm[i];
         Mat& GG = s.GG[i];
-        GG.noalias() = Ji * PJt;
+        const TaskSpec& spec = s.tasks.specs()[i];
+        if (spec.type == kPosture) {  // J selects joints: its products are gathers (the same numbers)
+          for (int k = 0; k < d; ++k) PJt.col(k) = Pi.col(spec.rows[k]);
+          for (int k = 0; k < d; ++k) bi[k] -= s.a0[spec.rows[k]];
+          for (int k = 0; k < d; ++k) GG.row(k) = PJt.row(spec.rows[k]);
+        } else {
+          PJt.noalias() = Pi * Ji.transpose();
+          bi.noalias() -= Ji * s.a0;
+          GG.noalias() = Ji * PJt;
+        }
+        s.MB.middleCols(r0, d).noalias() = s.M * PJt;
         Gm = 0.5 * (GG + GG.transpose());
         // the damping of the weak directions (below the band, relative to the task's
         // unprojected J J^T) and the floor on the QP's own scale: R = U (ev lam2 + reg) U^T.
@@ -532,7 +539,14 @@ int WholeBody::step(const double* q, const double* v, const double* alpha, const
     std::vector<char> lkey(nc_);
     for (int k = 0; k < nc_; ++k) lkey[k] = load[k] > 0.0;
     EndSolver& end = s.ends[lkey];
-    if (!end.qp) end.qp = std::make_unique<BudgetedQP>(nx_, 6, n_in_, s.hblocks);
+    if (!end.qp) {
+      end.qp = std::make_unique<BudgetedQP>(nx_, 6, n_in_, s.hblocks);
+      // the time per outer iteration the other ends measured (the same QP's size): without
+      // it a first solve is cut into calls of min_outer iterations, each restarting
+      // ProxQP's inner tolerances (an abrupt switch's first cold solve ran out of its 5 ms)
+      for (const auto& kv : s.ends)
+        if (kv.second.qp) end.qp->outer_time = std::max(end.qp->outer_time, kv.second.qp->outer_time);
+    }
     if (end.used < s.cycle - 1) end.qp->reset();  // its warm start is from another time
     end.used = s.cycle;
     BudgetedQP& qp = *end.qp;
