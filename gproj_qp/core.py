@@ -148,6 +148,17 @@ def symmetric_eig(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return w, V
 
 
+def dependent_rows(S: np.ndarray, rel: float) -> np.ndarray | None:
+    """The rows of a positive semi-definite ``S`` that depend on the others (a pivoted
+    LDLT's pivots at or below ``rel`` times its first), in the compiled core; None when the
+    core is not in use (:func:`gproj_qp.controllers.qp_problem.active_set_solve` then runs
+    its numpy reference of the same test)."""
+    mod = load()
+    if mod is None:
+        return None
+    return np.asarray(mod.dependent_rows(np.ascontiguousarray(S, dtype=float), float(rel)), dtype=int)
+
+
 def require() -> ModuleType:
     """The compiled core, or a :class:`~gproj_qp.errors.GprojError` that says why not."""
     core = load()

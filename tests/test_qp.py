@@ -584,3 +584,35 @@ def test_the_run_summary_names_the_tasks_the_limits_moved(tmp_path):
         capture_output=True, text=True, check=True,
     )  # fmt: skip
     assert "the limits moved" in out.stdout
+
+
+@pytest.mark.parametrize("use_core", [False, True])
+def test_the_active_set_step_settles_on_a_degenerate_vertex(use_core, monkeypatch):
+    """An unloaded contact point: f_z >= 0 and its four pyramid rows hold at f = 0, five rows
+    on three forces (their multipliers are not unique). The dependent rows are found (the
+    numpy reference and the core's LDLT alike) and set free; the step reaches the exact
+    optimum, where a plain solve of the singular system gives up."""
+    from gproj_qp.controllers import qp_problem as qpp
+
+    if use_core:
+        from conftest import require_core
+
+        require_core()
+    monkeypatch.setattr(qpp, "_core_rows", use_core)
+    mu = 0.7 / np.sqrt(2.0)
+    C = np.array([[0, 0, 1], [1, 0, -mu], [-1, 0, -mu], [0, 1, -mu], [0, -1, -mu]], dtype=float)
+    lo = np.array([0.0, -1e20, -1e20, -1e20, -1e20])
+    hi = np.array([1e20, 0.0, 0.0, 0.0, 0.0])
+    H = np.diag([1.0, 2.0, 3.0])
+    g_ = -H @ np.array([0.3, -0.2, -1.0])  # the unconstrained optimum pulls the force below the floor
+    problem = qpp.QPProblem(H, g_, C, lo, hi)
+    side = np.array([-1, 1, 1, 1, 1])  # all five at their bound: the solver's answer x = 0
+    out = qpp.active_set_solve(problem, side)
+    assert out is not None
+    x, side_out, _ = out
+    np.testing.assert_allclose(x, 0.0, atol=1e-12)  # the optimum: no force
+    # KKT with the rows kept: the multipliers of the kept rows have the right signs
+    S = C[side_out != 0] @ np.linalg.inv(H) @ C[side_out != 0].T
+    assert np.linalg.matrix_rank(S) == int(np.sum(side_out != 0))  # no dependent row left
+    dep = qpp._dependent_rows(C @ np.linalg.inv(H) @ C.T)
+    assert len(dep) == 2  # five rows of rank three

@@ -1,9 +1,11 @@
 // gproj_qp._core: the thin binding of the compiled core. It converts arrays once and holds
 // no logic; shapes are checked here, values (finiteness, ranges) by the Python callers
 // (gproj_qp/core.py) and by the core itself.
+#include <cmath>
 #include <stdexcept>
 #include <string>
 
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
@@ -184,6 +186,29 @@ NB_MODULE(_core, m) {
       "A"_a, "w"_a, "V"_a,
       "Eigenvalues (ascending) into w and eigenvectors (columns) into V of a symmetric matrix (its lower "
       "triangle read).");
+
+  // the rows of a positive semi-definite S that depend on the others: Eigen's LDLT (pivoting
+  // on the largest remaining diagonal) meets pivots at or below rel times its first (the
+  // compiled solver's active-set step uses the same test; qp_problem.py its reference)
+  m.def(
+      "dependent_rows",
+      [](const In& S, double rel) {
+        if (S.ndim() != 2 || S.shape(0) != S.shape(1)) throw nb::value_error("S must be square");
+        const Eigen::Index n = (Eigen::Index)S.shape(0);
+        std::vector<int> out;
+        if (n < 2) return out;
+        using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+        const Eigen::LDLT<Eigen::MatrixXd> ldlt(Eigen::MatrixXd(Eigen::Map<const RowMat>(S.data(), n, n)));
+        const Eigen::VectorXd D = ldlt.vectorD();
+        const double d0 = std::fabs(D[0]);
+        const Eigen::PermutationMatrix<Eigen::Dynamic, Eigen::Dynamic, int> P(ldlt.transpositionsP());
+        for (Eigen::Index a = 0; a < n; ++a) {
+          const int k = P.indices()[a];
+          if (k > 0 && std::fabs(D[k]) <= rel * d0) out.push_back((int)a);
+        }
+        return out;
+      },
+      "S"_a, "rel"_a);
 
   // ---------------------------------------------------------------- controller
   nb::class_<gproj::TaskSpec>(m, "TaskSpec")

@@ -256,12 +256,22 @@ def active_set_solve(
     return None
 
 
+#: whether _dependent_rows may use the compiled core's (tests set False to run the numpy one)
+_core_rows = True
+
+
 def _dependent_rows(S: np.ndarray, rel: float = 1e-10) -> np.ndarray:
     """The rows of a positive semi-definite ``S`` that depend on the others: those left when
     a Cholesky factorisation pivoting on the largest remaining diagonal (Eigen's LDLT, the
     compiled core's) meets pivots at or below ``rel`` times its first."""
     A = np.array(S, dtype=float)
     n = A.shape[0]
+    if _core_rows:  # the same test in the compiled core (a numpy loop costs ~0.3 ms a call)
+        from .. import core
+
+        fast = core.dependent_rows(A, rel)
+        if fast is not None:
+            return fast
     try:  # the common case, no dependent row: one factorisation says so
         dL = np.diagonal(np.linalg.cholesky(A))
         if n == 0 or float(dL.min()) ** 2 > 10.0 * rel * float(np.max(np.abs(np.diagonal(A)))):
