@@ -95,7 +95,7 @@ namespace {
 // as equalities solves an equality-constrained QP, computed in variables scaled to a unit
 // Hessian diagonal through the Schur complement of the block-diagonal Hessian's inverse.
 // Rows the exact point violates (by more than 1e-9 (1 + |bound|)) join the set, rows whose
-// multiplier has the wrong sign leave it, for at most 8 passes. True (x and side set) when
+// multiplier has the wrong sign leave it, for at most max_passes passes. True (x and side set) when
 // that settles: the KKT conditions then hold and x is the QP's unique optimum.
 void prepare(BudgetedQP::Impl& s, const Mat& H, const Vec& g) {
   s.D = H.diagonal().cwiseMax(1e-300).cwiseSqrt().cwiseInverse();
@@ -132,7 +132,7 @@ void held_rows(BudgetedQP::Impl& s, const std::vector<int>& idx) {
   (void)nx;
 }
 
-bool active_set(BudgetedQP::Impl& s, int n_eq, std::vector<int>& side, int& passes, Vec& x) {
+bool active_set(BudgetedQP::Impl& s, int n_eq, int max_passes, std::vector<int>& side, int& passes, Vec& x) {
   const int nx = (int)s.D.size(), nr = (int)s.Call.rows();
   passes = 0;
   if (nr == n_eq || nx == 0 || !s.ok) return false;
@@ -140,7 +140,7 @@ bool active_set(BudgetedQP::Impl& s, int n_eq, std::vector<int>& side, int& pass
   const Vec& l = s.lall;
   const Vec& u = s.uall;
   std::vector<int>& idx = s.idx;
-  for (int pass = 0; pass < 8; ++pass) {
+  for (int pass = 0; pass < max_passes; ++pass) {
     ++passes;
     idx.clear();
     for (int k = 0; k < nr; ++k)
@@ -273,7 +273,7 @@ int BudgetedQP::solve(const Mat& H, const Vec& g, const Mat& A, const Vec& b, co
   if (s.warm && set.warm_active_set) {
     std::vector<int> side = s.prev;
     int passes = 0;
-    if (active_set(s, n_eq_, side, passes, x)) {
+    if (active_set(s, n_eq_, set.active_set_passes, side, passes, x)) {
       s.prev = side;
       iterations = passes;
       polished = solved_by_active_set = true;
@@ -319,7 +319,7 @@ int BudgetedQP::solve(const Mat& H, const Vec& g, const Mat& A, const Vec& b, co
     x = s.qp->results.x;
     sides_from_x(s, n_eq_, x, s.side);
     int passes = 0;
-    polished = active_set(s, n_eq_, s.side, passes, x);
+    polished = active_set(s, n_eq_, set.active_set_passes, s.side, passes, x);
     s.warm = polished;
     if (polished) s.prev = s.side;
     return finish();

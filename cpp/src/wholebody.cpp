@@ -153,6 +153,9 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
   s.solver.chunk_iter = o_.chunk_iter;
   s.solver.min_outer = o_.min_outer;
   s.solver.warm_active_set = o_.warm_active_set;
+  // contact rows make degenerate vertices (an unloaded point's five rows on three forces):
+  // the step takes more passes to settle there (wholebody.py polishes with as many)
+  s.solver.active_set_passes = 8;
   s.frames = s.tasks.frames();
   int row = m_;
   for (const ContactSpec& c : s.contacts) {

@@ -166,7 +166,7 @@ def active_rows_of(problem: QPProblem, x: np.ndarray) -> np.ndarray:
 
 
 def active_set_solve(
-    problem: QPProblem, side: np.ndarray, *, passes: int = 8
+    problem: QPProblem, side: np.ndarray, *, passes: int = 4
 ) -> tuple[np.ndarray, np.ndarray, int] | None:
     """The exact optimum of ``problem`` from a guess of its active set: ``(x, side, passes)``
     or None.
@@ -296,7 +296,7 @@ def _dependent_rows(S: np.ndarray, rel: float = 1e-10) -> np.ndarray:
     return np.zeros(0, dtype=int)
 
 
-def polish(problem: QPProblem, x: np.ndarray, *, passes: int = 8) -> np.ndarray | None:
+def polish(problem: QPProblem, x: np.ndarray, *, passes: int = 4) -> np.ndarray | None:
     """The exact optimum on the active set of a solver's answer ``x`` (accurate only to the
     solver's tolerance), or None (the caller then keeps ``x``): :func:`active_set_solve`
     started from the rows ``x`` leaves at a bound."""

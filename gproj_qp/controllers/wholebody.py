@@ -851,7 +851,7 @@ class WholeBodyController(Controller):
         # dynamics: the exact optimum of the solver's active set (the compiled cycle's too:
         # the two agree to rounding, not to the solver's tolerance); the wrench formulation,
         # which has no compiled cycle, keeps the solver's answer (the polish doubled its cycle)
-        xp = polish(problem, sol.x) if self.formulation == "dynamics" else None
+        xp = polish(problem, sol.x, passes=8) if self.formulation == "dynamics" else None
         x = sol.x if xp is None else xp
         tau = K[6:] @ x + k0[6:]
         ddq = a0 + B @ x[:ny] + Bl @ x[ny + nf :]

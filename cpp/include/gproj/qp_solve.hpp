@@ -26,6 +26,7 @@ struct SolverSettings {
   double eps = 1e-9;  // ProxQP's eps_abs (eps_rel 0)
   int max_iter = 200, warm_max_iter = 50, max_iter_in = 20, chunk_iter = 1, min_outer = 3;
   bool warm_active_set = true;  // try the previous solve's active set before the solver
+  int active_set_passes = 4;    // of the active-set step (qp_problem.py: active_set_solve's passes)
 };
 
 // Outcome of BudgetedQP::solve.
