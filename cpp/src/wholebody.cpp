@@ -75,6 +75,7 @@ struct WholeBody::Impl {
   std::vector<Mat> Gm, Rt, GG;
   std::vector<Vec> bt, ft;
   std::vector<Eigen::SelfAdjointEigenSolver<Mat>> est;
+  std::vector<Eigen::Tridiagonalization<Mat>> tri;
   Clock::time_point t_start;
   double hscale = 1.0;
 
@@ -203,6 +204,7 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
     s.bt.push_back(Vec::Zero(d));
     s.ft.push_back(Vec::Zero(d));
     s.est.emplace_back(d);
+    s.tri.emplace_back(d);
   }
   s.gJ.assign(nt_, RowMat());
   s.lo = s.hi = Vec::Zero(n);
@@ -298,6 +300,25 @@ void drift_compensation(const Mat& JF, const Vec& dF, Vec& a0) {
   for (int k = 0; k < sv.size(); ++k) rank += sv[k] > 1e-10 * top;
   const Vec c = (svd.matrixU().leftCols(rank).transpose() * dF).cwiseQuotient(sv.head(rank));
   a0.noalias() = -(svd.matrixV().leftCols(rank) * c);
+}
+
+// How many eigenvalues of the symmetric tridiagonal matrix (diagonal a, off-diagonal b) lie
+// below x: the negative terms of its Sturm sequence (LAPACK dstebz's count, a zero pivot
+// replaced by a tiny one).
+int sturm_count(const Vec& a, const Vec& b, double x) {
+  const Eigen::Index n = a.size();
+  double scale = 0.0;
+  for (Eigen::Index k = 0; k < n; ++k) scale = std::max(scale, std::fabs(a[k]));
+  for (Eigen::Index k = 0; k + 1 < n; ++k) scale = std::max(scale, std::fabs(b[k]));
+  const double pivmin = std::max(1e-300, 1e-300 * scale * scale);
+  int neg = 0;
+  double qk = 1.0;
+  for (Eigen::Index k = 0; k < n; ++k) {
+    qk = a[k] - x - (k > 0 ? b[k - 1] * b[k - 1] / qk : 0.0);
+    if (std::fabs(qk) < pivmin) qk = -pivmin;
+    if (qk < 0.0) ++neg;
+  }
+  return neg;
 }
 
 }  // namespace
@@ -477,11 +498,15 @@ int WholeBody::step(const double* q, const double* v, const double* alpha, const
         // dropped: R = reg I to rounding)
         const double cb = band2 * s.gmax[i];
         Eigen::SelfAdjointEigenSolver<Mat>& es = s.est[i];
-        es.compute(Gm, Eigen::EigenvaluesOnly);
+        // ev (cb - ev) > tau = 1e-9 reg for ev in (r1, r2): whether an eigenvalue lies there,
+        // by Sturm counts on the tridiagonal form (no eigenvalue iteration)
+        const double tau = 1e-9 * reg, disc = cb * cb - 4.0 * tau;
         bool inside = false;
-        for (int k = 0; k < d; ++k) {
-          const double ev = std::max(es.eigenvalues()[k], 0.0);
-          inside = inside || ev * std::max(0.0, cb - ev) > 1e-9 * reg;
+        if (disc > 0.0) {
+          const double r1 = 0.5 * (cb - std::sqrt(disc)), r2 = 0.5 * (cb + std::sqrt(disc));
+          Eigen::Tridiagonalization<Mat>& tri = s.tri[i];
+          tri.compute(Gm);
+          inside = sturm_count(tri.diagonal(), tri.subDiagonal(), r2) > sturm_count(tri.diagonal(), tri.subDiagonal(), r1);
         }
         Mat& R = s.Rt[i];
         if (inside) {
