@@ -1,6 +1,7 @@
 // The compiled control cycle: see controller.hpp. Every formula mirrors the Python
 // reference named in the comments; the order of operations follows it where that matters.
 #include "gproj/controller.hpp"
+#include "gproj/util.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -22,23 +23,46 @@
 namespace gproj {
 
 
-namespace {
-
-double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
-
-bool all_finite(const double* a, int n) {
-  for (int k = 0; k < n; ++k)
-    if (!std::isfinite(a[k])) return false;
-  return true;
+JointBoundSpec joint_bound_spec(const Options& o) {
+  JointBoundSpec b;
+  b.position = o.bound_position;
+  b.velocity = o.bound_velocity;
+  b.damped = o.bound_damped;
+  b.q_min = o.q_min;
+  b.q_max = o.q_max;
+  b.v_max = o.v_max;
+  b.a_max = o.a_max;
+  b.dt = o.bound_dt;
+  b.w = o.bound_w;
+  b.tau_v = o.bound_tau_v;
+  return b;
 }
 
-std::string fmt(const char* f, double x) {
-  char buf[64];
-  std::snprintf(buf, sizeof buf, f, x);
-  return buf;
+SolverSettings solver_settings(const Options& o) {
+  SolverSettings s;
+  s.eps = o.eps;
+  s.max_iter = o.max_iter;
+  s.warm_max_iter = o.warm_max_iter;
+  s.max_iter_in = o.max_iter_in;
+  s.chunk_iter = o.chunk_iter;
+  s.min_outer = o.min_outer;
+  s.warm_active_set = o.warm_active_set;
+  return s;
 }
 
-}  // namespace
+void check_joint_options(const Options& o, int n, const char* what) {
+  auto check = [n, what](const Vec& x, const char* name) {
+    if (x.size() != n) throw std::invalid_argument(std::string(name) + " must have one entry per " + what);
+  };
+  check(o.damping, "damping");
+  if (o.torque_limits) check(o.tau_limit, "tau_limit");
+  if (o.bounds) {
+    check(o.q_min, "q_min");
+    check(o.q_max, "q_max");
+    check(o.v_max, "v_max");
+    check(o.a_max, "a_max");
+  }
+}
 
 struct Controller::Impl {
   std::shared_ptr<Model> model;
@@ -80,42 +104,15 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
   for (const TaskSpec& t : tasks)
     if (t.type == kCom) throw std::invalid_argument("a fixed-base compiled cycle has no centre-of-mass task");
   const int n = nv_;
-  auto check = [n](const Vec& x, const char* name) {
-    if (x.size() != n) throw std::invalid_argument(std::string(name) + " must have one entry per joint");
-  };
-  if (o_.mode != kAnalytical) {
-    check(o_.damping, "damping");
-    if (o_.torque_limits) check(o_.tau_limit, "tau_limit");
-    if (o_.bounds) {
-      check(o_.q_min, "q_min");
-      check(o_.q_max, "q_max");
-      check(o_.v_max, "v_max");
-      check(o_.a_max, "a_max");
-    }
-  }
+  if (o_.mode != kAnalytical) check_joint_options(o_, n, "joint");
   if (o_.tau_limit.size() != n) o_.tau_limit = Vec::Constant(n, std::numeric_limits<double>::infinity());
   impl_ = std::make_unique<Impl>(std::move(model), std::move(tasks), o_);
   Impl& s = *impl_;
   m_ = s.tasks.m();
   row0_ = s.tasks.row0();
   const std::vector<int>& sizes = s.tasks.sizes();
-  s.bounds.position = o_.bound_position;
-  s.bounds.velocity = o_.bound_velocity;
-  s.bounds.damped = o_.bound_damped;
-  s.bounds.q_min = o_.q_min;
-  s.bounds.q_max = o_.q_max;
-  s.bounds.v_max = o_.v_max;
-  s.bounds.a_max = o_.a_max;
-  s.bounds.dt = o_.bound_dt;
-  s.bounds.w = o_.bound_w;
-  s.bounds.tau_v = o_.bound_tau_v;
-  s.solver.eps = o_.eps;
-  s.solver.max_iter = o_.max_iter;
-  s.solver.warm_max_iter = o_.warm_max_iter;
-  s.solver.max_iter_in = o_.max_iter_in;
-  s.solver.chunk_iter = o_.chunk_iter;
-  s.solver.min_outer = o_.min_outer;
-  s.solver.warm_active_set = o_.warm_active_set;
+  s.bounds = joint_bound_spec(o_);
+  s.solver = solver_settings(o_);
   for (int j = 0; j < n; ++j) s.joint_names.push_back("j" + std::to_string(j + 1));
   if ((int)s.model->names.size() == n + 1)
     for (int j = 0; j < n; ++j) s.joint_names[j] = s.model->names[j + 1];

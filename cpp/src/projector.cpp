@@ -202,10 +202,8 @@ void normalise_block(const double* J, double* Jn, int r0, int r1, int n, double 
   }
 }
 
-// Pi_f of rows[0..k) of Jn into Pi; R: work of 3 k n + k^2 + 2 k doubles (k <= m), col/nrm:
-// max(n, k) doubles.
-void span_projector_impl(const double* Jn, int n, const int* rows, int k, double rtol, double band, double* R,
-                         double* nrm, double* Pi) {
+// The non-zero rows among rows[0..k) of Jn, copied into R; returns how many.
+int gather_rows(const double* Jn, int n, const int* rows, int k, double* R) {
   int kk = 0;
   for (int i = 0; i < k; ++i) {
     const double* src = Jn + (size_t)rows[i] * n;
@@ -213,6 +211,14 @@ void span_projector_impl(const double* Jn, int n, const int* rows, int k, double
     std::memcpy(R + (size_t)kk * n, src, sizeof(double) * (size_t)n);
     ++kk;
   }
+  return kk;
+}
+
+// Pi_f of rows[0..k) of Jn into Pi; R: work of 3 k n + k^2 + 2 k doubles (k <= m), col/nrm:
+// max(n, k) doubles.
+void span_projector_impl(const double* Jn, int n, const int* rows, int k, double rtol, double band, double* R,
+                         double* nrm, double* Pi) {
+  int kk = gather_rows(Jn, n, rows, k, R);
   std::memset(Pi, 0, sizeof(double) * (size_t)n * n);
   if (kk == 0) return;
   if (kk >= n) {  // as many rows as columns or more: reduce to n x n, maybe prove Pi = I
@@ -223,13 +229,7 @@ void span_projector_impl(const double* Jn, int n, const int* rows, int k, double
     }
   } else {  // fewer: the projector onto their span if they are provably far from dependent
     if (lq_projector(R, kk, n, band > rtol ? band : rtol, 1e-3 * rtol, R + (size_t)kk * n, Pi)) return;
-    kk = 0;  // not proven: the Jacobi sweeps below, on the rows again
-    for (int i = 0; i < k; ++i) {
-      const double* src = Jn + (size_t)rows[i] * n;
-      if (dot(src, src, n) == 0.0) continue;
-      std::memcpy(R + (size_t)kk * n, src, sizeof(double) * (size_t)n);
-      ++kk;
-    }
+    kk = gather_rows(Jn, n, rows, k, R);  // not proven: the Jacobi sweeps below, on the rows again
     std::memset(Pi, 0, sizeof(double) * (size_t)n * n);
   }
   jacobi_rows(R, kk, n, nrm);

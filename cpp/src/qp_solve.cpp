@@ -1,5 +1,6 @@
 // The budgeted, warm-started, polished ProxQP solve of every compiled cycle: see qp_solve.hpp.
 #include "gproj/qp_solve.hpp"
+#include "gproj/util.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -16,24 +17,6 @@ namespace px = proxsuite::proxqp;
 using Vec = Eigen::VectorXd;
 using Mat = Eigen::MatrixXd;
 using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-
-namespace {
-
-double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
-
-bool all_finite(const double* a, int n) {
-  for (int k = 0; k < n; ++k)
-    if (!std::isfinite(a[k])) return false;
-  return true;
-}
-
-std::string fmt(const char* f, double x) {
-  char buf[64];
-  std::snprintf(buf, sizeof buf, f, x);
-  return buf;
-}
-
-}  // namespace
 
 struct BudgetedQP::Impl {
   std::vector<std::pair<int, int>> hblocks;

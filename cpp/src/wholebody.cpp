@@ -1,6 +1,7 @@
 // The compiled floating-base cycle: see wholebody.hpp. Every formula mirrors
 // gproj_qp/controllers/wholebody.py (WholeBodyController: _state_terms, _blend_ends,
 // _solve, _drift_compensation, _friction_rows) and gproj_qp/contacts.py (Contact.terms).
+#include "gproj/util.hpp"
 #include "gproj/wholebody.hpp"
 
 #include <algorithm>
@@ -26,14 +27,6 @@ namespace gproj {
 namespace {
 
 constexpr double kInf = 1e20;  // a bound ProxQP treats as none (wholebody.py: _INF)
-
-double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
-
-bool all_finite(const double* a, Eigen::Index n) {
-  for (Eigen::Index k = 0; k < n; ++k)
-    if (!std::isfinite(a[k])) return false;
-  return true;
-}
 
 struct EndSolver {
   std::unique_ptr<BudgetedQP> qp;
@@ -112,17 +105,7 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
       throw std::invalid_argument("the floating-base cycle needs 1-DoF joints after the root");
   if (o_.mode != kDynamics) throw std::invalid_argument("the floating-base cycle runs the dynamics formulation");
   const int n = na_;
-  auto check = [n](const Vec& x, const char* name) {
-    if (x.size() != n) throw std::invalid_argument(std::string(name) + " must have one entry per actuated joint");
-  };
-  check(o_.damping, "damping");
-  if (o_.torque_limits) check(o_.tau_limit, "tau_limit");
-  if (o_.bounds) {
-    check(o_.q_min, "q_min");
-    check(o_.q_max, "q_max");
-    check(o_.v_max, "v_max");
-    check(o_.a_max, "a_max");
-  }
+  check_joint_options(o_, n, "actuated joint");
   for (const ContactSpec& c : contacts) {
     if (c.frame < 0 || c.frame >= (int)mo.nframes) throw std::invalid_argument("contact: frame id out of range");
     if (c.kind != 0 && c.kind != 1) throw std::invalid_argument("contact: kind must be 0 (surface) or 1 (point)");
@@ -136,24 +119,8 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
   impl_ = std::make_unique<Impl>(std::move(model), std::move(tasks), std::move(contacts), o_, sizes);
   Impl& s = *impl_;
   m_ = s.tasks.m();
-  JointBoundSpec& jb = s.bounds;
-  jb.position = o_.bound_position;
-  jb.velocity = o_.bound_velocity;
-  jb.damped = o_.bound_damped;
-  jb.q_min = o_.q_min;
-  jb.q_max = o_.q_max;
-  jb.v_max = o_.v_max;
-  jb.a_max = o_.a_max;
-  jb.dt = o_.bound_dt;
-  jb.w = o_.bound_w;
-  jb.tau_v = o_.bound_tau_v;
-  s.solver.eps = o_.eps;
-  s.solver.max_iter = o_.max_iter;
-  s.solver.warm_max_iter = o_.warm_max_iter;
-  s.solver.max_iter_in = o_.max_iter_in;
-  s.solver.chunk_iter = o_.chunk_iter;
-  s.solver.min_outer = o_.min_outer;
-  s.solver.warm_active_set = o_.warm_active_set;
+  s.bounds = joint_bound_spec(o_);
+  s.solver = solver_settings(o_);
   // contact rows make degenerate vertices (an unloaded point's five rows on three forces):
   // the step takes more passes to settle there (wholebody.py polishes with as many)
   s.solver.active_set_passes = 8;

@@ -541,6 +541,38 @@ class Controller(ABC):
         o.budget = -1.0
         return o
 
+    def _core_limit_options(self, o: Any) -> None:
+        """The QP backends' limits in the core's options: torque limits, the joints' viable
+        acceleration bounds (``self.joint_bounds``, a JointLimitBounds or None)."""
+        o.torque_limits = self.torque_limits  # type: ignore[attr-defined]
+        jb = self.joint_bounds  # type: ignore[attr-defined]
+        o.bounds = jb is not None
+        if jb is not None:
+            o.bound_position = jb.position
+            o.bound_velocity = jb.velocity
+            o.bound_damped = jb.position_time_constant is not None
+            o.q_min = np.array(jb.q_min, dtype=float)
+            o.q_max = np.array(jb.q_max, dtype=float)
+            o.v_max = np.array(jb.v_max, dtype=float)
+            o.a_max = np.array(jb.a_max, dtype=float)
+            o.bound_dt = jb.dt
+            o.bound_w = jb._w if jb.position_time_constant is not None else 0.0
+            o.bound_tau_v = jb.time_constant
+
+    def _core_solver_options(self, o: Any) -> None:
+        """The cycle's budget and the ProxQP solver's settings in the core's options."""
+        from .solvers import ProxQPSolver
+
+        o.budget = -1.0 if self.solver_budget is None else self.solver_budget
+        sv = self.solver
+        if type(sv) is ProxQPSolver:
+            o.eps = sv.eps
+            o.max_iter = sv.max_iter
+            o.warm_max_iter = sv.warm_max_iter
+            o.max_iter_in = sv.max_iter_in
+            o.chunk_iter = sv.chunk_iter
+            o.min_outer = sv.min_outer
+
     def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
         """The backend's result of a compiled cycle, or None to run the Python path."""
         raise NotImplementedError

@@ -320,20 +320,7 @@ class WholeBodyController(Controller):
     # ------------------------------------------------------------------ compiled cycle
     def _core_options(self, mode: int) -> Any:
         o = super()._core_options(mode)
-        o.torque_limits = self.torque_limits
-        jb = self.joint_bounds
-        o.bounds = jb is not None
-        if jb is not None:
-            o.bound_position = jb.position
-            o.bound_velocity = jb.velocity
-            o.bound_damped = jb.position_time_constant is not None
-            o.q_min = np.array(jb.q_min, dtype=float)
-            o.q_max = np.array(jb.q_max, dtype=float)
-            o.v_max = np.array(jb.v_max, dtype=float)
-            o.a_max = np.array(jb.a_max, dtype=float)
-            o.bound_dt = jb.dt
-            o.bound_w = jb._w if jb.position_time_constant is not None else 0.0
-            o.bound_tau_v = jb.time_constant
+        self._core_limit_options(o)
         o.damping = np.array(self._D[6:], dtype=float)
         o.control_dt = self.control_dt
         o.implicit_damping = self.implicit_damping
@@ -343,14 +330,7 @@ class WholeBodyController(Controller):
         o.force_regularisation = self.force_regularisation
         o.release_weight = self.release_weight
         o.mass = float(self._mass)
-        o.budget = -1.0 if self.solver_budget is None else self.solver_budget
-        sv = self.solver
-        o.eps = sv.eps
-        o.max_iter = sv.max_iter
-        o.warm_max_iter = sv.warm_max_iter
-        o.max_iter_in = sv.max_iter_in
-        o.chunk_iter = sv.chunk_iter
-        o.min_outer = sv.min_outer
+        self._core_solver_options(o)
         return o
 
     def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:

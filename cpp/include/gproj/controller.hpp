@@ -59,6 +59,12 @@ struct Options {
   double budget = 5e-4;  // [s] of the QP solve (3/4 for the solver, 1/4 to diagnose a failure); <= 0: none
 };
 
+// The parts of Options the shared units take, and the check of its per-joint vectors (n
+// actuated joints; std::invalid_argument naming the one that is not).
+JointBoundSpec joint_bound_spec(const Options& o);
+SolverSettings solver_settings(const Options& o);
+void check_joint_options(const Options& o, int n, const char* what);
+
 // Outcome codes of step().
 enum Code {
   kUnconstrained = 0,  // the unconstrained optimum met every limit (or the analytical torque)
