@@ -321,6 +321,8 @@ NB_MODULE(_core, m) {
       .def_ro("solved_by_active_set", &C::solved_by_active_set)
       .def_ro("solve_time", &C::solve_time)
       .def_ro("cycle_time", &C::cycle_time)
+      .def_prop_ro("stage_times",
+                   [](C& c) { return gproj::Vec(Eigen::Map<const gproj::Vec>(c.stage_times.data(), 5)); })
       .def_ro("status", &C::status)
       .def_ro("message", &C::message);
 

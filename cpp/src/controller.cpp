@@ -199,10 +199,11 @@ bool Controller::update_model(const double* q, const double* v) {
     pinocchio::computeGeneralizedGravity(model, data, s.q);
   } else {
     // what computeAllTerms gives the reference (M, h, g, joint Jacobians, frames), without
-    // the terms it adds that no formulation uses (centre of mass, energies): 3.2 -> 2.6 us
-    pinocchio::computeJointJacobians(model, data, s.q);
+    // the terms it adds that no formulation uses (centre of mass, energies): 3.2 -> 2.6 us.
+    // The world-convention CRBA leaves the joint placements and Jacobians (what
+    // computeJointJacobians computes) on its way to M.
+    pinocchio::crba(model, data, s.q, pinocchio::Convention::WORLD);
     for (int f : s.tasks.frames()) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);  // the tasks' only
-    pinocchio::crba(model, data, s.q);
     data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
     pinocchio::nonLinearEffects(model, data, s.q, s.v);
     if (o_.mode == kWrench) pinocchio::computeGeneralizedGravity(model, data, s.q);
@@ -545,11 +546,18 @@ int Controller::step(const double* q, const double* v, const double* alpha) {
   n_active = 0;
   solve_time = 0.0;
   if (n_in_) active.setZero();
+  stage_times.fill(0.0);
   if (!update_model(q, v))
     return fail(kNonFiniteState, "non-finite state", "the measured q or dq contains NaN or inf");
+  const Clock::time_point t1 = Clock::now();
+  stage_times[0] = std::chrono::duration<double>(t1 - s.t_start).count();
   if (!task_terms()) return fail(kNonFiniteCommand, "non-finite task", "a task gave a non-finite term");
+  const Clock::time_point t2 = Clock::now();
+  stage_times[1] = std::chrono::duration<double>(t2 - t1).count();
   s.kernel.stack_projectors(J_.data(), alpha, P_.data());
   if (o_.mode != kAnalytical) priority_factors(alpha);
+  const Clock::time_point t3 = Clock::now();
+  stage_times[2] = std::chrono::duration<double>(t3 - t2).count();
   int code;
   switch (o_.mode) {
     case kAnalytical:
@@ -569,6 +577,8 @@ int Controller::step(const double* q, const double* v, const double* alpha) {
   }
   s.q_safe = s.q;
   cycle_time = seconds_since(s.t_start);
+  stage_times[4] = solve_time;
+  stage_times[3] = std::max(0.0, seconds_since(t3) - solve_time);
   return code;
 }
 

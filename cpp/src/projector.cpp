@@ -215,20 +215,21 @@ int gather_rows(const double* Jn, int n, const int* rows, int k, double* R) {
 }
 
 // Pi_f of rows[0..k) of Jn into Pi; R: work of 3 k n + k^2 + 2 k doubles (k <= m), col/nrm:
-// max(n, k) doubles.
-void span_projector_impl(const double* Jn, int n, const int* rows, int k, double rtol, double band, double* R,
+// max(n, k) doubles. True when Pi = I was proven: the rows' n-th singular value is past the
+// band, and so is any superset's (adding rows never lowers a singular value).
+bool span_projector_impl(const double* Jn, int n, const int* rows, int k, double rtol, double band, double* R,
                          double* nrm, double* Pi) {
   int kk = gather_rows(Jn, n, rows, k, R);
   std::memset(Pi, 0, sizeof(double) * (size_t)n * n);
-  if (kk == 0) return;
+  if (kk == 0) return false;
   if (kk >= n) {  // as many rows as columns or more: reduce to n x n, maybe prove Pi = I
     kk = householder_rows(R, kk, n);
     if (well_conditioned(R, n, band > rtol ? band : rtol, nrm)) {
       for (int a = 0; a < n; ++a) Pi[(size_t)a * n + a] = 1.0;
-      return;
+      return true;
     }
   } else {  // fewer: the projector onto their span if they are provably far from dependent
-    if (lq_projector(R, kk, n, band > rtol ? band : rtol, 1e-3 * rtol, R + (size_t)kk * n, Pi)) return;
+    if (lq_projector(R, kk, n, band > rtol ? band : rtol, 1e-3 * rtol, R + (size_t)kk * n, Pi)) return false;
     kk = gather_rows(Jn, n, rows, k, R);  // not proven: the Jacobi sweeps below, on the rows again
     std::memset(Pi, 0, sizeof(double) * (size_t)n * n);
   }
@@ -246,6 +247,7 @@ void span_projector_impl(const double* Jn, int n, const int* rows, int k, double
       for (int b = 0; b < n; ++b) Pi[(size_t)a * n + b] += ra * r[b];
     }
   }
+  return false;
 }
 
 // the weight of a row of relative length rho: 0 at or below lo, a C1 smoothstep up to 1 at band
@@ -292,6 +294,7 @@ ProjectorKernel::ProjectorKernel(const std::vector<int>& block_sizes, int n, dou
   order_.resize(nt_);
   owner_.resize((size_t)nt_ * nt_);
   masks_.resize((size_t)nt_ * nt_);
+  full_.resize((size_t)nt_ * nt_);
   coefs_.resize((size_t)nt_ * nt_);
 }
 
@@ -342,19 +345,31 @@ void ProjectorKernel::stack_projectors(const double* J, const double* alpha, dou
   }
   if (nent == 0) return;
   double* Pi = Pi_.data();
+  int nfull = 0;  // the sets proven to span everything (Pi = I), in full_[0..nfull)
   for (int e = 0; e < nent; ++e) {
     if (masks_[e] == 0ULL) continue;  // already projected with an equal set
     const unsigned long long mk = masks_[e];
-    int k = 0;
-    for (int j = 0; j < nt; ++j)
-      if (mk & (1ULL << j))
-        for (int r = block_start_[j]; r < block_start_[j + 1]; ++r) rows_[k++] = r;
-    span_projector_impl(Jn_.data(), n, rows_.data(), k, rtol_, band_, R_.data(), nrm_.data(), Pi);
+    bool full = false;
+    for (int f = 0; f < nfull && !full; ++f) full = (full_[f] & ~mk) == 0ULL;  // a superset of one
+    if (full) {
+      set_identity(Pi, n);
+    } else {
+      int k = 0;
+      for (int j = 0; j < nt; ++j)
+        if (mk & (1ULL << j))
+          for (int r = block_start_[j]; r < block_start_[j + 1]; ++r) rows_[k++] = r;
+      full = span_projector_impl(Jn_.data(), n, rows_.data(), k, rtol_, band_, R_.data(), nrm_.data(), Pi);
+      if (full) full_[nfull++] = mk;
+    }
     for (int f = e; f < nent; ++f) {
       if (masks_[f] != mk) continue;
       double* Pk = P + (size_t)owner_[f] * n * n;
       const double c = coefs_[f];
-      for (size_t q = 0; q < (size_t)n * n; ++q) Pk[q] -= c * Pi[q];
+      if (full) {
+        for (int a = 0; a < n; ++a) Pk[(size_t)a * n + a] -= c;
+      } else {
+        for (size_t q = 0; q < (size_t)n * n; ++q) Pk[q] -= c * Pi[q];
+      }
       if (f != e) masks_[f] = 0ULL;
     }
     masks_[e] = 0ULL;
@@ -384,13 +399,19 @@ void ProjectorKernel::row_projectors(const double* alpha, double* P) {
       }
       rows_[y + 1] = v;
     }
+    bool full = false;  // the sets grow: once one spans everything, so do the rest
     for (int x = 0; x < cnt; ++x) {
       const double a_l = w[rows_[x]];
       if (x + 1 < cnt && w[rows_[x + 1]] == a_l) continue;
       const double next = (x + 1 < cnt) ? w[rows_[x + 1]] : 0.0;
-      span_projector_impl(Jn_.data(), n, rows_.data(), x + 1, rtol_, band_, R_.data(), nrm_.data(), Pi_.data());
+      if (!full)
+        full = span_projector_impl(Jn_.data(), n, rows_.data(), x + 1, rtol_, band_, R_.data(), nrm_.data(), Pi_.data());
       const double c = a_l - next;
-      for (size_t q = 0; q < (size_t)n * n; ++q) Pk[q] -= c * Pi_[q];
+      if (full) {
+        for (int a = 0; a < n; ++a) Pk[(size_t)a * n + a] -= c;
+      } else {
+        for (size_t q = 0; q < (size_t)n * n; ++q) Pk[q] -= c * Pi_[q];
+      }
     }
   }
   (void)m;
@@ -451,13 +472,18 @@ void generalized_projector(const double* J, const double* w, int m, int n, doubl
   }
   std::sort(levels.begin(), levels.end(), [](double a, double b) { return a > b; });
   levels.erase(std::unique(levels.begin(), levels.end()), levels.end());
+  bool full = false;  // the level sets grow: once one spans everything, so do the rest
   for (size_t l = 0; l < levels.size(); ++l) {
     const double c = levels[l] - (l + 1 < levels.size() ? levels[l + 1] : 0.0);
     int k = 0;
     for (int r = 0; r < m; ++r)
       if (wr[r] >= levels[l]) rows[k++] = r;
-    span_projector_impl(Jn.data(), n, rows.data(), k, rtol, band, R.data(), nrm.data(), Pi.data());
-    for (size_t q = 0; q < (size_t)n * n; ++q) P[q] -= c * Pi[q];
+    if (!full) full = span_projector_impl(Jn.data(), n, rows.data(), k, rtol, band, R.data(), nrm.data(), Pi.data());
+    if (full) {
+      for (int a = 0; a < n; ++a) P[(size_t)a * n + a] -= c;
+    } else {
+      for (size_t q = 0; q < (size_t)n * n; ++q) P[q] -= c * Pi[q];
+    }
   }
 }
 

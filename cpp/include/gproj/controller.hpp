@@ -10,6 +10,7 @@
 // rows first.
 #pragma once
 
+#include <array>
 #include <chrono>
 #include <memory>
 #include <string>
@@ -117,6 +118,9 @@ class Controller {
   bool polished = false;  // the last solution is the exact optimum of its active set
   bool solved_by_active_set = false;  // the previous active set was still optimal: no solver ran
   double solve_time = 0.0, cycle_time = 0.0;
+  // where the last step's time went [s]: model terms, task terms, projectors, the command
+  // (its QP's assembly included), the QP solve (0 when none ran)
+  std::array<double, 5> stage_times{};
   std::string status, message;
 
   // the stack's projectors of the last step, nt x nv x nv (row-major)
