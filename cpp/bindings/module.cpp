@@ -131,8 +131,7 @@ NB_MODULE(_core, m) {
           [](gproj::ProjectorKernel& k, const In& J, const In& alpha, Out& P) {
             need(J, {(size_t)k.m(), (size_t)k.n()}, "J");
             need(alpha, {(size_t)k.nt(), (size_t)k.nt()}, "alpha");
-            need_out(P, {(size_t)k.nt(), (size_t)k.n(), (size_t)k.n()}, "out");
-            nb::gil_scoped_release release;
+            need_out(P, {(size_t)k.nt(), (size_t)k.n(), (size_t)k.n()}, "out");  // (the GIL kept: see Controller.step)
             k.stack_projectors(J.data(), alpha.data(), P.data());
           },
           "J"_a, "alpha"_a, "out"_a)
@@ -176,7 +175,6 @@ NB_MODULE(_core, m) {
         need_out(w, {n}, "w");
         need_out(V, {n, n}, "V");
         using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-        nb::gil_scoped_release release;
         const Eigen::Map<const RowMat> a(A.data(), (Eigen::Index)n, (Eigen::Index)n);
         Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(Eigen::MatrixXd(a), Eigen::ComputeEigenvectors);
         if (es.info() != Eigen::Success) throw nb::value_error("sym_eig: no convergence");
@@ -279,7 +277,8 @@ NB_MODULE(_core, m) {
             need(v, {(size_t)c.nv()}, "dq");
             need(alpha, {(size_t)c.nt(), (size_t)c.nt()}, "alpha");
             if (q.ndim() != 1) throw nb::value_error("q: unexpected shape");
-            nb::gil_scoped_release release;
+            // the GIL is kept: a cycle of microseconds that let another thread take it
+            // would wait up to the interpreter's switch interval (5 ms) to get it back
             return c.step(q.data(), v.data(), alpha.data());
           },
           "q"_a, "v"_a, "alpha"_a)
@@ -321,6 +320,8 @@ NB_MODULE(_core, m) {
       .def_ro("solved_by_active_set", &C::solved_by_active_set)
       .def_ro("solve_time", &C::solve_time)
       .def_ro("cycle_time", &C::cycle_time)
+      .def_prop_ro("q_in", [](C& c) { return gproj::Vec(c.q_in()); })
+      .def_prop_ro("v_in", [](C& c) { return gproj::Vec(c.v_in()); })
       .def_prop_ro("stage_times",
                    [](C& c) { return gproj::Vec(Eigen::Map<const gproj::Vec>(c.stage_times.data(), 5)); })
       .def_ro("status", &C::status)
@@ -357,7 +358,7 @@ NB_MODULE(_core, m) {
           need(alpha, {(size_t)c.nt(), (size_t)c.nt()}, "alpha");
           need(s, {(size_t)c.nc()}, "s");
           need(engaging, {(size_t)c.nc()}, "engaging");
-          nb::gil_scoped_release release;
+          // (the GIL kept, as in Controller.step)
           return c.step(q.data(), v.data(), alpha.data(), s.data(), engaging.data());
         },
         "q"_a, "v"_a, "alpha"_a, "s"_a, "engaging"_a)
@@ -396,6 +397,10 @@ NB_MODULE(_core, m) {
       .def_ro("solved_by_active_set", &WB::solved_by_active_set)
       .def_ro("solve_time", &WB::solve_time)
       .def_ro("cycle_time", &WB::cycle_time)
+      .def_prop_ro("stage_times",
+                   [](WB& c) { return gproj::Vec(Eigen::Map<const gproj::Vec>(c.stage_times.data(), 5)); })
+      .def_prop_ro("q_in", [](WB& c) { return gproj::Vec(c.q_in()); })
+      .def_prop_ro("v_in", [](WB& c) { return gproj::Vec(c.v_in()); })
       .def_ro("status", &WB::status)
       .def_ro("message", &WB::message);
 

@@ -167,6 +167,9 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
 
 Controller::~Controller() = default;
 
+const Vec& Controller::q_in() const { return impl_->q; }
+const Vec& Controller::v_in() const { return impl_->v; }
+
 void Controller::set_gains(int i, const double* kp, const double* kd, const double* kpa, const double* kda,
                            const double* ff, bool has_accel) {
   impl_->tasks.set_gains(i, kp, kd, kpa, kda, ff, has_accel);

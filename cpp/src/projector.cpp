@@ -418,17 +418,18 @@ void ProjectorKernel::row_projectors(const double* alpha, double* P) {
 }
 
 void ProjectorKernel::block_nullspaces(const double* J, double* N) {
+  for (int b = 0; b < nt_; ++b) block_nullspace(J, b, N + (size_t)b * n_ * n_);
+}
+
+void ProjectorKernel::block_nullspace(const double* J, int b, double* N) {
   const int n = n_;
-  normalise(J, Jn_.data(), nullptr);
+  normalise_block(J, Jn_.data(), block_start_[b], block_start_[b + 1], n, zero_tol_, band_, nullptr);
+  const int k = block_start_[b + 1] - block_start_[b];
+  for (int i = 0; i < k; ++i) rows_[i] = block_start_[b] + i;
   double* Pi = Pi_.data();
-  for (int b = 0; b < nt_; ++b) {
-    const int k = block_start_[b + 1] - block_start_[b];
-    for (int i = 0; i < k; ++i) rows_[i] = block_start_[b] + i;
-    span_projector_impl(Jn_.data(), n, rows_.data(), k, rtol_, 0.0, R_.data(), nrm_.data(), Pi);
-    double* Nb = N + (size_t)b * n * n;
-    for (size_t e = 0; e < (size_t)n * n; ++e) Nb[e] = -Pi[e];
-    for (int a = 0; a < n; ++a) Nb[(size_t)a * n + a] += 1.0;
-  }
+  span_projector_impl(Jn_.data(), n, rows_.data(), k, rtol_, 0.0, R_.data(), nrm_.data(), Pi);
+  for (size_t e = 0; e < (size_t)n * n; ++e) N[e] = -Pi[e];
+  for (int a = 0; a < n; ++a) N[(size_t)a * n + a] += 1.0;
 }
 
 void ProjectorKernel::block_svd(const double* J, double* S, double* V) {

@@ -220,6 +220,9 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
 
 WholeBody::~WholeBody() = default;
 
+const Vec& WholeBody::q_in() const { return impl_->q; }
+const Vec& WholeBody::v_in() const { return impl_->v; }
+
 void WholeBody::set_gains(int i, const double* kp, const double* kd, const double* kpa, const double* kda,
                           const double* ff, bool has_accel) {
   impl_->tasks.set_gains(i, kp, kd, kpa, kda, ff, has_accel);
@@ -302,6 +305,7 @@ int WholeBody::step(const double* q, const double* v, const double* alpha, const
   solve_time = 0.0;
   polished = solved_by_active_set = false;
   active.setZero();
+  stage_times.fill(0.0);
   ++s.cycle;
   auto fail = [&](int code, const std::string& st, const std::string& msg) {
     status = st;
@@ -324,6 +328,8 @@ int WholeBody::step(const double* q, const double* v, const double* alpha, const
   pinocchio::nonLinearEffects(model, data, s.q, s.v);
   pinocchio::computeJointJacobiansTimeVariation(model, data, s.q, s.v);
   for (int f : s.frames) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);
+  const Clock::time_point t_model = Clock::now();
+  stage_times[0] = std::chrono::duration<double>(t_model - s.t_start).count();
   if (s.tasks.compute(model, data, s.data_com, s.q, s.v, true, E, dE, J_, s.drift, W) != 0)
     return fail(kNonFiniteCommand, "non-finite task", "a task gave a non-finite term");
   // contacts.py: Contact.terms: J_c (LOCAL_WORLD_ALIGNED), dJ_c v, G (point forces to the
@@ -391,6 +397,7 @@ int WholeBody::step(const double* q, const double* v, const double* alpha, const
     if (weight[e] > weight[main]) main = e;
   }
   const Clock::time_point t0 = Clock::now();  // the cycle's solves share its budget
+  stage_times[1] = std::chrono::duration<double>(t0 - t_model).count();
   tau.setZero();
   ddq.setZero();
   forces.setZero();
@@ -432,7 +439,9 @@ int WholeBody::step(const double* q, const double* v, const double* alpha, const
         for (int j = 0; j < nt_; ++j) s.alpha_all[(size_t)i * na + j] = alpha[i * nt_ + j];
         for (int k = 0; k < nc_; ++k) s.alpha_all[(size_t)i * na + nt_ + k] = s_end[k];
       }
+      const Clock::time_point tp = Clock::now();
       s.kernel.stack_projectors(s.Jall.data(), s.alpha_all.data(), s.Pall.data());
+      stage_times[2] += seconds_since(tp);
       if (e == main) std::copy(s.Pall.begin(), s.Pall.begin() + (long)nt_ * nv_ * nv_, P_.begin());
       s.Hy.setZero();
       const double reg = o_.regularisation * s.hscale;
@@ -593,6 +602,8 @@ int WholeBody::step(const double* q, const double* v, const double* alpha, const
   if (!all_finite(tau.data(), n)) return fail(kNonFiniteCommand, "non-finite command", "the command is not finite");
   status = "ok";
   cycle_time = seconds_since(s.t_start);
+  stage_times[4] = solve_time;
+  stage_times[3] = std::max(0.0, seconds_since(t0) - stage_times[2] - solve_time);
   return kSolved;
 }
 

@@ -416,7 +416,7 @@ class Controller(ABC):
         q0, v0 = np.array(self.robot.q0, dtype=float), np.zeros(self.nv)
         self.solver_budget = None
         try:
-            self._cycle_input = (q0, v0, 0.0)
+            self._cycle_t = 0.0
             res = self._compiled(q0, v0, 0.0) if self._cycle is not None else None
             if res is None:
                 res = self._python_cycle(q0, v0, 0.0)
@@ -468,8 +468,8 @@ class Controller(ABC):
             st = self._kin_state = RobotState(self.robot, dynamics=False)
             self._kin_cycle = -1
         if self._kin_cycle != self.cycles:
-            q, dq, t = self._cycle_input
-            st.update(q, dq, t, check=False)
+            c = self._cycle.c  # the compiled cycle's input, as the core checked and kept it
+            st.update(c.q_in, c.v_in, self._cycle_t, check=False)
             self._kin_cycle = self.cycles
         return st
 
@@ -607,7 +607,7 @@ class Controller(ABC):
             stack._clock = t  # the stack's clock: no transition may start before it
         res: ControlResult | None = None
         if self._cycle is not None:  # checks q and dq itself
-            self._cycle_input = (q.copy(), dq.copy(), t)  # for cycle_state()
+            self._cycle_t = t  # for cycle_state() (the core keeps q and dq)
             res = self._compiled(q, dq, t)
             # None: a non-finite state or torque, a non-PD M: the Python path diagnoses it
         self._last_compiled = res is not None

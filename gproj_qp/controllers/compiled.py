@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..tasks.base import CHANGES as _CHANGES
 from ..tasks.com_task import CoMTask
 from ..tasks.orientation_task import OrientationTask
 from ..tasks.pose_task import PoseTask
@@ -125,6 +126,7 @@ class CoreCycle:
         self.accel = options.mode == 2
         nt = len(self.tasks)
         self._revs: list[int] = [-1] * nt  # each task's revision when it was handed to the core
+        self._seen = -1  # tasks.base.CHANGES when every task was last checked
         self._has_target = [not isinstance(t, OrientationTask) for t in self.tasks]
         self._has_rotation = [isinstance(t, (OrientationTask, PoseTask)) for t in self.tasks]
         self._moving = [False] * nt
@@ -162,13 +164,20 @@ class CoreCycle:
         self._revs[i] = task._rev
         self._moving_tasks = [(k, t.target) for k, t in enumerate(self.tasks) if self._moving[k]]
 
-    def prepare(self, t: float) -> None:
-        """The Python part of a cycle: replaced gains or targets (every setter of a task bumps
-        its revision), moving targets sampled at ``t``."""
+    def _rebind(self) -> None:
+        """Hand the core every task whose gains or target were replaced since it last saw it."""
+        seen = _CHANGES[0]
         revs = self._revs
         for i, task in enumerate(self.tasks):
             if task._rev != revs[i]:
-                self._bind_task(i, task)
+                self._bind_task(i, task)  # may raise (a GainError): then checked again next cycle
+        self._seen = seen
+
+    def prepare(self, t: float) -> None:
+        """The Python part of a cycle: replaced gains or targets (every setter of a task bumps
+        its revision and the count of changes), moving targets sampled at ``t``."""
+        if _CHANGES[0] != self._seen:
+            self._rebind()
         c = self.c
         for i, target in self._moving_tasks:
             p, v, a = target.sample(t)
@@ -177,10 +186,8 @@ class CoreCycle:
     def run(self, q: np.ndarray, dq: np.ndarray, t: float, alpha: np.ndarray, *contacts: np.ndarray) -> int:
         """One cycle: :meth:`prepare`, then the core's step (its outcome code); a floating
         base's also takes the contacts' activations and which of them are being engaged."""
-        revs = self._revs
-        for i, task in enumerate(self.tasks):  # prepare(t), inlined: this is the per-cycle path
-            if task._rev != revs[i]:
-                self._bind_task(i, task)
+        if _CHANGES[0] != self._seen:  # prepare(t), inlined: this is the per-cycle path
+            self._rebind()
         c = self.c
         for i, target in self._moving_tasks:
             p, v, a = target.sample(t)

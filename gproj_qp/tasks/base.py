@@ -30,6 +30,10 @@ if TYPE_CHECKING:
 
 __all__ = ["Gain", "Task", "TaskTerms"]
 
+#: How many times any task's gains or target were replaced (one list cell, read by the
+#: compiled cycle: while it is unchanged no task needs looking at).
+CHANGES = [0]
+
 
 @dataclass
 class TaskTerms:
@@ -159,7 +163,7 @@ class Task(ABC):
             raise InputError(f"a task name must be a non-empty string, got {name!r}")
         self.name = name
         self.dim = int(dim)
-        self._rev = 0  #: bumped by every setter (gains, targets): the compiled cycle notices it
+        self._rev = 0  #: bumped by every setter (gains, targets, see _touch): the compiled cycle notices it
         self._auto_pending: tuple[float | None, float] | None = None
         if gains is not None:
             if gains != "auto":
@@ -220,7 +224,7 @@ class Task(ABC):
 
     @kp.setter
     def kp(self, value: Any) -> None:
-        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
+        self._touch()
         self._kp = Gain(value, self.dim, f"task {self.name!r}: kp", definite=True)
 
     @property
@@ -230,7 +234,7 @@ class Task(ABC):
 
     @kd.setter
     def kd(self, value: Any) -> None:
-        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
+        self._touch()
         self._kd = Gain(value, self.dim, f"task {self.name!r}: kd", definite=False)
 
     @property
@@ -240,7 +244,7 @@ class Task(ABC):
 
     @accel_kp.setter
     def accel_kp(self, value: Any) -> None:
-        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
+        self._touch()
         self._accel_kp = (
             None if value is None else Gain(value, self.dim, f"task {self.name!r}: accel_kp", definite=True)
         )
@@ -252,7 +256,7 @@ class Task(ABC):
 
     @accel_kd.setter
     def accel_kd(self, value: Any) -> None:
-        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
+        self._touch()
         self._accel_kd = (
             None if value is None else Gain(value, self.dim, f"task {self.name!r}: accel_kd", definite=False)
         )
@@ -264,13 +268,19 @@ class Task(ABC):
 
     @wrench_feedforward.setter
     def wrench_feedforward(self, value: Any) -> None:
-        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
+        self._touch()
         if value is None:
             self._wrench_feedforward = None
             return
         from ..validation import as_vector
 
         self._wrench_feedforward = readonly(as_vector(value, self.dim, f"task {self.name!r}: wrench_feedforward"))
+
+    def _touch(self) -> None:
+        """Note that a gain or the target is being replaced (every setter calls it): the
+        compiled cycle hands this task to the core again before its next step."""
+        self._rev = getattr(self, "_rev", 0) + 1
+        CHANGES[0] += 1
 
     @abstractmethod
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:

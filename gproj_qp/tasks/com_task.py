@@ -47,7 +47,7 @@ class CoMTask(Task):
 
     @target.setter
     def target(self, value: Any) -> None:
-        self._rev = getattr(self, "_rev", 0) + 1
+        self._touch()
         self._target = as_trajectory(value, 3, f"task {self.name!r}: target")
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:

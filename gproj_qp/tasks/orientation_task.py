@@ -58,7 +58,7 @@ class OrientationTask(Task):
 
     @target_rotation.setter
     def target_rotation(self, value: Any) -> None:
-        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
+        self._touch()
         self._target_rotation = readonly(as_rotation(value, f"task {self.name!r}: target"))
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:

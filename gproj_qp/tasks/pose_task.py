@@ -44,7 +44,7 @@ class PoseTask(Task):
 
     @target.setter
     def target(self, value: Any) -> None:
-        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
+        self._touch()
         self._target = as_trajectory(value, 3, f"task {self.name!r}: position")
 
     @property
@@ -54,7 +54,7 @@ class PoseTask(Task):
 
     @target_rotation.setter
     def target_rotation(self, value: Any) -> None:
-        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
+        self._touch()
         self._target_rotation = readonly(as_rotation(value, f"task {self.name!r}: rotation"))
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:

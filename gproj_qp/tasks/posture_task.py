@@ -70,7 +70,7 @@ class PostureTask(Task):
 
     @target.setter
     def target(self, value: Any) -> None:
-        self._rev = getattr(self, "_rev", 0) + 1  # noticed by the compiled cycle
+        self._touch()
         self._target = as_trajectory(value, self.dim, f"task {self.name!r}: target")
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:

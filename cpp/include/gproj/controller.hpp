@@ -127,6 +127,9 @@ class Controller {
   const std::vector<double>& projectors() const { return P_; }
   // the stacked task Jacobian of the last step (m x nv)
   const RowMat& jacobian() const { return J_; }
+  // the last step's measured q and v (once checked finite)
+  const Vec& q_in() const;
+  const Vec& v_in() const;
   // the QP of the last solve: H (nx x nx), g, C (n_in x nx), l, u
   const Mat& qp_H() const { return H_; }
   const Vec& qp_g() const { return gq_; }

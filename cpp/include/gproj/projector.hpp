@@ -46,6 +46,8 @@ class ProjectorKernel {
 
   // N_j = I - Pi(rows of block j), hard rank decision at rtol (no band): nt x n x n.
   void block_nullspaces(const double* J, double* N);
+  // N_b (n x n) of block b alone.
+  void block_nullspace(const double* J, int b, double* N);
 
   // Singular values S (m) and unit right singular vectors V (m x n) of each block's rows,
   // in task units (not normalised); a dependent row gets S = 0 and a zero vector.

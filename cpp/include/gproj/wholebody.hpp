@@ -12,6 +12,7 @@
 // the base in Pinocchio's convention, task terms in task units.
 #pragma once
 
+#include <array>
 #include <memory>
 #include <string>
 #include <vector>
@@ -68,10 +69,15 @@ class WholeBody {
   int iterations = 0, solves = 0, ends = 0, n_active = 0;
   bool polished = false, solved_by_active_set = false;
   double solve_time = 0.0, cycle_time = 0.0;
+  // where the last step's time went [s]: model terms; task and contact terms; projectors;
+  // the command (task blocks, each end's QP assembly, the blend); the QP solves
+  std::array<double, 5> stage_times{};
   std::string status, message;
 
   const RowMat& jacobian() const { return J_; }  // the tasks' stacked Jacobian (m x nv)
   const std::vector<double>& projectors() const { return P_; }  // the main end's task projectors, nt x nv x nv
+  const Vec& q_in() const;  // the last step's measured q and v (once checked finite)
+  const Vec& v_in() const;
   // the QP of the last solve: H, g, A, b, C, l, u
   const Mat& qp_H() const;
   const Vec& qp_g() const;
