@@ -329,6 +329,31 @@ def test_compiled_stack_projectors_equal_the_numpy_path(seed, n, nt, band):
     np.testing.assert_allclose(fast.compute(J, A), slow.compute(J, A), atol=1e-12)
 
 
+@pytest.mark.parametrize("sigma", [0.0, 1e-13, 5e-4, 9.99e-4, 1.001e-3, 0.5])
+def test_compiled_nested_sets_share_one_factorisation_and_match_numpy(sigma):
+    """A strict hierarchy's row sets are nested (4 tasks: 3, 2, 2 and 1 rows on 11
+    columns): the kernel factorises their chain once, its pivots within each task's rows,
+    and proves each set apart. The second task's last row lies at sigma from the first's
+    span (exactly in it, at rounding, inside, at and past the band): the sets from there on
+    go to the per-set path or keep the rows that count; every projector is numpy's."""
+    rng = np.random.default_rng(11)
+    n = 11
+    top = rng.normal(size=(3, n))
+    extra = rng.normal(size=(1, n))
+    extra -= extra @ np.linalg.pinv(top) @ top  # orthogonal to the first task's rows
+    extra /= np.linalg.norm(extra)
+    second = np.vstack([rng.normal(size=(1, n)), rng.normal(size=(1, 3)) @ top + sigma * extra])
+    J = np.vstack([top, second, rng.normal(size=(3, n))])
+    sizes = [3, 2, 2, 1]
+    alpha = np.tril(np.ones((4, 4)), -1)  # 0 > 1 > 2 > 3
+    require_core()
+    for band in (0.0, 1e-3):
+        fast = StackProjector(sizes, n, singular_band=band)
+        assert fast.backend == "native"
+        slow = StackProjector(sizes, n, singular_band=band, backend="numpy")
+        np.testing.assert_allclose(fast.compute(J, alpha), slow.compute(J, alpha), atol=1e-12)
+
+
 @pytest.mark.parametrize("sigma", [5e-4, 9.99e-4, 1.001e-3, 2e-3, 0.5])
 def test_compiled_tall_sets_match_numpy_around_the_singular_band(sigma):
     """A tall row set (the 10 rows of two blocks, 7 columns) whose smallest singular value

@@ -10,6 +10,7 @@
 #include "gproj/projector.hpp"
 
 #include <algorithm>
+#include <bitset>
 #include <cmath>
 #include <cstring>
 #include <stdexcept>
@@ -186,6 +187,139 @@ bool lq_projector(double* R, int k, int n, double thr, double drop, double* work
   return true;
 }
 
+// Nested row sets S_0 c S_1 c ... c S_(L-1) at once: R (k x n) holds the rows of S_0, then
+// those S_1 adds, and so on (group l ends at row gend[l]). One pivoted LQ factorisation as in
+// lq_projector, its pivots chosen within each group in turn, so that the first r_l rows of Q
+// span S_l: Pi_l = Q_(0:r_l)^T Q_(0:r_l), each the previous plus its group's rows. A group's
+// rows whose remaining norms are at or below drop lie in the span of the earlier ones and are
+// dropped; T's leading r_l block is S_l's triangular factor and the Frobenius bound of its
+// inverse (which only grows with l) proves S_l's singular values past thr. proven[l] = 1
+// and Pis[l] (n x n) written for every set proven so; a set of n independent rows gets
+// exactly I (and proven[l] = 2). work: 2 k n + k^2 + 3 k doubles.
+void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, double thr, double drop, double* work,
+                          double* Pis, char* proven) {
+  using Seg = Eigen::Map<Eigen::VectorXd>;
+  using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  double* E = work;
+  double* U = E + (size_t)k * n;
+  double* v0 = U + (size_t)k * k;
+  double* beta = v0 + k;
+  double* col = beta + k;
+  int rl[64];
+  int r = 0, kk = k, ge = 0;  // rows placed; rows left in R; end of the current group in R
+  for (int l = 0; l < L; ++l) {
+    ge += gend[l] - (l ? gend[l - 1] : 0);
+    while (r < ge) {
+      int best = r;
+      double bn = -1.0;
+      for (int j = r; j < ge && r < n; ++j) {
+        const double nj = Seg(R + (size_t)j * n + r, n - r).squaredNorm();
+        if (nj > bn) {
+          bn = nj;
+          best = j;
+        }
+      }
+      if (r >= n || bn <= drop * drop) {  // the group's other rows lie in the span so far
+        const int gone = ge - r;
+        if (kk > ge) std::memmove(R + (size_t)r * n, R + (size_t)ge * n, sizeof(double) * (size_t)(kk - ge) * n);
+        kk -= gone;
+        ge = r;
+        break;
+      }
+      if (best != r) Seg(R + (size_t)r * n, n).swap(Seg(R + (size_t)best * n, n));
+      double* ri = R + (size_t)r * n;
+      const double x0 = ri[r];
+      const double nx = std::sqrt(bn);
+      const double alpha = x0 >= 0.0 ? -nx : nx;
+      v0[r] = x0 - alpha;
+      const double vtv = v0[r] * v0[r] + (bn - x0 * x0);
+      beta[r] = vtv > 0.0 ? 2.0 / vtv : 0.0;
+      ri[r] = alpha;
+      if (beta[r] != 0.0) {
+        const int len = n - r - 1;
+        const Seg vt(ri + r + 1, len);
+        for (int j = r + 1; j < kk; ++j) {
+          double* rj = R + (size_t)j * n;
+          Seg rt(rj + r + 1, len);
+          const double sd = beta[r] * (v0[r] * rj[r] + vt.dot(rt));
+          rj[r] -= sd * v0[r];
+          rt -= sd * vt;
+        }
+      }
+      ++r;
+    }
+    rl[l] = r;
+  }
+  for (int l = 0; l < L; ++l) proven[l] = 0;
+  if (r == 0) return;
+  // U = T^T (upper triangular, r x r); the columns of U^-1 in turn: the bound of each prefix
+  for (int i = 0; i < r; ++i)
+    for (int j = 0; j < r; ++j) U[(size_t)i * r + j] = j >= i ? R[(size_t)j * n + i] : 0.0;
+  const double limit = thr > 0.0 ? 1.0 / (thr * thr) : 0.0;
+  double fro = 0.0;
+  bool ok = thr > 0.0;
+  int l = 0;
+  while (l < L && rl[l] == 0) ++l;  // an empty set: not proven (the caller's sweeps decide)
+  for (int j = 0; j < r && ok; ++j) {
+    for (int i = j; i >= 0; --i) {
+      double sm = (i == j) ? 1.0 : 0.0;
+      for (int c = i + 1; c <= j; ++c) sm -= U[(size_t)i * r + c] * col[c];
+      const double d = U[(size_t)i * r + i];
+      if (d == 0.0) {
+        ok = false;
+        break;
+      }
+      col[i] = sm / d;
+      fro += col[i] * col[i];
+    }
+    if (!ok || !(fro < limit)) {
+      ok = false;
+      break;
+    }
+    while (l < L && rl[l] == j + 1) proven[l++] = 1;
+  }
+  int last = 0;
+  for (int x = 0; x < L; ++x)
+    if (proven[x]) last = rl[x];
+  if (last == 0) return;
+  // Q = [I 0] H_(r-1) ... H_0, its first `last` rows (the rows below are not needed)
+  std::memset(E, 0, sizeof(double) * (size_t)last * n);
+  for (int a = 0; a < last; ++a) E[(size_t)a * n + a] = 1.0;
+  for (int i = r - 1; i >= 0; --i) {
+    if (beta[i] == 0.0) continue;
+    const int len = n - i - 1;
+    const Seg vt(R + (size_t)i * n + i + 1, len);
+    for (int a = i; a < last; ++a) {  // e_a^T H_j = e_a^T for j > a: row a is untouched until H_a
+      double* ea = E + (size_t)a * n;
+      Seg et(ea + i + 1, len);
+      const double sd = ea[i] * v0[i] + et.dot(vt);
+      if (sd == 0.0) continue;
+      ea[i] -= beta[i] * sd * v0[i];
+      et -= (beta[i] * sd) * vt;
+    }
+  }
+  int prev = 0;
+  double* Pprev = nullptr;
+  for (int x = 0; x < L; ++x) {
+    if (!proven[x]) continue;
+    Eigen::Map<RowMat> Pi(Pis + (size_t)x * n * n, n, n);
+    if (rl[x] == n) {
+      Pi.setIdentity();
+      proven[x] = 2;
+    } else {
+      const Eigen::Map<const RowMat> Qb(E + (size_t)prev * n, rl[x] - prev, n);
+      if (Pprev) {
+        Pi = Eigen::Map<const RowMat>(Pprev, n, n);
+        Pi.noalias() += Qb.transpose() * Qb;
+      } else {
+        Pi.noalias() = Qb.transpose() * Qb;
+      }
+    }
+    prev = rl[x];
+    Pprev = Pis + (size_t)x * n * n;
+  }
+}
+
 void normalise_block(const double* J, double* Jn, int r0, int r1, int n, double zero_tol, double band, double* phi) {
   double top = 0.0;
   for (int r = r0; r < r1; ++r) top = std::max(top, std::sqrt(dot(J + (size_t)r * n, J + (size_t)r * n, n)));
@@ -285,7 +419,7 @@ ProjectorKernel::ProjectorKernel(const std::vector<int>& block_sizes, int n, dou
   }
   const int kmax = std::max(m_, n_);
   Jn_.resize((size_t)m_ * n_);
-  R_.resize((size_t)3 * kmax * n_ + (size_t)kmax * kmax + 2 * (size_t)kmax);
+  R_.resize((size_t)3 * kmax * n_ + (size_t)kmax * kmax + 3 * (size_t)kmax);
   Pi_.resize((size_t)n_ * n_);
   phi_.resize(m_);
   wrow_.resize(m_);
@@ -295,6 +429,13 @@ ProjectorKernel::ProjectorKernel(const std::vector<int>& block_sizes, int n, dou
   owner_.resize((size_t)nt_ * nt_);
   masks_.resize((size_t)nt_ * nt_);
   full_.resize((size_t)nt_ * nt_);
+  uniq_.resize((size_t)nt_ * nt_);
+  chained_.resize((size_t)nt_ * nt_);
+  chain_.resize((size_t)nt_ * nt_);
+  gend_.resize((size_t)nt_ * nt_);
+  proven_.resize((size_t)nt_ * nt_);
+  chainP_.resize((size_t)(nt_ + 1) * n_ * n_);
+
   coefs_.resize((size_t)nt_ * nt_);
 }
 
@@ -344,8 +485,82 @@ void ProjectorKernel::stack_projectors(const double* J, const double* alpha, dou
     }
   }
   if (nent == 0) return;
-  double* Pi = Pi_.data();
+  // the distinct sets, by size; chains of nested ones (a strict hierarchy's sets are one
+  // chain) share one factorisation (nested_lq_projectors), the sets it does not prove are
+  // projected alone
+  int nu = 0;
+  for (int e = 0; e < nent; ++e) {
+    bool seen = false;
+    for (int x = 0; x < nu && !seen; ++x) seen = uniq_[x] == masks_[e];
+    if (!seen) uniq_[nu++] = masks_[e];
+  }
+  std::sort(uniq_.begin(), uniq_.begin() + nu, [](unsigned long long a, unsigned long long b) {
+    const size_t pa = std::bitset<64>(a).count(), pb = std::bitset<64>(b).count();
+    return pa != pb ? pa < pb : a < b;
+  });
+  for (int x = 0; x < nu; ++x) {  // a set of n rows or more is left to the path below (and its
+    int k = 0;                      // superset shortcut), which proves Pi = I at less cost
+    for (int j = 0; j < nt; ++j)
+      if (uniq_[x] & (1ULL << j)) k += block_start_[j + 1] - block_start_[j];
+    chained_[x] = k >= n;
+  }
   int nfull = 0;  // the sets proven to span everything (Pi = I), in full_[0..nfull)
+  const double thr = band_ > rtol_ ? band_ : rtol_;
+  for (int x = 0; x < nu; ++x) {
+    if (chained_[x]) continue;
+    int len = 0;
+    unsigned long long last = 0ULL;
+    for (int y = x; y < nu; ++y) {
+      if (chained_[y] || (y > x && ((last & ~uniq_[y]) != 0ULL || last == uniq_[y]))) continue;
+      chain_[len++] = y;
+      chained_[y] = 1;
+      last = uniq_[y];
+    }
+    if (len < 2) continue;  // a set alone: below
+    int k = 0;
+    unsigned long long have = 0ULL;
+    for (int c = 0; c < len; ++c) {  // the rows each set adds, in turn (zero rows left out)
+      const unsigned long long add = uniq_[chain_[c]] & ~have;
+      for (int j = 0; j < nt; ++j)
+        if (add & (1ULL << j))
+          for (int r = block_start_[j]; r < block_start_[j + 1]; ++r) rows_[k++] = r;
+      have |= add;
+      gend_[c] = k;
+    }
+    int kk = 0;
+    {  // the zero rows out, the group ends moved with them
+      int g = 0, src = 0;
+      for (int c = 0; c < len; ++c) {
+        for (; src < gend_[c]; ++src) {
+          const double* row = Jn_.data() + (size_t)rows_[src] * n;
+          if (dot(row, row, n) == 0.0) continue;
+          std::memcpy(R_.data() + (size_t)kk * n, row, sizeof(double) * (size_t)n);
+          ++kk;
+        }
+        gend_[g++] = kk;
+      }
+    }
+    double* work = R_.data() + (size_t)kk * n;
+    nested_lq_projectors(R_.data(), kk, n, gend_.data(), len, thr, 1e-3 * rtol_, work, chainP_.data(), proven_.data());
+    for (int c = 0; c < len; ++c) {  // the proven sets' projectors to their owners
+      if (!proven_[c]) continue;
+      const unsigned long long mk = uniq_[chain_[c]];
+      const double* Pc = chainP_.data() + (size_t)c * n * n;
+      if (proven_[c] == 2) full_[nfull++] = mk;
+      for (int f = 0; f < nent; ++f) {
+        if (masks_[f] != mk) continue;
+        double* Pk = P + (size_t)owner_[f] * n * n;
+        const double cf = coefs_[f];
+        if (proven_[c] == 2) {
+          for (int a = 0; a < n; ++a) Pk[(size_t)a * n + a] -= cf;
+        } else {
+          for (size_t q = 0; q < (size_t)n * n; ++q) Pk[q] -= cf * Pc[q];
+        }
+        masks_[f] = 0ULL;
+      }
+    }
+  }
+  double* Pi = Pi_.data();
   for (int e = 0; e < nent; ++e) {
     if (masks_[e] == 0ULL) continue;  // already projected with an equal set
     const unsigned long long mk = masks_[e];

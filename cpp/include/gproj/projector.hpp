@@ -66,7 +66,10 @@ class ProjectorKernel {
   void row_projectors(const double* alpha, double* P);
   std::vector<double> Jn_, R_, Pi_, nrm_, phi_, wrow_;
   std::vector<int> rows_, order_, owner_;
-  std::vector<unsigned long long> masks_, full_;
+  std::vector<unsigned long long> masks_, full_, uniq_;
+  std::vector<char> chained_, proven_;
+  std::vector<int> chain_, gend_;
+  std::vector<double> chainP_;
   std::vector<double> coefs_;
 };
 
