@@ -309,7 +309,12 @@ def compiled_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray,
     input checks and the result."""
     clock = time.perf_counter
     cyc, stack = ctrl._cycle, ctrl.stack
-    names = ("priority schedule alpha(t)", "Python: targets, gains", "C++ core: model+tasks+P+command")
+    names = (
+        "priority schedule alpha(t)",
+        "Python: targets, gains",
+        *(f"C++ core: {n}" for n in CORE_STAGES),
+        "the call into the core (arguments)",
+    )
     us = np.empty((len(states), len(names)))
     full = _time_cycles(ctrl.compute, states)
     for k, (q, dq, t) in enumerate(states):
@@ -320,13 +325,20 @@ def compiled_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray,
         t2 = clock()
         cyc.kernel(q, dq, alpha)
         t3 = clock()
-        us[k] = (t1 - t0, t2 - t1, t3 - t2)
+        core = cyc.c.stage_times  # measured inside the step [s]
+        us[k, :2] = (t1 - t0, t2 - t1)
+        us[k, 2:-1] = core
+        us[k, -1] = max(0.0, (t3 - t2) - float(core.sum()))
     us *= 1e6
     med = np.median(us, axis=0)
     out = [{"stage": n, "median_us": float(m)} for n, m in zip(names, med)]
     out.append({"stage": "Python: checks, result", "median_us": max(0.0, float(np.median(full) - med.sum()))})
     out.append({"stage": "full cycle", "median_us": float(np.median(full))})
     return out
+
+
+#: The compiled cycle's stages, as the core times them (``stage_times``).
+CORE_STAGES = ("model terms", "task terms", "projectors", "command, QP assembly", "QP solve")
 
 
 #: The humanoid cycle's target (issue "The compiled core"): median [us], G1, QP solved.
@@ -371,6 +383,7 @@ def humanoid_rows(cycles: int = 1000) -> list[dict[str, Any]]:
             continue
         solve = np.empty(len(states))
         total = np.empty(len(states))
+        stages = np.zeros((len(states), len(CORE_STAGES) + 1))  # the core's stages, and its whole step
         failed = 0
         in_switch = np.zeros(len(states), dtype=bool)
         for k, (q, dq, t) in enumerate(states):
@@ -378,6 +391,9 @@ def humanoid_rows(cycles: int = 1000) -> list[dict[str, Any]]:
             res = c.compute(q, dq, t)
             total[k] = time.perf_counter() - t0
             solve[k] = res.solve_time
+            if compiled and c._last_compiled:
+                stages[k, :-1] = c._cycle.c.stage_times
+                stages[k, -1] = c._cycle.c.cycle_time
             failed += bool(res.fallback)
             act = res.activation
             in_switch[k] = act is not None and bool(np.any((act > 0.0) & (act < 1.0)))
@@ -402,6 +418,12 @@ def humanoid_rows(cycles: int = 1000) -> list[dict[str, Any]]:
                 "formulation": form,
             }
         )
+        if compiled:  # where the compiled cycle's time goes, the core's own timers (medians)
+            med = np.median(stages * 1e6, axis=0)
+            out[-1]["stages_us"] = {n: float(v) for n, v in zip(CORE_STAGES, med[:-1])}
+            out[-1]["stages_us"]["outside the core (Python, the call)"] = float(
+                np.median((total - stages[:, -1]) * 1e6)
+            )
     fast: dict[str, float] = {str(r["formulation"]): float(r["cycle"]["median_us"]) for r in out if r["compiled"]}  # type: ignore[index]
     for r in out:  # the reference's median against the compiled one, the same states, side by side
         if not r["compiled"] and r["formulation"] in fast:
@@ -602,6 +624,9 @@ def format_table(record: dict[str, Any]) -> str:
                     f"  {'  of which: cycles of a contact switch':<46} {w['median_us']:>10.0f} / {w['p99_us']:<10.0f} "
                     f"({r['switch_cycles']} cycles; the blend solves the QP at both ends)"
                 )
+            if r.get("stages_us"):
+                parts = ", ".join(f"{k} {v:.0f}" for k, v in r["stages_us"].items())
+                lines.append(f"    where its time goes, medians [us]: {parts}")
         lines.append("")
     lines += [
         f"{'per control cycle (LWR paper stack: posture 7 + ee 3 + elbow 3)':<58} "

@@ -129,14 +129,19 @@ def test_compiled_breakdown_times_the_real_kernel(record):
     res = ctrl.compute(q, dq, 2.0)
     stages = bench.compiled_breakdown(ctrl, [(q, dq, 2.0)])
     by = {s["stage"]: s["median_us"] for s in stages}
+    core_stages = [f"C++ core: {n}" for n in bench.CORE_STAGES]
     assert set(by) == {
         "priority schedule alpha(t)",
         "Python: targets, gains",
-        "C++ core: model+tasks+P+command",
+        *core_stages,
+        "the call into the core (arguments)",
         "Python: checks, result",
         "full cycle",
     }
     np.testing.assert_array_equal(ctrl._cycle.tau, res.tau)  # what the timed kernel computed
+    # the core's own timers: every stage the analytical cycle runs took time, it solves no QP
+    assert all(by[n] > 0.0 for n in core_stages[:4]) and by["C++ core: QP solve"] == 0.0
+    assert sum(by[n] for n in core_stages) <= by["full cycle"]
     assert set(record["compiled_breakdown"]) <= {"analytical", "qp/wrench (proxqp)", "qp/dynamics (proxqp)"}
     assert "compiled cycle, where the time goes" in bench.format_table(record)
 
@@ -151,6 +156,10 @@ def test_the_humanoid_cycle_is_timed_with_its_solve(record):
     for r in rows:
         assert r["cycles"] >= 100 and r["failed_cycles"] == 0 and r["qp_variables"] > 50
         assert 0.0 < r["solve"]["median_us"] < r["cycle"]["median_us"] <= r["cycle"]["p99_us"]
+        if r["compiled"]:  # where the compiled cycle's time goes, by the core's own timers
+            st = r["stages_us"]
+            assert list(st)[:5] == list(bench.CORE_STAGES) and all(v > 0.0 for v in st.values())
+            assert sum(st.values()) <= 1.5 * r["cycle"]["median_us"]  # medians of parts: not additive exactly
     assert "humanoid's whole-body cycle" in bench.format_table(record)
 
 

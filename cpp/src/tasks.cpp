@@ -129,11 +129,13 @@ int TaskSet::compute(const Model& model, Data& data, Data& com_data, const Vec& 
     } else if (t.type == kCom) {
       // gproj_qp/state.py: com (jacobianCenterOfMass) and com_drift (centerOfMass at ddq = 0)
       if (!com_done) {
-        if (accel) {
+        if (accel) {  // its forward pass (q, v, a = 0) leaves the placements the Jacobian needs
           pinocchio::centerOfMass(model, com_data, q, v, Vec::Zero(n), false);
           com_a = com_data.acom[0];
+          pinocchio::jacobianCenterOfMass(model, com_data, false);
+        } else {
+          pinocchio::jacobianCenterOfMass(model, com_data, q, false);
         }
-        pinocchio::jacobianCenterOfMass(model, com_data, q, false);
         com = com_data.com[0];
         com_v.noalias() = com_data.Jcom * v;
         com_done = true;
