@@ -224,8 +224,8 @@ class Task(ABC):
 
     @kp.setter
     def kp(self, value: Any) -> None:
-        self._touch()
         self._kp = Gain(value, self.dim, f"task {self.name!r}: kp", definite=True)
+        self._touch()
 
     @property
     def kd(self) -> Gain:
@@ -234,8 +234,8 @@ class Task(ABC):
 
     @kd.setter
     def kd(self, value: Any) -> None:
-        self._touch()
         self._kd = Gain(value, self.dim, f"task {self.name!r}: kd", definite=False)
+        self._touch()
 
     @property
     def accel_kp(self) -> Gain | None:
@@ -244,10 +244,10 @@ class Task(ABC):
 
     @accel_kp.setter
     def accel_kp(self, value: Any) -> None:
-        self._touch()
         self._accel_kp = (
             None if value is None else Gain(value, self.dim, f"task {self.name!r}: accel_kp", definite=True)
         )
+        self._touch()
 
     @property
     def accel_kd(self) -> Gain | None:
@@ -256,10 +256,10 @@ class Task(ABC):
 
     @accel_kd.setter
     def accel_kd(self, value: Any) -> None:
-        self._touch()
         self._accel_kd = (
             None if value is None else Gain(value, self.dim, f"task {self.name!r}: accel_kd", definite=False)
         )
+        self._touch()
 
     @property
     def wrench_feedforward(self) -> np.ndarray | None:
@@ -268,17 +268,19 @@ class Task(ABC):
 
     @wrench_feedforward.setter
     def wrench_feedforward(self, value: Any) -> None:
-        self._touch()
         if value is None:
             self._wrench_feedforward = None
-            return
-        from ..validation import as_vector
+        else:
+            from ..validation import as_vector
 
-        self._wrench_feedforward = readonly(as_vector(value, self.dim, f"task {self.name!r}: wrench_feedforward"))
+            self._wrench_feedforward = readonly(as_vector(value, self.dim, f"task {self.name!r}: wrench_feedforward"))
+        self._touch()
 
     def _touch(self) -> None:
-        """Note that a gain or the target is being replaced (every setter calls it): the
-        compiled cycle hands this task to the core again before its next step."""
+        """Note that a gain or the target was replaced (every setter calls it, once the new
+        value is in place: a cycle running in between, from another thread, sees the old
+        value and then this change): the compiled cycle hands this task to the core again
+        before its next step."""
         self._rev = getattr(self, "_rev", 0) + 1
         CHANGES[0] += 1
 

@@ -47,8 +47,8 @@ class CoMTask(Task):
 
     @target.setter
     def target(self, value: Any) -> None:
-        self._touch()
         self._target = as_trajectory(value, 3, f"task {self.name!r}: target")
+        self._touch()
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
         cd, vd, ad = self.target.sample(t)

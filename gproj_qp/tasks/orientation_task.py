@@ -58,8 +58,8 @@ class OrientationTask(Task):
 
     @target_rotation.setter
     def target_rotation(self, value: Any) -> None:
-        self._touch()
         self._target_rotation = readonly(as_rotation(value, f"task {self.name!r}: target"))
+        self._touch()
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
         fid = self.frame_id

@@ -44,8 +44,8 @@ class PoseTask(Task):
 
     @target.setter
     def target(self, value: Any) -> None:
-        self._touch()
         self._target = as_trajectory(value, 3, f"task {self.name!r}: position")
+        self._touch()
 
     @property
     def target_rotation(self) -> np.ndarray:
@@ -54,8 +54,8 @@ class PoseTask(Task):
 
     @target_rotation.setter
     def target_rotation(self, value: Any) -> None:
-        self._touch()
         self._target_rotation = readonly(as_rotation(value, f"task {self.name!r}: rotation"))
+        self._touch()
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
         pd, vd, ad = self.target.sample(t)

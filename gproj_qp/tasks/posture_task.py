@@ -70,8 +70,8 @@ class PostureTask(Task):
 
     @target.setter
     def target(self, value: Any) -> None:
-        self._touch()
         self._target = as_trajectory(value, self.dim, f"task {self.name!r}: target")
+        self._touch()
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
         qd, vd, ad = self.target.sample(t)
