@@ -420,10 +420,9 @@ def humanoid_rows(cycles: int = 1000) -> list[dict[str, Any]]:
         )
         if compiled:  # where the compiled cycle's time goes, the core's own timers (medians)
             med = np.median(stages * 1e6, axis=0)
-            out[-1]["stages_us"] = {n: float(v) for n, v in zip(CORE_STAGES, med[:-1])}
-            out[-1]["stages_us"]["outside the core (Python, the call)"] = float(
-                np.median((total - stages[:, -1]) * 1e6)
-            )
+            parts = {n: float(v) for n, v in zip(CORE_STAGES, med[:-1])}
+            parts["outside the core (Python, the call)"] = float(np.median((total - stages[:, -1]) * 1e6))
+            out[-1]["stages_us"] = parts
     fast: dict[str, float] = {str(r["formulation"]): float(r["cycle"]["median_us"]) for r in out if r["compiled"]}  # type: ignore[index]
     for r in out:  # the reference's median against the compiled one, the same states, side by side
         if not r["compiled"] and r["formulation"] in fast:
