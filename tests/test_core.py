@@ -241,6 +241,32 @@ def test_compiled_cycle_serves_a_branched_robot():
             _assert_same(fast.compute(q, dq, float(t)), ref.compute(q, dq, float(t)))
 
 
+def test_cycle_state_is_the_compiled_cycles_own_input():
+    """After a compiled cycle, cycle_state() is the model at the state the core measured
+    (it keeps its own copy): a caller reusing its q and dq buffers in place changes
+    nothing; on a floating base too (the centre of mass the simulation logs reads it)."""
+    require_core()
+    for name in ("icra2015-static", "g1-foot-switch"):
+        sc = load_scenario(name)
+        ctrl = sc.controller("qp", formulation="dynamics", solver_budget=None)
+        assert ctrl.compiled_cycle, ctrl.compiled_cycle_reason
+        robot = sc.robot
+        q = np.array(robot.q0, dtype=float)
+        dq = np.full(robot.nv, 0.05)
+        if robot.nq == robot.nv:
+            q += 0.1
+        res = ctrl.compute(q, dq, 0.5)
+        assert not res.fallback and ctrl._last_compiled
+        q_meas, dq_meas = q.copy(), dq.copy()
+        q[:] = 0.0  # the caller's buffers, reused before it reads the state
+        dq[:] = 1.0
+        st = ctrl.cycle_state()
+        np.testing.assert_array_equal(st.q, q_meas)
+        np.testing.assert_array_equal(st.dq, dq_meas)
+        ref = robot.state(q_meas, dq_meas)
+        np.testing.assert_allclose(st.com()[0], ref.com()[0], atol=1e-12)
+
+
 def test_compiled_cycle_sees_gains_and_targets_replaced_on_the_tasks(robot):
     require_core()
     stack = g.TaskStack(
