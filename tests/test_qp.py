@@ -200,7 +200,10 @@ def _oracle_dynamics(ctrl, q, dq, t):
     lo, hi = ctrl.joint_bounds.acceleration_bounds(q, dq)
     opti.subject_to(opti.bounded(lo, ddq + slack, hi))
     opti.minimize(cost + ctrl.slack_weight * hmax * ca.sumsqr(slack))
-    opti.solver("qpoases", {"printLevel": "none", "error_on_fail": True})
+    # the equations of motion and ddq = sum P_i ddq_i declared as equalities: as pairs of
+    # bounds qpOASES failed ("conic process failed") on an instance whose projectors moved
+    # by 1.7e-15 with the kernel's factorisation order
+    opti.solver("qpoases", {"printLevel": "none", "error_on_fail": True, "enableEqualities": True})
     sol = opti.solve()
     return np.array(sol.value(tau)).ravel()
 
