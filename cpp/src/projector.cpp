@@ -112,81 +112,6 @@ bool well_conditioned(const double* T, int n, double thr, double* col) {
   return true;
 }
 
-// k < n rows of R (k x n): the projector onto their span, Pi = Q^T Q with P R = [T; X] Q
-// (an LQ factorisation by Householder reflections from the right, the rows pivoted by their
-// largest remaining norm: P a permutation, T r x r lower triangular), when the rows left
-// out have remaining norms at or below drop (they lie in the span of the others to
-// rounding: their singular values are below rtol, Pi_f ignores them) and T is provably well
-// conditioned (its smallest singular value above thr, by the Frobenius bound of its
-// inverse; the rows' r largest are at least T's): every singular value that counts is then
-// past the band and Pi_f is the orthogonal projector. False (R overwritten) if that is not
-// proven. work: 2 k n + k^2 + 3 k doubles.
-bool lq_projector(double* R, int k, int n, double thr, double drop, double* work, double* Pi) {
-  using Seg = Eigen::Map<Eigen::VectorXd>;
-  using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-  double* E = work;                // r x n: the rows of Q
-  double* U = E + (size_t)k * n;   // r x r: T^T (upper triangular)
-  double* v0 = U + (size_t)k * k;  // each reflector's first entry (its tail stays in R)
-  double* beta = v0 + k;           // each reflector's 2 / v^T v (0: none)
-  double* col = beta + k;          // well_conditioned's column
-  int r = 0;
-  for (int i = 0; i < k; ++i) {
-    int best = i;
-    double bn = -1.0;
-    for (int j = i; j < k; ++j) {
-      const double nj = Seg(R + (size_t)j * n + i, n - i).squaredNorm();
-      if (nj > bn) {
-        bn = nj;
-        best = j;
-      }
-    }
-    if (bn <= drop * drop) break;  // the rest lie in the span of the first i
-    if (best != i) Seg(R + (size_t)i * n, n).swap(Seg(R + (size_t)best * n, n));
-    double* ri = R + (size_t)i * n;
-    const double x0 = ri[i];
-    const double nx = std::sqrt(bn);
-    const double alpha = x0 >= 0.0 ? -nx : nx;
-    v0[i] = x0 - alpha;
-    const double vtv = v0[i] * v0[i] + (bn - x0 * x0);
-    beta[i] = vtv > 0.0 ? 2.0 / vtv : 0.0;
-    ri[i] = alpha;
-    ++r;
-    if (beta[i] == 0.0) continue;
-    const int len = n - i - 1;
-    const Seg vt(ri + i + 1, len);
-    for (int j = i + 1; j < k; ++j) {
-      double* rj = R + (size_t)j * n;
-      Seg rt(rj + i + 1, len);
-      const double sd = beta[i] * (v0[i] * rj[i] + vt.dot(rt));
-      rj[i] -= sd * v0[i];
-      rt -= sd * vt;
-    }
-  }
-  if (r == 0) return false;
-  for (int i = 0; i < r; ++i)
-    for (int j = 0; j < r; ++j) U[(size_t)i * r + j] = j >= i ? R[(size_t)j * n + i] : 0.0;
-  if (!well_conditioned(U, r, thr, col)) return false;
-  // Q = [I 0] H_(r-1) ... H_0
-  std::memset(E, 0, sizeof(double) * (size_t)r * n);
-  for (int a = 0; a < r; ++a) E[(size_t)a * n + a] = 1.0;
-  for (int i = r - 1; i >= 0; --i) {
-    if (beta[i] == 0.0) continue;
-    const int len = n - i - 1;
-    const Seg vt(R + (size_t)i * n + i + 1, len);
-    for (int a = 0; a < r; ++a) {
-      double* ea = E + (size_t)a * n;
-      Seg et(ea + i + 1, len);
-      const double sd = ea[i] * v0[i] + et.dot(vt);
-      if (sd == 0.0) continue;
-      ea[i] -= beta[i] * sd * v0[i];
-      et -= (beta[i] * sd) * vt;
-    }
-  }
-  const Eigen::Map<const RowMat> Q(E, r, n);
-  Eigen::Map<RowMat>(Pi, n, n).noalias() = Q.transpose() * Q;
-  return true;
-}
-
 // Nested row sets S_0 c S_1 c ... c S_(L-1) at once: R (k x n) holds the rows of S_0, then
 // those S_1 adds, and so on (group l ends at row gend[l]). One pivoted LQ factorisation as in
 // lq_projector, its pivots chosen within each group in turn, so that the first r_l rows of Q
@@ -318,6 +243,22 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
     prev = rl[x];
     Pprev = Pis + (size_t)x * n * n;
   }
+}
+
+// k < n rows of R (k x n): the projector onto their span, Pi = Q^T Q with P R = [T; X] Q
+// (an LQ factorisation by Householder reflections from the right, the rows pivoted by their
+// largest remaining norm: P a permutation, T r x r lower triangular), when the rows left
+// out have remaining norms at or below drop (they lie in the span of the others to
+// rounding: their singular values are below rtol, Pi_f ignores them) and T is provably well
+// conditioned (its smallest singular value above thr, by the Frobenius bound of its
+// inverse; the rows' r largest are at least T's): every singular value that counts is then
+// past the band and Pi_f is the orthogonal projector. False (R overwritten) if that is not
+// proven. work: 2 k n + k^2 + 3 k doubles.
+bool lq_projector(double* R, int k, int n, double thr, double drop, double* work, double* Pi) {
+  const int gend = k;  // one set: the nested factorisation of a chain of one
+  char proven = 0;
+  nested_lq_projectors(R, k, n, &gend, 1, thr, drop, work, Pi, &proven);
+  return proven != 0;
 }
 
 void normalise_block(const double* J, double* Jn, int r0, int r1, int n, double zero_tol, double band, double* phi) {
