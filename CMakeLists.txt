@@ -46,6 +46,7 @@ nanobind_add_module(_core NB_STATIC NOMINSIZE
   cpp/src/model_io.cpp
   cpp/src/qp_solve.cpp
   cpp/src/tasks.cpp
+  cpp/src/timeline.cpp
   cpp/src/wholebody.cpp)
 target_include_directories(_core PRIVATE cpp/include)
 target_link_libraries(_core PRIVATE pinocchio::pinocchio_default proxsuite::proxsuite)

@@ -303,31 +303,30 @@ def stage_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray, fl
 
 
 def compiled_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray, float]]) -> list[dict[str, Any]]:
-    """Median time of each part of a compiled cycle over ``states``: the priority schedule,
-    the Python preparation (replaced gains, moving targets), the compiled core's step
-    (model, tasks, projectors, command and solve) and, as the rest of the full cycle, the
-    input checks and the result."""
+    """Median time of each part of a compiled cycle over ``states``: the Python preparation
+    (replaced gains or schedules, targets the core does not sample), the compiled core's step
+    (its stages, as it times them: the schedules and targets at t, model, tasks, projectors,
+    command and solve), the call into it and, as the rest of the full cycle, the input checks
+    and the result."""
     clock = time.perf_counter
-    cyc, stack = ctrl._cycle, ctrl.stack
+    cyc = ctrl._cycle
+    lag = float(getattr(ctrl, "_activation_lag", 0.0))
     names = (
-        "priority schedule alpha(t)",
-        "Python: targets, gains",
+        "Python: targets, gains, schedules",
         *(f"C++ core: {n}" for n in CORE_STAGES),
         "the call into the core (arguments)",
     )
     us = np.empty((len(states), len(names)))
     full = _time_cycles(ctrl.compute, states)
     for k, (q, dq, t) in enumerate(states):
-        t0 = clock()
-        alpha = stack.alpha_at(t)
         t1 = clock()
         cyc.prepare(t)
         t2 = clock()
-        cyc.kernel(q, dq, alpha)
+        cyc.kernel(q, dq, t, lag)
         t3 = clock()
         core = cyc.c.stage_times  # measured inside the step [s]
-        us[k, :2] = (t1 - t0, t2 - t1)
-        us[k, 2:-1] = core
+        us[k, 0] = t2 - t1
+        us[k, 1:-1] = core
         us[k, -1] = max(0.0, (t3 - t2) - float(core.sum()))
     us *= 1e6
     med = np.median(us, axis=0)
@@ -337,8 +336,15 @@ def compiled_breakdown(ctrl: Any, states: Sequence[tuple[np.ndarray, np.ndarray,
     return out
 
 
-#: The compiled cycle's stages, as the core times them (``stage_times``).
-CORE_STAGES = ("model terms", "task terms", "projectors", "command, QP assembly", "QP solve")
+#: The compiled cycle's stages, as the core times them (``stage_times``, in its order).
+CORE_STAGES = (
+    "model terms",
+    "task terms",
+    "projectors",
+    "command, QP assembly",
+    "QP solve",
+    "schedules, targets at t",
+)
 
 
 #: The humanoid cycle's target (issue "The compiled core"): median [us], G1, QP solved.

@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import InputError, ScheduleError
-from .transitions import transition_profile
+from .transitions import SCHEDULE_CHANGES, transition_profile
 from .validation import as_float, as_matrix, readonly
 
 if TYPE_CHECKING:
@@ -83,6 +83,7 @@ class ContactSchedule:
             state = "engaged" if target == 1.0 else "released"
             raise ScheduleError(f"contact {name!r} is already {state} at {t1:g} s")
         self.switches.append(_Switch(float(t1), float(t1 + duration), float(target), label))
+        SCHEDULE_CHANGES[0] += 1
 
     def value(self, t: float) -> float:
         s = self.initial

@@ -31,6 +31,12 @@ __all__ = [
 ]
 
 
+#: How many times any priority or contact schedule has changed (a transition or switch added,
+#: transitions dropped): the compiled cycle keeps a copy of the schedules and hands them
+#: over again when this count moves (see gproj_qp/controllers/compiled.py).
+SCHEDULE_CHANGES = [0]
+
+
 def transition_profile(t: float, t1: float, t2: float) -> float:
     """Eq. 7: 0 for ``t <= t1``, 1 for ``t >= t2``, ``0.5 - 0.5 cos(pi (t-t1)/(t2-t1))`` between."""
     if t <= t1:
@@ -165,6 +171,7 @@ class PrioritySchedule:
         self._starts = [x.t1 for x in self.transitions]
         self._ends_max = list(np.maximum.accumulate(np.array([x.t2 for x in self.transitions])))
         self._hold_cache.clear()
+        SCHEDULE_CHANGES[0] += 1
         # validate the matrix wherever a transition begins or ends
         for t in sorted({t1, t2} | {p.t1 for p in self.transitions} | {p.t2 for p in self.transitions}):
             PriorityMatrix(self.names, self.values_at(t))
@@ -240,6 +247,7 @@ class PrioritySchedule:
             self._final = self.initial
             self._starts, self._ends_max = [], []
             self._hold_cache.clear()
+            SCHEDULE_CHANGES[0] += 1
             for tr in keep:
                 self.add(tr.end, tr.t1, tr.t2, label=tr.label)
         return dropped

@@ -131,14 +131,14 @@ def test_compiled_breakdown_times_the_real_kernel(record):
     by = {s["stage"]: s["median_us"] for s in stages}
     core_stages = [f"C++ core: {n}" for n in bench.CORE_STAGES]
     assert set(by) == {
-        "priority schedule alpha(t)",
-        "Python: targets, gains",
+        "Python: targets, gains, schedules",
         *core_stages,
         "the call into the core (arguments)",
         "Python: checks, result",
         "full cycle",
     }
-    np.testing.assert_array_equal(ctrl._cycle.tau, res.tau)  # what the timed kernel computed
+    cyc = ctrl._cycle
+    np.testing.assert_array_equal(cyc.out[cyc.layout.tau], res.tau)  # what the timed kernel computed
     # the core's own timers: every stage the analytical cycle runs took time, it solves no QP
     assert all(by[n] > 0.0 for n in core_stages[:4]) and by["C++ core: QP solve"] == 0.0
     assert sum(by[n] for n in core_stages) <= by["full cycle"]
@@ -158,7 +158,7 @@ def test_the_humanoid_cycle_is_timed_with_its_solve(record):
         assert 0.0 < r["solve"]["median_us"] < r["cycle"]["median_us"] <= r["cycle"]["p99_us"]
         if r["compiled"]:  # where the compiled cycle's time goes, by the core's own timers
             st = r["stages_us"]
-            assert list(st)[:5] == list(bench.CORE_STAGES) and all(v > 0.0 for v in st.values())
+            assert list(st)[: len(bench.CORE_STAGES)] == list(bench.CORE_STAGES) and all(v > 0.0 for v in st.values())
             assert sum(st.values()) <= 1.5 * r["cycle"]["median_us"]  # medians of parts: not additive exactly
     assert "humanoid's whole-body cycle" in bench.format_table(record)
 

@@ -290,6 +290,135 @@ def test_compiled_cycle_sees_gains_and_targets_replaced_on_the_tasks(robot):
     assert np.abs(fast.compute(q, dq, 1.0).tau - fast.compute(q, dq, 0.3).tau).max() > 1e-3
 
 
+def _times(breaks, t_end: float) -> list[float]:
+    """A grid of times and every breakpoint with its neighbours (inside and outside a window)."""
+    ts = list(np.linspace(-0.5, t_end, 97))
+    for b in breaks:
+        ts += [b, np.nextafter(b, -np.inf), np.nextafter(b, np.inf), b - 1e-3, b + 1e-3]
+    return sorted(float(t) for t in ts)
+
+
+def test_the_cores_timeline_is_the_python_schedule_to_the_bit(robot):
+    """The priority matrix the core samples at t is the stack's alpha_at(t), bit for bit, with
+    transitions that overlap on disjoint entries, one under way after others ended, holds and
+    every window's edges; a schedule changed after the controller was built (transitions
+    dropped, others added, a new initial matrix) reaches the core at the next cycle."""
+    require_core()
+    stack = g.TaskStack(
+        [
+            g.PositionTask("ee", robot, "ee", [0.5, 0.1, 0.5], kp=200.0, kd=30.0),
+            g.PositionTask("elbow", robot, "elbow", [0.1, 0.2, 0.6], kp=100.0, kd=10.0),
+            g.OrientationTask("wrist", robot, "ee", np.eye(3), kp=5.0, kd=0.5),
+            g.PostureTask("posture", robot, kp=5.0, kd=0.5),
+        ],
+        priority="ee > elbow > wrist > posture",
+    )
+    stack.swap("ee", "elbow", start=0.5, duration=1.0)
+    stack.set_soft("wrist", "posture", 0.3, start=1.0, duration=0.7)  # overlaps, other entries
+    stack.swap("ee", "elbow", start=2.0, duration=0.4)
+    fast = g.AnalyticalController(robot, stack)
+    ref = g.AnalyticalController(robot, stack, compiled_cycle=False)
+    assert fast.compiled_cycle, fast.compiled_cycle_reason
+    cyc = fast._cycle
+    tl = cyc.timeline
+
+    def check(t_end: float) -> None:
+        for t in _times(stack.schedule.breakpoints(), t_end):
+            tl.evaluate(t)
+            np.testing.assert_array_equal(tl.alpha, stack.alpha_at(t), err_msg=f"t = {t!r}")
+
+    check(3.0)
+    q, dq = robot.q0 + 0.2, np.full(robot.nv, 0.1)
+    # changed after the build: the later transitions dropped, one added in their place
+    stack.schedule.drop_after(1.5)
+    stack.set_soft("elbow", "wrist", 0.5, start=2.2, duration=0.3)
+    for t in (1.2, 2.3, 2.6):
+        a, b = fast.compute(q, dq, t), ref.compute(q, dq, t)
+        _assert_same(a, b)
+        np.testing.assert_array_equal(a.alpha, stack.alpha_at(t))
+    check(3.0)
+    assert tl.transitions == len(stack.schedule.transitions) == 3
+
+
+def test_the_cores_contact_schedules_are_the_python_ones(monkeypatch):
+    """A floating base's activations and which switches engage, sampled by the core at
+    t - activation_lag, are the stack's, bit for bit, along the G1's release and engagement
+    (their windows' edges included), with and without a lag."""
+    require_core()
+    sc = load_scenario("g1-foot-switch")
+    ctrl = sc.controller("qp", solver_budget=None)
+    assert ctrl.compiled_cycle, ctrl.compiled_cycle_reason
+    tl = ctrl._cycle.timeline
+    stack = sc.stack
+    breaks = [x for c in stack.contacts for sw in stack.contact_schedule(c.name).switches for x in (sw.t1, sw.t2)]
+    assert len(breaks) >= 4
+    engaged = 0
+    for lag in (0.0, 0.013):
+        ctrl.activation_lag = lag
+        for t in _times(breaks, sc.duration):
+            tl.evaluate(t, lag)
+            s = stack.contact_activation(t - lag)
+            np.testing.assert_array_equal(tl.s, s, err_msg=f"t = {t!r}")
+            eng = [1.0 if 0.0 < s[k] < 1.0 and ctrl._engaging(k, t) else 0.0 for k in range(len(s))]
+            np.testing.assert_array_equal(tl.engaging, eng, err_msg=f"t = {t!r}")
+            engaged += int(sum(eng))
+    assert engaged > 10  # the engagement's window was sampled
+
+
+class _Spiral(g.Trajectory):
+    """A trajectory the core does not know: sampled in Python every cycle."""
+
+    dim = 3
+
+    def sample(self, t):
+        w = 2.0
+        p = np.array([0.4 + 0.05 * np.cos(w * t), 0.05 * np.sin(w * t), 0.5 + 0.01 * t])
+        v = np.array([-0.1 * np.sin(w * t), 0.1 * np.cos(w * t), 0.01])
+        a = np.array([-0.2 * np.cos(w * t), -0.2 * np.sin(w * t), 0.0])
+        return p, v, a
+
+
+def test_the_cores_target_paths_are_the_python_trajectories(robot):
+    """Targets on minimum-jerk moves, waypoints and the lemniscate are sampled in the core as
+    the trajectories sample them (to rounding of the C library's pow, sin, cos), edges of their
+    moves included; another kind of trajectory is sampled in Python; the torques along them are
+    the reference's."""
+    require_core()
+    jerk = g.MinimumJerk([0.5, 0.1, 0.5], [0.45, -0.1, 0.55], 0.3, 0.8)
+    way = g.Waypoints([0.1, 0.2, 0.6], [(0.2, 0.5, [0.15, 0.2, 0.55]), (1.0, 0.6, [0.1, 0.25, 0.6])])
+    lem = g.Lemniscate([0.0, 0.0, 0.6], 0.1, period=2.0, phase=0.3, t0=0.1)
+    posture_goal = g.Waypoints(robot.q0, [(0.4, 0.5, robot.q0 + 0.1)])
+    stack = g.TaskStack(
+        [
+            g.PositionTask("ee", robot, "ee", jerk, kp=200.0, kd=30.0),
+            g.PositionTask("elbow", robot, "elbow", way, kp=100.0, kd=10.0),
+            g.PositionTask("wrist", robot, "ee", lem, axes="yz", kp=50.0, kd=5.0),
+            g.PostureTask("posture", robot, posture_goal, kp=5.0, kd=0.5),
+        ],
+        priority="ee > elbow > wrist > posture",
+    )
+    fast = g.AnalyticalController(robot, stack)
+    ref = g.AnalyticalController(robot, stack, compiled_cycle=False)
+    assert fast.compiled_cycle, fast.compiled_cycle_reason
+    cyc = fast._cycle
+    tl = cyc.timeline
+    cyc.prepare(0.0)  # the tasks handed over (as at the first cycle)
+    assert [tl.path_kind(i) for i in range(4)] == [1, 2, 3, 2] and not cyc._moving_tasks
+    breaks = [0.3, 1.1, 0.2, 0.7, 1.0, 1.6, 0.4, 0.9]
+    for t in _times(breaks, 2.5):
+        tl.evaluate(t)
+        for i, traj in enumerate((jerk, way, lem, posture_goal)):
+            for x, y in zip(tl.target(i), traj.sample(t), strict=True):
+                np.testing.assert_allclose(x, y, rtol=1e-14, atol=1e-15, err_msg=f"task {i}, t = {t!r}")
+    q, dq = robot.q0 + 0.2, np.full(robot.nv, 0.1)
+    for t in (0.0, 0.35, 0.75, 1.3, 2.0):
+        _assert_same(fast.compute(q, dq, t), ref.compute(q, dq, t))
+    stack["wrist"].target = _Spiral()  # replaced by one the core does not know
+    for t in (0.5, 1.5):
+        _assert_same(fast.compute(q, dq, t), ref.compute(q, dq, t))
+    assert [i for i, _ in cyc._moving_tasks] == [2] and tl.path_kind(2) == 0
+
+
 def test_compiled_cycle_faults_like_the_reference(robot):
     sc = load_scenario("icra2015-static")
     fast, ref = _pair("qp", sc)

@@ -55,6 +55,12 @@ View vec_view(T& self, Eigen::VectorXd& x) {
   return View(x.data(), {(size_t)x.size()}, nb::find(&self));
 }
 
+nb::list layout_list(const std::vector<gproj::Controller::Slot>& slots) {
+  nb::list out;
+  for (const auto& sl : slots) out.append(nb::make_tuple(sl.name, sl.offset, sl.size));
+  return out;
+}
+
 // what both compiled cycles take from Python: the tasks' gains and targets
 template <typename C, typename Cls>
 void bind_task_setters(Cls& cls) {
@@ -258,6 +264,47 @@ NB_MODULE(_core, m) {
       .def_rw("min_outer", &gproj::Options::min_outer)
       .def_rw("budget", &gproj::Options::budget);
 
+  using TL = gproj::Timeline;
+  nb::class_<TL>(m, "Timeline")
+      .def_prop_ro("nt", &TL::nt)
+      .def_prop_ro("nc", &TL::nc)
+      .def_prop_ro("transitions", &TL::transitions)
+      .def(
+          "set_priority",
+          [](TL& tl, const In& initial) {
+            need(initial, {(size_t)tl.nt(), (size_t)tl.nt()}, "initial");
+            tl.set_priority(initial.data());
+          },
+          "initial"_a)
+      .def(
+          "add_transition",
+          [](TL& tl, double t1, double t2, const In& start, const In& end) {
+            need(start, {(size_t)tl.nt(), (size_t)tl.nt()}, "start");
+            need(end, {(size_t)tl.nt(), (size_t)tl.nt()}, "end");
+            tl.add_transition(t1, t2, start.data(), end.data());
+          },
+          "t1"_a, "t2"_a, "start"_a, "end"_a)
+      .def("set_contact", &TL::set_contact, "k"_a, "initial"_a, "t1"_a, "t2"_a, "target"_a)
+      .def("set_path", &TL::set_path, "i"_a, "kind"_a, "points"_a, "times"_a)
+      .def("path_kind", &TL::path_kind, "i"_a)
+      .def("evaluate", &TL::evaluate, "t"_a, "lag"_a = 0.0)
+      .def_prop_ro("alpha", [](TL& tl) { return View(tl.alpha.data(), {(size_t)tl.nt(), (size_t)tl.nt()}, nb::find(&tl)); },
+                   nb::rv_policy::reference_internal)
+      .def_prop_ro("s", [](TL& tl) { return View(tl.s.data(), {(size_t)tl.nc()}, nb::find(&tl)); },
+                   nb::rv_policy::reference_internal)
+      .def_prop_ro("engaging", [](TL& tl) { return View(tl.engaging.data(), {(size_t)tl.nc()}, nb::find(&tl)); },
+                   nb::rv_policy::reference_internal)
+      .def(
+          "target",
+          [](TL& tl, int i) {
+            if (i < 0 || i >= tl.nt()) throw nb::index_error("task index out of range");
+            return nb::make_tuple(gproj::Vec(Eigen::Map<gproj::Vec>(tl.p[i].data(), (Eigen::Index)tl.p[i].size())),
+                                  gproj::Vec(Eigen::Map<gproj::Vec>(tl.v[i].data(), (Eigen::Index)tl.v[i].size())),
+                                  gproj::Vec(Eigen::Map<gproj::Vec>(tl.a[i].data(), (Eigen::Index)tl.a[i].size())));
+          },
+          "i"_a);
+  m.def("transition_profile", &gproj::transition_profile, "t"_a, "t1"_a, "t2"_a);
+
   using C = gproj::Controller;
   nb::class_<C> ctrl(m, "Controller");
   ctrl
@@ -276,12 +323,23 @@ NB_MODULE(_core, m) {
           [](C& c, const In& q, const In& v, const In& alpha) {
             need(v, {(size_t)c.nv()}, "dq");
             need(alpha, {(size_t)c.nt(), (size_t)c.nt()}, "alpha");
-            if (q.ndim() != 1) throw nb::value_error("q: unexpected shape");
+            need(q, {(size_t)c.nv()}, "q");  // a fixed base: nq == nv
             // the GIL is kept: a cycle of microseconds that let another thread take it
             // would wait up to the interpreter's switch interval (5 ms) to get it back
             return c.step(q.data(), v.data(), alpha.data());
           },
           "q"_a, "v"_a, "alpha"_a)
+      .def(
+          "step_at",
+          [](C& c, const In& q, const In& v, double t) {
+            need(v, {(size_t)c.nv()}, "dq");
+            need(q, {(size_t)c.nv()}, "q");  // a fixed base: nq == nv
+            return c.step_at(q.data(), v.data(), t);
+          },
+          "q"_a, "v"_a, "t"_a)
+      .def_prop_ro("timeline", [](C& c) -> gproj::Timeline& { return c.timeline; }, nb::rv_policy::reference_internal)
+      .def_prop_ro("out", [](C& c) { return vec_view(c, c.out); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("layout", [](C& c) { return layout_list(c.layout()); })
       .def_prop_ro("tau", [](C& c) { return view(c, c.tau.data(), {(size_t)c.tau.size()}); }, nb::rv_policy::reference_internal)
       .def_prop_ro("ddq", [](C& c) { return view(c, c.ddq.data(), {(size_t)c.ddq.size()}); }, nb::rv_policy::reference_internal)
       .def_prop_ro("safe_tau", [](C& c) { return view(c, c.safe_tau.data(), {(size_t)c.safe_tau.size()}); },
@@ -323,7 +381,7 @@ NB_MODULE(_core, m) {
       .def_prop_ro("q_in", [](C& c) { return gproj::Vec(c.q_in()); })
       .def_prop_ro("v_in", [](C& c) { return gproj::Vec(c.v_in()); })
       .def_prop_ro("stage_times",
-                   [](C& c) { return gproj::Vec(Eigen::Map<const gproj::Vec>(c.stage_times.data(), 5)); })
+                   [](C& c) { return gproj::Vec(Eigen::Map<const gproj::Vec>(c.stage_times.data(), 6)); })
       .def_ro("status", &C::status)
       .def_ro("message", &C::message);
 
@@ -362,6 +420,17 @@ NB_MODULE(_core, m) {
           return c.step(q.data(), v.data(), alpha.data(), s.data(), engaging.data());
         },
         "q"_a, "v"_a, "alpha"_a, "s"_a, "engaging"_a)
+      .def(
+          "step_at",
+          [](WB& c, const In& q, const In& v, double t, double lag) {
+            need(q, {(size_t)c.nq()}, "q");
+            need(v, {(size_t)c.nv()}, "dq");
+            return c.step_at(q.data(), v.data(), t, lag);
+          },
+          "q"_a, "v"_a, "t"_a, "lag"_a)
+      .def_prop_ro("timeline", [](WB& c) -> gproj::Timeline& { return c.timeline; }, nb::rv_policy::reference_internal)
+      .def_prop_ro("out", [](WB& c) { return vec_view(c, c.out); }, nb::rv_policy::reference_internal)
+      .def_prop_ro("layout", [](WB& c) { return layout_list(c.layout()); })
       .def_prop_ro("tau", [](WB& c) { return vec_view(c, c.tau); }, nb::rv_policy::reference_internal)
       .def_prop_ro("ddq", [](WB& c) { return vec_view(c, c.ddq); }, nb::rv_policy::reference_internal)
       .def_prop_ro("forces", [](WB& c) { return vec_view(c, c.forces); }, nb::rv_policy::reference_internal)
@@ -398,7 +467,7 @@ NB_MODULE(_core, m) {
       .def_ro("solve_time", &WB::solve_time)
       .def_ro("cycle_time", &WB::cycle_time)
       .def_prop_ro("stage_times",
-                   [](WB& c) { return gproj::Vec(Eigen::Map<const gproj::Vec>(c.stage_times.data(), 5)); })
+                   [](WB& c) { return gproj::Vec(Eigen::Map<const gproj::Vec>(c.stage_times.data(), 6)); })
       .def_prop_ro("q_in", [](WB& c) { return gproj::Vec(c.q_in()); })
       .def_prop_ro("v_in", [](WB& c) { return gproj::Vec(c.v_in()); })
       .def_ro("status", &WB::status)

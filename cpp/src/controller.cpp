@@ -163,9 +163,77 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
   s.qp = std::make_unique<BudgetedQP>(nx_, 0, n_in_, hblocks_);
   s.A0 = Mat::Zero(0, nx_);
   s.b0 = Vec::Zero(0);
+  std::vector<int> dims;
+  for (int i = 0; i < nt_; ++i) dims.push_back(s.tasks.target_size(i));
+  timeline = Timeline(nt_, dims, 0);
+  // the results' buffer
+  int off = 0;
+  auto slot = [&](const char* name, int size) {
+    layout_.push_back({name, off, size});
+    off += size;
+  };
+  slot("tau", n);
+  slot("E", m_);
+  slot("W", m_);
+  slot("alpha", nt_ * nt_);
+  if (o_.mode != kAnalytical) {
+    slot("ddq", n);
+    slot("active", n_in_);
+  }
+  if (o_.mode == kWrench) slot("W0", m_);
+  if (o_.mode == kDynamics) {
+    slot("Y", nt_ * n);
+    slot("Y0", nt_ * n);
+    slot("J", m_ * n);
+  }
+  out = Vec::Zero(off);
 }
 
 Controller::~Controller() = default;
+
+void Controller::pack(const double* alpha) {
+  double* o = out.data();
+  auto put = [&](const double* src, int size) {
+    std::copy(src, src + size, o);
+    o += size;
+  };
+  const int n = nv_;
+  put(tau.data(), n);
+  put(E.data(), m_);
+  put(W.data(), m_);
+  put(alpha, nt_ * nt_);
+  if (o_.mode != kAnalytical) {
+    put(ddq.data(), n);
+    for (int k = 0; k < n_in_; ++k) *o++ = active[k];
+  }
+  if (o_.mode == kWrench) put(W0.data(), m_);
+  if (o_.mode == kDynamics) {
+    put(Y.data(), nt_ * n);
+    put(Y0.data(), nt_ * n);
+    put(J_.data(), m_ * n);
+  }
+}
+
+int Controller::step(const double* q, const double* v, const double* alpha) {
+  const int code = cycle(q, v, alpha);
+  pack(alpha);
+  return code;
+}
+
+int Controller::step_at(const double* q, const double* v, double t) {
+  const Clock::time_point t0 = Clock::now();
+  timeline.evaluate(t, 0.0);
+  if (timeline.has_paths())
+    for (int i = 0; i < nt_; ++i)
+      if (timeline.path_kind(i))
+        impl_->tasks.set_target(i, timeline.p[i].data(), timeline.v[i].data(), timeline.a[i].data());
+  const double sampled = seconds_since(t0);
+  const int code = cycle(q, v, timeline.alpha.data());
+  pack(timeline.alpha.data());
+  stage_times[5] = sampled;
+  cycle_time += sampled;
+  return code;
+}
 
 const Vec& Controller::q_in() const { return impl_->q; }
 const Vec& Controller::v_in() const { return impl_->v; }
@@ -540,7 +608,7 @@ int Controller::fail(int code, const std::string& st, const std::string& msg) {
   return code;
 }
 
-int Controller::step(const double* q, const double* v, const double* alpha) {
+int Controller::cycle(const double* q, const double* v, const double* alpha) {
   Impl& s = *impl_;
   s.t_start = Clock::now();
   status.clear();

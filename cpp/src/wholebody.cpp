@@ -216,9 +216,71 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
     s.u[r + 5 * np] = 0.0;
     r += 5 * np + 1;
   }
+  std::vector<int> dims;
+  for (int i = 0; i < nt_; ++i) dims.push_back(s.tasks.target_size(i));
+  timeline = Timeline(nt_, dims, nc_);
+  int off = 0;
+  auto slot = [&](const char* name, int size) {
+    layout_.push_back({name, off, size});
+    off += size;
+  };
+  slot("tau", n);
+  slot("E", m_);
+  slot("W", m_);
+  slot("alpha", nt_ * nt_);
+  slot("ddq", nv_);
+  slot("forces", nf_);
+  slot("s", nc_);
+  slot("loads", nc_);
+  slot("active", n_in_);
+  out = Vec::Zero(off);
 }
 
 WholeBody::~WholeBody() = default;
+
+void WholeBody::pack(const double* alpha, const double* s_act) {
+  const Impl& s = *impl_;
+  double* o = out.data();
+  auto put = [&](const double* src, int size) {
+    std::copy(src, src + size, o);
+    o += size;
+  };
+  put(tau.data(), na_);
+  put(E.data(), m_);
+  put(W.data(), m_);
+  put(alpha, nt_ * nt_);
+  put(ddq.data(), nv_);
+  put(forces.data(), nf_);
+  put(s_act, nc_);
+  for (int k = 0; k < nc_; ++k) {
+    double load = 0.0;
+    for (int p = 0; p < s.cnp[k]; ++p) load += forces[s.cf0[k] + 3 * p + 2];
+    *o++ = load;
+  }
+  for (int k = 0; k < n_in_; ++k) *o++ = active[k];
+}
+
+int WholeBody::step(const double* q, const double* v, const double* alpha, const double* s_act,
+                    const double* engaging) {
+  const int code = cycle(q, v, alpha, s_act, engaging);
+  pack(alpha, s_act);
+  return code;
+}
+
+int WholeBody::step_at(const double* q, const double* v, double t, double lag) {
+  const auto t0 = std::chrono::steady_clock::now();
+  Timeline& tl = timeline;
+  tl.evaluate(t, lag);
+  if (tl.has_paths())
+    for (int i = 0; i < nt_; ++i)
+      if (tl.path_kind(i)) impl_->tasks.set_target(i, tl.p[i].data(), tl.v[i].data(), tl.a[i].data());
+  const double sampled = seconds_since(t0);
+  const int code = cycle(q, v, tl.alpha.data(), tl.s.data(), tl.engaging.data());
+  pack(tl.alpha.data(), tl.s.data());
+  stage_times[5] = sampled;
+  cycle_time += sampled;
+  return code;
+}
 
 const Vec& WholeBody::q_in() const { return impl_->q; }
 const Vec& WholeBody::v_in() const { return impl_->v; }
@@ -293,8 +355,8 @@ int sturm_count(const Vec& a, const Vec& b, double x) {
 
 }  // namespace
 
-int WholeBody::step(const double* q, const double* v, const double* alpha, const double* s_act,
-                    const double* engaging) {
+int WholeBody::cycle(const double* q, const double* v, const double* alpha, const double* s_act,
+                     const double* engaging) {
   Impl& s = *impl_;
   s.t_start = Clock::now();
   status.clear();

@@ -37,11 +37,10 @@ class AnalyticalController(Controller):
         self._setup_compiled_cycle(0)
 
     def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
-        alpha = self.stack.alpha_at(t)
         cyc = self._cycle
-        if cyc.run(q, dq, t, alpha) < 0:
+        if cyc.run(q, dq, t) < 0:
             return None  # a non-finite state or torque: the Python path diagnoses it
-        return ControlResult._compiled(cyc.tau.copy(), "ok", cyc.E.copy(), cyc.W.copy(), self._rows, alpha)
+        return ControlResult._compiled(cyc.out.copy(), cyc.layout, "ok", self._rows)
 
     def _command(self, inputs: CycleInputs) -> ControlResult:
         P = inputs.projectors

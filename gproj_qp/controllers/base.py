@@ -73,19 +73,19 @@ class ControlResult:
     """
 
     __slots__ = (
+        "_activation",
         "_active",
+        "_alpha",
         "_commands",
+        "_ddq",
         "_dev_src",
         "_errors",
         "_flat",
+        "_forces",
         "_label_fn",
         "_n_active",
         "_task_acc",
-        "activation",
-        "alpha",
         "compute_time",
-        "contact_forces",
-        "ddq",
         "fallback",
         "gravity_exceeds",
         "iterations",
@@ -122,41 +122,96 @@ class ControlResult:
         self.message = message
         self._errors = task_errors
         self._commands = task_commands
-        self.ddq = ddq
+        self._ddq = ddq
         self._task_acc = task_accelerations
-        self.alpha = alpha
+        self._alpha = alpha
         self.gravity_exceeds = gravity_exceeds
-        self.contact_forces: dict[str, np.ndarray] | None = None  #: per contact, k x 3 point forces [N], world
-        self.activation: np.ndarray | None = None  #: every contact's activation s_c
+        self._forces: dict[str, np.ndarray] | None = None
+        self._activation: np.ndarray | None = None
         self._flat: tuple[Any, ...] | None = None
         self._label_fn: Any = None
         self._n_active = -1
         self._dev_src: tuple[Any, ...] | None = None
 
     @classmethod
-    def _compiled(
-        cls, tau: np.ndarray, status: str, E: np.ndarray, W: np.ndarray, rows: Any, alpha: np.ndarray
-    ) -> ControlResult:
-        """A compiled cycle's result: flat task arrays, split into lists when read."""
+    def _compiled(cls, out: np.ndarray, lay: Any, status: str, rows: Any, extra: Any = None) -> ControlResult:
+        """A compiled cycle's result from its one buffer ``out`` (a copy of the core's, laid out
+        as ``lay``, a :class:`~gproj_qp.controllers.compiled.CoreLayout`): the torque a view of
+        it, every other part split from it when first read. ``extra``: a floating base's
+        force slices per contact."""
         res = cls.__new__(cls)
-        res.tau = tau
+        res.tau = out[lay.tau]
         res.status = status
         res.fallback = False
         res.compute_time = res.solve_time = 0.0
         res.iterations = 0
-        res.contact_forces = None
-        res.activation = None
+        res._forces = res._activation = res._ddq = res._alpha = None
         res._active = ()
         res.message = ""
         res._errors = res._commands = res._task_acc = None
-        res.ddq = None
-        res.alpha = alpha
         res.gravity_exceeds = ()
-        res._flat = (E, W, None, rows, 0)
+        res._flat = (out, lay, rows, extra)
         res._label_fn = None
         res._n_active = -1
         res._dev_src = None
         return res
+
+    def _part(self, name: str) -> np.ndarray | None:
+        """Part ``name`` of a compiled cycle's buffer (None: no such part, or not compiled)."""
+        f = self._flat
+        if f is None:
+            return None
+        sl = getattr(f[1], name)
+        return None if sl is None else f[0][sl]
+
+    @property
+    def alpha(self) -> np.ndarray | None:
+        """The priority matrix the cycle used (nt x nt)."""
+        if self._alpha is None and self._flat is not None:
+            lay = self._flat[1]
+            a = self._flat[0][lay.alpha].reshape(lay.nt, lay.nt)
+            a.setflags(write=False)
+            self._alpha = a
+        return self._alpha
+
+    @alpha.setter
+    def alpha(self, value: np.ndarray | None) -> None:
+        self._alpha = value
+
+    @property
+    def ddq(self) -> np.ndarray | None:
+        """Predicted joint acceleration [rad/s^2] (QP backends; None otherwise)."""
+        if self._ddq is None:
+            self._ddq = self._part("ddq")
+        return self._ddq
+
+    @ddq.setter
+    def ddq(self, value: np.ndarray | None) -> None:
+        self._ddq = value
+
+    @property
+    def contact_forces(self) -> dict[str, np.ndarray] | None:
+        """Per contact, its points' forces (k x 3) [N], world axes (a floating base's QP)."""
+        if self._forces is None and self._flat is not None and self._flat[3] is not None:
+            f = self._part("forces")
+            assert f is not None
+            self._forces = {name: f[sl].reshape(-1, 3) for name, sl in self._flat[3]}
+        return self._forces
+
+    @contact_forces.setter
+    def contact_forces(self, value: dict[str, np.ndarray] | None) -> None:
+        self._forces = value
+
+    @property
+    def activation(self) -> np.ndarray | None:
+        """Every contact's activation s_c in [0, 1] (a floating base)."""
+        if self._activation is None:
+            self._activation = self._part("s")
+        return self._activation
+
+    @activation.setter
+    def activation(self, value: np.ndarray | None) -> None:
+        self._activation = value
 
     @property
     def task_deviation(self) -> np.ndarray | None:
@@ -175,6 +230,14 @@ class ControlResult:
         src = self._dev_src
         if src is None or self.fallback:
             return None
+        if src[0] == "c":  # a compiled QP cycle: its buffer holds W and W0, or Y, Y0 and J
+            f = self._flat
+            assert f is not None
+            out_, lay = f[0], f[1]
+            if lay.W0 is not None:
+                src = ("w", src[1], out_[lay.W], out_[lay.W0])
+            else:
+                src = ("y", src[1], out_[lay.Y], out_[lay.Y0], out_[lay.J].reshape(lay.m, lay.nv), lay.nv)
         kind, rows = src[0], src[1]
         out = np.zeros((len(rows), 2))
         if kind == "0":
@@ -196,8 +259,8 @@ class ControlResult:
     @property
     def task_errors(self) -> list[np.ndarray]:
         if self._errors is None:
-            f = self._flat
-            self._errors = [] if f is None else [f[0][r] for r in f[3]]
+            E = self._part("E")
+            self._errors = [] if E is None else [E[r] for r in self._flat[2]]  # type: ignore[index]
         return self._errors
 
     @task_errors.setter
@@ -207,8 +270,8 @@ class ControlResult:
     @property
     def task_commands(self) -> list[np.ndarray]:
         if self._commands is None:
-            f = self._flat
-            self._commands = [] if f is None else [f[1][r] for r in f[3]]
+            W = self._part("W")
+            self._commands = [] if W is None else [W[r] for r in self._flat[2]]  # type: ignore[index]
         return self._commands
 
     @task_commands.setter
@@ -217,9 +280,11 @@ class ControlResult:
 
     @property
     def task_accelerations(self) -> list[np.ndarray] | None:
-        if self._task_acc is None and self._flat is not None and self._flat[2] is not None:
-            Y, n = self._flat[2], self._flat[4]
-            self._task_acc = [Y[i * n : (i + 1) * n] for i in range(Y.shape[0] // n)]
+        if self._task_acc is None:
+            Y = self._part("Y")
+            if Y is not None:
+                n = self._flat[1].nv  # type: ignore[index]
+                self._task_acc = [Y[i * n : (i + 1) * n] for i in range(Y.shape[0] // n)]
         return self._task_acc
 
     @task_accelerations.setter
@@ -228,8 +293,8 @@ class ControlResult:
 
     @property
     def active(self) -> tuple[str, ...]:
-        if self._label_fn is not None:
-            self._active = self._label_fn()
+        if self._label_fn is not None:  # a compiled QP cycle's: labels from its active flags
+            self._active = self._label_fn(self._part("active"))
             self._label_fn = None
         return self._active or ()
 

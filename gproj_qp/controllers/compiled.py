@@ -9,10 +9,17 @@ and the command: the analytical torque, or the joint bounds and the QP of the ``
 or ``dynamics`` formulation, assembled and solved with ProxQP's dense solver within the
 cycle's time budget.
 
-Python keeps what may change between cycles: the priority matrix alpha(t), the targets
-sampled at t, and the gains and targets a user may replace on a task (noticed by identity
-every cycle). The Python implementation of the same cycle (the controllers' ``_front_end``
-and ``_command``) is the reference; tests hold both equal along closed-loop runs.
+The core samples at the cycle's time t what the stack schedules: the priority matrix
+alpha(t) (its eq. 7 transitions), the contacts' activations, and the targets that follow a
+:class:`~gproj_qp.MinimumJerk`, :class:`~gproj_qp.Waypoints` or
+:class:`~gproj_qp.Lemniscate` (``cpp/src/timeline.cpp``, operation for operation as the
+Python references). Python hands the schedules over again when one changes (a count of
+changes, :data:`gproj_qp.transitions.SCHEDULE_CHANGES`), and a task's gains and target when
+a setter replaces them (:data:`gproj_qp.tasks.base.CHANGES`); a target of another kind of
+trajectory is sampled in Python every cycle. The core writes every result of a cycle into
+one buffer, copied once (:class:`CoreLayout` names its parts). The Python implementation of
+the same cycle (the controllers' ``_front_end`` and ``_command``) is the reference; tests
+hold both equal along closed-loop runs.
 
 While the compiled cycle runs, ``controller.state`` (a :class:`~gproj_qp.RobotState`) is
 not updated: read the model at a state through ``robot.state(q, dq)``.
@@ -30,13 +37,14 @@ from ..tasks.orientation_task import OrientationTask
 from ..tasks.pose_task import PoseTask
 from ..tasks.position_task import PositionTask
 from ..tasks.posture_task import PostureTask
-from ..trajectories import ConstantTarget
+from ..trajectories import ConstantTarget, Lemniscate, MinimumJerk, Waypoints
+from ..transitions import SCHEDULE_CHANGES as _SCHEDULE_CHANGES
 
 if TYPE_CHECKING:
     from ..robot import Robot
     from ..stack import TaskStack
 
-__all__ = ["CoreCycle", "core_model", "unsupported_reason"]
+__all__ = ["CoreCycle", "CoreLayout", "core_model", "unsupported_reason"]
 
 _COMPILED_TASKS = (PostureTask, PositionTask, OrientationTask, PoseTask)
 _TYPES: dict[type, int] = {PostureTask: 0, PositionTask: 1, OrientationTask: 2, PoseTask: 3, CoMTask: 4}
@@ -103,6 +111,59 @@ def _contact_spec(core: Any, contact: Any) -> Any:
     return s
 
 
+def _path(target: Any) -> tuple[int, list[float], list[float]] | None:
+    """A trajectory the core samples itself, as ``Timeline.set_path`` takes it (kind, points,
+    times); None for one it does not know (sampled in Python)."""
+    kind = type(target)
+    if kind is MinimumJerk:
+        return 1, [*target.start.tolist(), *target.goal.tolist()], [target.t0, target.duration]
+    if kind is Waypoints:
+        points = target.start.tolist()
+        times: list[float] = []
+        for m in target.moves:
+            points += m.goal.tolist()
+            times += [m.t0, m.duration]
+        return 2, points, times
+    if kind is Lemniscate:
+        points = [*target.center.tolist(), *target.u.tolist(), *target.v.tolist()]
+        return 3, points, [target.size, target.period, target.phase, target.t0]
+    return None
+
+
+class CoreLayout:
+    """Where each result of a compiled cycle lies in the core's one output buffer (slices;
+    None for a part the cycle does not have): ``tau``, ``E``, ``W``, ``alpha``, ``ddq``,
+    ``active`` (the QP's rows: -1 lower, 1 upper, 2 both, 0), the wrench formulation's
+    ``W0``, the dynamics formulation's ``Y``, ``Y0``, ``J`` (m x nv), a floating base's
+    ``forces``, ``s`` (activations) and ``loads`` (per contact, the sum of its points' f_z [N])."""
+
+    __slots__ = (
+        "E",
+        "J",
+        "W",
+        "W0",
+        "Y",
+        "Y0",
+        "active",
+        "alpha",
+        "ddq",
+        "forces",
+        "loads",
+        "m",
+        "nt",
+        "nv",
+        "s",
+        "tau",
+    )
+
+    def __init__(self, layout: list[tuple[str, int, int]], nt: int, nv: int, m: int) -> None:
+        for name in self.__slots__[:-3]:
+            setattr(self, name, None)
+        for name, off, size in layout:
+            setattr(self, name, slice(off, off + size))
+        self.nt, self.nv, self.m = nt, nv, m
+
+
 class CoreCycle:
     """A controller's compiled cycle: the core object and the binding of its tasks.
 
@@ -116,12 +177,16 @@ class CoreCycle:
 
         mod = core.require()
         robot, stack = ctrl.robot, ctrl.stack
+        self.stack = stack
         self.tasks = stack.tasks
         specs = [_spec(mod, t) for t in self.tasks]
-        if getattr(robot, "floating", False):
-            contacts = [_contact_spec(mod, c) for c in stack.contacts]
+        self.floating = bool(getattr(robot, "floating", False))
+        if self.floating:
+            self.contacts = stack.contacts
+            contacts = [_contact_spec(mod, c) for c in self.contacts]
             self.c = mod.WholeBody(core_model(robot), specs, contacts, options)
         else:
+            self.contacts = ()
             self.c = mod.Controller(core_model(robot), specs, options)
         self.accel = options.mode == 2
         nt = len(self.tasks)
@@ -129,19 +194,36 @@ class CoreCycle:
         self._seen = -1  # tasks.base.CHANGES when every task was last checked
         self._has_target = [not isinstance(t, OrientationTask) for t in self.tasks]
         self._has_rotation = [isinstance(t, (OrientationTask, PoseTask)) for t in self.tasks]
-        self._moving = [False] * nt
+        self._moving = [False] * nt  # sampled in Python (a trajectory the core does not know)
         self._moving_tasks: list[tuple[int, Any]] = []
+        self._schedule: Any = None  # the stack's priority schedule the core holds
+        self._schedule_seen = -1  # transitions.SCHEDULE_CHANGES when it was handed over
+        c = self.c
+        self.timeline = c.timeline
         # views of the core's buffers (sized once, never reallocated): made once, each
         # property read makes a new one (~1-2 us)
-        c = self.c
-        self.tau, self.E, self.W, self.ddq, self.jacobian, self.active = c.tau, c.E, c.W, c.ddq, c.jacobian, c.active
-        if hasattr(c, "forces"):
-            self.forces = c.forces
-        else:
-            self.Y, self.W0, self.Y0 = c.Y, c.W0, c.Y0
+        self.out = c.out
+        self.layout = CoreLayout(c.layout, nt, c.nv, c.m)
+        self.jacobian = c.jacobian
+        self._bind_schedules()
+
+    def _bind_schedules(self) -> None:
+        """Hand the core the stack's priority schedule and its contacts' schedules."""
+        seen = _SCHEDULE_CHANGES[0]
+        tl, stack = self.timeline, self.stack
+        sch = stack.schedule
+        tl.set_priority(np.ascontiguousarray(sch.initial.values, dtype=float))
+        for tr in sch.transitions:
+            tl.add_transition(tr.t1, tr.t2, tr.start.values, tr.end.values)
+        for k, contact in enumerate(self.contacts):
+            cs = stack.contact_schedule(contact.name)
+            sw = cs.switches
+            tl.set_contact(k, cs.initial, [x.t1 for x in sw], [x.t2 for x in sw], [x.target for x in sw])
+        self._schedule = stack._schedule
+        self._schedule_seen = seen
 
     def _bind_task(self, i: int, task: Any) -> None:
-        """Hand the core a task's gains, feed-forward and (constant) target."""
+        """Hand the core a task's gains, feed-forward and target (constant, or its path)."""
         if self.accel and (task.accel_kp is None or task.accel_kd is None):
             task.acceleration(None)  # raises the GainError that names the task
         ff = np.zeros(task.dim) if task.wrench_feedforward is None else task.wrench_feedforward
@@ -157,10 +239,12 @@ class CoreCycle:
         rotation = task.target_rotation if self._has_rotation[i] else None
         if rotation is not None:
             self.c.set_rotation(i, np.ascontiguousarray(rotation, dtype=float))
-        self._moving[i] = target is not None and type(target) is not ConstantTarget
+        path = None if target is None or type(target) is ConstantTarget else _path(target)
+        self.timeline.set_path(i, *(path or (0, [], [])))
+        self._moving[i] = target is not None and type(target) is not ConstantTarget and path is None
         if target is not None and not self._moving[i]:
-            p, v, a = target.sample(0.0)
-            self.c.set_target(i, p, v, a)
+            p, v, a = target.sample(0.0)  # a path's: overwritten by the core at every cycle
+            self.c.set_target(i, np.ascontiguousarray(p, dtype=float), v, a)
         self._revs[i] = task._rev
         self._moving_tasks = [(k, t.target) for k, t in enumerate(self.tasks) if self._moving[k]]
 
@@ -175,25 +259,34 @@ class CoreCycle:
 
     def prepare(self, t: float) -> None:
         """The Python part of a cycle: replaced gains or targets (every setter of a task bumps
-        its revision and the count of changes), moving targets sampled at ``t``."""
+        its revision and the count of changes), changed schedules, the targets of trajectories
+        the core does not sample, at ``t``."""
         if _CHANGES[0] != self._seen:
             self._rebind()
+        if _SCHEDULE_CHANGES[0] != self._schedule_seen or self.stack._schedule is not self._schedule:
+            self._bind_schedules()
         c = self.c
         for i, target in self._moving_tasks:
             p, v, a = target.sample(t)
             c.set_target(i, p, v, a)
 
-    def run(self, q: np.ndarray, dq: np.ndarray, t: float, alpha: np.ndarray, *contacts: np.ndarray) -> int:
-        """One cycle: :meth:`prepare`, then the core's step (its outcome code); a floating
-        base's also takes the contacts' activations and which of them are being engaged."""
+    def run(self, q: np.ndarray, dq: np.ndarray, t: float, lag: float = 0.0) -> int:
+        """One cycle at time ``t`` [s]: :meth:`prepare`, then the core's step (its outcome code);
+        a floating base's contact schedules are read at ``t - lag``."""
         if _CHANGES[0] != self._seen:  # prepare(t), inlined: this is the per-cycle path
             self._rebind()
+        if _SCHEDULE_CHANGES[0] != self._schedule_seen or self.stack._schedule is not self._schedule:
+            self._bind_schedules()
         c = self.c
         for i, target in self._moving_tasks:
             p, v, a = target.sample(t)
             c.set_target(i, p, v, a)
-        return c.step(q, dq, alpha, *contacts)
+        if self.floating:
+            return c.step_at(q, dq, t, lag)
+        return c.step_at(q, dq, t)
 
-    def kernel(self, q: np.ndarray, dq: np.ndarray, alpha: np.ndarray, *contacts: np.ndarray) -> int:
+    def kernel(self, q: np.ndarray, dq: np.ndarray, t: float, lag: float = 0.0) -> int:
         """The compiled part alone, on the inputs :meth:`prepare` gave (for the benchmark)."""
-        return self.c.step(q, dq, alpha, *contacts)
+        if self.floating:
+            return self.c.step_at(q, dq, t, lag)
+        return self.c.step_at(q, dq, t)

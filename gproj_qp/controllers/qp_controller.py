@@ -423,15 +423,15 @@ class QPController(Controller):
         return o
 
     def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
-        alpha = self.stack.alpha_at(t)
         cyc = self._cycle
-        code = cyc.run(q, dq, t, alpha)
+        code = cyc.run(q, dq, t)
         c = cyc.c
         if code == _SOLVER_FAILED:
             self.solves += 1
-            W = cyc.W.copy()
+            out, lay = cyc.out.copy(), cyc.layout
+            W, E = out[lay.W], out[lay.E]
             res = ControlResult(
-                cyc.tau.copy(),
+                out[lay.tau],
                 status=c.status,
                 fallback=True,
                 solve_time=c.solve_time,
@@ -440,31 +440,19 @@ class QPController(Controller):
                 task_commands=[W[r] for r in self._rows],
                 gravity_exceeds=self.gravity_exceeds(c.gravity),
             )
-            E = cyc.E.copy()
             res.task_errors = [E[r] for r in self._rows]
-            res.alpha = alpha
+            res.alpha = out[lay.alpha].reshape(lay.nt, lay.nt)
             return res
         if code < 0:
             return None  # a non-finite state or torque, M~ not PD: the Python path reports it
-        res = ControlResult._compiled(
-            cyc.tau.copy(), "unconstrained" if code == 0 else "ok", cyc.E.copy(), cyc.W.copy(), self._rows, alpha
-        )
-        res.ddq = cyc.ddq.copy()
-        if self.formulation == "dynamics":
-            res._flat = (res._flat[0], res._flat[1], cyc.Y.copy(), self._rows, self.nv)  # type: ignore[index]
-        if code == 0:
-            res._dev_src = ("0", self._rows)
-        elif self.formulation == "wrench":
-            res._dev_src = ("w", self._rows, res._flat[1], cyc.W0.copy())  # type: ignore[index]
-        else:
-            res._dev_src = ("y", self._rows, res._flat[2], cyc.Y0.copy(), cyc.jacobian.copy(), self.nv)  # type: ignore[index]
+        res = ControlResult._compiled(cyc.out.copy(), cyc.layout, "unconstrained" if code == 0 else "ok", self._rows)
+        res._dev_src = ("0", self._rows) if code == 0 else ("c", self._rows)
         if code == 1:
             self.solves += 1
             res.solve_time = c.solve_time
             res.iterations = c.iterations
-            flags = cyc.active.copy()
             res._n_active = c.n_active
-            res._label_fn = lambda: self._active_labels(flags)
+            res._label_fn = self._active_labels
         return res
 
     def _active_labels(self, flags: np.ndarray) -> tuple[str, ...]:

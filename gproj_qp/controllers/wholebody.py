@@ -292,7 +292,6 @@ class WholeBodyController(Controller):
         self._activation_lag = 0.0
         self.last_problem: QPProblem | None = None
         self.solves = 0
-        self._engaging_now = np.zeros(nc)  # the compiled cycle's input: which running switches engage
         # the compiled cycle's forces: each contact's slice, and where its normal forces start
         offs = np.cumsum([0] + [c.n_forces for c in self.contacts])
         self._force_slices = [(c.name, slice(int(a), int(b))) for c, a, b in zip(self.contacts, offs[:-1], offs[1:])]
@@ -334,18 +333,13 @@ class WholeBodyController(Controller):
         return o
 
     def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
-        stack = self.stack
-        alpha = stack.alpha_at(t)
-        s = stack.contact_activation(t - self.activation_lag)
-        eng = self._engaging_now
-        for k in range(len(self.contacts)):
-            eng[k] = 1.0 if 0.0 < s[k] < 1.0 and self._engaging(k, t) else 0.0
         cyc = self._cycle
-        code = cyc.run(q, dq, t, alpha, s, eng)
+        code = cyc.run(q, dq, t, self._activation_lag)
         c = cyc.c
         self.solves += c.ends
         if code == _SOLVER_FAILED:
-            W = cyc.W.copy()
+            out, lay = cyc.out.copy(), cyc.layout
+            W, E = out[lay.W], out[lay.E]
             res = ControlResult(
                 np.zeros(self.n_act),
                 status=c.status,
@@ -355,23 +349,18 @@ class WholeBodyController(Controller):
                 message=c.message,
                 task_commands=[W[r] for r in self._rows],
             )
-            E = cyc.E.copy()
             res.task_errors = [E[r] for r in self._rows]
-            res.alpha = alpha
+            res.alpha = out[lay.alpha].reshape(lay.nt, lay.nt)
             return res
         if code < 0:
             return None  # a non-finite state or term: the Python path reports it
-        res = ControlResult._compiled(cyc.tau.copy(), "ok", cyc.E.copy(), cyc.W.copy(), self._rows, alpha)
-        res.ddq = cyc.ddq.copy()
+        out, lay = cyc.out.copy(), cyc.layout
+        res = ControlResult._compiled(out, lay, "ok", self._rows, self._force_slices)
         res.solve_time = c.solve_time
         res.iterations = c.iterations
-        f = cyc.forces.copy()
-        res.contact_forces = {name: f[sl].reshape(-1, 3) for name, sl in self._force_slices}
-        res.activation = s.copy()
-        flags = cyc.active.copy()
         res._n_active = c.n_active
-        res._label_fn = lambda: self._active_labels(flags)
-        self._update_loads(s, np.add.reduceat(f[2::3], self._load_starts), t, self._kinematic_state)
+        res._label_fn = self._active_labels
+        self._update_loads(out[lay.s], out[lay.loads], t, self._kinematic_state)
         return res
 
     def _compiled_labels(self) -> tuple[str, ...]:
@@ -961,6 +950,9 @@ class WholeBodyController(Controller):
         """Each contact's load memory after a valid cycle at ``t`` (``loads``: the commanded
         normal loads [N]; ``state()``: the cycle's :class:`~gproj_qp.RobotState`, read only
         when a switch starts)."""
+        if (s == self._s_prev).all():  # no switch starts or ends (a NaN never compares equal)
+            self._loads[:] = loads
+            return
         for k in range(len(self.contacts)):
             load = float(loads[k])
             prev = self._s_prev[k]

@@ -22,6 +22,7 @@
 #include "gproj/projector.hpp"
 #include "gproj/qp_solve.hpp"
 #include "gproj/tasks.hpp"
+#include "gproj/timeline.hpp"
 
 namespace gproj {
 
@@ -104,6 +105,21 @@ class Controller {
 
   // One cycle at q (nq), v (nv) with priority matrix alpha (nt x nt, row-major).
   int step(const double* q, const double* v, const double* alpha);
+  // One cycle at q, v and time t [s]: alpha and the paths' targets sampled from the timeline.
+  int step_at(const double* q, const double* v, double t);
+
+  // The priority schedule and the tasks' target paths (filled by the caller).
+  Timeline timeline;
+
+  // Every result of the last step in one buffer (one copy for the caller), as layout() says:
+  // (name, offset, size) of tau, E, W, alpha, and in the QP modes ddq, active (as -1, 0, 1, 2),
+  // W0 (wrench) or Y, Y0 and the stacked Jacobian J (dynamics, m x nv row-major).
+  Vec out;
+  struct Slot {
+    std::string name;
+    int offset, size;
+  };
+  const std::vector<Slot>& layout() const { return layout_; }
 
   // results of the last step (views)
   Vec tau, ddq, safe_tau;
@@ -119,8 +135,8 @@ class Controller {
   bool solved_by_active_set = false;  // the previous active set was still optimal: no solver ran
   double solve_time = 0.0, cycle_time = 0.0;
   // where the last step's time went [s]: model terms, task terms, projectors, the command
-  // (its QP's assembly included), the QP solve (0 when none ran)
-  std::array<double, 5> stage_times{};
+  // (its QP's assembly included), the QP solve (0 when none ran), the timeline (step_at)
+  std::array<double, 6> stage_times{};
   std::string status, message;
 
   // the stack's projectors of the last step, nt x nv x nv (row-major)
@@ -149,6 +165,10 @@ class Controller {
   Mat H_, C_;
   Vec gq_, l_, u_;
 
+  std::vector<Slot> layout_;
+
+  int cycle(const double* q, const double* v, const double* alpha);
+  void pack(const double* alpha);
   bool update_model(const double* q, const double* v);
   bool task_terms();
   void priority_factors(const double* alpha);

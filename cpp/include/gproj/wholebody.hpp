@@ -20,6 +20,7 @@
 #include <Eigen/Core>
 
 #include "gproj/controller.hpp"
+#include "gproj/timeline.hpp"
 
 namespace gproj {
 
@@ -59,6 +60,18 @@ class WholeBody {
   // contacts' activations s (nc, in [0, 1]) and, for each contact being switched, whether it
   // is being engaged (engaging, nc: 1 or 0). Returns a Code (controller.hpp).
   int step(const double* q, const double* v, const double* alpha, const double* s, const double* engaging);
+  // One cycle at q, v and time t [s]: alpha, the contacts' activations and engagements (at
+  // t - lag [s]) and the paths' targets sampled from the timeline.
+  int step_at(const double* q, const double* v, double t, double lag);
+
+  // The priority and contact schedules and the tasks' target paths (filled by the caller).
+  Timeline timeline;
+
+  // Every result of the last step in one buffer (one copy for the caller), as layout() says:
+  // tau, E, W, alpha, ddq, forces, s (the activations used), loads (each contact's commanded
+  // normal load [N]: the sum of its points' f_z), active (-1, 0, 1, 2).
+  Vec out;
+  const std::vector<Controller::Slot>& layout() const { return layout_; }
 
   // results of the last step
   Vec tau;     // actuated joints [N m]
@@ -71,7 +84,7 @@ class WholeBody {
   double solve_time = 0.0, cycle_time = 0.0;
   // where the last step's time went [s]: model terms; task and contact terms; projectors;
   // the command (task blocks, each end's QP assembly, the blend); the QP solves
-  std::array<double, 5> stage_times{};
+  std::array<double, 6> stage_times{};
   std::string status, message;
 
   const RowMat& jacobian() const { return J_; }  // the tasks' stacked Jacobian (m x nv)
@@ -95,6 +108,10 @@ class WholeBody {
   Options o_;
   RowMat J_;
   std::vector<double> P_;
+  std::vector<Controller::Slot> layout_;
+
+  int cycle(const double* q, const double* v, const double* alpha, const double* s, const double* engaging);
+  void pack(const double* alpha, const double* s);
 };
 
 }  // namespace gproj
