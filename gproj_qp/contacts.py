@@ -37,8 +37,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .changes import CHANGES
 from .errors import InputError, ScheduleError
-from .transitions import SCHEDULE_CHANGES, transition_profile
+from .transitions import transition_profile
 from .validation import as_float, as_matrix, readonly
 
 if TYPE_CHECKING:
@@ -65,6 +66,7 @@ class ContactSchedule:
     def __init__(self, active: bool = True) -> None:
         self.initial = 1.0 if active else 0.0
         self.switches: list[_Switch] = []
+        self._rev = 0  # one more at every switch added (the compiled cycle's copy follows it)
 
     def final(self) -> float:
         return self.switches[-1].target if self.switches else self.initial
@@ -83,7 +85,8 @@ class ContactSchedule:
             state = "engaged" if target == 1.0 else "released"
             raise ScheduleError(f"contact {name!r} is already {state} at {t1:g} s")
         self.switches.append(_Switch(float(t1), float(t1 + duration), float(target), label))
-        SCHEDULE_CHANGES[0] += 1
+        self._rev += 1
+        CHANGES[0] += 1
 
     def value(self, t: float) -> float:
         s = self.initial

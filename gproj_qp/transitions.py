@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .changes import CHANGES
 from .errors import PriorityError, ScheduleError
 from .priority import PriorityMatrix
 from .validation import as_float
@@ -29,12 +30,6 @@ __all__ = [
     "transition_profile",
     "transition_profile_rate",
 ]
-
-
-#: How many times any priority or contact schedule has changed (a transition or switch added,
-#: transitions dropped): the compiled cycle keeps a copy of the schedules and hands them
-#: over again when this count moves (see gproj_qp/controllers/compiled.py).
-SCHEDULE_CHANGES = [0]
 
 
 def transition_profile(t: float, t1: float, t2: float) -> float:
@@ -121,6 +116,8 @@ class PrioritySchedule:
         self._starts: list[float] = []
         self._ends_max: list[float] = []
         self._hold_cache: dict[int, np.ndarray] = {}
+        self._rev = 0  # one more at every change (the compiled cycle's copy follows it)
+        CHANGES[0] += 1
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -171,7 +168,8 @@ class PrioritySchedule:
         self._starts = [x.t1 for x in self.transitions]
         self._ends_max = list(np.maximum.accumulate(np.array([x.t2 for x in self.transitions])))
         self._hold_cache.clear()
-        SCHEDULE_CHANGES[0] += 1
+        self._rev += 1
+        CHANGES[0] += 1
         # validate the matrix wherever a transition begins or ends
         for t in sorted({t1, t2} | {p.t1 for p in self.transitions} | {p.t2 for p in self.transitions}):
             PriorityMatrix(self.names, self.values_at(t))
@@ -247,7 +245,8 @@ class PrioritySchedule:
             self._final = self.initial
             self._starts, self._ends_max = [], []
             self._hold_cache.clear()
-            SCHEDULE_CHANGES[0] += 1
+            self._rev += 1
+            CHANGES[0] += 1
             for tr in keep:
                 self.add(tr.end, tr.t1, tr.t2, label=tr.label)
         return dropped

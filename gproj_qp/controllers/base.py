@@ -72,28 +72,26 @@ class ControlResult:
     The per-task lists of a compiled cycle are split from its flat arrays on first access.
     """
 
-    __slots__ = (
-        "_activation",
-        "_active",
-        "_alpha",
-        "_commands",
-        "_ddq",
-        "_dev_src",
-        "_errors",
-        "_flat",
-        "_forces",
-        "_label_fn",
-        "_n_active",
-        "_task_acc",
-        "compute_time",
-        "fallback",
-        "gravity_exceeds",
-        "iterations",
-        "message",
-        "solve_time",
-        "status",
-        "tau",
-    )
+    # What a compiled cycle's result leaves at its defaults (``_compiled`` sets four
+    # attributes; the rest are read from here until a cycle or a user sets them).
+    fallback: bool = False
+    compute_time: float = 0.0
+    solve_time: float = 0.0
+    iterations: int = 0
+    message: str = ""
+    gravity_exceeds: tuple[tuple[str, float, float], ...] = ()
+    _active: tuple[str, ...] | None = ()
+    _errors: list[np.ndarray] | None = None
+    _commands: list[np.ndarray] | None = None
+    _task_acc: list[np.ndarray] | None = None
+    _ddq: np.ndarray | None = None
+    _alpha: np.ndarray | None = None
+    _forces: dict[str, np.ndarray] | None = None
+    _activation: np.ndarray | None = None
+    _flat: tuple[Any, ...] | None = None
+    _label_fn: Any = None
+    _n_active: int = -1
+    _dev_src: tuple[Any, ...] | None = None
 
     def __init__(
         self,
@@ -126,12 +124,6 @@ class ControlResult:
         self._task_acc = task_accelerations
         self._alpha = alpha
         self.gravity_exceeds = gravity_exceeds
-        self._forces: dict[str, np.ndarray] | None = None
-        self._activation: np.ndarray | None = None
-        self._flat: tuple[Any, ...] | None = None
-        self._label_fn: Any = None
-        self._n_active = -1
-        self._dev_src: tuple[Any, ...] | None = None
 
     @classmethod
     def _compiled(cls, out: np.ndarray, lay: Any, status: str, rows: Any, extra: Any = None) -> ControlResult:
@@ -142,18 +134,7 @@ class ControlResult:
         res = cls.__new__(cls)
         res.tau = out[lay.tau]
         res.status = status
-        res.fallback = False
-        res.compute_time = res.solve_time = 0.0
-        res.iterations = 0
-        res._forces = res._activation = res._ddq = res._alpha = None
-        res._active = ()
-        res.message = ""
-        res._errors = res._commands = res._task_acc = None
-        res.gravity_exceeds = ()
         res._flat = (out, lay, rows, extra)
-        res._label_fn = None
-        res._n_active = -1
-        res._dev_src = None
         return res
 
     def _part(self, name: str) -> np.ndarray | None:

@@ -13,10 +13,10 @@ The core samples at the cycle's time t what the stack schedules: the priority ma
 alpha(t) (its eq. 7 transitions), the contacts' activations, and the targets that follow a
 :class:`~gproj_qp.MinimumJerk`, :class:`~gproj_qp.Waypoints` or
 :class:`~gproj_qp.Lemniscate` (``cpp/src/timeline.cpp``, operation for operation as the
-Python references). Python hands the schedules over again when one changes (a count of
-changes, :data:`gproj_qp.transitions.SCHEDULE_CHANGES`), and a task's gains and target when
-a setter replaces them (:data:`gproj_qp.tasks.base.CHANGES`); a target of another kind of
-trajectory is sampled in Python every cycle. The core writes every result of a cycle into
+Python references). Python hands the core a schedule again when it changes, and a task's gains and target when a
+setter replaces them (one count of changes, :data:`gproj_qp.changes.CHANGES`, checked once
+per cycle, then each object's revision); a target of another kind of trajectory is sampled
+in Python every cycle. The core writes every result of a cycle into
 one buffer, copied once (:class:`CoreLayout` names its parts). The Python implementation of
 the same cycle (the controllers' ``_front_end`` and ``_command``) is the reference; tests
 hold both equal along closed-loop runs.
@@ -31,14 +31,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..tasks.base import CHANGES as _CHANGES
+from ..changes import CHANGES as _CHANGES
 from ..tasks.com_task import CoMTask
 from ..tasks.orientation_task import OrientationTask
 from ..tasks.pose_task import PoseTask
 from ..tasks.position_task import PositionTask
 from ..tasks.posture_task import PostureTask
 from ..trajectories import ConstantTarget, Lemniscate, MinimumJerk, Waypoints
-from ..transitions import SCHEDULE_CHANGES as _SCHEDULE_CHANGES
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -191,13 +190,12 @@ class CoreCycle:
         self.accel = options.mode == 2
         nt = len(self.tasks)
         self._revs: list[int] = [-1] * nt  # each task's revision when it was handed to the core
-        self._seen = -1  # tasks.base.CHANGES when every task was last checked
+        self._seen = -1  # changes.CHANGES when every task and schedule was last checked
         self._has_target = [not isinstance(t, OrientationTask) for t in self.tasks]
         self._has_rotation = [isinstance(t, (OrientationTask, PoseTask)) for t in self.tasks]
         self._moving = [False] * nt  # sampled in Python (a trajectory the core does not know)
         self._moving_tasks: list[tuple[int, Any]] = []
-        self._schedule: Any = None  # the stack's priority schedule the core holds
-        self._schedule_seen = -1  # transitions.SCHEDULE_CHANGES when it was handed over
+        self._schedules: tuple = ()  # the schedules the core holds and their revisions
         c = self.c
         self.timeline = c.timeline
         # views of the core's buffers (sized once, never reallocated): made once, each
@@ -207,9 +205,17 @@ class CoreCycle:
         self.jacobian = c.jacobian
         self._bind_schedules()
 
+    def _schedule_key(self) -> tuple:
+        """The stack's schedules and their revisions (another object or revision: changed)."""
+        stack = self.stack
+        sch = stack._schedule
+        key: tuple = (sch, -1 if sch is None else sch._rev)
+        if self.contacts:
+            key += tuple(stack._contact_schedules[c.name]._rev for c in self.contacts)
+        return key
+
     def _bind_schedules(self) -> None:
         """Hand the core the stack's priority schedule and its contacts' schedules."""
-        seen = _SCHEDULE_CHANGES[0]
         tl, stack = self.timeline, self.stack
         sch = stack.schedule
         tl.set_priority(np.ascontiguousarray(sch.initial.values, dtype=float))
@@ -219,8 +225,7 @@ class CoreCycle:
             cs = stack.contact_schedule(contact.name)
             sw = cs.switches
             tl.set_contact(k, cs.initial, [x.t1 for x in sw], [x.t2 for x in sw], [x.target for x in sw])
-        self._schedule = stack._schedule
-        self._schedule_seen = seen
+        self._schedules = self._schedule_key()
 
     def _bind_task(self, i: int, task: Any) -> None:
         """Hand the core a task's gains, feed-forward and target (constant, or its path)."""
@@ -249,12 +254,15 @@ class CoreCycle:
         self._moving_tasks = [(k, t.target) for k, t in enumerate(self.tasks) if self._moving[k]]
 
     def _rebind(self) -> None:
-        """Hand the core every task whose gains or target were replaced since it last saw it."""
+        """Hand the core every task whose gains or target were replaced, and every schedule
+        that changed, since it last saw them."""
         seen = _CHANGES[0]
         revs = self._revs
         for i, task in enumerate(self.tasks):
             if task._rev != revs[i]:
                 self._bind_task(i, task)  # may raise (a GainError): then checked again next cycle
+        if self._schedule_key() != self._schedules:
+            self._bind_schedules()
         self._seen = seen
 
     def prepare(self, t: float) -> None:
@@ -263,8 +271,6 @@ class CoreCycle:
         the core does not sample, at ``t``."""
         if _CHANGES[0] != self._seen:
             self._rebind()
-        if _SCHEDULE_CHANGES[0] != self._schedule_seen or self.stack._schedule is not self._schedule:
-            self._bind_schedules()
         c = self.c
         for i, target in self._moving_tasks:
             p, v, a = target.sample(t)
@@ -275,8 +281,6 @@ class CoreCycle:
         a floating base's contact schedules are read at ``t - lag``."""
         if _CHANGES[0] != self._seen:  # prepare(t), inlined: this is the per-cycle path
             self._rebind()
-        if _SCHEDULE_CHANGES[0] != self._schedule_seen or self.stack._schedule is not self._schedule:
-            self._bind_schedules()
         c = self.c
         for i, target in self._moving_tasks:
             p, v, a = target.sample(t)

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..changes import CHANGES  # bumped by every setter (gproj_qp.changes)
 from ..errors import GainError, InputError
 from ..validation import readonly
 
@@ -29,10 +30,6 @@ if TYPE_CHECKING:
     from ..state import RobotState
 
 __all__ = ["Gain", "Task", "TaskTerms"]
-
-#: How many times any task's gains or target were replaced (one list cell, read by the
-#: compiled cycle: while it is unchanged no task needs looking at).
-CHANGES = [0]
 
 
 @dataclass
