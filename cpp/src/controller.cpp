@@ -76,6 +76,10 @@ struct Controller::Impl {
   Vec q, v, q_safe, drift, B, factors, lo, hi;
   Mat M, Minv, G, K, Mt, Sdyn;
   std::vector<double> N;  // nt x nv x nv, row-major
+  // per task: the Jacobian block its N, singular values and vectors were computed from (a
+  // block that did not move, a posture's, keeps them)
+  std::vector<Vec> Jseen;
+  std::vector<char> seen_valid;
   RowMat Vsv;
   Vec bias, g, tau0, ddq0, a_free, Ssv;
   std::vector<Mat> Hblk, JWblk, Tblk;
@@ -405,8 +409,20 @@ int Controller::command_dynamics() {
   Impl& s = *impl_;
   const int n = nv_, nt = nt_;
   const Data& data = s.data;
-  s.kernel.block_nullspaces(J_.data(), s.N.data());
-  if (o_.singularity_band > 0.0) s.kernel.block_svd(J_.data(), s.Ssv.data(), s.Vsv.data());
+  if (s.Jseen.empty()) {
+    s.Jseen.resize(nt);
+    s.seen_valid.assign(nt, 0);
+  }
+  for (int i = 0; i < nt; ++i) {  // each task's own null space and singular directions
+    const int r0 = row0_[i], d = row0_[i + 1] - r0;
+    const double* Ji = J_.data() + (size_t)r0 * n;
+    Vec& seen = s.Jseen[i];
+    if (s.seen_valid[i] && std::memcmp(seen.data(), Ji, sizeof(double) * (size_t)d * n) == 0) continue;
+    s.kernel.block_nullspace(J_.data(), i, s.N.data() + (size_t)i * n * n);
+    if (o_.singularity_band > 0.0) s.kernel.block_svd(J_.data(), i, s.Ssv.data(), s.Vsv.data());
+    seen = Eigen::Map<const Vec>(Ji, (Eigen::Index)d * n);
+    s.seen_valid[i] = 1;
+  }
   ddq.setZero();
   for (int i = 0; i < nt; ++i) {
     const int r0 = row0_[i], d = row0_[i + 1] - r0;

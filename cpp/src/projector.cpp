@@ -589,29 +589,30 @@ void ProjectorKernel::block_nullspace(const double* J, int b, double* N) {
 }
 
 void ProjectorKernel::block_svd(const double* J, double* S, double* V) {
+  for (int b = 0; b < nt_; ++b) block_svd(J, b, S, V);
+}
+
+void ProjectorKernel::block_svd(const double* J, int b, double* S, double* V) {
   const int n = n_;
-  double* W = R_.data();  // m x n (R_ holds max(m, n) rows)
-  std::memcpy(W, J, sizeof(double) * (size_t)m_ * n);
-  for (int b = 0; b < nt_; ++b) {
-    const int k = block_start_[b + 1] - block_start_[b];
-    double* R = W + (size_t)block_start_[b] * n;
-    double bt = 0.0;  // scale to unit largest row so that the noise threshold is relative
-    for (int i = 0; i < k; ++i) bt = std::max(bt, dot(R + (size_t)i * n, R + (size_t)i * n, n));
-    const double sc = bt > 0.0 ? 1.0 / std::sqrt(bt) : 0.0;
-    for (int i = 0; i < k * n; ++i) R[i] *= sc;
-    jacobi_rows(R, k, n, nrm_.data());
-    for (int i = 0; i < k; ++i) {
-      const int r = block_start_[b] + i;
-      const double s2 = dot(R + (size_t)i * n, R + (size_t)i * n, n);
-      if (s2 <= 1e-28 || sc == 0.0) {
-        S[r] = 0.0;
-        std::memset(V + (size_t)r * n, 0, sizeof(double) * (size_t)n);
-        continue;
-      }
-      const double s = std::sqrt(s2);
-      S[r] = s / sc;
-      for (int j = 0; j < n; ++j) V[(size_t)r * n + j] = R[(size_t)i * n + j] / s;
+  const int k = block_start_[b + 1] - block_start_[b];
+  double* R = R_.data();  // k x n (R_ holds max(m, n) rows)
+  std::memcpy(R, J + (size_t)block_start_[b] * n, sizeof(double) * (size_t)k * n);
+  double bt = 0.0;  // scale to unit largest row so that the noise threshold is relative
+  for (int i = 0; i < k; ++i) bt = std::max(bt, dot(R + (size_t)i * n, R + (size_t)i * n, n));
+  const double sc = bt > 0.0 ? 1.0 / std::sqrt(bt) : 0.0;
+  for (int i = 0; i < k * n; ++i) R[i] *= sc;
+  jacobi_rows(R, k, n, nrm_.data());
+  for (int i = 0; i < k; ++i) {
+    const int r = block_start_[b] + i;
+    const double s2 = dot(R + (size_t)i * n, R + (size_t)i * n, n);
+    if (s2 <= 1e-28 || sc == 0.0) {
+      S[r] = 0.0;
+      std::memset(V + (size_t)r * n, 0, sizeof(double) * (size_t)n);
+      continue;
     }
+    const double s = std::sqrt(s2);
+    S[r] = s / sc;
+    for (int j = 0; j < n; ++j) V[(size_t)r * n + j] = R[(size_t)i * n + j] / s;
   }
 }
 

@@ -52,6 +52,8 @@ class ProjectorKernel {
   // Singular values S (m) and unit right singular vectors V (m x n) of each block's rows,
   // in task units (not normalised); a dependent row gets S = 0 and a zero vector.
   void block_svd(const double* J, double* S, double* V);
+  // The same for block b alone (its rows of S and V).
+  void block_svd(const double* J, int b, double* S, double* V);
 
   // Unit rows (see the header comment): Jn (m x n), and each row's fade phi (m) if given.
   void normalise(const double* J, double* Jn, double* phi) const;
