@@ -71,6 +71,7 @@ from __future__ import annotations
 import copy
 import itertools
 import logging
+import math
 import time
 from typing import Any
 
@@ -282,9 +283,7 @@ class WholeBodyController(Controller):
         )  # fmt: skip
         self._D = np.concatenate([np.zeros(6), robot.damping])
         self._mass = robot.mass
-        self._loads = np.zeros(nc)  # each contact's normal load [N] at the last valid cycle
-        self._release_load = np.full(nc, np.nan)  # the load when a running release started
-        self._s_prev = np.full(nc, np.nan)
+        self._clear_loads()
         self._warned_release: set[int] = set()
         # each contact's lowest point at q0 (standing: on the floor) [m], world z
         st0 = robot.state(robot.q0)
@@ -311,9 +310,7 @@ class WholeBodyController(Controller):
         """The base's priming cycle (at q0, at rest, t = 0, no budget); its torque is kept as
         the safe torque before any valid cycle, and the contacts' load memory is cleared."""
         res = super()._prime()
-        self._loads[:] = 0.0
-        self._release_load[:] = np.nan
-        self._s_prev[:] = np.nan
+        self._clear_loads()
         return res
 
     # ------------------------------------------------------------------ compiled cycle
@@ -946,26 +943,33 @@ class WholeBodyController(Controller):
             return float(min(f_max, self._release_load[k]))
         return f_max
 
+    def _clear_loads(self) -> None:
+        """Forget every contact's load memory (Python floats: read every cycle, no numpy call)."""
+        nc = len(self.contacts)
+        self._loads: Any = np.zeros(nc)  # each contact's normal load [N] at the last valid cycle
+        self._release_load = [math.nan] * nc  # the load when a running release started
+        self._s_prev = [math.nan] * nc  # the activations of the last valid cycle
+
     def _update_loads(self, s: np.ndarray, loads: np.ndarray, t: float, state: Any) -> None:
         """Each contact's load memory after a valid cycle at ``t`` (``loads``: the commanded
-        normal loads [N]; ``state()``: the cycle's :class:`~gproj_qp.RobotState`, read only
-        when a switch starts)."""
-        if (s == self._s_prev).all():  # no switch starts or ends (a NaN never compares equal)
-            self._loads[:] = loads
+        normal loads [N], kept as given, not copied; ``state()``: the cycle's
+        :class:`~gproj_qp.RobotState`, read only when a switch starts)."""
+        sl = s.tolist()
+        if sl == self._s_prev:  # no activation moved: no switch starts or ends (NaN is never equal)
+            self._loads = loads
             return
-        for k in range(len(self.contacts)):
-            load = float(loads[k])
+        for k, sk in enumerate(sl):
             prev = self._s_prev[k]
-            if s[k] < 1.0 and (not np.isfinite(prev) or prev >= 1.0) and not np.isfinite(self._release_load[k]):
+            if sk < 1.0 and (not math.isfinite(prev) or prev >= 1.0) and not math.isfinite(self._release_load[k]):
                 # a release starts: keep the load it starts from (a margin for the cycle's own change)
-                self._release_load[k] = 1.05 * self._loads[k] + 1e-3
+                self._release_load[k] = 1.05 * float(self._loads[k]) + 1e-3
                 self._check_support(k, s, t, state())
-            if s[k] > 0.0 and prev == 0.0:
+            if sk > 0.0 and prev == 0.0:
                 self._check_touching(k, t, state())  # an engagement starts
-            if s[k] >= 1.0 or s[k] == 0.0:
-                self._release_load[k] = np.nan
-            self._loads[k] = load
-            self._s_prev[k] = s[k]
+            if sk >= 1.0 or sk == 0.0:
+                self._release_load[k] = math.nan
+        self._loads = loads
+        self._s_prev = sl
 
     #: [m] how far above the floor a contact may start an engagement without a warning
     TOUCH_TOLERANCE = 2e-3
@@ -1016,9 +1020,7 @@ class WholeBodyController(Controller):
         self.solver.reset()
         self._end_solvers.clear()
         self._end_used.clear()
-        self._loads[:] = 0.0
-        self._release_load[:] = np.nan
-        self._s_prev[:] = np.nan
+        self._clear_loads()
         self._warned_release.clear()
         if self._cycle is not None:
             self._cycle.c.reset()
