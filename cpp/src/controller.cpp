@@ -80,6 +80,7 @@ struct Controller::Impl {
   // block that did not move, a posture's, keeps them)
   std::vector<Vec> Jseen;
   std::vector<char> seen_valid;
+  std::vector<double> w_seen;  // and the weight its block H_i and LLT were computed with (NaN: none)
   RowMat Vsv;
   Vec bias, g, tau0, ddq0, a_free, Ssv;
   std::vector<Mat> Hblk, JWblk, Tblk;
@@ -412,6 +413,7 @@ int Controller::command_dynamics() {
   if (s.Jseen.empty()) {
     s.Jseen.resize(nt);
     s.seen_valid.assign(nt, 0);
+    s.w_seen.assign(nt, std::numeric_limits<double>::quiet_NaN());
   }
   for (int i = 0; i < nt; ++i) {  // each task's own null space and singular directions
     const int r0 = row0_[i], d = row0_[i + 1] - r0;
@@ -422,6 +424,7 @@ int Controller::command_dynamics() {
     if (o_.singularity_band > 0.0) s.kernel.block_svd(J_.data(), i, s.Ssv.data(), s.Vsv.data());
     seen = Eigen::Map<const Vec>(Ji, (Eigen::Index)d * n);
     s.seen_valid[i] = 1;
+    s.w_seen[i] = std::numeric_limits<double>::quiet_NaN();  // its H_i too is to be recomputed
   }
   ddq.setZero();
   for (int i = 0; i < nt; ++i) {
@@ -429,27 +432,31 @@ int Controller::command_dynamics() {
     const auto Ji = J_.middleRows(r0, d);
     const double wi = s.factors[i] * s.tasks.specs()[i].weight;
     Mat& JW = s.JWblk[i];
-    JW.noalias() = Ji.transpose() * wi;
     Mat& Hi = s.Hblk[i];
-    Hi.noalias() = JW * Ji;
-    const double scale = std::max(Hi.trace() / d, 1e-12);
-    Hi += (o_.nullspace_regularisation * scale) * Eigen::Map<const RowMat>(s.N.data() + (size_t)i * n * n, n, n);
-    if (o_.singularity_band > 0.0) {
-      double smax = 0.0;
-      for (int k = 0; k < d; ++k) smax = std::max(smax, s.Ssv[r0 + k]);
-      const double eps = o_.singularity_band * smax;
-      for (int k = 0; k < d; ++k) {
-        const double sk = s.Ssv[r0 + k];
-        if (!(sk > 0.0 && sk < eps)) continue;
-        const double lam2 = (eps * eps - sk * sk) * wi;
-        const auto vk = s.Vsv.row(r0 + k);
-        Hi.noalias() += lam2 * vk.transpose() * vk;
+    Eigen::LLT<Mat>& lltH = s.lltblk[i];
+    if (wi != s.w_seen[i]) {  // else the same rows and weight as the last cycle's: H_i and its LLT too
+      JW.noalias() = Ji.transpose() * wi;
+      Hi.noalias() = JW * Ji;
+      const double scale = std::max(Hi.trace() / d, 1e-12);
+      Hi += (o_.nullspace_regularisation * scale) * Eigen::Map<const RowMat>(s.N.data() + (size_t)i * n * n, n, n);
+      if (o_.singularity_band > 0.0) {
+        double smax = 0.0;
+        for (int k = 0; k < d; ++k) smax = std::max(smax, s.Ssv[r0 + k]);
+        const double eps = o_.singularity_band * smax;
+        for (int k = 0; k < d; ++k) {
+          const double sk = s.Ssv[r0 + k];
+          if (!(sk > 0.0 && sk < eps)) continue;
+          const double lam2 = (eps * eps - sk * sk) * wi;
+          const auto vk = s.Vsv.row(r0 + k);
+          Hi.noalias() += lam2 * vk.transpose() * vk;
+        }
       }
+      s.w_seen[i] = std::numeric_limits<double>::quiet_NaN();
+      lltH.compute(Hi);
+      if (lltH.info() != Eigen::Success) return kNotPositiveDefinite;
+      s.w_seen[i] = wi;
     }
     s.fblk[i].noalias() = -(JW * s.B.segment(r0, d));
-    Eigen::LLT<Mat>& lltH = s.lltblk[i];
-    lltH.compute(Hi);
-    if (lltH.info() != Eigen::Success) return kNotPositiveDefinite;
     auto yi = Y.segment((Eigen::Index)i * n, n);
     yi = -s.fblk[i];
     lltH.solveInPlace(yi);
