@@ -31,9 +31,26 @@ __all__ = ["ConstantTarget", "Lemniscate", "MinimumJerk", "Trajectory", "Waypoin
 
 
 class Trajectory(ABC):
-    """A target that moves: ``sample(t) -> (p, v, a)``."""
+    """A target that moves: ``sample(t) -> (p, v, a)``.
+
+    The package's trajectories are immutable once made (a compiled cycle samples its own copy
+    of them: a field changed in place would leave the two apart); give the task a new one
+    (``task.target = ...``) to change a target. A user's subclass is sampled in Python at
+    every cycle and may do as it likes."""
 
     dim: int
+    _frozen = False
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if self._frozen:
+            raise InputError(
+                f"a {type(self).__name__} cannot be changed once made (tried to set {name!r}): "
+                "give the task a new trajectory (task.target = ...)"
+            )
+        object.__setattr__(self, name, value)
+
+    def _freeze(self) -> None:
+        object.__setattr__(self, "_frozen", True)
 
     @abstractmethod
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -50,6 +67,7 @@ class ConstantTarget(Trajectory):
         self.value = readonly(as_vector(value, None, name))
         self.dim = self.value.shape[0]
         self._zero = readonly(np.zeros(self.dim))
+        self._freeze()
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.value, self._zero, self._zero
@@ -95,6 +113,7 @@ class Lemniscate(Trajectory):
         self.phase = as_float(phase, "lemniscate phase")
         self.t0 = as_float(t0, "lemniscate t0")
         self.dim = 3
+        self._freeze()
 
     def planar(self, theta: float) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
         """Curve, first and second derivative w.r.t. ``theta`` in plane coordinates [m]."""
@@ -131,6 +150,7 @@ class MinimumJerk(Trajectory):
         self.t0 = as_float(t0, "t0")
         self.duration = as_float(duration, "duration", low=0.0, low_open=True)
         self.dim = self.start.shape[0]
+        self._freeze()
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         T = self.duration
@@ -156,7 +176,7 @@ class Waypoints(Trajectory):
         point = readonly(as_vector(start, None, "start"))
         self.dim = point.shape[0]
         self.start = point
-        self.moves: list[MinimumJerk] = []
+        moves_out: list[MinimumJerk] = []
         t_end = -math.inf
         for k, mv in enumerate(moves):
             try:
@@ -167,10 +187,12 @@ class Waypoints(Trajectory):
             if t0 < t_end - 1e-12:
                 raise RangeError(f"move {k} starts at {t0:g} s, before the previous move ends ({t_end:g} s)")
             m = MinimumJerk(point, goal, t0, T)
-            self.moves.append(m)
+            moves_out.append(m)
             point = m.goal
             t_end = m.t0 + m.duration
+        self.moves: tuple[MinimumJerk, ...] = tuple(moves_out)
         self._zero = readonly(np.zeros(self.dim))
+        self._freeze()
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         point = self.start

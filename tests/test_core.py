@@ -413,6 +413,10 @@ def test_the_cores_target_paths_are_the_python_trajectories(robot):
     q, dq = robot.q0 + 0.2, np.full(robot.nv, 0.1)
     for t in (0.0, 0.35, 0.75, 1.3, 2.0):
         _assert_same(fast.compute(q, dq, t), ref.compute(q, dq, t))
+    # the core samples its own copy: the package's trajectories cannot be changed in place
+    for traj, field, value in ((jerk, "goal", [0.4, 0.0, 0.5]), (way, "moves", ()), (lem, "period", 3.0)):
+        with pytest.raises(g.errors.InputError, match="cannot be changed once made"):
+            setattr(traj, field, value)
     stack["wrist"].target = _Spiral()  # replaced by one the core does not know
     for t in (0.5, 1.5):
         _assert_same(fast.compute(q, dq, t), ref.compute(q, dq, t))
