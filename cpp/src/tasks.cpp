@@ -129,10 +129,25 @@ int TaskSet::compute(const Model& model, Data& data, Data& com_data, const Vec& 
     } else if (t.type == kCom) {
       // gproj_qp/state.py: com (jacobianCenterOfMass) and com_drift (centerOfMass at ddq = 0)
       if (!com_done) {
-        if (accel) {  // its forward pass (q, v, a = 0) leaves the placements the Jacobian needs
-          pinocchio::centerOfMass(model, com_data, q, v, Vec::Zero(n), false);
-          com_a = com_data.acom[0];
+        if (accel) {
+          // the model's passes already made hold the placements and, from nonLinearEffects,
+          // every body's velocity and acceleration at ddq = 0 (gravity's -g included): the
+          // Jacobian's pass reads the placements, the drift is the bodies' mass-weighted
+          // classical accelerations, -g taken out (centerOfMass(q, v, 0)'s acom, one pass fewer)
+          for (int j = 1; j < model.njoints; ++j) com_data.oMi[(size_t)j] = data.oMi[(size_t)j];
           pinocchio::jacobianCenterOfMass(model, com_data, false);
+          Eigen::Vector3d acc = Eigen::Vector3d::Zero();
+          double mass = 0.0;
+          for (int j = 1; j < model.njoints; ++j) {
+            const pinocchio::Inertia& Y = model.inertias[(size_t)j];
+            const pinocchio::Motion& vj = data.v[(size_t)j];
+            const pinocchio::Motion& aj = data.a_gf[(size_t)j];
+            const Eigen::Vector3d vp = vj.linear() + vj.angular().cross(Y.lever());
+            const Eigen::Vector3d ap = aj.linear() + aj.angular().cross(Y.lever()) + vj.angular().cross(vp);
+            acc.noalias() += Y.mass() * (data.oMi[(size_t)j].rotation() * ap);
+            mass += Y.mass();
+          }
+          com_a = acc / mass + model.gravity.linear();
         } else {
           pinocchio::jacobianCenterOfMass(model, com_data, q, false);
         }

@@ -53,8 +53,9 @@ class TaskSet {
   int target_size(int i) const { return (int)tp_[i].size(); }
 
   // The terms at (q, v): data must hold the joint Jacobians and the placements of frames()
-  // (and, with accel, the Jacobians' time variation); com_data is used for the centre of
-  // mass. W is the PD law: the wrench w = Kp e + Kd de + w_ff, or with accel the desired
+  // (and, with accel, the Jacobians' time variation and, for a centre-of-mass task,
+  // nonLinearEffects' body velocities and accelerations at ddq = 0: data.v, data.a_gf);
+  // com_data is used for the centre of mass. W is the PD law: the wrench w = Kp e + Kd de + w_ff, or with accel the desired
   // task acceleration a* = xdd_d + Kp^a e + Kd^a de (drift then set). 0: ok; 1: a task has
   // no acceleration gains (accel); 2: a term is not finite.
   int compute(const Model& model, Data& data, Data& com_data, const Vec& q, const Vec& v, bool accel, Vec& E,
