@@ -435,8 +435,21 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
     const auto Ji = J_.middleRows(r0, d);
     if (s.gJ[i].rows() != d || s.gJ[i] != Ji) {  // J J^T's eigenvalues only when J changed (a posture's never)
       s.gJ[i] = Ji;
-      s.es.compute(Mat(Ji * Ji.transpose()), Eigen::EigenvaluesOnly);
-      s.gmax[i] = std::max(s.es.eigenvalues()[d - 1], 1e-12);
+      double top;
+      if (d == 3) {  // a point's or a rotation's rows: the closed form of a 3 x 3 (its largest is exact to rounding)
+        Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es3;
+        es3.computeDirect(Eigen::Matrix3d(Ji * Ji.transpose()), Eigen::EigenvaluesOnly);
+        top = es3.eigenvalues()[2];
+      } else if (d <= 6) {  // a pose's: on the stack, no allocation
+        using Small = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 6, 6>;
+        Eigen::SelfAdjointEigenSolver<Small> es6(d);
+        es6.compute(Small(Ji * Ji.transpose()), Eigen::EigenvaluesOnly);
+        top = es6.eigenvalues()[d - 1];
+      } else {
+        s.es.compute(Mat(Ji * Ji.transpose()), Eigen::EigenvaluesOnly);
+        top = s.es.eigenvalues()[d - 1];
+      }
+      s.gmax[i] = std::max(top, 1e-12);
     }
     const double w = s.factors[i] * s.tasks.specs()[i].weight;
     s.hscale = std::max(s.hscale, w * s.gmax[i] * s.gmax[i]);
