@@ -290,6 +290,31 @@ def test_compiled_cycle_sees_gains_and_targets_replaced_on_the_tasks(robot):
     assert np.abs(fast.compute(q, dq, 1.0).tau - fast.compute(q, dq, 0.3).tau).max() > 1e-3
 
 
+def test_a_compiled_result_has_the_parts_of_its_cycle_and_none_of_the_others():
+    """Every part a result splits from the core's one buffer is there for the cycle that has
+    it and None where it has not (a fixed base has no contacts; eq. 5 predicts no ddq), on
+    every layout the core makes."""
+    require_core()
+    sc = load_scenario("icra2015-static")
+    q, dq = sc.robot.q0 + 0.1, np.full(7, 0.1)
+    for backend, opts in (("analytical", {}), ("qp", {}), ("qp", {"formulation": "dynamics"})):
+        ctrl = sc.controller(backend, **_exact(backend, opts))
+        assert ctrl.compiled_cycle, ctrl.compiled_cycle_reason
+        res = ctrl.compute(q, dq, 0.5)
+        assert res.contact_forces is None and res.activation is None
+        assert (res.ddq is None) == (backend == "analytical")
+        assert (res.task_accelerations is None) == (opts.get("formulation") != "dynamics")
+        assert res.alpha.shape == (3, 3) and len(res.task_errors) == len(res.task_commands) == 3
+    g1 = load_scenario("g1-foot-switch")
+    ctrl = g1.controller("qp", solver_budget=None)
+    res = ctrl.compute(g1.robot.q0, np.zeros(g1.robot.nv), 0.5)
+    assert not res.fallback and ctrl._last_compiled
+    assert set(res.contact_forces) == {c.name for c in g1.stack.contacts}
+    assert all(f.shape == (c.n_points, 3) for c, f in zip(g1.stack.contacts, res.contact_forces.values(), strict=True))
+    np.testing.assert_array_equal(res.activation, g1.stack.contact_activation(0.5))
+    assert res.ddq.shape == (g1.robot.nv,) and res.task_accelerations is None
+
+
 def _times(breaks, t_end: float) -> list[float]:
     """A grid of times and every breakpoint with its neighbours (inside and outside a window)."""
     ts = list(np.linspace(-0.5, t_end, 97))

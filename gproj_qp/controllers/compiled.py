@@ -129,6 +129,10 @@ def _path(target: Any) -> tuple[int, list[float], list[float]] | None:
     return None
 
 
+#: The parts a compiled cycle's output buffer may have (CoreLayout: a slice each, or None).
+_PARTS = ("E", "J", "W", "W0", "Y", "Y0", "active", "alpha", "ddq", "forces", "loads", "s", "tau")
+
+
 class CoreLayout:
     """Where each result of a compiled cycle lies in the core's one output buffer (slices;
     None for a part the cycle does not have): ``tau``, ``E``, ``W``, ``alpha``, ``ddq``,
@@ -136,27 +140,10 @@ class CoreLayout:
     ``W0``, the dynamics formulation's ``Y``, ``Y0``, ``J`` (m x nv), a floating base's
     ``forces``, ``s`` (activations) and ``loads`` (per contact, the sum of its points' f_z [N])."""
 
-    __slots__ = (
-        "E",
-        "J",
-        "W",
-        "W0",
-        "Y",
-        "Y0",
-        "active",
-        "alpha",
-        "ddq",
-        "forces",
-        "loads",
-        "m",
-        "nt",
-        "nv",
-        "s",
-        "tau",
-    )
+    __slots__ = (*_PARTS, "m", "nt", "nv")
 
     def __init__(self, layout: list[tuple[str, int, int]], nt: int, nv: int, m: int) -> None:
-        for name in self.__slots__[:-3]:
+        for name in _PARTS:
             setattr(self, name, None)
         for name, off, size in layout:
             setattr(self, name, slice(off, off + size))
