@@ -168,15 +168,9 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
   s.qp = std::make_unique<BudgetedQP>(nx_, 0, n_in_, hblocks_);
   s.A0 = Mat::Zero(0, nx_);
   s.b0 = Vec::Zero(0);
-  std::vector<int> dims;
-  for (int i = 0; i < nt_; ++i) dims.push_back(s.tasks.target_size(i));
-  timeline = Timeline(nt_, dims, 0);
+  timeline = Timeline(nt_, s.tasks.target_sizes(), 0);
   // the results' buffer
-  int off = 0;
-  auto slot = [&](const char* name, int size) {
-    layout_.push_back({name, off, size});
-    off += size;
-  };
+  auto slot = [&](const char* name, int size) { add_slot(layout_, name, size); };
   slot("tau", n);
   slot("E", m_);
   slot("W", m_);
@@ -191,7 +185,7 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
     slot("Y0", nt_ * n);
     slot("J", m_ * n);
   }
-  out = Vec::Zero(off);
+  out = Vec::Zero(layout_size(layout_));
 }
 
 Controller::~Controller() = default;

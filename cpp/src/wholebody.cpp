@@ -216,14 +216,8 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
     s.u[r + 5 * np] = 0.0;
     r += 5 * np + 1;
   }
-  std::vector<int> dims;
-  for (int i = 0; i < nt_; ++i) dims.push_back(s.tasks.target_size(i));
-  timeline = Timeline(nt_, dims, nc_);
-  int off = 0;
-  auto slot = [&](const char* name, int size) {
-    layout_.push_back({name, off, size});
-    off += size;
-  };
+  timeline = Timeline(nt_, s.tasks.target_sizes(), nc_);
+  auto slot = [&](const char* name, int size) { add_slot(layout_, name, size); };
   slot("tau", n);
   slot("E", m_);
   slot("W", m_);
@@ -233,7 +227,7 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
   slot("s", nc_);
   slot("loads", nc_);
   slot("active", n_in_);
-  out = Vec::Zero(off);
+  out = Vec::Zero(layout_size(layout_));
 }
 
 WholeBody::~WholeBody() = default;

@@ -183,4 +183,14 @@ class Controller {
   void compute_safe_torque();
 };
 
+// Append part `name` of `size` values to a results layout, after the parts already there;
+// the layout's total size.
+inline void add_slot(std::vector<Controller::Slot>& layout, const char* name, int size) {
+  const int off = layout.empty() ? 0 : layout.back().offset + layout.back().size;
+  layout.push_back({name, off, size});
+}
+inline int layout_size(const std::vector<Controller::Slot>& layout) {
+  return layout.empty() ? 0 : layout.back().offset + layout.back().size;
+}
+
 }  // namespace gproj

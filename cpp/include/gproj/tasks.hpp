@@ -49,8 +49,12 @@ class TaskSet {
   void set_target(int i, const double* p, const double* v, const double* a);
   // Target rotation of task i (3 x 3, row-major, frame to world).
   void set_rotation(int i, const double* R);
-  // The size of task i's target (set_target's p, v, a).
-  int target_size(int i) const { return (int)tp_[i].size(); }
+  // The size of each task's target (set_target's p, v, a).
+  std::vector<int> target_sizes() const {
+    std::vector<int> out;
+    for (const Vec& t : tp_) out.push_back((int)t.size());
+    return out;
+  }
 
   // The terms at (q, v): data must hold the joint Jacobians and the placements of frames()
   // (and, with accel, the Jacobians' time variation and, for a centre-of-mass task,
