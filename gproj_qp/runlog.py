@@ -6,6 +6,9 @@ Layout of a run folder while a run is under way:
 * ``log.bin`` -- float64 rows appended in chunks and flushed (a killed process leaves
   every complete chunk readable).
 
+A row is filled in place and counts once :meth:`RunLogWriter.commit` is called: a cycle cut
+short (Ctrl-C between its first and its last column) leaves no half-written row behind.
+
 When the run ends (normally, by an error or by Ctrl-C) the writer converts them into
 ``log.npz`` (one array per column, ``t`` first) and deletes ``log.bin``.
 :func:`load_log` reads either form.
@@ -46,6 +49,8 @@ class RunLogWriter:
         self.chunk = np.full((chunk_rows, self.width), np.nan)
         self.n_in_chunk = 0
         self.rows = 0
+        self._pending = False  # a row handed out by row() and not committed yet
+        self._written = 0  # rows of the chunk already on disk
         self.bin_path = self.folder / "log.bin"
         self.npz_path = self.folder / "log.npz"
         schema = {
@@ -61,29 +66,49 @@ class RunLogWriter:
         self.closed = False
 
     def row(self) -> np.ndarray:
-        """The next row to fill (a view; NaN-initialised)."""
+        """The next row to fill (a view; NaN-initialised). It is written by the next
+        :meth:`flush` only once :meth:`commit` has been called; a second ``row()`` without
+        a commit hands out the same row again, cleared."""
+        if self._pending:
+            r = self.chunk[self.n_in_chunk]
+            r.fill(np.nan)
+            return r
         if self.n_in_chunk == self.chunk.shape[0]:
             self.flush()
-        r = self.chunk[self.n_in_chunk]
+        self._pending = True
+        return self.chunk[self.n_in_chunk]
+
+    def commit(self) -> None:
+        """The row from :meth:`row` is complete: it belongs to the log."""
+        if not self._pending:
+            raise InputError("RunLogWriter.commit() without a row: call row() first")
+        self._pending = False
         self.n_in_chunk += 1
         self.rows += 1
-        return r
 
     def set(self, row: np.ndarray, name: str, value: Any) -> None:
         row[self.offsets[name]] = value
 
     def flush(self) -> None:
-        if self.n_in_chunk:
-            self._fh.write(self.chunk[: self.n_in_chunk].tobytes())
+        """Write the committed rows not on disk yet. A row being filled stays where it is (the
+        caller holds a view of it): the chunk is recycled at the next flush without one."""
+        if self.n_in_chunk > self._written:
+            self._fh.write(self.chunk[self._written : self.n_in_chunk].tobytes())
             self._fh.flush()
             os.fsync(self._fh.fileno())
-            self.chunk.fill(np.nan)
-            self.n_in_chunk = 0
+            self._written = self.n_in_chunk
+        if not self._pending and self.n_in_chunk:
+            self.chunk[: self.n_in_chunk].fill(np.nan)
+            self.n_in_chunk = self._written = 0
 
     def close(self) -> Path:
-        """Flush, write ``log.npz`` and remove ``log.bin``. Safe to call twice."""
+        """Flush the committed rows (a row never committed is dropped), write ``log.npz``
+        and remove ``log.bin``. Safe to call twice."""
         if self.closed:
             return self.npz_path
+        if self._pending:
+            self.chunk[self.n_in_chunk].fill(np.nan)
+            self._pending = False
         self.flush()
         self._fh.close()
         data = _read_bin(self.bin_path, self.columns)

@@ -588,6 +588,7 @@ class Simulation:
                 limits.check(t, tau, d.qvel[self.robot.joint_v_index])
                 if row is not None:
                     writer.set(row, "tau_applied", d.actuator_force)  # type: ignore[union-attr]
+                    writer.commit()  # type: ignore[union-attr]  # the cycle's row is whole
                 prev_tau = tau
                 cycles += 1
                 self.cycle += 1

@@ -16,6 +16,7 @@ from conftest import random_configurations
 
 import gproj_qp as g
 from gproj_qp.controllers import AnalyticalController, make_controller
+from gproj_qp.errors import InputError
 from gproj_qp.experiment import run_scenario
 from gproj_qp.runlog import load_log
 from gproj_qp.scenario import load_scenario
@@ -94,6 +95,56 @@ def test_interrupted_run_keeps_a_readable_log_and_partial_metrics(tmp_path):
     assert load_log(tmp_path / "b")["t"].size >= 500
 
 
+def test_a_cycle_cut_short_leaves_no_half_written_row(tmp_path):
+    """Ctrl-C lands anywhere in a cycle: between the row's first column and its last (the
+    plant's applied torque, after mj_step) it must not leave a row of NaN in the log."""
+    sc = load_scenario("icra2015-static")
+    sim = Simulation(make_controller("analytical", sc.robot, sc.stack))
+    make_limits = sim._new_limits
+
+    def interrupting_limits():  # the limits check runs after the row's first columns, before its last
+        lim = make_limits()
+        check = lim.check
+
+        def cut(t, tau, dq):
+            if t >= 0.25:
+                raise KeyboardInterrupt
+            check(t, tau, dq)
+
+        lim.check = cut
+        return lim
+
+    sim._new_limits = interrupting_limits
+    res = sim.run(1.0, out=tmp_path / "r", catch_interrupt=True)
+    assert res.interrupted and res.cycles == 250
+    log = load_log(tmp_path / "r")
+    assert log["t"].shape == (250,)
+    for name in ("q", "dq", "tau_cmd", "tau_applied"):
+        assert np.all(np.isfinite(log[name])), name
+
+
+def test_the_log_writer_keeps_committed_rows_only(tmp_path):
+    from gproj_qp.runlog import RunLogWriter
+
+    w = RunLogWriter(tmp_path, {"t": (1, "s"), "q": (2, "rad")}, chunk_rows=4)
+    for k in range(6):
+        r = w.row()
+        w.set(r, "t", k)
+        if k == 5:  # flushed while a row is being filled: the row stays the caller's
+            w.flush()
+        w.set(r, "q", [k, -k])
+        w.commit()
+    r = w.row()
+    w.set(r, "t", 99.0)  # never committed
+    assert w.row() is not None and np.all(np.isnan(w.row()))  # handed out again, cleared
+    with pytest.raises(InputError, match="commit"):
+        RunLogWriter(tmp_path / "b", {"t": (1, "s")}).commit()
+    w.close()
+    log = load_log(tmp_path)
+    np.testing.assert_array_equal(log["t"], np.arange(6.0))
+    np.testing.assert_array_equal(log["q"][:, 1], -np.arange(6.0))
+
+
 def test_a_killed_run_leaves_the_raw_log_readable(tmp_path):
     from gproj_qp.runlog import RunLogWriter
 
@@ -102,6 +153,7 @@ def test_a_killed_run_leaves_the_raw_log_readable(tmp_path):
         r = w.row()
         w.set(r, "t", k * 1e-3)
         w.set(r, "q", [k, -k])
+        w.commit()
     w.flush()  # a process killed now never calls close(): the chunks on disk must be readable
     log = load_log(tmp_path)
     assert log["t"].shape == (25,)
@@ -127,6 +179,22 @@ def test_cli_version_info_and_errors():
     assert "'icra2015-static'" in out.stderr
     out = _cli("run", "icra2015-static", "--backend", "qp", "--solver", "gurobi", "--duration", "0.01")
     assert out.returncode == 2 and "unknown solver 'gurobi'" in out.stderr and "'proxqp'" in out.stderr
+
+
+@pytest.mark.skipif(os.name != "posix", reason="POSIX pipes")
+def test_cli_output_into_a_closed_pipe_is_not_a_traceback():
+    """``gproj-qp info lwr4 | head -1``: the reader leaves; the command ends quietly (141, as a
+    process ended by SIGPIPE), without a BrokenPipeError traceback."""
+    exe = Path(sys.executable).with_name("gproj-qp")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "gproj_qp.cli"]
+    r, w = os.pipe()
+    os.close(r)  # the reader is gone before the first line
+    try:
+        out = subprocess.run([*cmd, "info", "lwr4"], stdout=w, stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(w)
+    assert out.returncode == 141, out.stderr
+    assert "Traceback" not in out.stderr and "BrokenPipeError" not in out.stderr
 
 
 def test_cli_run_short_scenario_end_to_end(tmp_path):
