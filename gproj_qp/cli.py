@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -752,6 +753,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GprojError as exc:
         print(f"gproj-qp: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (``gproj-qp info lwr4 | head``): not an error of ours
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # Python's flush at exit would fail on the closed pipe again
+        return 141  # a shell's status for a process ended by SIGPIPE (128 + 13)
 
 
 if __name__ == "__main__":  # pragma: no cover
