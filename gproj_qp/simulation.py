@@ -729,7 +729,7 @@ class Simulation:
             if points[k] and fz > floor:
                 cone[k] = min((c.mu * f[2] - np.hypot(f[0], f[1])) / f[2] for _, f in points[k] if f[2] > 0.02 * fz)
                 if c.kind == "surface" and st_ok:
-                    p = sum(pp * f[2] for pp, f in points[k]) / fz
+                    p = np.asarray(sum(pp * f[2] for pp, f in points[k])) / fz
                     cop[k] = support_margin(c.support_polygon(st)[:, :2], p[:2])
         writer.set(row, "contact_pos", pos.ravel())
         writer.set(row, "cop_margin", cop)

@@ -552,7 +552,7 @@ class WholeBodyController(Controller):
             c.name: np.asarray(sum(wi * r.contact_forces[c.name] for wi, r in zip(w, results)))  # type: ignore[index]
             for c in self.contacts
         }
-        commands = [sum(wi * r.task_commands[i] for wi, r in zip(w, results)) for i in range(nt)]
+        commands = [np.asarray(sum(wi * r.task_commands[i] for wi, r in zip(w, results))) for i in range(nt)]
         out = ControlResult(
             np.asarray(tau),
             status="ok",
