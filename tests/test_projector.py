@@ -354,6 +354,40 @@ def test_compiled_nested_sets_share_one_factorisation_and_match_numpy(sigma):
         np.testing.assert_allclose(fast.compute(J, alpha), slow.compute(J, alpha), atol=1e-12)
 
 
+@pytest.mark.parametrize("sigma", [1e-13, 5e-4, 9.99e-4, 2e-3, 0.5])
+def test_compiled_sets_with_a_dropped_row_and_one_in_the_band_match_numpy(sigma):
+    """The paper's sequence once the elbow is below the end effector: the elbow's 3 position
+    rows have rank 2 (one row lies in the others' span, exactly), and one of its directions
+    comes within sigma of the end effector's span (the two tasks conflict). The kernel drops
+    the dependent row from the span, but it still counts in the singular values of the set
+    (a unit row): the spectral projector of {ee, elbow} must be numpy's, in a chain
+    (posture below both, elbow below ee) and alone."""
+    from gproj_qp import projector as pj
+
+    rng = np.random.default_rng(5)
+    n = 7
+    ee = rng.normal(size=(3, n))
+    out = rng.normal(size=(1, n))
+    out -= out @ np.linalg.pinv(ee) @ ee
+    out /= np.linalg.norm(out)
+    e1 = rng.normal(size=(1, n))
+    e2 = rng.normal(size=(1, 3)) @ ee + sigma * out  # within sigma of the end effector's span
+    elbow = np.vstack([e1, e2, 0.3 * e1 - 1.7 * e2])  # rank 2
+    J = np.vstack([np.eye(n), ee, elbow])
+    alpha = np.array([[0.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # ee > elbow > posture
+    require_core()
+    fast = StackProjector([n, 3, 3], n, singular_band=1e-3)
+    assert fast.backend == "native"
+    slow = StackProjector([n, 3, 3], n, singular_band=1e-3, backend="numpy")
+    P = fast.compute(J, alpha)
+    np.testing.assert_allclose(P, slow.compute(J, alpha), atol=1e-12)
+    rows = np.vstack([ee, elbow])
+    for band in (0.0, 1e-3):
+        single = g.generalized_projector(rows, np.ones(6), singular_band=band)
+        ref = pj._generalized_projector_numpy(rows, np.ones(6), pj.DEFAULT_RTOL, pj.DEFAULT_ZERO_TOL, band)
+        np.testing.assert_allclose(single, ref, atol=1e-12)
+
+
 @pytest.mark.parametrize("sigma", [5e-4, 9.99e-4, 1.001e-3, 2e-3, 0.5])
 def test_compiled_tall_sets_match_numpy_around_the_singular_band(sigma):
     """A tall row set (the 10 rows of two blocks, 7 columns) whose smallest singular value

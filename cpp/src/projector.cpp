@@ -120,9 +120,18 @@ bool well_conditioned(const double* T, int n, double thr, double* col) {
 // dropped; T's leading r_l block is S_l's triangular factor and the Frobenius bound of its
 // inverse (which only grows with l) proves S_l's singular values past thr. proven[l] = 1
 // and Pis[l] (n x n) written for every set proven so; a set of n independent rows gets
-// exactly I (and proven[l] = 2). work: 2 k n + k^2 + 3 k doubles.
+// exactly I (and proven[l] = 2). With rtol > 0, every set not proven gets its spectral
+// projector Pi_f from the same factorisation (proven[l] = 3): S_l's rows are [T_l; X_l] Q_l,
+// T_l the leading r_l x r_l block of T and X_l the coordinates of the rows dropped so far
+// (they lie in the span, but count in the singular values: each is a unit row), so their
+// singular values and right singular vectors are those of [T_l; X_l], rotated by Q_l. That
+// r_l-column matrix is reduced to its triangular factor and one-sided Jacobi sweeps on it
+// (r_l columns, not n) give rows t_i, orthogonal, of norms s_i: Pi_f = sum_i f(s_i) / s_i^2
+// (t_i Q_l)^T (t_i Q_l). Dropped rows are kept at the end of R (and rotated by every
+// reflection, so that their first entries are their coordinates). work: 2 k n + 2 k^2 + 3 k
+// + n doubles.
 void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, double thr, double drop, double* work,
-                          double* Pis, char* proven) {
+                          double* Pis, char* proven, double rtol, double band) {
   using Seg = Eigen::Map<Eigen::VectorXd>;
   using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   double* E = work;
@@ -130,8 +139,8 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
   double* v0 = U + (size_t)k * k;
   double* beta = v0 + k;
   double* col = beta + k;
-  int rl[64];
-  int r = 0, kk = k, ge = 0;  // rows placed; rows left in R; end of the current group in R
+  int rl[64], dz[64];  // per set: rows placed; where the rows dropped so far start in R
+  int r = 0, kk = k, ge = 0;  // rows placed; end of the rows not dropped; end of the current group in R
   for (int l = 0; l < L; ++l) {
     ge += gend[l] - (l ? gend[l - 1] : 0);
     while (r < ge) {
@@ -145,8 +154,8 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
         }
       }
       if (r >= n || bn <= drop * drop) {  // the group's other rows lie in the span so far
-        const int gone = ge - r;
-        if (kk > ge) std::memmove(R + (size_t)r * n, R + (size_t)ge * n, sizeof(double) * (size_t)(kk - ge) * n);
+        const int gone = ge - r;  // to the end of the rows kept: [kk, k) are the dropped rows
+        if (kk > ge) std::rotate(R + (size_t)r * n, R + (size_t)ge * n, R + (size_t)kk * n);
         kk -= gone;
         ge = r;
         break;
@@ -163,7 +172,7 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
       if (beta[r] != 0.0) {
         const int len = n - r - 1;
         const Seg vt(ri + r + 1, len);
-        for (int j = r + 1; j < kk; ++j) {
+        for (int j = r + 1; j < k; ++j) {  // the dropped rows too (their coordinates)
           double* rj = R + (size_t)j * n;
           Seg rt(rj + r + 1, len);
           const double sd = beta[r] * (v0[r] * rj[r] + vt.dot(rt));
@@ -174,6 +183,7 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
       ++r;
     }
     rl[l] = r;
+    dz[l] = kk;
   }
   for (int l = 0; l < L; ++l) proven[l] = 0;
   if (r == 0) return;
@@ -203,10 +213,18 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
     }
     while (l < L && rl[l] == j + 1) proven[l++] = 1;
   }
+  const bool spectral = rtol > 0.0;
   int last = 0;
   for (int x = 0; x < L; ++x)
-    if (proven[x]) last = rl[x];
-  if (last == 0) return;
+    if (proven[x] || spectral) last = std::max(last, rl[x]);
+  if (last == 0) {
+    if (spectral)
+      for (int x = 0; x < L; ++x) {  // no row counts: Pi_f = 0
+        std::memset(Pis + (size_t)x * n * n, 0, sizeof(double) * (size_t)n * n);
+        proven[x] = 3;
+      }
+    return;
+  }
   // Q = [I 0] H_(r-1) ... H_0, its first `last` rows (the rows below are not needed)
   std::memset(E, 0, sizeof(double) * (size_t)last * n);
   for (int a = 0; a < last; ++a) E[(size_t)a * n + a] = 1.0;
@@ -243,6 +261,33 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
     prev = rl[x];
     Pprev = Pis + (size_t)x * n * n;
   }
+  if (!spectral) return;
+  double* Tw = col + k;  // [T_l; X_l], (r_l + dropped) x r_l
+  double* a = Tw + (size_t)k * k;
+  for (int x = 0; x < L; ++x) {
+    if (proven[x]) continue;
+    const int rr = rl[x], d = k - dz[x];
+    Eigen::Map<RowMat> Pi(Pis + (size_t)x * n * n, n, n);
+    Pi.setZero();
+    proven[x] = 3;
+    if (rr == 0) continue;
+    for (int i = 0; i < rr; ++i)  // T_l, lower triangular (R's upper part holds the reflections)
+      for (int j = 0; j < rr; ++j) Tw[(size_t)i * rr + j] = j <= i ? R[(size_t)i * n + j] : 0.0;
+    for (int e = 0; e < d; ++e) std::memcpy(Tw + (size_t)(rr + e) * rr, R + (size_t)(dz[x] + e) * n, sizeof(double) * rr);
+    if (d > 0) householder_rows(Tw, rr + d, rr);
+    jacobi_rows(Tw, rr, rr, col);
+    const Eigen::Map<const RowMat> Qm(E, rr, n);
+    Eigen::Map<Eigen::RowVectorXd> am(a, n);
+    for (int i = 0; i < rr; ++i) {
+      const Eigen::Map<const Eigen::RowVectorXd> ti(Tw + (size_t)i * rr, rr);
+      const double s2 = ti.squaredNorm();
+      if (s2 <= 1e-28) continue;
+      const double f = band_factor(std::sqrt(s2), rtol, band);
+      if (f == 0.0) continue;
+      am.noalias() = ti * Qm;
+      Pi.noalias() += (f / s2) * am.transpose() * am;
+    }
+  }
 }
 
 // k < n rows of R (k x n): the projector onto their span, Pi = Q^T Q with P R = [T; X] Q
@@ -253,11 +298,13 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
 // conditioned (its smallest singular value above thr, by the Frobenius bound of its
 // inverse; the rows' r largest are at least T's): every singular value that counts is then
 // past the band and Pi_f is the orthogonal projector. False (R overwritten) if that is not
-// proven. work: 2 k n + k^2 + 3 k doubles.
-bool lq_projector(double* R, int k, int n, double thr, double drop, double* work, double* Pi) {
+// proven (or, with rtol > 0, Pi_f whatever the conditioning: see nested_lq_projectors).
+// work: 2 k n + 2 k^2 + 3 k + n doubles.
+bool lq_projector(double* R, int k, int n, double thr, double drop, double* work, double* Pi, double rtol = 0.0,
+                  double band = 0.0) {
   const int gend = k;  // one set: the nested factorisation of a chain of one
   char proven = 0;
-  nested_lq_projectors(R, k, n, &gend, 1, thr, drop, work, Pi, &proven);
+  nested_lq_projectors(R, k, n, &gend, 1, thr, drop, work, Pi, &proven, rtol, band);
   return proven != 0;
 }
 
@@ -289,7 +336,7 @@ int gather_rows(const double* Jn, int n, const int* rows, int k, double* R) {
   return kk;
 }
 
-// Pi_f of rows[0..k) of Jn into Pi; R: work of 3 k n + k^2 + 2 k doubles (k <= m), col/nrm:
+// Pi_f of rows[0..k) of Jn into Pi; R: work of 3 k n + 2 k^2 + 3 k + n doubles (k <= m), col/nrm:
 // max(n, k) doubles. True when Pi = I was proven: the rows' n-th singular value is past the
 // band, and so is any superset's (adding rows never lowers a singular value).
 bool span_projector_impl(const double* Jn, int n, const int* rows, int k, double rtol, double band, double* R,
@@ -303,10 +350,9 @@ bool span_projector_impl(const double* Jn, int n, const int* rows, int k, double
       for (int a = 0; a < n; ++a) Pi[(size_t)a * n + a] = 1.0;
       return true;
     }
-  } else {  // fewer: the projector onto their span if they are provably far from dependent
-    if (lq_projector(R, kk, n, band > rtol ? band : rtol, 1e-3 * rtol, R + (size_t)kk * n, Pi)) return false;
-    kk = gather_rows(Jn, n, rows, k, R);  // not proven: the Jacobi sweeps below, on the rows again
-    std::memset(Pi, 0, sizeof(double) * (size_t)n * n);
+  } else {  // fewer: a pivoted LQ factorisation, then (not provably far from dependent) sweeps on T
+    lq_projector(R, kk, n, band > rtol ? band : rtol, 1e-3 * rtol, R + (size_t)kk * n, Pi, rtol, band);
+    return false;
   }
   jacobi_rows(R, kk, n, nrm);
   for (int i = 0; i < kk; ++i) {
@@ -360,7 +406,7 @@ ProjectorKernel::ProjectorKernel(const std::vector<int>& block_sizes, int n, dou
   }
   const int kmax = std::max(m_, n_);
   Jn_.resize((size_t)m_ * n_);
-  R_.resize((size_t)3 * kmax * n_ + (size_t)kmax * kmax + 3 * (size_t)kmax);
+  R_.resize((size_t)3 * kmax * n_ + 2 * (size_t)kmax * kmax + 3 * (size_t)kmax + n_);
   Pi_.resize((size_t)n_ * n_);
   phi_.resize(m_);
   wrow_.resize(m_);
@@ -482,7 +528,8 @@ void ProjectorKernel::stack_projectors(const double* J, const double* alpha, dou
       }
     }
     double* work = R_.data() + (size_t)kk * n;
-    nested_lq_projectors(R_.data(), kk, n, gend_.data(), len, thr, 1e-3 * rtol_, work, chainP_.data(), proven_.data());
+    nested_lq_projectors(R_.data(), kk, n, gend_.data(), len, thr, 1e-3 * rtol_, work, chainP_.data(), proven_.data(),
+                         rtol_, band_);
     for (int c = 0; c < len; ++c) {  // the proven sets' projectors to their owners
       if (!proven_[c]) continue;
       const unsigned long long mk = uniq_[chain_[c]];
@@ -619,7 +666,7 @@ void ProjectorKernel::block_svd(const double* J, int b, double* S, double* V) {
 void generalized_projector(const double* J, const double* w, int m, int n, double rtol, double zero_tol, double band,
                            double* P) {
   const size_t km = (size_t)std::max(m, n);
-  std::vector<double> Jn((size_t)m * n), R(3 * km * n + km * km + 2 * km), Pi((size_t)n * n), nrm(km + 1);
+  std::vector<double> Jn((size_t)m * n), R(3 * km * n + 2 * km * km + 3 * km + n), Pi((size_t)n * n), nrm(km + 1);
   std::vector<int> rows(m);
   std::vector<double> levels, phi(m), wr(m);
   normalise_block(J, Jn.data(), 0, m, n, zero_tol, band, phi.data());
