@@ -74,7 +74,7 @@ struct Controller::Impl {
   std::unique_ptr<BudgetedQP> qp;
   // cycle state
   Vec q, v, q_safe, drift, B, factors, lo, hi;
-  Mat M, Minv, G, K, Mt, Sdyn;
+  Mat M, G, K, Z, YJ, Mt, Sdyn;  // Z = L^-1 G, YJ = L^-1 J^T (M~ = L L^T)
   std::vector<double> N;  // nt x nv x nv, row-major
   // per task: the Jacobian block its N, singular values and vectors were computed from (a
   // block that did not move, a posture's, keeps them)
@@ -140,8 +140,8 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
   s.factors = Vec::Ones(nt_);
   s.tmp_n = s.tmp_n2 = Vec::Zero(n);
   s.lo = s.hi = Vec::Zero(n);
-  s.M = s.Minv = s.Mt = Mat::Zero(n, n);
-  s.G = s.K = Mat::Zero(n, m_);
+  s.M = s.Mt = Mat::Zero(n, n);
+  s.G = s.K = s.Z = s.YJ = Mat::Zero(n, m_);
   s.bias = s.g = s.tau0 = s.ddq0 = s.a_free = Vec::Zero(n);
   s.N.assign((size_t)nt_ * n * n, 0.0);
   s.Ssv = Vec::Zero(m_);
@@ -348,29 +348,34 @@ int Controller::command_wrench() {
     status = "unconstrained";
     return kUnconstrained;
   }
-  s.Minv.setIdentity();
-  s.llt.solveInPlace(s.Minv);
-  s.K.noalias() = s.Minv * s.G;
+  // M~^-1 without forming it (M~ = L L^T): Z = L^-1 G, K = M~^-1 G = L^-T Z, the blocks
+  // G_i^T M~^-1 G_i = Z_i^T Z_i and the scales trace(J_i M~^-1 J_i^T) = ||L^-1 J_i^T||_F^2
+  s.Z = s.G;
+  s.llt.matrixL().solveInPlace(s.Z);
+  s.K = s.Z;
+  s.llt.matrixU().solveInPlace(s.K);
+  s.YJ = J_.transpose();
+  s.llt.matrixL().solveInPlace(s.YJ);
   s.a_free = s.ddq0;
   s.a_free.noalias() -= s.K * W;
   H_.setZero();
   for (int i = 0; i < nt_; ++i) {
     const int r0 = row0_[i], d = row0_[i + 1] - r0;
     Mat& T = s.Tblk[i];
-    T.noalias() = s.G.middleCols(r0, d).transpose() * s.K.middleCols(r0, d);
-    T = (0.5 * (T + T.transpose())).eval();
-    const auto Ji = J_.middleRows(r0, d);
-    const double ref = (Ji * s.Minv * Ji.transpose()).trace();
+    T.noalias() = s.Z.middleCols(r0, d).transpose() * s.Z.middleCols(r0, d);
+    for (int a = 0; a < d; ++a)  // exactly symmetric
+      for (int b = a + 1; b < d; ++b) T(a, b) = T(b, a) = 0.5 * (T(a, b) + T(b, a));
+    const double ref = s.YJ.middleCols(r0, d).squaredNorm();
     const double scale = std::max(ref / d, 1e-12);
     T.diagonal().array() += o_.wrench_regularisation * scale;
-    const double wu = s.tasks.specs()[i].weight;
-    H_.block(r0, r0, d, d) = s.factors[i] * (wu != 1.0 ? (wu * T).eval() : T);
+    H_.block(r0, r0, d, d) = (s.factors[i] * s.tasks.specs()[i].weight) * T;
   }
   if (ns_) {
     const double wmax = H_.diagonal().head(m).maxCoeff();
     H_.diagonal().tail(ns_).setConstant(o_.slack_weight * wmax);
   }
-  gq_.head(m) = -(H_.topLeftCorner(m, m) * W);
+  gq_.head(m).noalias() = H_.topLeftCorner(m, m) * W;
+  gq_.head(m) = -gq_.head(m);
   gq_.tail(ns_).setZero();
   C_.setZero();
   int r = 0;
@@ -389,11 +394,12 @@ int Controller::command_wrench() {
   W0 = W;  // the unconstrained commands w*, for the diagnostics
   const int code = solve_qp();
   if (code != kSolved) return code;
-  const Vec w = x.head(m);
-  tau = s.g + s.G * w;
+  W = x.head(m);
+  tau = s.g;
+  tau.noalias() += s.G * W;
   if (o_.torque_limits) tau = tau.cwiseMax(-o_.tau_limit).cwiseMin(o_.tau_limit);
-  ddq = s.a_free + s.K * w;
-  W = w;
+  ddq = s.a_free;
+  ddq.noalias() += s.K * W;
   if (!all_finite(tau.data(), n)) return kNonFiniteCommand;
   status = "ok";
   return kSolved;
@@ -450,7 +456,7 @@ int Controller::command_dynamics() {
       if (lltH.info() != Eigen::Success) return kNotPositiveDefinite;
       s.w_seen[i] = wi;
     }
-    s.fblk[i].noalias() = -(JW * s.B.segment(r0, d));
+    s.fblk[i].noalias() = (-JW) * s.B.segment(r0, d);  // no temporary (the sign folds into the product)
     auto yi = Y.segment((Eigen::Index)i * n, n);
     yi = -s.fblk[i];
     lltH.solveInPlace(yi);
@@ -504,7 +510,8 @@ int Controller::command_dynamics() {
   if (code != kSolved) return code;
   Y = x.head(ny);
   ddq.noalias() = s.Sdyn * Y;
-  tau = s.Mt * ddq + s.bias;
+  tau = s.bias;
+  tau.noalias() += s.Mt * ddq;
   if (o_.torque_limits) tau = tau.cwiseMax(-o_.tau_limit).cwiseMin(o_.tau_limit);
   if (!all_finite(tau.data(), n)) return kNonFiniteCommand;
   status = "ok";
