@@ -175,6 +175,7 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
   slot("E", m_);
   slot("W", m_);
   slot("alpha", nt_ * nt_);
+  slot("info", 3);  // the solve's time [s], iterations and active rows
   if (o_.mode != kAnalytical) {
     slot("ddq", n);
     slot("active", n_in_);
@@ -201,6 +202,9 @@ void Controller::pack(const double* alpha) {
   put(E.data(), m_);
   put(W.data(), m_);
   put(alpha, nt_ * nt_);
+  *o++ = solve_time;
+  *o++ = iterations;
+  *o++ = n_active;
   if (o_.mode != kAnalytical) {
     put(ddq.data(), n);
     for (int k = 0; k < n_in_; ++k) *o++ = active[k];

@@ -222,6 +222,7 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
   slot("E", m_);
   slot("W", m_);
   slot("alpha", nt_ * nt_);
+  slot("info", 3);  // the solves' time [s], iterations and active rows
   slot("ddq", nv_);
   slot("forces", nf_);
   slot("s", nc_);
@@ -243,6 +244,9 @@ void WholeBody::pack(const double* alpha, const double* s_act) {
   put(E.data(), m_);
   put(W.data(), m_);
   put(alpha, nt_ * nt_);
+  *o++ = solve_time;
+  *o++ = iterations;
+  *o++ = n_active;
   put(ddq.data(), nv_);
   put(forces.data(), nf_);
   put(s_act, nc_);

@@ -76,8 +76,9 @@ class ControlResult:
     # attributes; the rest are read from here until a cycle or a user sets them).
     fallback: bool = False
     compute_time: float = 0.0
-    solve_time: float = 0.0
-    iterations: int = 0
+    _solve_time: float = 0.0
+    _iterations: int = 0
+    _info: bool = False  # a compiled QP cycle's solve time, iterations and active count: in its buffer
     message: str = ""
     gravity_exceeds: tuple[tuple[str, float, float], ...] = ()
     _active: tuple[str, ...] | None = ()
@@ -136,6 +137,43 @@ class ControlResult:
         res.status = status
         res._flat = (out, lay, rows, extra)
         return res
+
+    def _read_info(self) -> None:
+        """The solve's time, iterations and active count from a compiled cycle's buffer."""
+        self._info = False
+        f = self._flat
+        if f is None or f[1].info is None:
+            return
+        st, it, na = f[0][f[1].info].tolist()
+        self._solve_time, self._iterations = st, int(it)
+        if self._label_fn is not None:  # the labels not built yet: their count
+            self._n_active = int(na)
+
+    @property
+    def solve_time(self) -> float:
+        """Wall time of the QP solve [s] (0 when none ran)."""
+        if self._info:
+            self._read_info()
+        return self._solve_time
+
+    @solve_time.setter
+    def solve_time(self, value: float) -> None:
+        if self._info:
+            self._read_info()
+        self._solve_time = value
+
+    @property
+    def iterations(self) -> int:
+        """Solver iterations (or active-set passes when no solver ran)."""
+        if self._info:
+            self._read_info()
+        return self._iterations
+
+    @iterations.setter
+    def iterations(self, value: int) -> None:
+        if self._info:
+            self._read_info()
+        self._iterations = value
 
     def _part(self, name: str) -> np.ndarray | None:
         """Part ``name`` of a compiled cycle's buffer (None: no such part, or not compiled)."""
@@ -288,6 +326,8 @@ class ControlResult:
     @property
     def n_active(self) -> int:
         """How many constraint rows are active (without building their labels)."""
+        if self._info:
+            self._read_info()
         if self._n_active >= 0 and self._label_fn is not None:
             return self._n_active
         return len(self.active)

@@ -130,12 +130,13 @@ def _path(target: Any) -> tuple[int, list[float], list[float]] | None:
 
 
 #: The parts a compiled cycle's output buffer may have (CoreLayout: a slice each, or None).
-_PARTS = ("E", "J", "W", "W0", "Y", "Y0", "active", "alpha", "ddq", "forces", "loads", "s", "tau")
+_PARTS = ("E", "J", "W", "W0", "Y", "Y0", "active", "alpha", "ddq", "forces", "info", "loads", "s", "tau")
 
 
 class CoreLayout:
     """Where each result of a compiled cycle lies in the core's one output buffer (slices;
-    None for a part the cycle does not have): ``tau``, ``E``, ``W``, ``alpha``, ``ddq``,
+    None for a part the cycle does not have): ``tau``, ``E``, ``W``, ``alpha``, ``info`` (the
+    solve's time [s], its iterations and the active rows' count), ``ddq``,
     ``active`` (the QP's rows: -1 lower, 1 upper, 2 both, 0), the wrench formulation's
     ``W0``, the dynamics formulation's ``Y``, ``Y0``, ``J`` (m x nv), a floating base's
     ``forces``, ``s`` (activations) and ``loads`` (per contact, the sum of its points' f_z [N])."""

@@ -449,9 +449,7 @@ class QPController(Controller):
         res._dev_src = ("0", self._rows) if code == 0 else ("c", self._rows)
         if code == 1:
             self.solves += 1
-            res.solve_time = c.solve_time
-            res.iterations = c.iterations
-            res._n_active = c.n_active
+            res._info = True  # solve time, iterations, active count: read from the buffer when asked
             res._label_fn = self._active_labels
         return res
 

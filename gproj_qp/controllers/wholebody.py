@@ -353,9 +353,7 @@ class WholeBodyController(Controller):
             return None  # a non-finite state or term: the Python path reports it
         out, lay = cyc.out.copy(), cyc.layout
         res = ControlResult._compiled(out, lay, "ok", self._rows, self._force_slices)
-        res.solve_time = c.solve_time
-        res.iterations = c.iterations
-        res._n_active = c.n_active
+        res._info = True  # solve time, iterations, active count: read from the buffer when asked
         res._label_fn = self._active_labels
         self._update_loads(out[lay.s], out[lay.loads], t, self._kinematic_state)
         return res
