@@ -205,8 +205,12 @@ def test_compiled_qp_is_the_reference_qp(formulation):
         dq = rng.normal(0.0, 0.5, 7)
         t = float(rng.choice([0.0, 6.5, 12.0, 36.0]))
         a, b = fast.compute(q, dq, t), ref.compute(q, dq, t)
-        _assert_same(a, b)
         c, p = fast._cycle.c, ref.last_problem
+        # the solve's figures travel in the result's buffer, read when asked: the core's own
+        assert a.status == "ok" and a.solve_time == c.solve_time > 0.0 and a.iterations == c.iterations
+        assert a.n_active == c.n_active  # before the labels are built, then their count
+        _assert_same(a, b)
+        assert a.n_active == len(a.active)
         scale = np.abs(p.H).max()
         np.testing.assert_allclose(c.qp_H, p.H, rtol=0, atol=1e-12 * scale)
         np.testing.assert_allclose(c.qp_g, p.g, rtol=0, atol=1e-9 * (1 + np.abs(p.g).max()))
