@@ -441,11 +441,13 @@ def run_benchmark(
 ) -> dict[str, Any]:
     """Per-cycle times on the LWR paper stack; returns a JSON-ready record."""
     sc = load_scenario("icra2015-static")
-    # 5 s strict (posture on top) + 3 s transition (soft) + strict ee > elbow > posture
-    seconds = min(max(cycles / 1000.0, 1.0), 20.0)
-    states = _replay_states(load_scenario("icra2015-static", torque_limit_scale=1.0), max(seconds, 9.0))
-    if len(states) > cycles:
-        # keep the soft transition [5, 8] s and spread the rest over the strict holds
+    # the whole sequence (65 s): its five strict holds (posture > ee > elbow, ee > elbow >
+    # posture, elbow > ee > posture, ee > posture with the elbow removed, elbow > ee > posture
+    # with it inserted) and its four soft transitions; where the elbow and the end effector
+    # both lie above the posture, their rows come within the singular band of each other
+    # (the two targets conflict) and the posture's projector costs most
+    states = _replay_states(load_scenario("icra2015-static", torque_limit_scale=1.0), sc.duration)
+    if len(states) > cycles:  # spread evenly over the sequence
         idx = np.unique(np.linspace(0, len(states) - 1, cycles).astype(int))
         states = [states[i] for i in idx]
     phases = {
