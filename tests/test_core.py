@@ -548,6 +548,33 @@ def test_compiled_cycle_says_why_it_does_not_run(robot):
         g.AnalyticalController(robot, scenario.stack, compiled_cycle="yes")
 
 
+def test_the_cores_step_reads_any_vector_and_refuses_wrong_ones():
+    """The step reads numpy's float64 vectors through the buffer protocol, and converts any
+    other array (another dtype, a strided view) as nanobind does: the same torque; a wrong
+    length is a ValueError, something that is not a native array a TypeError, naming the input."""
+    require_core()
+    sc = load_scenario("icra2015-static")
+    for backend in ("analytical", "qp"):
+        c = sc.controller(backend)._cycle.c
+        q, dq = sc.robot.q0 + 0.1, np.full(7, 0.2)
+        assert c.step_at(q, dq, 6.0) >= 0
+        tau = np.array(c.out[:7])
+        wide = np.zeros(14)
+        wide[::2] = q
+        for qq in (wide[::2], q.copy(order="F")):
+            assert c.step_at(qq, dq, 6.0) >= 0
+            np.testing.assert_allclose(c.out[:7], tau, rtol=0, atol=1e-12)
+        assert c.step_at(q.astype(np.float32), dq, 6.0) >= 0  # converted (rounded to float32)
+        np.testing.assert_allclose(c.out[:7], tau, rtol=0, atol=1e-3)
+        with pytest.raises(ValueError, match="q: unexpected shape"):
+            c.step_at(np.zeros(6), dq, 6.0)
+        with pytest.raises(ValueError, match="dq: unexpected shape"):
+            c.step_at(q, np.zeros((7, 1)), 6.0)
+        for bad in ("not an array", q.astype(">f8")):  # (Controller.compute converts a big-endian q)
+            with pytest.raises(TypeError, match="q: expected a 1-D array of 7 floats"):
+                c.step_at(bad, dq, 6.0)
+
+
 def test_the_package_has_no_ctypes_and_writes_no_cache():
     """The run-time build, its cache and the ctypes mirrors are gone: one compiled core,
     built at install, and the reference."""

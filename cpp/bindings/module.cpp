@@ -45,6 +45,54 @@ void need_out(const Out& a, std::initializer_list<size_t> shape, const char* nam
   if (!ok) throw nb::value_error((std::string(name) + ": unexpected shape").c_str());
 }
 
+// A cycle's 1-D float64 input of n entries, read through the buffer protocol when the object
+// exports a C-contiguous one (a numpy array), else converted by nanobind (a copy). nanobind's
+// ndarray import asks __dlpack__ first, which costs a few tenths of a microsecond an argument
+// on a cycle of a few microseconds.
+class VecIn {
+ public:
+  VecIn(nb::handle h, size_t n, const char* name) {
+    if (PyObject_GetBuffer(h.ptr(), &view_, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
+      held_ = true;
+      const char* f = view_.format;
+      const bool prefixed = f != nullptr && (f[0] == '<' || f[0] == '=' || f[0] == '@');
+      const bool is_double = f != nullptr && f[prefixed ? 1 : 0] == 'd' && f[prefixed ? 2 : 1] == '\0';
+      if (view_.ndim == 1 && view_.itemsize == 8 && is_double) {
+        if ((size_t)view_.shape[0] != n) {
+          release();
+          throw nb::value_error((std::string(name) + ": unexpected shape").c_str());
+        }
+        data_ = static_cast<const double*>(view_.buf);
+        return;
+      }
+      release();  // another type or layout: nanobind converts it
+    } else {
+      PyErr_Clear();
+    }
+    try {
+      conv_ = nb::cast<In>(h);
+    } catch (const std::exception&) {
+      throw nb::type_error((std::string(name) + ": expected a 1-D array of " + std::to_string(n) + " floats").c_str());
+    }
+    need(conv_, {n}, name);
+    data_ = conv_.data();
+  }
+  VecIn(const VecIn&) = delete;
+  VecIn& operator=(const VecIn&) = delete;
+  ~VecIn() { release(); }
+  const double* data() const { return data_; }
+
+ private:
+  void release() {
+    if (held_) PyBuffer_Release(&view_);
+    held_ = false;
+  }
+  Py_buffer view_{};
+  bool held_ = false;
+  In conv_;
+  const double* data_ = nullptr;
+};
+
 template <typename T>
 View view(T& self, double* data, std::initializer_list<size_t> shape) {
   return View(data, shape, nb::find(&self));
@@ -331,10 +379,10 @@ NB_MODULE(_core, m) {
           "q"_a, "v"_a, "alpha"_a)
       .def(
           "step_at",
-          [](C& c, const In& q, const In& v, double t) {
-            need(v, {(size_t)c.nv()}, "dq");
-            need(q, {(size_t)c.nv()}, "q");  // a fixed base: nq == nv
-            return c.step_at(q.data(), v.data(), t);
+          [](C& c, nb::handle q, nb::handle v, double t) {
+            const VecIn qi(q, (size_t)c.nv(), "q");  // a fixed base: nq == nv
+            const VecIn vi(v, (size_t)c.nv(), "dq");
+            return c.step_at(qi.data(), vi.data(), t);
           },
           "q"_a, "v"_a, "t"_a)
       .def_prop_ro("timeline", [](C& c) -> gproj::Timeline& { return c.timeline; }, nb::rv_policy::reference_internal)
@@ -422,10 +470,10 @@ NB_MODULE(_core, m) {
         "q"_a, "v"_a, "alpha"_a, "s"_a, "engaging"_a)
       .def(
           "step_at",
-          [](WB& c, const In& q, const In& v, double t, double lag) {
-            need(q, {(size_t)c.nq()}, "q");
-            need(v, {(size_t)c.nv()}, "dq");
-            return c.step_at(q.data(), v.data(), t, lag);
+          [](WB& c, nb::handle q, nb::handle v, double t, double lag) {
+            const VecIn qi(q, (size_t)c.nq(), "q");
+            const VecIn vi(v, (size_t)c.nv(), "dq");
+            return c.step_at(qi.data(), vi.data(), t, lag);
           },
           "q"_a, "v"_a, "t"_a, "lag"_a)
       .def_prop_ro("timeline", [](WB& c) -> gproj::Timeline& { return c.timeline; }, nb::rv_policy::reference_internal)

@@ -42,6 +42,9 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return v
 
 
+_F64 = np.dtype(np.float64)
+
+
 def _as_time(t: Any) -> float:
     if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)):
         raise InputError(f"t must be a time in seconds (a number), got {t!r}")
@@ -464,6 +467,10 @@ class Controller(ABC):
         for d in stack.block_sizes:
             self._rows.append(slice(r, r + d))
             r += d
+        # where a QP result's task deviation comes from: none (the unconstrained optimum), or
+        # a compiled cycle's buffer (ControlResult.task_deviation); made once, shared
+        self._dev_unconstrained = ("0", self._rows)
+        self._dev_compiled = ("c", self._rows)
         self._safe_q = np.array(robot.q0, dtype=float)
         self._safe_state = RobotState(robot)
         self.cycles = 0
@@ -676,9 +683,11 @@ class Controller(ABC):
             t = _as_time(t)
         if not math.isfinite(t):
             raise NonFiniteError(f"t must be a finite time [s], got {t}")
-        if type(q) is not np.ndarray or q.dtype != np.float64:
+        # (an identity test first: numpy's float64 dtype is one object; an equal one that is
+        # not, or another type, goes through asarray, which returns a float64 array as it is)
+        if type(q) is not np.ndarray or q.dtype is not _F64:
             q = np.asarray(q, dtype=float)
-        if type(dq) is not np.ndarray or dq.dtype != np.float64:
+        if type(dq) is not np.ndarray or dq.dtype is not _F64:
             dq = np.asarray(dq, dtype=float)
         if q.shape != self._qshape or dq.shape != self._shape:
             if self.nq == self.nv:

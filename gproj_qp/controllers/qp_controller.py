@@ -446,7 +446,7 @@ class QPController(Controller):
         if code < 0:
             return None  # a non-finite state or torque, M~ not PD: the Python path reports it
         res = ControlResult._compiled(cyc.out.copy(), cyc.layout, "unconstrained" if code == 0 else "ok", self._rows)
-        res._dev_src = ("0", self._rows) if code == 0 else ("c", self._rows)
+        res._dev_src = self._dev_unconstrained if code == 0 else self._dev_compiled
         if code == 1:
             self.solves += 1
             res._info = True  # solve time, iterations, active count: read from the buffer when asked
