@@ -23,11 +23,14 @@ struct BudgetedQP::Impl {
   std::unique_ptr<px::dense::QP<double>> qp;
   bool qp_warm = false;
   // the active-set solves (exact optimum of a guessed active set) over the rows [A; C]
-  // (the equalities first, always held), preallocated
-  Mat Call;
+  // (the equalities first, always held), preallocated; A and C are the solve's own (read,
+  // not copied: a whole-body QP's C is 106 x 65)
+  const Mat* A = nullptr;
+  const Mat* C = nullptr;
+  int n_eq = 0;
   Vec lall, uall;
-  Vec D, Y0, Y, X, Cp, Lam, R;
-  Mat Cs, S;
+  Vec D, Y0, Y, X, Cp, Lam, R, Dpiv;
+  Mat S;
   RowMat Ca;  // the held rows of Cs (na x nx)
   Mat HiCa;   // H^-1 Ca^T (nx x na)
   std::vector<Mat> Hb;                 // per block of H: its scaled block
@@ -42,10 +45,9 @@ BudgetedQP::BudgetedQP(int nx, int n_eq, int n_in, std::vector<std::pair<int, in
   Impl& s = *impl_;
   s.hblocks = std::move(hblocks);
   const int nr = n_eq + n_in;
-  s.Call = Mat::Zero(nr, nx);
-  s.lall = s.uall = s.Cp = s.Lam = s.R = Vec::Zero(nr);
+  s.n_eq = n_eq;
+  s.lall = s.uall = s.Cp = s.Lam = s.R = s.Dpiv = Vec::Zero(nr);
   s.D = s.Y0 = s.Y = s.X = Vec::Zero(nx);
-  s.Cs = Mat::Zero(nr, nx);
   s.Ca = RowMat::Zero(nr, nx);
   s.HiCa = Mat::Zero(nx, nr);
   s.S = Mat::Zero(nr, nr);
@@ -82,7 +84,6 @@ namespace {
 // that settles: the KKT conditions then hold and x is the QP's unique optimum.
 void prepare(BudgetedQP::Impl& s, const Mat& H, const Vec& g) {
   s.D = H.diagonal().cwiseMax(1e-300).cwiseSqrt().cwiseInverse();
-  s.Cs.noalias() = s.Call * s.D.asDiagonal();
   s.ok = true;
   for (size_t b = 0; b < s.hblocks.size(); ++b) {  // H's factor and y0 = -H^-1 g block by block
     const int b0 = s.hblocks[b].first, bn = s.hblocks[b].second;
@@ -100,11 +101,20 @@ void prepare(BudgetedQP::Impl& s, const Mat& H, const Vec& g) {
   }
 }
 
-// the held rows idx of Cs into Ca, H^-1 Ca^T into HiCa, and S = Ca H^-1 Ca^T
+// the rows [A; C] take at x: Cp
+void row_values(BudgetedQP::Impl& s, const Vec& x) {
+  if (s.n_eq) s.Cp.head(s.n_eq).noalias() = *s.A * x;
+  s.Cp.tail(s.C->rows()).noalias() = *s.C * x;
+}
+
+// the held rows idx of [A; C], scaled (times D), into Ca, H^-1 Ca^T into HiCa, and S = Ca H^-1 Ca^T
 void held_rows(BudgetedQP::Impl& s, const std::vector<int>& idx) {
   const int na = (int)idx.size(), nx = (int)s.D.size();
   auto Ca = s.Ca.topRows(na);
-  for (int a = 0; a < na; ++a) Ca.row(a) = s.Cs.row(idx[a]);
+  for (int a = 0; a < na; ++a) {
+    const int k = idx[a];
+    Ca.row(a) = (k < s.n_eq ? s.A->row(k) : s.C->row(k - s.n_eq)).cwiseProduct(s.D.transpose());
+  }
   auto HiCa = s.HiCa.leftCols(na);
   HiCa = Ca.transpose();
   for (size_t b = 0; b < s.hblocks.size(); ++b) {
@@ -116,7 +126,7 @@ void held_rows(BudgetedQP::Impl& s, const std::vector<int>& idx) {
 }
 
 bool active_set(BudgetedQP::Impl& s, int n_eq, int max_passes, std::vector<int>& side, int& passes, Vec& x) {
-  const int nx = (int)s.D.size(), nr = (int)s.Call.rows();
+  const int nx = (int)s.D.size(), nr = (int)s.lall.size();
   passes = 0;
   if (nr == n_eq || nx == 0 || !s.ok) return false;
   for (int k = 0; k < n_eq; ++k) side[k] = 2;
@@ -142,7 +152,8 @@ bool active_set(BudgetedQP::Impl& s, int n_eq, int max_passes, std::vector<int>&
         s.LDLT.compute(S);
         if (s.LDLT.info() != Eigen::Success) return false;
         if (attempt == 1 || na < 2) break;
-        const Vec D = s.LDLT.vectorD();
+        Vec& D = s.Dpiv;
+        D.head(na) = s.LDLT.vectorD();
         const double d0 = std::fabs(D[0]);  // the largest: the pivots are by the largest diagonal
         const Eigen::PermutationMatrix<Eigen::Dynamic, Eigen::Dynamic, int> P(s.LDLT.transpositionsP());
         bool dropped = false;
@@ -173,7 +184,7 @@ bool active_set(BudgetedQP::Impl& s, int n_eq, int max_passes, std::vector<int>&
     }
     Vec& xp = s.X;
     xp = s.D.cwiseProduct(y);
-    s.Cp.noalias() = s.Call * xp;
+    row_values(s, xp);
     bool changed = false;
     const double lmax = na ? lam.cwiseAbs().maxCoeff() : 0.0;
     const double tol_lam = 1e-9 * (1.0 + lmax);
@@ -205,8 +216,9 @@ bool active_set(BudgetedQP::Impl& s, int n_eq, int max_passes, std::vector<int>&
 
 // the rows a solver's answer x leaves at a finite bound (within 1e-6 (1 + |bound|))
 void sides_from_x(BudgetedQP::Impl& s, int n_eq, const Vec& x, std::vector<int>& side) {
-  const Vec cx = s.Call * x;
-  const int nr = (int)s.Call.rows();
+  row_values(s, x);
+  const Vec& cx = s.Cp;
+  const int nr = (int)s.lall.size();
   for (int k = 0; k < nr; ++k) {
     const double l = s.lall[k], u = s.uall[k];
     side[k] = 0;
@@ -229,19 +241,23 @@ int BudgetedQP::solve(const Mat& H, const Vec& g, const Mat& A, const Vec& b, co
   iterations = 0;
   polished = false;
   solved_by_active_set = false;
+  s.A = &A;
+  s.C = &C;
   if (n_eq_) {
-    s.Call.topRows(n_eq_) = A;
     s.lall.head(n_eq_) = b;
     s.uall.head(n_eq_) = b;
   }
-  s.Call.bottomRows(n_in_) = C;
   s.lall.tail(n_in_) = l;
   s.uall.tail(n_in_) = u;
   prepare(s, H, g);
   auto finish = [&]() {
     solve_time = seconds_since(ts);
     n_active = 0;
-    row_val.noalias() = C * x;
+    if (polished) {
+      row_val = s.Cp.tail(n_in_);  // the active-set step's last rows, at x
+    } else {
+      row_val.noalias() = C * x;
+    }
     const double tol = 1e-7;
     for (int k = 0; k < n_in_; ++k) {
       active[k] = 0;
