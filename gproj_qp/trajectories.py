@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError, RangeError
+from .errors import InputError, RangeError, ShapeError
 from .validation import as_float, as_vector, readonly
 
-__all__ = ["ConstantTarget", "Lemniscate", "MinimumJerk", "Trajectory", "Waypoints", "as_trajectory"]
+__all__ = ["ConstantTarget", "Lemniscate", "MinimumJerk", "Trajectory", "Waypoints", "as_trajectory", "sample_target"]
 
 
 class Trajectory(ABC):
@@ -215,3 +215,25 @@ def as_trajectory(target: Any, dim: int, name: str) -> Trajectory:
             raise RangeError(f"{name}: the trajectory has dimension {target.dim}, the task needs {dim}")
         return target
     return ConstantTarget(as_vector(target, dim, name), name=name)
+
+
+#: The package's trajectories: their samples are three float vectors of ``dim`` by construction.
+_OWN = (ConstantTarget, Lemniscate, MinimumJerk, Waypoints)
+
+
+def sample_target(target: Trajectory, t: float, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``target.sample(t)``, where a user's subclass's answer is checked: three vectors of
+    ``target.dim`` floats (position, velocity, acceleration), else a
+    :class:`~gproj_qp.errors.ShapeError` naming ``name`` (a task's target)."""
+    out = target.sample(t)
+    if type(target) in _OWN:
+        return out
+    what = f"{name}: {type(target).__name__}.sample(t) must return (p, v, a), three vectors of {target.dim} floats"
+    try:
+        p, v, a = out
+        p, v, a = (np.asarray(x, dtype=float) for x in (p, v, a))
+    except (TypeError, ValueError):
+        raise ShapeError(f"{what}, got {out!r:.200}") from None
+    if p.shape != (target.dim,) or v.shape != p.shape or a.shape != p.shape:
+        raise ShapeError(f"{what}, got shapes {p.shape}, {v.shape}, {a.shape}")
+    return p, v, a

@@ -449,7 +449,7 @@ def test_the_cores_target_paths_are_the_python_trajectories(robot):
     stack["wrist"].target = _Spiral()  # replaced by one the core does not know
     for t in (0.5, 1.5):
         _assert_same(fast.compute(q, dq, t), ref.compute(q, dq, t))
-    assert [i for i, _ in cyc._moving_tasks] == [2] and tl.path_kind(2) == 0
+    assert [i for i, _, _ in cyc._moving_tasks] == [2] and tl.path_kind(2) == 0
 
 
 def test_compiled_cycle_faults_like_the_reference(robot):
@@ -730,3 +730,16 @@ def test_a_compiled_floating_base_run_reports_the_reference_runs_metrics(tmp_pat
     np.testing.assert_allclose(a["double_support_load_ratio"], b["double_support_load_ratio"], rtol=1e-9)
     for key in ("base_height_deviation_m", "max_slip_m", "min_cone_margin", "min_cop_margin_m"):
         assert a[key] == pytest.approx(b[key], rel=1e-6, abs=1e-9), key
+
+
+def test_the_cores_target_setter_checks_the_tasks_size():
+    """set_target reads the task's own number of entries: a vector of another size is a
+    ValueError, not a read past its end."""
+    require_core()
+    sc = load_scenario("icra2015-static")
+    c = sc.controller("analytical")._cycle.c
+    c.set_target(1, np.array([0.5, 0.0, 0.6]), np.zeros(3), np.zeros(3))
+    with pytest.raises(ValueError, match="the task's 3 entries"):
+        c.set_target(1, np.array([0.5, 0.0]), np.zeros(2), np.zeros(2))
+    with pytest.raises(ValueError, match="the task's 7 entries"):
+        c.set_target(0, np.zeros(6), np.zeros(6), np.zeros(6))

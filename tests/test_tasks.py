@@ -204,3 +204,45 @@ def test_trajectories_feed_the_task(robot):
     np.testing.assert_allclose(t.error_rate, v - 0.0, atol=1e-12)  # arm at rest
     np.testing.assert_allclose(task.acceleration(t), a + 100.0 * t.error + 20.0 * t.error_rate, atol=1e-12)
     np.testing.assert_allclose(task.desired(1.0), p)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_users_trajectory_of_the_wrong_shape_is_a_clear_error(compiled):
+    """A user's Trajectory subclass is sampled every cycle (in Python, on either path): an
+    answer that is not three vectors of its dimension is a ShapeError naming the task, not
+    a numpy broadcast error, and never reaches the core (which reads the task's size)."""
+    from gproj_qp.trajectories import Trajectory
+
+    class Short(Trajectory):
+        dim = 3
+
+        def sample(self, t):
+            return np.array([0.5, 0.0]), np.zeros(2), np.zeros(2)
+
+    class NotATriple(Trajectory):
+        dim = 3
+
+        def sample(self, t):
+            return np.zeros(3)
+
+    class Fine(Trajectory):
+        dim = 3
+
+        def sample(self, t):
+            return [0.5, 0.0, 0.6], (0.0, 0.0, 0.0), np.zeros(3)  # sequences: converted
+
+    sc = g.load_scenario("icra2015-static")
+    ctrl = sc.controller("analytical", compiled_cycle=compiled)
+    if compiled:
+        from conftest import require_core
+
+        require_core()
+        assert ctrl.compiled_cycle
+    ee = sc.stack.tasks[1]
+    ee.target = Fine()
+    res = ctrl.compute(sc.robot.q0, np.zeros(7), 1.0)
+    assert res.ok and ctrl.compiled_cycle == compiled
+    for bad, match in ((Short(), r"shapes \(2,\), \(2,\), \(2,\)"), (NotATriple(), "must return \\(p, v, a\\)")):
+        ee.target = bad
+        with pytest.raises(g.ShapeError, match=rf"task 'ee': target: {type(bad).__name__}\.sample\(t\).*{match}"):
+            ctrl.compute(sc.robot.q0, np.zeros(7), 1.0)

@@ -135,9 +135,10 @@ void bind_task_setters(Cls& cls) {
           "set_target",
           [](C& c, int i, const In& p, const In& v, const In& a) {
             if (i < 0 || i >= c.nt()) throw nb::index_error("task index out of range");
-            if (p.ndim() != 1 || v.ndim() != 1 || a.ndim() != 1 || v.shape(0) != p.shape(0) ||
-                a.shape(0) != p.shape(0))
-              throw nb::value_error("target: p, v, a must be 1-D of one size");
+            const size_t k = c.timeline.p[(size_t)i].size();  // the task's target size
+            if (p.ndim() != 1 || v.ndim() != 1 || a.ndim() != 1 || p.shape(0) != k || v.shape(0) != k ||
+                a.shape(0) != k)
+              throw nb::value_error(("target: p, v, a must be 1-D of the task's " + std::to_string(k) + " entries").c_str());
             c.set_target(i, p.data(), v.data(), a.data());
           },
           "i"_a, "p"_a, "v"_a, "a"_a)

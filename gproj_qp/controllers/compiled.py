@@ -37,7 +37,7 @@ from ..tasks.orientation_task import OrientationTask
 from ..tasks.pose_task import PoseTask
 from ..tasks.position_task import PositionTask
 from ..tasks.posture_task import PostureTask
-from ..trajectories import ConstantTarget, Lemniscate, MinimumJerk, Waypoints
+from ..trajectories import ConstantTarget, Lemniscate, MinimumJerk, Waypoints, sample_target
 
 if TYPE_CHECKING:
     from ..robot import Robot
@@ -182,7 +182,7 @@ class CoreCycle:
         self._has_target = [not isinstance(t, OrientationTask) for t in self.tasks]
         self._has_rotation = [isinstance(t, (OrientationTask, PoseTask)) for t in self.tasks]
         self._moving = [False] * nt  # sampled in Python (a trajectory the core does not know)
-        self._moving_tasks: list[tuple[int, Any]] = []
+        self._moving_tasks: list[tuple[int, Any, str]] = []
         self._schedules: tuple = ()  # the schedules the core holds and their revisions
         c = self.c
         self.timeline = c.timeline
@@ -239,7 +239,9 @@ class CoreCycle:
             p, v, a = target.sample(0.0)  # a path's: overwritten by the core at every cycle
             self.c.set_target(i, np.ascontiguousarray(p, dtype=float), v, a)
         self._revs[i] = task._rev
-        self._moving_tasks = [(k, t.target) for k, t in enumerate(self.tasks) if self._moving[k]]
+        self._moving_tasks = [
+            (k, t.target, f"task {t.name!r}: target") for k, t in enumerate(self.tasks) if self._moving[k]
+        ]
 
     def _rebind(self) -> None:
         """Hand the core every task whose gains or target were replaced, and every schedule
@@ -260,8 +262,8 @@ class CoreCycle:
         if _CHANGES[0] != self._seen:
             self._rebind()
         c = self.c
-        for i, target in self._moving_tasks:
-            p, v, a = target.sample(t)
+        for i, target, name in self._moving_tasks:  # a user's trajectory: its sample checked
+            p, v, a = sample_target(target, t, name)
             c.set_target(i, p, v, a)
 
     def run(self, q: np.ndarray, dq: np.ndarray, t: float, lag: float = 0.0) -> int:
@@ -270,8 +272,8 @@ class CoreCycle:
         if _CHANGES[0] != self._seen:  # prepare(t), inlined: this is the per-cycle path
             self._rebind()
         c = self.c
-        for i, target in self._moving_tasks:
-            p, v, a = target.sample(t)
+        for i, target, name in self._moving_tasks:  # a user's trajectory: its sample checked
+            p, v, a = sample_target(target, t, name)
             c.set_target(i, p, v, a)
         if self.floating:
             return c.step_at(q, dq, t, lag)

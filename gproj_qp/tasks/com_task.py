@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..trajectories import Trajectory, as_trajectory
+from ..trajectories import Trajectory, as_trajectory, sample_target
 from .base import Task, TaskTerms
 from .position_task import parse_axes
 
@@ -51,7 +51,7 @@ class CoMTask(Task):
         self._touch()
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
-        cd, vd, ad = self.target.sample(t)
+        cd, vd, ad = sample_target(self.target, t, f"task {self.name!r}: target")
         c, J, v = state.com()
         drift = state.com_drift() if with_drift else None
         if self._full:

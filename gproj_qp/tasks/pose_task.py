@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
-from ..trajectories import Trajectory, as_trajectory
+from ..trajectories import Trajectory, as_trajectory, sample_target
 from ..validation import readonly
 from .base import Task, TaskTerms
 from .orientation_task import as_rotation
@@ -58,7 +58,7 @@ class PoseTask(Task):
         self._touch()
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
-        pd, vd, ad = self.target.sample(t)
+        pd, vd, ad = sample_target(self.target, t, f"task {self.name!r}: target")
         fid = self.frame_id
         p, R = state.frame_pose(fid)
         J = state.frame_jacobian(fid)

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import InputError
-from ..trajectories import Trajectory, as_trajectory
+from ..trajectories import Trajectory, as_trajectory, sample_target
 from .base import Task, TaskTerms
 
 if TYPE_CHECKING:
@@ -59,7 +59,7 @@ class PositionTask(Task):
         self._touch()
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
-        pd, vd, ad = self.target.sample(t)
+        pd, vd, ad = sample_target(self.target, t, f"task {self.name!r}: target")
         fid = self.frame_id
         p = state.frame_position(fid)
         J6 = state.frame_jacobian(fid)

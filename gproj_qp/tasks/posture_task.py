@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import DuplicateNameError
-from ..trajectories import Trajectory, as_trajectory
+from ..trajectories import Trajectory, as_trajectory, sample_target
 from ..validation import readonly
 from .base import Task, TaskTerms
 
@@ -74,7 +74,7 @@ class PostureTask(Task):
         self._touch()
 
     def compute(self, state: RobotState, t: float, *, with_drift: bool = False) -> TaskTerms:
-        qd, vd, ad = self.target.sample(t)
+        qd, vd, ad = sample_target(self.target, t, f"task {self.name!r}: target")
         if self._all:
             e = qd - state.q
             de = vd - state.dq
