@@ -29,12 +29,19 @@ struct BudgetedQP::Impl {
   const Mat* C = nullptr;
   int n_eq = 0;
   Vec lall, uall;
-  Vec D, Y0, Y, X, Cp, Lam, R, Dpiv;
-  Mat S;
-  RowMat Ca;  // the held rows of Cs (na x nx)
-  Mat HiCa;   // H^-1 Ca^T (nx x na)
-  std::vector<Mat> Hb;                 // per block of H: its scaled block
-  std::vector<Eigen::LLT<Mat>> LLT;    // and its factor
+  Vec D, Y0, Y, X, Cp, Lam, R, R2, Dpiv;
+  Mat S, Sb;
+  RowMat Ca;  // the held rows of [A; C], scaled (na x nx)
+  // per block b of H: its scaled block Hb, its factor L_b (a diagonal block: the square
+  // roots of its diagonal, Ld, no factorisation), and W_b = L_b^-1 Ca_b^T over the held rows
+  // with an entry in the block (wcols): S = sum_b W_b^T W_b, H^-1 Ca^T lam = L^-T W lam. A
+  // whole-body QP's held rows are mostly point forces' rows (a few entries, in a diagonal
+  // block): the blocks of the tasks see only the equalities.
+  std::vector<Mat> Hb, Wb;
+  std::vector<Vec> Ld;
+  std::vector<char> hdiag;
+  std::vector<std::vector<int>> wcols;
+  std::vector<Eigen::LLT<Mat>> LLT;
   Eigen::LDLT<Mat> LDLT;
   std::vector<int> side, prev, idx;
   bool warm = false, ok = false;
@@ -47,15 +54,20 @@ BudgetedQP::BudgetedQP(int nx, int n_eq, int n_in, std::vector<std::pair<int, in
   const int nr = n_eq + n_in;
   s.n_eq = n_eq;
   s.lall = s.uall = s.Cp = s.Lam = s.R = s.Dpiv = Vec::Zero(nr);
-  s.D = s.Y0 = s.Y = s.X = Vec::Zero(nx);
+  s.D = s.Y0 = s.Y = s.X = s.R2 = Vec::Zero(nx);
   s.Ca = RowMat::Zero(nr, nx);
-  s.HiCa = Mat::Zero(nx, nr);
   s.S = Mat::Zero(nr, nr);
+  s.Sb = Mat::Zero(nr, nr);
   s.LDLT = Eigen::LDLT<Mat>(nr);
   for (const auto& blk : s.hblocks) {
     s.Hb.push_back(Mat::Zero(blk.second, blk.second));
+    s.Wb.push_back(Mat::Zero(blk.second, nr));
+    s.Ld.push_back(Vec::Zero(blk.second));
     s.LLT.emplace_back(blk.second);
   }
+  s.hdiag.assign(s.hblocks.size(), 0);
+  s.wcols.resize(s.hblocks.size());
+  for (auto& w : s.wcols) w.reserve(nr);
   s.side.assign(nr, 0);
   s.prev.assign(nr, 0);
   x = Vec::Zero(nx);
@@ -87,16 +99,39 @@ void prepare(BudgetedQP::Impl& s, const Mat& H, const Vec& g) {
   s.ok = true;
   for (size_t b = 0; b < s.hblocks.size(); ++b) {  // H's factor and y0 = -H^-1 g block by block
     const int b0 = s.hblocks[b].first, bn = s.hblocks[b].second;
+    const auto Hblk = H.block(b0, b0, bn, bn);
+    bool diag = true;  // (a block of point forces: their regularisation alone)
+    for (int j = 0; j < bn && diag; ++j)
+      for (int i = 0; i < bn; ++i)
+        if (i != j && Hblk(i, j) != 0.0) {
+          diag = false;
+          break;
+        }
+    s.hdiag[b] = diag;
+    auto y0 = s.Y0.segment(b0, bn);
+    y0 = -(s.D.segment(b0, bn).cwiseProduct(g.segment(b0, bn)));
+    if (diag) {
+      Vec& Ld = s.Ld[b];
+      for (int i = 0; i < bn; ++i) {
+        const double d = s.D[b0 + i];
+        const double hb = d * Hblk(i, i) * d;
+        if (!(hb > 0.0) || !std::isfinite(hb)) {
+          s.ok = false;
+          return;
+        }
+        Ld[i] = std::sqrt(hb);
+        y0[i] /= hb;
+      }
+      continue;
+    }
     Mat& Hb = s.Hb[b];
-    Hb.noalias() = s.D.segment(b0, bn).asDiagonal() * H.block(b0, b0, bn, bn) * s.D.segment(b0, bn).asDiagonal();
+    Hb.noalias() = s.D.segment(b0, bn).asDiagonal() * Hblk * s.D.segment(b0, bn).asDiagonal();
     Eigen::LLT<Mat>& llt = s.LLT[b];
     llt.compute(Hb);
     if (llt.info() != Eigen::Success) {
       s.ok = false;
       return;
     }
-    auto y0 = s.Y0.segment(b0, bn);
-    y0 = -(s.D.segment(b0, bn).cwiseProduct(g.segment(b0, bn)));
     llt.solveInPlace(y0);
   }
 }
@@ -107,22 +142,63 @@ void row_values(BudgetedQP::Impl& s, const Vec& x) {
   s.Cp.tail(s.C->rows()).noalias() = *s.C * x;
 }
 
-// the held rows idx of [A; C], scaled (times D), into Ca, H^-1 Ca^T into HiCa, and S = Ca H^-1 Ca^T
+// the held rows idx of [A; C], scaled (times D), into Ca; per block b of H, W_b = L_b^-1
+// Ca_b^T over the rows with an entry in it (wcols[b]); S = Ca H^-1 Ca^T = sum_b W_b^T W_b
+// (the rows of no common block: 0)
 void held_rows(BudgetedQP::Impl& s, const std::vector<int>& idx) {
-  const int na = (int)idx.size(), nx = (int)s.D.size();
+  const int na = (int)idx.size();
   auto Ca = s.Ca.topRows(na);
   for (int a = 0; a < na; ++a) {
     const int k = idx[a];
     Ca.row(a) = (k < s.n_eq ? s.A->row(k) : s.C->row(k - s.n_eq)).cwiseProduct(s.D.transpose());
   }
-  auto HiCa = s.HiCa.leftCols(na);
-  HiCa = Ca.transpose();
+  auto S = s.S.topLeftCorner(na, na);
+  S.setZero();
   for (size_t b = 0; b < s.hblocks.size(); ++b) {
-    auto blk = HiCa.middleRows(s.hblocks[b].first, s.hblocks[b].second);
-    s.LLT[b].solveInPlace(blk);
+    const int b0 = s.hblocks[b].first, bn = s.hblocks[b].second;
+    std::vector<int>& cols = s.wcols[b];
+    cols.clear();
+    for (int a = 0; a < na; ++a) {
+      const double* row = Ca.row(a).data() + b0;
+      for (int i = 0; i < bn; ++i)
+        if (row[i] != 0.0) {
+          cols.push_back(a);
+          break;
+        }
+    }
+    const int kb = (int)cols.size();
+    if (kb == 0) continue;
+    auto W = s.Wb[b].leftCols(kb);
+    for (int c = 0; c < kb; ++c) W.col(c) = Ca.row(cols[c]).segment(b0, bn).transpose();
+    if (s.hdiag[b]) {
+      W = s.Ld[b].cwiseInverse().asDiagonal() * W;
+    } else {
+      s.LLT[b].matrixL().solveInPlace(W);
+    }
+    auto G = s.Sb.topLeftCorner(kb, kb);
+    G.noalias() = W.transpose() * W;
+    for (int c = 0; c < kb; ++c)
+      for (int r = 0; r < kb; ++r) S(cols[r], cols[c]) += G(r, c);
   }
-  s.S.topLeftCorner(na, na).noalias() = Ca * HiCa;
-  (void)nx;
+}
+
+// y -= H^-1 Ca^T lam = L^-T W lam, block by block (held_rows' W)
+void subtract_held(BudgetedQP::Impl& s, const Eigen::Ref<const Vec>& lam, Vec& y) {
+  for (size_t b = 0; b < s.hblocks.size(); ++b) {
+    const std::vector<int>& cols = s.wcols[b];
+    const int kb = (int)cols.size();
+    if (kb == 0) continue;
+    const int b0 = s.hblocks[b].first, bn = s.hblocks[b].second;
+    auto t = s.R2.head(bn);
+    t.setZero();
+    for (int c = 0; c < kb; ++c) t += lam[cols[c]] * s.Wb[b].col(c);
+    if (s.hdiag[b]) {
+      t = t.cwiseQuotient(s.Ld[b]);
+    } else {
+      s.LLT[b].matrixU().solveInPlace(t);
+    }
+    y.segment(b0, bn) -= t;
+  }
 }
 
 bool active_set(BudgetedQP::Impl& s, int n_eq, int max_passes, std::vector<int>& side, int& passes, Vec& x) {
@@ -180,7 +256,7 @@ bool active_set(BudgetedQP::Impl& s, int n_eq, int max_passes, std::vector<int>&
       for (int a = 0; a < na; ++a) r[a] -= side[idx[a]] == -1 ? l[idx[a]] : u[idx[a]];
       lam = s.LDLT.solve(r);
       if (!((S * lam - r).norm() <= 1e-9 * (1.0 + r.norm())) || !all_finite(lam.data(), na)) return false;
-      y.noalias() -= s.HiCa.leftCols(na) * lam;
+      subtract_held(s, lam, y);
     }
     Vec& xp = s.X;
     xp = s.D.cwiseProduct(y);
