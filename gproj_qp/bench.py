@@ -191,10 +191,18 @@ TARGETS = {
 }
 
 
+#: How many times the compiled rows replay their states (in order, warm starts as in a run).
+REPLAYS = 5
+
+
 def core_rows(states, binding, *, reference_cycles: int = 1000) -> list[dict[str, Any]]:
     """The compiled core against the reference implementation, on the same states: the
     paper's sequence with the limits far, and cycles where a limit binds and the QP is
-    solved at every cycle. Medians and p99 of each, and their ratio."""
+    solved at every cycle. Medians and p99 of each, and their ratio. The compiled rows
+    replay their states :data:`REPLAYS` times: their median and p99 are over every cycle,
+    and ``state_p99_us`` is the p99 over the states of each state's fastest replay (the
+    cost of the costliest states themselves, without the pauses the machine adds to any
+    cycle: on a shared machine the two differ by a factor of 2 to 4)."""
     sc = load_scenario("icra2015-static")
     tight = load_scenario("icra2015-tight-limits")
     out = []
@@ -220,8 +228,12 @@ def core_rows(states, binding, *, reference_cycles: int = 1000) -> list[dict[str
             use = sts if label == "compiled" else sts[:reference_cycles]
             for q, dq, t in use[:20]:
                 ctrl.compute(q, dq, t)
-            us = _time_cycles(ctrl.compute, use)
-            row[label] = _stats(us)
+            if label == "compiled":  # the sequence replayed in order REPLAYS times
+                us_r = np.stack([_time_cycles(ctrl.compute, use) for _ in range(REPLAYS)])
+                row[label] = _stats(us_r.ravel())
+                row[label]["state_p99_us"] = float(np.percentile(us_r.min(axis=0), 99))
+            else:
+                row[label] = _stats(_time_cycles(ctrl.compute, use))
             row[f"{label}_in_use"] = ctrl.compiled_cycle
             if backend == "qp":
                 row[f"{label}_solved_fraction"] = ctrl.solves / max(ctrl.cycles, 1)
@@ -581,18 +593,25 @@ def format_table(record: dict[str, Any]) -> str:
     if record.get("core"):
         lines += [
             "the compiled core against the reference implementation, the same states, per control cycle:",
-            f"  {'case':<40} {'controller':<12} {'compiled median/p99 [us]':>25} {'reference median/p99 [us]':>26} "
-            f"{'ratio':>7} {'target':>8}",
+            f"  {'case':<40} {'controller':<12} {'compiled median/p99 [us]':>25} {'states p99':>10} "
+            f"{'reference median/p99 [us]':>26} {'ratio':>7} {'target':>8}",
         ]
         for r in record["core"]:
             c, ref = r["compiled"], r["reference"]
             mark = "met" if r["meets_target"] else "missed"
+            sp = c.get("state_p99_us")
             lines.append(
                 f"  {r['case']:<40} {r['controller']:<12} {c['median_us']:>12.1f} / {c['p99_us']:<10.1f} "
+                f"{'' if sp is None else f'{sp:.1f}':>10} "
                 f"{ref['median_us']:>12.1f} / {ref['p99_us']:<11.1f} {r['ratio']:>6.1f}x "
                 f"{r['target_us']:>5.0f} us {mark}"
             )
-        lines.append("")
+        lines += [
+            f"  (compiled: every cycle of {REPLAYS} replays of the states in order; states p99: the p99 over the "
+            "states of each one's fastest replay,",
+            "   what the costliest states cost without the pauses a shared machine adds to any cycle)",
+            "",
+        ]
     if record.get("lexicographic"):
         lines += [
             "priority modes on the states where a limit binds (tight-limits run; QP solves per cycle: one per strict "

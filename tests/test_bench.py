@@ -51,6 +51,26 @@ def test_every_backend_and_the_baseline_are_timed(record):
     assert any(r["name"].endswith("[soft phases only]") and r["cycles"] > 0 for r in record["rows"])
 
 
+def test_the_core_rows_compare_both_paths_on_the_same_states(record):
+    """Each row of the issue's targets: the compiled path (replayed REPLAYS times) and the
+    reference on the same states, their ratio, and the states' own p99 (each state's fastest
+    replay), which no pause of the machine can raise above the p99 of every cycle."""
+    require_core()
+    rows = {(r["case"], r["controller"]): r for r in record["core"]}
+    assert set(rows) == set(bench.TARGETS)
+    for r in rows.values():
+        c, ref = r["compiled"], r["reference"]
+        assert r["compiled_in_use"] and not r["reference_in_use"]
+        assert 0.0 < c["median_us"] <= c["p99_us"] and 0.0 < ref["median_us"] <= ref["p99_us"]
+        assert 0.0 < c["state_p99_us"] <= c["p99_us"]
+        assert r["ratio"] == pytest.approx(ref["median_us"] / c["median_us"])
+        assert r["meets_target"] == (c["median_us"] <= r["target_us"])
+    solved = rows[("limits binding, QP solved every cycle", "qp/wrench")]
+    assert solved["compiled_solved_fraction"] == pytest.approx(1.0)
+    table = bench.format_table(record)
+    assert "states p99" in table and f"{bench.REPLAYS} replays" in table
+
+
 def test_the_always_solve_rows_really_solve(record):
     rows = {r["name"]: r for r in record["rows"]}
     # the paper stack at nominal limits: the unconstrained optimum is feasible

@@ -575,6 +575,52 @@ def test_the_cores_step_reads_any_vector_and_refuses_wrong_ones():
                 c.step_at(bad, dq, 6.0)
 
 
+@pytest.mark.parametrize(
+    ("scenario", "backend", "opts"),
+    [
+        ("icra2015-static", "analytical", {}),
+        ("icra2015-static", "qp", {"formulation": "wrench"}),
+        ("icra2015-static", "qp", {"formulation": "dynamics"}),
+        ("g1-foot-switch", "qp", {}),
+    ],
+)
+def test_compute_hands_the_core_any_state_and_says_what_was_wrong(scenario, backend, opts):
+    """The compiled path gives the core q and dq as they are (it checks them): a list or a
+    big-endian array is converted, a wrong shape is the controller's ShapeError (no cycle
+    counted, the stack's clock unmoved), and the safe torque after a long fault is gravity at
+    the last valid cycle's q, whatever the caller did to its array since."""
+    require_core()
+    sc = load_scenario(scenario)
+    extra = {"solver_budget": None} if backend == "qp" else {}
+    ctrl = sc.controller(backend, fault_hold_cycles=0, **extra, **opts)
+    assert ctrl.compiled_cycle
+    q = np.array(sc.robot.q0, dtype=float)
+    q[-3:] += 0.05
+    dq = np.zeros(sc.robot.nv)
+    ref = ctrl.compute(q, dq, 1.0).tau.copy()
+    for qq in (q.tolist(), q.astype(">f8")):
+        np.testing.assert_allclose(ctrl.compute(qq, list(dq), 1.0).tau, ref, rtol=0, atol=1e-9)
+    cycles, clock = ctrl.cycles, ctrl.stack._clock
+    with pytest.raises(g.ShapeError, match=rf"must have shape \({sc.robot.nq},\)"):
+        ctrl.compute(q[:-1], dq, 2.0)
+    with pytest.raises(g.ShapeError, match="dq"):
+        ctrl.compute(q, np.zeros((sc.robot.nv, 1)), 2.0)
+    assert ctrl.cycles == cycles and ctrl.stack._clock == clock
+    ref = ctrl.compute(q, dq, 1.0).tau.copy()
+    assert ctrl._last_compiled
+    q_valid = q.copy()
+    q += 0.3  # the caller's buffer, reused after the cycle
+    bad = q.copy()
+    bad[-1] = np.nan
+    res = ctrl.compute(bad, dq, 1.001)
+    assert res.fallback and res.status == "non-finite state"
+    if sc.robot.floating:  # no gravity compensation of its own: the last valid torque
+        np.testing.assert_allclose(res.tau, ref, rtol=0, atol=1e-9)
+    else:
+        tau_safe = np.clip(sc.robot.state(q_valid).gravity, -ctrl.tau_limit, ctrl.tau_limit)
+        np.testing.assert_allclose(res.tau, tau_safe, rtol=0, atol=1e-9)
+
+
 def test_the_package_has_no_ctypes_and_writes_no_cache():
     """The run-time build, its cache and the ctypes mirrors are gone: one compiled core,
     built at install, and the reference."""
@@ -693,6 +739,35 @@ def test_compiled_floating_base_cycle_fails_safely_and_says_why():
     assert not fast.compute(q, dq, 2.601).fallback
 
 
+def test_a_floating_base_counts_its_solves_one_per_end_and_forgets_them_at_reset():
+    """The compiled cycle's solves are counted by the core (two in a cycle of a blended
+    switch, one otherwise), the Python path's on top when a replaced solver runs it, and a
+    reset clears the count."""
+    require_core()
+    sc = load_scenario("g1-foot-switch")
+    sim = sc.simulation(sc.controller("qp", solver_budget=None))
+    sim.run(2.6, log=False)  # the release runs at 2.5-3.0 s
+    q, dq = sc.robot.model_state(sim.data.qpos, sim.data.qvel)
+    ctrl = sc.controller("qp", solver_budget=None)
+    assert ctrl.compiled_cycle
+    ctrl.reset()
+    assert ctrl.solves == 0
+    ctrl.compute(q, dq, 2.6)  # in the blend: a QP at each end
+    assert ctrl.solves == 2
+    ctrl.compute(q, dq, 2.0)  # double support: one
+    assert ctrl.solves == 3
+    original = ctrl.solver
+    ctrl.solver = make_solver("proxqp")  # another object: the Python path runs, and counts
+    assert not ctrl.compiled_cycle
+    ctrl.compute(q, dq, 2.601)
+    assert ctrl.solves == 5
+    ctrl.solver = original
+    ctrl.compute(q, dq, 2.602)
+    assert ctrl.solves == 7
+    ctrl.reset()
+    assert ctrl.solves == 0
+
+
 def test_compiled_floating_base_cycle_says_why_it_does_not_run():
     require_core()
     sc = load_scenario("g1-foot-switch")
@@ -739,7 +814,9 @@ def test_the_cores_target_setter_checks_the_tasks_size():
     sc = load_scenario("icra2015-static")
     c = sc.controller("analytical")._cycle.c
     c.set_target(1, np.array([0.5, 0.0, 0.6]), np.zeros(3), np.zeros(3))
-    with pytest.raises(ValueError, match="the task's 3 entries"):
+    with pytest.raises(ValueError, match=r"target p: unexpected shape \(expected 3 entries\)"):
         c.set_target(1, np.array([0.5, 0.0]), np.zeros(2), np.zeros(2))
-    with pytest.raises(ValueError, match="the task's 7 entries"):
+    with pytest.raises(ValueError, match=r"target a: unexpected shape \(expected 3 entries\)"):
+        c.set_target(1, np.zeros(3), np.zeros(3), np.zeros(4))
+    with pytest.raises(ValueError, match=r"target p: unexpected shape \(expected 7 entries\)"):
         c.set_target(0, np.zeros(6), np.zeros(6), np.zeros(6))

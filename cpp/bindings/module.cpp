@@ -45,6 +45,16 @@ void need_out(const Out& a, std::initializer_list<size_t> shape, const char* nam
   if (!ok) throw nb::value_error((std::string(name) + ": unexpected shape").c_str());
 }
 
+// A cycle's q or dq of the wrong size or type: raised as the module's ArgumentShapeError
+// (a ValueError) or ArgumentTypeError (a TypeError), so that Controller.compute can hand
+// such inputs straight to the core and tell its own checks from every other error.
+struct ArgumentShape : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+struct ArgumentType : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
 // A cycle's 1-D float64 input of n entries, read through the buffer protocol when the object
 // exports a C-contiguous one (a numpy array), else converted by nanobind (a copy). nanobind's
 // ndarray import asks __dlpack__ first, which costs a few tenths of a microsecond an argument
@@ -60,7 +70,7 @@ class VecIn {
       if (view_.ndim == 1 && view_.itemsize == 8 && is_double) {
         if ((size_t)view_.shape[0] != n) {
           release();
-          throw nb::value_error((std::string(name) + ": unexpected shape").c_str());
+          throw ArgumentShape(std::string(name) + ": unexpected shape (expected " + std::to_string(n) + " entries)");
         }
         data_ = static_cast<const double*>(view_.buf);
         return;
@@ -72,9 +82,10 @@ class VecIn {
     try {
       conv_ = nb::cast<In>(h);
     } catch (const std::exception&) {
-      throw nb::type_error((std::string(name) + ": expected a 1-D array of " + std::to_string(n) + " floats").c_str());
+      throw ArgumentType(std::string(name) + ": expected a 1-D array of " + std::to_string(n) + " floats");
     }
-    need(conv_, {n}, name);
+    if (conv_.ndim() != 1 || conv_.shape(0) != n)
+      throw ArgumentShape(std::string(name) + ": unexpected shape (expected " + std::to_string(n) + " entries)");
     data_ = conv_.data();
   }
   VecIn(const VecIn&) = delete;
@@ -133,13 +144,11 @@ void bind_task_setters(Cls& cls) {
          "i"_a, "kp"_a, "kd"_a, "accel_kp"_a.none(), "accel_kd"_a.none(), "ff"_a)
       .def(
           "set_target",
-          [](C& c, int i, const In& p, const In& v, const In& a) {
+          [](C& c, int i, nb::handle p, nb::handle v, nb::handle a) {  // each cycle for a user's trajectory
             if (i < 0 || i >= c.nt()) throw nb::index_error("task index out of range");
             const size_t k = c.timeline.p[(size_t)i].size();  // the task's target size
-            if (p.ndim() != 1 || v.ndim() != 1 || a.ndim() != 1 || p.shape(0) != k || v.shape(0) != k ||
-                a.shape(0) != k)
-              throw nb::value_error(("target: p, v, a must be 1-D of the task's " + std::to_string(k) + " entries").c_str());
-            c.set_target(i, p.data(), v.data(), a.data());
+            const VecIn pi(p, k, "target p"), vi(v, k, "target v"), ai(a, k, "target a");
+            c.set_target(i, pi.data(), vi.data(), ai.data());
           },
           "i"_a, "p"_a, "v"_a, "a"_a)
       .def(
@@ -166,6 +175,8 @@ NB_MODULE(_core, m) {
   m.attr("CORE_VERSION") = "unknown";
 #endif
   m.attr("BUILD_TYPE") = GPROJ_BUILD_TYPE;
+  nb::exception<ArgumentShape>(m, "ArgumentShapeError", PyExc_ValueError);
+  nb::exception<ArgumentType>(m, "ArgumentTypeError", PyExc_TypeError);
 
   nb::class_<gproj::Model>(m, "Model")
       .def_prop_ro("nq", [](const gproj::Model& mo) { return mo.nq; })
@@ -428,6 +439,7 @@ NB_MODULE(_core, m) {
       .def_ro("solve_time", &C::solve_time)
       .def_ro("cycle_time", &C::cycle_time)
       .def_prop_ro("q_in", [](C& c) { return gproj::Vec(c.q_in()); })
+      .def_prop_ro("q_safe", [](C& c) { return gproj::Vec(c.q_safe()); })
       .def_prop_ro("v_in", [](C& c) { return gproj::Vec(c.v_in()); })
       .def_prop_ro("stage_times",
                    [](C& c) { return gproj::Vec(Eigen::Map<const gproj::Vec>(c.stage_times.data(), 6)); })

@@ -239,6 +239,7 @@ int Controller::step_at(const double* q, const double* v, double t) {
 }
 
 const Vec& Controller::q_in() const { return impl_->q; }
+const Vec& Controller::q_safe() const { return impl_->q_safe; }
 const Vec& Controller::v_in() const { return impl_->v; }
 
 void Controller::set_gains(int i, const double* kp, const double* kd, const double* kpa, const double* kda,

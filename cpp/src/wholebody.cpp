@@ -228,7 +228,9 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
   slot("s", nc_);
   slot("loads", nc_);
   slot("active", n_in_);
+  slot("moved", 1);  // 1: an activation differs from the last solved cycle's (or none was solved)
   out = Vec::Zero(layout_size(layout_));
+  s_prev_.assign(nc_, std::numeric_limits<double>::quiet_NaN());
 }
 
 WholeBody::~WholeBody() = default;
@@ -258,10 +260,18 @@ void WholeBody::pack(const double* alpha, const double* s_act) {
   for (int k = 0; k < n_in_; ++k) *o++ = active[k];
 }
 
+void WholeBody::mark_moved(int code, const double* s_act) {
+  bool moved = false;
+  for (int k = 0; k < nc_; ++k) moved = moved || !(s_act[k] == s_prev_[k]);  // NaN: never equal
+  out[out.size() - 1] = moved ? 1.0 : 0.0;
+  if (code == kSolved) std::copy(s_act, s_act + nc_, s_prev_.begin());
+}
+
 int WholeBody::step(const double* q, const double* v, const double* alpha, const double* s_act,
                     const double* engaging) {
   const int code = cycle(q, v, alpha, s_act, engaging);
   pack(alpha, s_act);
+  mark_moved(code, s_act);
   return code;
 }
 
@@ -275,6 +285,7 @@ int WholeBody::step_at(const double* q, const double* v, double t, double lag) {
   const double sampled = seconds_since(t0);
   const int code = cycle(q, v, tl.alpha.data(), tl.s.data(), tl.engaging.data());
   pack(tl.alpha.data(), tl.s.data());
+  mark_moved(code, tl.s.data());
   stage_times[5] = sampled;
   cycle_time += sampled;
   return code;
@@ -298,6 +309,7 @@ void WholeBody::reset() {
   impl_->ends.clear();
   impl_->part_valid = false;
   solves = 0;
+  std::fill(s_prev_.begin(), s_prev_.end(), std::numeric_limits<double>::quiet_NaN());
 }
 
 const Mat& WholeBody::qp_H() const { return impl_->H; }

@@ -43,6 +43,21 @@ def _ro(a: np.ndarray) -> np.ndarray:
 
 
 _F64 = np.dtype(np.float64)
+_clock = time.perf_counter
+_isfinite = math.isfinite
+_ARG_ERRORS: tuple[type[BaseException], ...] | None = None
+
+
+def _core_argument_errors() -> tuple[type[BaseException], ...]:
+    """The compiled core's errors for a q or dq of the wrong size or type (read when one is
+    raised: only a controller with a compiled cycle calls it, the core then imported)."""
+    global _ARG_ERRORS
+    if _ARG_ERRORS is None:
+        from .. import core
+
+        mod = core.require()
+        _ARG_ERRORS = (mod.ArgumentShapeError, mod.ArgumentTypeError)
+    return _ARG_ERRORS
 
 
 def _as_time(t: Any) -> float:
@@ -471,7 +486,8 @@ class Controller(ABC):
         # a compiled cycle's buffer (ControlResult.task_deviation); made once, shared
         self._dev_unconstrained = ("0", self._rows)
         self._dev_compiled = ("c", self._rows)
-        self._safe_q = np.array(robot.q0, dtype=float)
+        self._safe_q = np.array(robot.q0, dtype=float)  # the last valid cycle's q (Python path)
+        self._safe_in_core = False  # True: the last valid cycle was compiled, the core keeps its q
         self._safe_state = RobotState(robot)
         self.cycles = 0
         self.fallbacks = 0
@@ -678,11 +694,48 @@ class Controller(ABC):
         :class:`~gproj_qp.errors.InputError`; a non-finite state, a failed solve or any
         numerical fault returns the safe torque, flagged (``fallback=True``) with its reason.
         """
-        t_start = time.perf_counter()
+        t_start = _clock()
         if type(t) is not float:
             t = _as_time(t)
-        if not math.isfinite(t):
+        if not _isfinite(t):
             raise NonFiniteError(f"t must be a finite time [s], got {t}")
+        cyc = self._cycle
+        if cyc is None:
+            q, dq = self._checked_state(q, dq)
+        stack = self.stack
+        clock = stack._clock
+        self.cycles += 1
+        if clock is None or t > clock:
+            stack._clock = t  # the stack's clock: no transition may start before it
+        if cyc is not None:
+            self._cycle_t = t  # for cycle_state() (the core keeps q and dq)
+            try:  # the core reads q and dq where they lie, and checks their sizes and types
+                res = self._compiled(q, dq, t)
+            except _core_argument_errors():  # not a float64 array of the size: checked, converted
+                self.cycles -= 1
+                stack._clock = clock
+                q, dq = self._checked_state(q, dq)  # a ShapeError saying what was expected
+                self.cycles += 1
+                if clock is None or t > clock:
+                    stack._clock = t
+                res = self._compiled(q, dq, t)
+            if res is not None:
+                self._last_compiled = True
+                if res.fallback:
+                    return self._finish(res, q, t, t_start)
+                self._safe_in_core = True  # the core keeps this cycle's q for the safe torque
+                self._last_good_tau = res.tau  # a fresh array of this cycle's own
+                self._fault_streak = 0
+                res.compute_time = _clock() - t_start
+                return res
+            # None: a non-finite state or torque, a non-PD M: the Python path diagnoses it
+            q, dq = self._checked_state(q, dq)
+        self._last_compiled = False
+        res = self._python_cycle(q, dq, t)
+        return self._finish(res, q, t, t_start)
+
+    def _checked_state(self, q: Any, dq: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``q`` and ``dq`` as float arrays of the robot's shapes, or a ShapeError."""
         # (an identity test first: numpy's float64 dtype is one object; an equal one that is
         # not, or another type, goes through asarray, which returns a float64 array as it is)
         if type(q) is not np.ndarray or q.dtype is not _F64:
@@ -696,19 +749,7 @@ class Controller(ABC):
                 f"q must have shape ({self.nq},) and dq ({self.nv},) (a floating base: Pinocchio's conventions, "
                 f"see Robot.model_state), got {q.shape} and {dq.shape}"
             )
-        self.cycles += 1
-        stack = self.stack
-        if stack._clock is None or t > stack._clock:
-            stack._clock = t  # the stack's clock: no transition may start before it
-        res: ControlResult | None = None
-        if self._cycle is not None:  # checks q and dq itself
-            self._cycle_t = t  # for cycle_state() (the core keeps q and dq)
-            res = self._compiled(q, dq, t)
-            # None: a non-finite state or torque, a non-PD M: the Python path diagnoses it
-        self._last_compiled = res is not None
-        if res is None:
-            res = self._python_cycle(q, dq, t)
-        return self._finish(res, q, t, t_start)
+        return q, dq
 
     def _python_cycle(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult:
         """The reference implementation of one cycle."""
@@ -746,6 +787,7 @@ class Controller(ABC):
                 raise ControlFault(f"control cycle at t = {t:.4f} s failed ({res.status}): {res.message}", result=res)
         else:
             self._safe_q[:] = q
+            self._safe_in_core = False
             self._last_good_tau = res.tau  # a fresh array of this cycle's own
             self._fault_streak = 0
         res.compute_time = time.perf_counter() - t_start
@@ -794,7 +836,8 @@ class Controller(ABC):
         if self._last_good_tau is not None and self._fault_streak < self.fault_hold_cycles:
             return self._last_good_tau.copy()
         st = self._safe_state
-        st.update(self._safe_q, np.zeros(self.nv), check=False)
+        q = self._cycle_built.c.q_safe if self._safe_in_core else self._safe_q
+        st.update(q, np.zeros(self.nv), check=False)
         return np.clip(st.gravity, -self.tau_limit, self.tau_limit)
 
     def _fault(self, status: str, message: str, inputs: CycleInputs | None = None) -> ControlResult:
@@ -810,6 +853,7 @@ class Controller(ABC):
         self.cycles = 0
         self.fallbacks = 0
         self._safe_q[:] = self.robot.q0
+        self._safe_in_core = False
         self._last_good_tau = None
         self._fault_streak = 0
 

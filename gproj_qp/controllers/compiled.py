@@ -130,7 +130,7 @@ def _path(target: Any) -> tuple[int, list[float], list[float]] | None:
 
 
 #: The parts a compiled cycle's output buffer may have (CoreLayout: a slice each, or None).
-_PARTS = ("E", "J", "W", "W0", "Y", "Y0", "active", "alpha", "ddq", "forces", "info", "loads", "s", "tau")
+_PARTS = ("E", "J", "W", "W0", "Y", "Y0", "active", "alpha", "ddq", "forces", "info", "loads", "moved", "s", "tau")
 
 
 class CoreLayout:
@@ -139,7 +139,8 @@ class CoreLayout:
     solve's time [s], its iterations and the active rows' count), ``ddq``,
     ``active`` (the QP's rows: -1 lower, 1 upper, 2 both, 0), the wrench formulation's
     ``W0``, the dynamics formulation's ``Y``, ``Y0``, ``J`` (m x nv), a floating base's
-    ``forces``, ``s`` (activations) and ``loads`` (per contact, the sum of its points' f_z [N])."""
+    ``forces``, ``s`` (activations), ``loads`` (per contact, the sum of its points' f_z [N]) and
+    ``moved`` (1 when an activation differs from the last solved cycle's)."""
 
     __slots__ = (*_PARTS, "m", "nt", "nv")
 

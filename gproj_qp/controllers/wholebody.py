@@ -144,6 +144,7 @@ class WholeBodyController(Controller):
 
     backend = "qp"
     needs_dynamics = True
+    _check_loads: bool = True  # the next compiled cycle updates the load memory whatever the core saw
 
     def __init__(
         self,
@@ -303,6 +304,9 @@ class WholeBodyController(Controller):
         elif type(self.solver) is not ProxQPSolver:
             why_not = f"the solver {self.solver.name!r} runs in the Python path (the compiled cycle solves with ProxQP)"
         self._setup_compiled_cycle(2, why_not)
+        self.solves = 0  # counted from the core's own count from here
+        if self._cycle is not None:
+            self._moved_at = int(self._cycle.layout.moved.start)
         res = self._prime()
         self._initial_tau = None if res.fallback else res.tau.copy()
 
@@ -333,7 +337,6 @@ class WholeBodyController(Controller):
         cyc = self._cycle
         code = cyc.run(q, dq, t, self._activation_lag)
         c = cyc.c
-        self.solves += c.ends
         if code == _SOLVER_FAILED:
             out, lay = cyc.out.copy(), cyc.layout
             W, E = out[lay.W], out[lay.E]
@@ -355,7 +358,11 @@ class WholeBodyController(Controller):
         res = ControlResult._compiled(out, lay, "ok", self._rows, self._force_slices)
         res._info = True  # solve time, iterations, active count: read from the buffer when asked
         res._label_fn = self._active_labels
-        self._update_loads(out[lay.s], out[lay.loads], t, self._kinematic_state)
+        if out[self._moved_at] or self._check_loads:  # a switch may start or end: the load memory
+            self._check_loads = False
+            self._update_loads(out[lay.s], out[lay.loads], t, self._kinematic_state)
+        else:  # no activation moved since the last solved cycle: the loads alone (read when needed)
+            self._loads_out = out
         return res
 
     def _compiled_labels(self) -> tuple[str, ...]:
@@ -433,6 +440,7 @@ class WholeBodyController(Controller):
             assert res.contact_forces is not None
             loads = np.array([float(res.contact_forces[c.name][:, 2].sum()) for c in self.contacts])
             self._update_loads(s, loads, inputs.t, lambda: inputs.state)
+            self._check_loads = True  # (the core's "moved" compares with its own last cycle)
             res.activation = s.copy()
         return res
 
@@ -944,9 +952,36 @@ class WholeBodyController(Controller):
     def _clear_loads(self) -> None:
         """Forget every contact's load memory (Python floats: read every cycle, no numpy call)."""
         nc = len(self.contacts)
-        self._loads: Any = np.zeros(nc)  # each contact's normal load [N] at the last valid cycle
+        self._loads = np.zeros(nc)  # each contact's normal load [N] at the last valid cycle
+        self._check_loads = True  # the next compiled cycle updates the memory whatever moved
         self._release_load = [math.nan] * nc  # the load when a running release started
         self._s_prev = [math.nan] * nc  # the activations of the last valid cycle
+
+    @property
+    def solves(self) -> int:
+        """QP solves since construction or :meth:`reset` (a cycle of a contact switch solves one
+        QP per end; the compiled cycle's are counted by the core)."""
+        cyc = getattr(self, "_cycle_built", None)  # (kept while a replaced solver runs the Python path)
+        return self._solves + (cyc.c.solves - self._core_solves0 if cyc is not None else 0)
+
+    @solves.setter
+    def solves(self, value: int) -> None:
+        cyc = getattr(self, "_cycle_built", None)
+        self._solves = int(value)
+        self._core_solves0 = int(cyc.c.solves) if cyc is not None else 0
+
+    @property
+    def _loads(self) -> Any:
+        """Each contact's commanded normal load [N] at the last valid cycle."""
+        if self._loads_out is not None:  # a compiled cycle's, in its buffer
+            self._loads_value = self._loads_out[self._cycle_built.layout.loads]
+            self._loads_out = None
+        return self._loads_value
+
+    @_loads.setter
+    def _loads(self, value: Any) -> None:
+        self._loads_value = value
+        self._loads_out = None
 
     def _update_loads(self, s: np.ndarray, loads: np.ndarray, t: float, state: Any) -> None:
         """Each contact's load memory after a valid cycle at ``t`` (``loads``: the commanded
@@ -1022,6 +1057,7 @@ class WholeBodyController(Controller):
         self._warned_release.clear()
         if self._cycle is not None:
             self._cycle.c.reset()
+        self.solves = 0
 
     def describe(self) -> str:
         return (

@@ -145,6 +145,7 @@ class Controller {
   const RowMat& jacobian() const { return J_; }
   // the last step's measured q and v (once checked finite)
   const Vec& q_in() const;
+  const Vec& q_safe() const;  // the measured q of the last cycle that gave a torque (code >= 0)
   const Vec& v_in() const;
   // the QP of the last solve: H (nx x nx), g, C (n_in x nx), l, u
   const Mat& qp_H() const { return H_; }

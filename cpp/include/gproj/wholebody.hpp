@@ -69,7 +69,8 @@ class WholeBody {
 
   // Every result of the last step in one buffer (one copy for the caller), as layout() says:
   // tau, E, W, alpha, ddq, forces, s (the activations used), loads (each contact's commanded
-  // normal load [N]: the sum of its points' f_z), active (-1, 0, 1, 2).
+  // normal load [N]: the sum of its points' f_z), active (-1, 0, 1, 2), moved (1 when an
+  // activation differs from the last solved cycle's, or no cycle was solved since the reset).
   Vec out;
   const std::vector<Controller::Slot>& layout() const { return layout_; }
 
@@ -112,6 +113,8 @@ class WholeBody {
 
   int cycle(const double* q, const double* v, const double* alpha, const double* s, const double* engaging);
   void pack(const double* alpha, const double* s);
+  void mark_moved(int code, const double* s);
+  std::vector<double> s_prev_;  // the activations of the last solved cycle (NaN: none)
 };
 
 }  // namespace gproj
