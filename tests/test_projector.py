@@ -388,6 +388,42 @@ def test_compiled_sets_with_a_dropped_row_and_one_in_the_band_match_numpy(sigma)
         np.testing.assert_allclose(single, ref, atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    ("s_a", "s_b"),
+    [(5e-4, 0.5), (9.99e-4, 0.3), (1e-9, 0.5), (5e-4, 8e-4), (5e-4, 1.2e-3), (5e-4, 1.6e-3), (2e-3, 0.5)],
+)
+def test_compiled_sets_with_one_or_two_directions_in_the_band_match_numpy(s_a, s_b):
+    """Two of the elbow's rows within s_a and s_b of the end effector's span (no row
+    dependent): one direction in the band, the others far past it (the kernel's Frobenius
+    bound proves them and it finds the one by power iteration on the factor's inverse, no
+    sweeps), or two in or near the band (not proven: the sweeps), or none. Every projector is
+    numpy's, in a chain and alone."""
+    from gproj_qp import projector as pj
+
+    rng = np.random.default_rng(17)
+    n = 7
+    ee = rng.normal(size=(3, n))
+    outs = rng.normal(size=(2, n))
+    outs -= outs @ np.linalg.pinv(ee) @ ee
+    outs = np.linalg.qr(outs.T)[0].T  # orthonormal, orthogonal to the end effector's rows
+    e1 = rng.normal(size=(1, n))
+    e2 = rng.normal(size=(1, 3)) @ ee + s_a * outs[0]
+    e3 = rng.normal(size=(1, 3)) @ ee + s_b * outs[1]
+    elbow = np.vstack([e1, e2, e3])
+    J = np.vstack([np.eye(n), ee, elbow])
+    alpha = np.array([[0.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # ee > elbow > posture
+    require_core()
+    for band in (1e-3, 2e-3):
+        fast = StackProjector([n, 3, 3], n, singular_band=band)
+        assert fast.backend == "native"
+        slow = StackProjector([n, 3, 3], n, singular_band=band, backend="numpy")
+        np.testing.assert_allclose(fast.compute(J, alpha), slow.compute(J, alpha), atol=1e-12)
+        rows = np.vstack([ee, elbow])
+        single = g.generalized_projector(rows, np.ones(6), singular_band=band)
+        ref = pj._generalized_projector_numpy(rows, np.ones(6), pj.DEFAULT_RTOL, pj.DEFAULT_ZERO_TOL, band)
+        np.testing.assert_allclose(single, ref, atol=1e-12)
+
+
 @pytest.mark.parametrize("sigma", [5e-4, 9.99e-4, 1.001e-3, 2e-3, 0.5])
 def test_compiled_tall_sets_match_numpy_around_the_singular_band(sigma):
     """A tall row set (the 10 rows of two blocks, 7 columns) whose smallest singular value

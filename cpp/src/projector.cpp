@@ -33,7 +33,7 @@ inline double dot(const double* a, const double* b, int n) {
 // norm falls below 1e-14 is numerical noise left by an exactly dependent row: it counts as
 // zero and is not rotated any more. nrm: k doubles of work.
 void jacobi_rows(double* R, int k, int n, double* nrm) {
-  const double eps = 1e-15, noise2 = 1e-28;
+  const double eps2 = 1e-30, noise2 = 1e-28;  // (1e-15)^2: rows orthogonal to 1e-15 of their norms
   for (int sweep = 0; sweep < 60; ++sweep) {
     bool rotated = false;
     for (int p = 0; p < k; ++p) nrm[p] = dot(R + (size_t)p * n, R + (size_t)p * n, n);
@@ -44,7 +44,7 @@ void jacobi_rows(double* R, int k, int n, double* nrm) {
         const double a = nrm[p], b = nrm[q];
         if (a <= noise2 || b <= noise2) continue;
         const double c = dot(rp, rq, n);
-        if (std::fabs(c) <= eps * std::sqrt(a * b)) continue;
+        if (c * c <= eps2 * (a * b)) continue;  // |c| <= 1e-15 sqrt(a b), without the square root
         const double zeta = (b - a) / (2.0 * c);
         const double t = (zeta >= 0.0 ? 1.0 : -1.0) / (std::fabs(zeta) + std::sqrt(1.0 + zeta * zeta));
         const double cs = 1.0 / std::sqrt(1.0 + t * t), sn = cs * t;
@@ -110,6 +110,85 @@ bool well_conditioned(const double* T, int n, double thr, double* col) {
     if (!(fro < limit)) return false;
   }
   return true;
+}
+
+// The r x r triangular M (lower or upper, row-major) with at most one singular value at or
+// below thr, found without sweeps: true, with that direction's unit right singular vector v
+// (r) and its singular value s1, when it is proven that every other singular value lies
+// above thr. M^-1 (into Minv, r x r) has ||M^-1||_F^2 = sum_i 1 / s_i^2; power iteration on
+// M^-1 M^-T gives the largest term, 1 / s1^2, and its vector v; the sum of the others (the
+// Frobenius norm less that term) below 1 / (2 thr^2) proves them all above sqrt(2) thr. The
+// vector is accepted when its residual bounds its angle to the true one by 1e-14 (the gap
+// from 1 / s1^2 to the others' sum). False: not proven (two or more directions near or
+// below thr, or too close to each other): the caller sweeps. x, z: r doubles of work each.
+bool one_weak_direction(const double* M, int r, bool lower, double thr, double* Minv, double* x, double* z, double* v,
+                        double& s1) {
+  if (!(thr > 0.0) || r <= 0) return false;
+  for (int c = 0; c < r; ++c) {  // column c of M^-1: M y = e_c by substitution
+    double* y = x;
+    if (lower) {
+      for (int i = 0; i < r; ++i) {
+        if (i < c) {
+          y[i] = 0.0;
+          continue;
+        }
+        double sm = (i == c) ? 1.0 : 0.0;
+        for (int j = c; j < i; ++j) sm -= M[(size_t)i * r + j] * y[j];
+        y[i] = sm / M[(size_t)i * r + i];
+      }
+    } else {
+      for (int i = r - 1; i >= 0; --i) {
+        if (i > c) {
+          y[i] = 0.0;
+          continue;
+        }
+        double sm = (i == c) ? 1.0 : 0.0;
+        for (int j = i + 1; j <= c; ++j) sm -= M[(size_t)i * r + j] * y[j];
+        y[i] = sm / M[(size_t)i * r + i];
+      }
+    }
+    for (int i = 0; i < r; ++i) Minv[(size_t)i * r + c] = y[i];
+  }
+  double fro = 0.0, best = -1.0;
+  int start = 0;
+  for (int i = 0; i < r; ++i) {
+    double rn = 0.0;
+    for (int j = 0; j < r; ++j) rn += Minv[(size_t)i * r + j] * Minv[(size_t)i * r + j];
+    fro += rn;
+    if (rn > best) {
+      best = rn;
+      start = i;
+    }
+  }
+  if (!std::isfinite(fro) || !(fro > 0.0)) return false;
+  for (int i = 0; i < r; ++i) v[i] = i == start ? 1.0 : 0.0;
+  const double limit = 0.5 / (thr * thr);
+  for (int it = 0; it < 16; ++it) {
+    for (int j = 0; j < r; ++j) {  // x = M^-T v
+      double sm = 0.0;
+      for (int i = 0; i < r; ++i) sm += Minv[(size_t)i * r + j] * v[i];
+      x[j] = sm;
+    }
+    double lam = 0.0;  // the Rayleigh quotient v^T (M^-1 M^-T) v = ||x||^2 (v a unit vector)
+    for (int j = 0; j < r; ++j) lam += x[j] * x[j];
+    double nz = 0.0, res = 0.0;
+    for (int i = 0; i < r; ++i) {  // z = M^-1 x = (M^-1 M^-T) v; its residual z - lam v
+      double sm = 0.0;
+      for (int j = 0; j < r; ++j) sm += Minv[(size_t)i * r + j] * x[j];
+      z[i] = sm;
+      nz += sm * sm;
+      res += (sm - lam * v[i]) * (sm - lam * v[i]);
+    }
+    const double rest = fro - lam;  // >= the sum of the other terms, to rounding
+    if (!(rest <= limit) || !(lam > rest) || !(nz > 0.0)) return false;  // another direction near or below thr
+    const double inv = 1.0 / std::sqrt(nz);
+    if (std::sqrt(res) <= 1e-14 * (lam - rest)) {  // the angle to the true vector <= ||res|| / gap
+      s1 = 1.0 / std::sqrt(lam);
+      return std::isfinite(s1);
+    }
+    for (int i = 0; i < r; ++i) v[i] = z[i] * inv;
+  }
+  return false;
 }
 
 // Nested row sets S_0 c S_1 c ... c S_(L-1) at once: R (k x n) holds the rows of S_0, then
@@ -274,10 +353,23 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
     for (int i = 0; i < rr; ++i)  // T_l, lower triangular (R's upper part holds the reflections)
       for (int j = 0; j < rr; ++j) Tw[(size_t)i * rr + j] = j <= i ? R[(size_t)i * n + j] : 0.0;
     for (int e = 0; e < d; ++e) std::memcpy(Tw + (size_t)(rr + e) * rr, R + (size_t)(dz[x] + e) * n, sizeof(double) * rr);
-    if (d > 0) householder_rows(Tw, rr + d, rr);
-    jacobi_rows(Tw, rr, rr, col);
+    if (d > 0) householder_rows(Tw, rr + d, rr);  // (upper triangular; T_l alone is lower)
     const Eigen::Map<const RowMat> Qm(E, rr, n);
     Eigen::Map<Eigen::RowVectorXd> am(a, n);
+    double s1 = 0.0;
+    // one direction at or below the band (two targets in conflict: the rows come within the
+    // band of each other), the others proven above it: Pi_f = Q_l^T Q_l - (1 - f(s1)) w w^T,
+    // w = v^T Q_l its unit direction (a Frobenius bound, a few substitutions, no sweeps)
+    if (one_weak_direction(Tw, rr, d == 0, band > rtol ? band : rtol, U, v0, beta, col, s1)) {
+      Pi.noalias() = Qm.transpose() * Qm;
+      const double f = band_factor(s1, rtol, band);
+      if (f != 1.0) {
+        am.noalias() = Eigen::Map<const Eigen::RowVectorXd>(col, rr) * Qm;
+        Pi.noalias() -= (1.0 - f) * am.transpose() * am;
+      }
+      continue;
+    }
+    jacobi_rows(Tw, rr, rr, col);
     for (int i = 0; i < rr; ++i) {
       const Eigen::Map<const Eigen::RowVectorXd> ti(Tw + (size_t)i * rr, rr);
       const double s2 = ti.squaredNorm();
