@@ -739,9 +739,9 @@ class Controller(ABC):
         # (an identity test first: numpy's float64 dtype is one object; an equal one that is
         # not, or another type, goes through asarray, which returns a float64 array as it is)
         if type(q) is not np.ndarray or q.dtype is not _F64:
-            q = np.asarray(q, dtype=float)
+            q = self._as_floats(q, "q", "rad")
         if type(dq) is not np.ndarray or dq.dtype is not _F64:
-            dq = np.asarray(dq, dtype=float)
+            dq = self._as_floats(dq, "dq", "rad/s")
         if q.shape != self._qshape or dq.shape != self._shape:
             if self.nq == self.nv:
                 raise ShapeError(f"q and dq must have shape ({self.nv},), got {q.shape} and {dq.shape}")
@@ -750,6 +750,14 @@ class Controller(ABC):
                 f"see Robot.model_state), got {q.shape} and {dq.shape}"
             )
         return q, dq
+
+    def _as_floats(self, x: Any, name: str, unit: str) -> np.ndarray:
+        """``x`` as a float array, or an InputError saying what was expected."""
+        n = self.nq if name == "q" else self.nv
+        try:
+            return np.asarray(x, dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(f"{name} must be a 1-D array of {n} floats [{unit}], got {x!r:.80}") from None
 
     def _python_cycle(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult:
         """The reference implementation of one cycle."""
