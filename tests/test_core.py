@@ -193,6 +193,30 @@ def test_compiled_cycle_gives_the_reference_along_a_closed_loop_run(scenario, ba
         assert fast.solves == ref.solves
 
 
+@pytest.mark.parametrize("scenario", ["icra2015-static", "panda-static", "ur5-static"])
+def test_compiled_gravity_and_own_null_spaces_are_pinocchios_and_the_references(scenario):
+    """The wrench cycle's g from the CRBA's momentum matrix (no gravity pass of its own) is
+    Pinocchio's g; the dynamics cycle's per-task null spaces from each block's SVD (where it
+    decides every direction as the unit rows' projector would) give the reference's torque,
+    at random states and at a singular one (the arm stretched: the fallback decides)."""
+    require_core()
+    sc = load_scenario(scenario)
+    rng = np.random.default_rng(3)
+    wr = sc.controller("qp", formulation="wrench", solver_budget=None, skip_solve_when_feasible=False)
+    fast = sc.controller("qp", formulation="dynamics", solver_budget=None, skip_solve_when_feasible=False)
+    ref = sc.controller(
+        "qp", formulation="dynamics", solver_budget=None, skip_solve_when_feasible=False, compiled_cycle=False
+    )
+    qs = [sc.robot.q0 + rng.uniform(-0.8, 0.8, sc.robot.nv) for _ in range(6)] + [np.zeros(sc.robot.nv)]
+    for q in qs:
+        dq = rng.uniform(-0.5, 0.5, sc.robot.nv)
+        wr.compute(q, dq, 1.0)
+        np.testing.assert_allclose(wr._cycle.c.gravity, sc.robot.state(q).gravity, rtol=0, atol=1e-12)
+        a, b = fast.compute(q, dq, 1.0), ref.compute(q, dq, 1.0)
+        assert a.status == b.status, (a.status, b.status, a.message, b.message)
+        np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize("formulation", ["wrench", "dynamics"])
 def test_compiled_qp_is_the_reference_qp(formulation):
     """Where a limit binds, the core assembles the reference's QP (H, g, C, l, u) and the

@@ -281,7 +281,10 @@ bool Controller::update_model(const double* q, const double* v) {
     for (int f : s.tasks.frames()) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);  // the tasks' only
     data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
     pinocchio::nonLinearEffects(model, data, s.q, s.v);
-    if (o_.mode == kWrench) pinocchio::computeGeneralizedGravity(model, data, s.q);
+    // g = -Ag_lin^T g0 (computeAllTerms' formula): the world-convention CRBA leaves the
+    // momentum matrix Ag (each subtree's composite inertia times its joint's column), so
+    // gravity needs no pass of its own
+    if (o_.mode == kWrench) data.g.noalias() = -data.Ag.middleRows<3>(pinocchio::Force::LINEAR).transpose() * model.gravity.linear();
     if (o_.mode == kDynamics) pinocchio::computeJointJacobiansTimeVariation(model, data, s.q, s.v);
   }
   gravity = data.g;
@@ -411,6 +414,41 @@ int Controller::command_wrench() {
 }
 
 // gproj_qp/controllers/qp_controller.py: _task_hessians and _command_dynamics
+// N_i = I - Pi(span of block i's rows), the rank decided at rtol on the unit rows
+// (ProjectorKernel::block_nullspace), from the block's SVD already made (block_svd: S in
+// task units, V its unit right singular vectors) when that SVD decides every direction the
+// same way: with top and low the block's longest and shortest rows, the unit rows Jn = D J /
+// top (D = diag(top / |row|), I <= D <= top / low) have sigma_k(Jn) >= sigma_k(J / top) and
+// sigma_k(Jn) <= (top / low) sigma_k(J / top), so a direction with S / top > rtol is kept by
+// both and one with (S / low) < rtol dropped by both. False (N not written) when a direction
+// lies between, or a row is at or below the kernel's zero tolerance: block_nullspace decides.
+bool Controller::nullspace_from_svd(const double* Ji, int d, int r0, double* N) {
+  Impl& s = *impl_;
+  const int n = nv_;
+  double top = 0.0, low = std::numeric_limits<double>::infinity();
+  for (int k = 0; k < d; ++k) {
+    double nr = 0.0;
+    for (int j = 0; j < n; ++j) nr += Ji[(size_t)k * n + j] * Ji[(size_t)k * n + j];
+    nr = std::sqrt(nr);
+    top = std::max(top, nr);
+    low = std::min(low, nr);
+  }
+  const double rtol = s.kernel.rtol();
+  if (!(top > 0.0) || !(low > s.kernel.zero_tol() * top)) return false;
+  Eigen::Map<RowMat> Nm(N, n, n);
+  Nm.setIdentity();
+  for (int k = 0; k < d; ++k) {
+    const double sk = s.Ssv[r0 + k];
+    if (sk > rtol * top) {
+      const auto vk = s.Vsv.row(r0 + k);
+      Nm.noalias() -= vk.transpose() * vk;
+    } else if (!(sk < rtol * low)) {
+      return false;
+    }
+  }
+  return true;
+}
+
 int Controller::command_dynamics() {
   Impl& s = *impl_;
   const int n = nv_, nt = nt_;
@@ -425,8 +463,13 @@ int Controller::command_dynamics() {
     const double* Ji = J_.data() + (size_t)r0 * n;
     Vec& seen = s.Jseen[i];
     if (s.seen_valid[i] && std::memcmp(seen.data(), Ji, sizeof(double) * (size_t)d * n) == 0) continue;
-    s.kernel.block_nullspace(J_.data(), i, s.N.data() + (size_t)i * n * n);
-    if (o_.singularity_band > 0.0) s.kernel.block_svd(J_.data(), i, s.Ssv.data(), s.Vsv.data());
+    double* Ni = s.N.data() + (size_t)i * n * n;
+    bool have_n = false;
+    if (o_.singularity_band > 0.0) {
+      s.kernel.block_svd(J_.data(), i, s.Ssv.data(), s.Vsv.data());
+      have_n = nullspace_from_svd(Ji, d, r0, Ni);
+    }
+    if (!have_n) s.kernel.block_nullspace(J_.data(), i, Ni);
     seen = Eigen::Map<const Vec>(Ji, (Eigen::Index)d * n);
     s.seen_valid[i] = 1;
     s.w_seen[i] = std::numeric_limits<double>::quiet_NaN();  // its H_i too is to be recomputed

@@ -176,6 +176,7 @@ class Controller {
   void joint_bounds(Vec& lo, Vec& hi) const;
   int command_analytical();
   int command_wrench();
+  bool nullspace_from_svd(const double* Ji, int d, int r0, double* N);
   int command_dynamics();
   int solve_qp();
   std::string row_label(int k) const;
