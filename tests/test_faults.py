@@ -56,8 +56,12 @@ def test_limits_that_cannot_hold_the_arm_fail_fast_and_say_why(tmp_path, compile
     failed = log["fallback"] == 1
     assert np.all(log["iterations"][failed] <= ITERATION_CAP)
     # bounded by the budget, not by the iteration cap: a generous bound that the stall broke
-    # by three orders of magnitude (a shared machine's pauses stay below it)
-    assert m["control_time_us"]["max"] < 50_000.0
+    # by three orders of magnitude on every failed cycle (>100 of them). A pause of the
+    # machine itself can hold one cycle for longer (one of 103 ms once, with the machine's
+    # two cores oversubscribed): a few such cycles are the OS, not the controller
+    slow = np.flatnonzero(log["compute_us"] >= 50_000.0)
+    assert slow.size <= 3, (slow, log["compute_us"][slow])
+    assert np.median(log["compute_us"][failed]) < 5_000.0  # the stall: 1.4 s on every one
     statuses = m["faults"]["by_status"]
     assert set(statuses) <= {"qp failed (budget exceeded)", "qp failed (max iterations)", "qp failed (infeasible)"}
     j2 = m["faults"]["gravity_exceeds_limit"]["j2"]
