@@ -285,7 +285,8 @@ bool Controller::update_model(const double* q, const double* v) {
     // momentum matrix Ag (each subtree's composite inertia times its joint's column), so
     // gravity needs no pass of its own
     if (o_.mode == kWrench) data.g.noalias() = -data.Ag.middleRows<3>(pinocchio::Force::LINEAR).transpose() * model.gravity.linear();
-    if (o_.mode == kDynamics) pinocchio::computeJointJacobiansTimeVariation(model, data, s.q, s.v);
+    // the dynamics formulation's task drifts come from nonLinearEffects' accelerations at
+    // ddq = 0 (frame_drift): no pass of computeJointJacobiansTimeVariation
   }
   gravity = data.g;
   return true;

@@ -75,7 +75,6 @@ TaskSet::TaskSet(const Model& model, std::vector<TaskSpec> specs) : specs_(std::
     ta_.push_back(Vec::Zero(td));
     Rd_.push_back(Eigen::Matrix3d::Identity());
     J6_.push_back(Eigen::Matrix<double, 6, Eigen::Dynamic>::Zero(6, n));
-    dJ6_.push_back(Eigen::Matrix<double, 6, Eigen::Dynamic>::Zero(6, n));
   }
   ad_ = Vec::Zero(*std::max_element(sizes_.begin(), sizes_.end()));
 }
@@ -102,6 +101,21 @@ void TaskSet::set_target(int i, const double* p, const double* v, const double* 
 
 void TaskSet::set_rotation(int i, const double* R) {
   Rd_[i] = Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(R);
+}
+
+Eigen::Matrix<double, 6, 1> frame_drift(const Model& model, const Data& data, int f) {
+  const pinocchio::Frame& fr = model.frames[(size_t)f];
+  const auto j = fr.parentJoint;
+  // the joint's acceleration at ddq = 0 without gravity: a_gf less -g in its own axes
+  pinocchio::Motion a = data.a_gf[j];
+  a.linear() += data.oMi[j].rotation().transpose() * model.gravity.linear();
+  const pinocchio::Motion vf = fr.placement.actInv(data.v[j]);
+  const pinocchio::Motion af = fr.placement.actInv(a);
+  const Eigen::Matrix3d& R = data.oMf[(size_t)f].rotation();
+  Eigen::Matrix<double, 6, 1> out;
+  out.head<3>().noalias() = R * (af.linear() + vf.angular().cross(vf.linear()));
+  out.tail<3>().noalias() = R * af.angular();
+  return out;
 }
 
 // gproj_qp/tasks/*.py: e = desired - actual, de its rate, J (LOCAL_WORLD_ALIGNED), drift.
@@ -168,13 +182,7 @@ int TaskSet::compute(const Model& model, Data& data, Data& com_data, const Vec& 
       J6.setZero();
       pinocchio::getFrameJacobian(model, data, (pinocchio::FrameIndex)t.frame, pinocchio::LOCAL_WORLD_ALIGNED, J6);
       Eigen::Matrix<double, 6, 1> a6 = Eigen::Matrix<double, 6, 1>::Zero();
-      if (accel) {
-        auto& dJ6 = dJ6_[i];
-        dJ6.setZero();
-        pinocchio::getFrameJacobianTimeVariation(model, data, (pinocchio::FrameIndex)t.frame,
-                                                 pinocchio::LOCAL_WORLD_ALIGNED, dJ6);
-        a6.noalias() = dJ6 * v;
-      }
+      if (accel) a6 = frame_drift(model, data, t.frame);
       const pinocchio::SE3& oMf = data.oMf[(size_t)t.frame];
       if (t.type == kPosition) {
         const Eigen::Vector3d p = oMf.translation();

@@ -53,7 +53,7 @@ struct WholeBody::Impl {
   Mat M, F, B, MB, Hy;
   Vec gy;
   RowMat Jall;
-  std::vector<Eigen::Matrix<double, 6, Eigen::Dynamic>> J6, dJ6;
+  std::vector<Eigen::Matrix<double, 6, Eigen::Dynamic>> J6;
   std::vector<Mat> Gc;
   std::vector<Vec> dc;
   std::vector<RowMat> gJ;  // each task's Jacobian when its gmax was computed (gmax is cached on it)
@@ -136,7 +136,6 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
     nf_ += 3 * np;
     if (std::find(s.frames.begin(), s.frames.end(), c.frame) == s.frames.end()) s.frames.push_back(c.frame);
     s.J6.push_back(Eigen::Matrix<double, 6, Eigen::Dynamic>::Zero(6, nv_));
-    s.dJ6.push_back(Eigen::Matrix<double, 6, Eigen::Dynamic>::Zero(6, nv_));
     s.Gc.push_back(Mat::Zero(dim, 3 * np));
     s.dc.push_back(Vec::Zero(dim));
   }
@@ -393,12 +392,13 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   Data& data = s.data;
   s.q = Eigen::Map<const Vec>(q, nq_);
   s.v = Eigen::Map<const Vec>(v, nv_);
-  // gproj_qp/state.py: computeAllTerms' model terms (M, h), the joint Jacobians and their
-  // time variation (one pass: it leaves the placements the frames read), the frames
-  pinocchio::crba(model, data, s.q);
+  // gproj_qp/state.py: computeAllTerms' model terms (M, h), the joint Jacobians (the
+  // world-convention CRBA leaves them and the placements the frames read on its way to M),
+  // the frames; the drifts (dJ v) come from nonLinearEffects' accelerations at ddq = 0
+  // (frame_drift): no pass of computeJointJacobiansTimeVariation
+  pinocchio::crba(model, data, s.q, pinocchio::Convention::WORLD);
   data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
   pinocchio::nonLinearEffects(model, data, s.q, s.v);
-  pinocchio::computeJointJacobiansTimeVariation(model, data, s.q, s.v);
   for (int f : s.frames) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);
   const Clock::time_point t_model = Clock::now();
   stage_times[0] = std::chrono::duration<double>(t_model - s.t_start).count();
@@ -411,15 +411,11 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   for (int k = 0; k < nc_; ++k) {
     const ContactSpec& c = s.contacts[k];
     auto& J6 = s.J6[k];
-    auto& dJ6 = s.dJ6[k];
     J6.setZero();
-    dJ6.setZero();
     pinocchio::getFrameJacobian(model, data, (pinocchio::FrameIndex)c.frame, pinocchio::LOCAL_WORLD_ALIGNED, J6);
-    pinocchio::getFrameJacobianTimeVariation(model, data, (pinocchio::FrameIndex)c.frame,
-                                             pinocchio::LOCAL_WORLD_ALIGNED, dJ6);
     const int dim = s.cdim[k], np = s.cnp[k];
     s.Jall.middleRows(s.crow0[k], dim) = J6.topRows(dim);
-    s.dc[k].noalias() = dJ6.topRows(dim) * s.v;
+    s.dc[k] = frame_drift(model, data, c.frame).head(dim);
     Mat& G = s.Gc[k];
     if (c.kind == 1) {
       G.setIdentity();

@@ -19,6 +19,14 @@ using Vec = Eigen::VectorXd;
 using Mat = Eigen::MatrixXd;
 using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
+// The drift of frame f at (q, v): dJ_f v with J_f its LOCAL_WORLD_ALIGNED Jacobian, what
+// getFrameJacobianTimeVariation times v gives (the classical linear acceleration of the
+// frame's origin and its angular acceleration, in world axes, at ddq = 0), from what
+// nonLinearEffects leaves (each joint's velocity data.v and its acceleration at ddq = 0
+// with gravity's -g, data.a_gf) and the placements data.oMi and data.oMf[f]: no pass of
+// computeJointJacobiansTimeVariation.
+Eigen::Matrix<double, 6, 1> frame_drift(const Model& model, const Data& data, int f);
+
 enum TaskType { kPosture = 0, kPosition = 1, kOrientation = 2, kPose = 3, kCom = 4 };
 
 struct TaskSpec {
@@ -57,8 +65,8 @@ class TaskSet {
   }
 
   // The terms at (q, v): data must hold the joint Jacobians and the placements of frames()
-  // (and, with accel, the Jacobians' time variation and, for a centre-of-mass task,
-  // nonLinearEffects' body velocities and accelerations at ddq = 0: data.v, data.a_gf);
+  // (and, with accel, nonLinearEffects' body velocities and accelerations at ddq = 0:
+  // data.v, data.a_gf, from which the drifts come: frame_drift);
   // com_data is used for the centre of mass. W is the PD law: the wrench w = Kp e + Kd de + w_ff, or with accel the desired
   // task acceleration a* = xdd_d + Kp^a e + Kd^a de (drift then set). 0: ok; 1: a task has
   // no acceleration gains (accel); 2: a term is not finite.
@@ -73,7 +81,7 @@ class TaskSet {
   std::vector<Vec> ff_, tp_, tv_, ta_;
   std::vector<Eigen::Matrix3d> Rd_;
   std::vector<bool> has_accel_;
-  std::vector<Eigen::Matrix<double, 6, Eigen::Dynamic>> J6_, dJ6_;
+  std::vector<Eigen::Matrix<double, 6, Eigen::Dynamic>> J6_;
   Vec ad_;
 };
 
