@@ -198,7 +198,8 @@ def test_compiled_gravity_and_own_null_spaces_are_pinocchios_and_the_references(
     """The wrench cycle's g from the CRBA's momentum matrix (no gravity pass of its own) is
     Pinocchio's g; the dynamics cycle's per-task null spaces from each block's SVD (where it
     decides every direction as the unit rows' projector would) give the reference's torque,
-    at random states and at a singular one (the arm stretched: the fallback decides)."""
+    at random states, at a singular one (the arm stretched: the fallback decides) and near it
+    (singular values within the band), the QP solved and, where the limits allow, skipped."""
     require_core()
     sc = load_scenario(scenario)
     rng = np.random.default_rng(3)
@@ -207,14 +208,26 @@ def test_compiled_gravity_and_own_null_spaces_are_pinocchios_and_the_references(
     ref = sc.controller(
         "qp", formulation="dynamics", solver_budget=None, skip_solve_when_feasible=False, compiled_cycle=False
     )
-    qs = [sc.robot.q0 + rng.uniform(-0.8, 0.8, sc.robot.nv) for _ in range(6)] + [np.zeros(sc.robot.nv)]
-    for q in qs:
-        dq = rng.uniform(-0.5, 0.5, sc.robot.nv)
-        wr.compute(q, dq, 1.0)
+    # and where the limits hold the unconstrained torque (the QP skipped): the per-task
+    # accelerations from each block's singular values and vectors, no Hessian formed
+    fast_skip = sc.controller("qp", formulation="dynamics", solver_budget=None)
+    ref_skip = sc.controller("qp", formulation="dynamics", solver_budget=None, compiled_cycle=False)
+    n = sc.robot.nv
+    qs = [sc.robot.q0 + rng.uniform(-0.8, 0.8, n) for _ in range(6)] + [np.zeros(n)]
+    # near the stretched arm: singular values within the singularity band, above the rank's
+    qs += [rng.uniform(-s, s, n) for s in (3e-2, 1e-2, 1e-3, 1e-5)]
+    skipped = 0
+    for k, q in enumerate(qs):
+        dq = rng.uniform(-0.5, 0.5, n)
+        t = (1.0, 20.0, 35.0, 50.0)[k % 4]  # each task in turn at the top (the sequence's holds)
+        wr.compute(q, dq, t)
         np.testing.assert_allclose(wr._cycle.c.gravity, sc.robot.state(q).gravity, rtol=0, atol=1e-12)
-        a, b = fast.compute(q, dq, 1.0), ref.compute(q, dq, 1.0)
-        assert a.status == b.status, (a.status, b.status, a.message, b.message)
-        np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-9)
+        for f, r in ((fast, ref), (fast_skip, ref_skip)):
+            a, b = f.compute(q, dq, t), r.compute(q, dq, t)
+            assert a.status == b.status, (a.status, b.status, a.message, b.message)
+            np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-9)
+            skipped += a.status == "unconstrained"
+    assert skipped >= 3  # the unconstrained path too was compared (random states: limits often bind)
 
 
 @pytest.mark.parametrize("formulation", ["wrench", "dynamics"])

@@ -80,7 +80,9 @@ struct Controller::Impl {
   // block that did not move, a posture's, keeps them)
   std::vector<Vec> Jseen;
   std::vector<char> seen_valid;
-  std::vector<double> w_seen;  // and the weight its block H_i and LLT were computed with (NaN: none)
+  std::vector<double> w_seen, h_seen;  // and the weight its LLT, its block H_i were computed with (NaN: none)
+  std::vector<char> kept;  // per row of the SVDs: its direction kept in the span (not in N_i)
+  std::vector<char> spectral;  // its SVD decides N_i: y_i from S and V (no H_i, no LLT)
   RowMat Vsv;
   Vec bias, g, tau0, ddq0, a_free, Ssv;
   std::vector<Mat> Hblk, JWblk, Tblk;
@@ -145,6 +147,7 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
   s.bias = s.g = s.tau0 = s.ddq0 = s.a_free = Vec::Zero(n);
   s.N.assign((size_t)nt_ * n * n, 0.0);
   s.Ssv = Vec::Zero(m_);
+  s.kept.assign(m_, 0);
   s.Vsv = RowMat::Zero(m_, n);
   ns_ = o_.bounds ? n : 0;
   if (o_.mode == kWrench) nx_ = m_ + ns_;
@@ -440,12 +443,52 @@ bool Controller::nullspace_from_svd(const double* Ji, int d, int r0, double* N) 
   Nm.setIdentity();
   for (int k = 0; k < d; ++k) {
     const double sk = s.Ssv[r0 + k];
+    s.kept[r0 + k] = sk > rtol * top;
     if (sk > rtol * top) {
       const auto vk = s.Vsv.row(r0 + k);
       Nm.noalias() -= vk.transpose() * vk;
     } else if (!(sk < rtol * low)) {
       return false;
     }
+  }
+  return true;
+}
+
+// Task i's block of the dynamics formulation's Hessian, H_i = w_i J_i^T J_i + c N_i (c =
+// nullspace_regularisation trace(w_i J_i^T J_i) / d) + sum_k lam2_k v_k v_k^T over its
+// singular values s_k within the band (0 < s_k < eps = singularity_band max s, lam2_k = (eps^2
+// - s_k^2) w_i), at weight w_i, and with llt its Cholesky factor: each kept from the last
+// cycle that made it with the same rows and weight. False: H_i is not positive definite.
+bool Controller::dynamics_block(int i, double wi, bool llt) {
+  Impl& s = *impl_;
+  const int n = nv_, r0 = row0_[i], d = row0_[i + 1] - r0;
+  Mat& Hi = s.Hblk[i];
+  if (wi != s.h_seen[i]) {
+    const auto Ji = J_.middleRows(r0, d);
+    Mat& JW = s.JWblk[i];
+    JW.noalias() = Ji.transpose() * wi;
+    Hi.noalias() = JW * Ji;
+    const double scale = std::max(Hi.trace() / d, 1e-12);
+    Hi += (o_.nullspace_regularisation * scale) * Eigen::Map<const RowMat>(s.N.data() + (size_t)i * n * n, n, n);
+    if (o_.singularity_band > 0.0) {
+      double smax = 0.0;
+      for (int k = 0; k < d; ++k) smax = std::max(smax, s.Ssv[r0 + k]);
+      const double eps = o_.singularity_band * smax;
+      for (int k = 0; k < d; ++k) {
+        const double sk = s.Ssv[r0 + k];
+        if (!(sk > 0.0 && sk < eps)) continue;
+        const double lam2 = (eps * eps - sk * sk) * wi;
+        const auto vk = s.Vsv.row(r0 + k);
+        Hi.noalias() += lam2 * vk.transpose() * vk;
+      }
+    }
+    s.h_seen[i] = wi;
+    s.w_seen[i] = std::numeric_limits<double>::quiet_NaN();
+  }
+  if (llt && wi != s.w_seen[i]) {
+    s.lltblk[i].compute(Hi);
+    if (s.lltblk[i].info() != Eigen::Success) return false;
+    s.w_seen[i] = wi;
   }
   return true;
 }
@@ -457,7 +500,9 @@ int Controller::command_dynamics() {
   if (s.Jseen.empty()) {
     s.Jseen.resize(nt);
     s.seen_valid.assign(nt, 0);
+    s.spectral.assign(nt, 0);
     s.w_seen.assign(nt, std::numeric_limits<double>::quiet_NaN());
+    s.h_seen.assign(nt, std::numeric_limits<double>::quiet_NaN());
   }
   for (int i = 0; i < nt; ++i) {  // each task's own null space and singular directions
     const int r0 = row0_[i], d = row0_[i + 1] - r0;
@@ -471,47 +516,52 @@ int Controller::command_dynamics() {
       have_n = nullspace_from_svd(Ji, d, r0, Ni);
     }
     if (!have_n) s.kernel.block_nullspace(J_.data(), i, Ni);
+    s.spectral[i] = have_n;
     seen = Eigen::Map<const Vec>(Ji, (Eigen::Index)d * n);
     s.seen_valid[i] = 1;
-    s.w_seen[i] = std::numeric_limits<double>::quiet_NaN();  // its H_i too is to be recomputed
+    s.w_seen[i] = s.h_seen[i] = std::numeric_limits<double>::quiet_NaN();  // H_i, its LLT: to be recomputed
   }
   ddq.setZero();
   for (int i = 0; i < nt; ++i) {
     const int r0 = row0_[i], d = row0_[i + 1] - r0;
     const auto Ji = J_.middleRows(r0, d);
     const double wi = s.factors[i] * s.tasks.specs()[i].weight;
-    Mat& JW = s.JWblk[i];
-    Mat& Hi = s.Hblk[i];
-    Eigen::LLT<Mat>& lltH = s.lltblk[i];
-    if (wi != s.w_seen[i]) {  // else the same rows and weight as the last cycle's: H_i and its LLT too
-      JW.noalias() = Ji.transpose() * wi;
-      Hi.noalias() = JW * Ji;
-      const double scale = std::max(Hi.trace() / d, 1e-12);
-      Hi += (o_.nullspace_regularisation * scale) * Eigen::Map<const RowMat>(s.N.data() + (size_t)i * n * n, n, n);
-      if (o_.singularity_band > 0.0) {
-        double smax = 0.0;
-        for (int k = 0; k < d; ++k) smax = std::max(smax, s.Ssv[r0 + k]);
-        const double eps = o_.singularity_band * smax;
-        for (int k = 0; k < d; ++k) {
-          const double sk = s.Ssv[r0 + k];
-          if (!(sk > 0.0 && sk < eps)) continue;
-          const double lam2 = (eps * eps - sk * sk) * wi;
-          const auto vk = s.Vsv.row(r0 + k);
-          Hi.noalias() += lam2 * vk.transpose() * vk;
-        }
-      }
-      s.w_seen[i] = std::numeric_limits<double>::quiet_NaN();
-      lltH.compute(Hi);
-      if (lltH.info() != Eigen::Success) return kNotPositiveDefinite;
-      s.w_seen[i] = wi;
-    }
-    s.fblk[i].noalias() = (-JW) * s.B.segment(r0, d);  // no temporary (the sign folds into the product)
+    s.fblk[i].noalias() = (-wi) * (Ji.transpose() * s.B.segment(r0, d));  // f_i = -w_i J_i^T b_i
     auto yi = Y.segment((Eigen::Index)i * n, n);
-    yi = -s.fblk[i];
-    lltH.solveInPlace(yi);
+    if (s.spectral[i]) {
+      // y_i = H_i^-1 (-f_i) from the block's SVD (J_i = sum_k s_k u_k v_k^T, the v_k
+      // orthonormal): H_i = w_i J_i^T J_i + c N_i + sum lam2_k v_k v_k^T (below) has the
+      // eigenvalue w_i s_k^2 (+ c where the direction was dropped from N_i's span, + lam2_k
+      // within the singular band) on each v_k and c on the rest: no H_i, no LLT
+      double smax = 0.0, fro = 0.0;
+      for (int k = 0; k < d; ++k) {
+        smax = std::max(smax, s.Ssv[r0 + k]);
+        fro += s.Ssv[r0 + k] * s.Ssv[r0 + k];
+      }
+      const double c = o_.nullspace_regularisation * std::max(wi * fro / d, 1e-12);
+      const double eps = o_.singularity_band * smax;
+      Vec& rest = s.tmp_n;
+      rest = -s.fblk[i];
+      yi.setZero();
+      for (int k = 0; k < d; ++k) {
+        const double sk = s.Ssv[r0 + k];
+        if (!(sk > 0.0)) continue;  // an exactly dependent row: no direction
+        const auto vk = s.Vsv.row(r0 + k);
+        double e = wi * sk * sk;
+        if (!s.kept[r0 + k]) e += c;  // dropped from the span: in N_i
+        if (sk < eps) e += (eps * eps - sk * sk) * wi;
+        const double a = vk.dot(rest);
+        rest.noalias() -= a * vk.transpose();
+        yi.noalias() += (a / e) * vk.transpose();
+      }
+      yi += rest / c;
+    } else {
+      if (!dynamics_block(i, wi, true)) return kNotPositiveDefinite;
+      yi = -s.fblk[i];
+      s.lltblk[i].solveInPlace(yi);
+    }
     const Eigen::Map<const RowMat> Pi(P_.data() + (size_t)i * n * n, n, n);
-    ddq.noalias() += Pi * Y.segment((Eigen::Index)i * n, n);
-    s.Sdyn.middleCols((Eigen::Index)i * n, n) = Pi;
+    ddq.noalias() += Pi * yi;
   }
   s.Mt = data.M;
   if (o_.implicit_damping) s.Mt.diagonal() += o_.control_dt * o_.damping;
@@ -532,8 +582,10 @@ int Controller::command_dynamics() {
   const int ny = nt * n;
   H_.setZero();
   for (int i = 0; i < nt; ++i) {
+    if (!dynamics_block(i, s.factors[i] * s.tasks.specs()[i].weight, false)) return kNotPositiveDefinite;
     H_.block((Eigen::Index)i * n, (Eigen::Index)i * n, n, n) = s.Hblk[i];
     gq_.segment((Eigen::Index)i * n, n) = s.fblk[i];
+    s.Sdyn.middleCols((Eigen::Index)i * n, n) = Eigen::Map<const RowMat>(P_.data() + (size_t)i * n * n, n, n);
   }
   if (ns_) {
     const double hmax = H_.diagonal().head(ny).maxCoeff();

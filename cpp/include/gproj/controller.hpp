@@ -177,6 +177,7 @@ class Controller {
   int command_analytical();
   int command_wrench();
   bool nullspace_from_svd(const double* Ji, int d, int r0, double* N);
+  bool dynamics_block(int i, double wi, bool llt);
   int command_dynamics();
   int solve_qp();
   std::string row_label(int k) const;
