@@ -195,8 +195,8 @@ def test_compiled_cycle_gives_the_reference_along_a_closed_loop_run(scenario, ba
 
 @pytest.mark.parametrize("scenario", ["icra2015-static", "panda-static", "ur5-static"])
 def test_compiled_gravity_and_own_null_spaces_are_pinocchios_and_the_references(scenario):
-    """The wrench cycle's g from the CRBA's momentum matrix (no gravity pass of its own) is
-    Pinocchio's g; the dynamics cycle's per-task null spaces from each block's SVD (where it
+    """The wrench cycle's g from the CRBA's momentum matrix and the analytical cycle's from the
+    joint Jacobians and the subtrees' masses (no gravity pass of their own) are Pinocchio's g; the dynamics cycle's per-task null spaces from each block's SVD (where it
     decides every direction as the unit rows' projector would) give the reference's torque,
     at random states, at a singular one (the arm stretched: the fallback decides) and near it
     (singular values within the band), the QP solved and, where the limits allow, skipped."""
@@ -204,6 +204,7 @@ def test_compiled_gravity_and_own_null_spaces_are_pinocchios_and_the_references(
     sc = load_scenario(scenario)
     rng = np.random.default_rng(3)
     wr = sc.controller("qp", formulation="wrench", solver_budget=None, skip_solve_when_feasible=False)
+    an = sc.controller("analytical")
     fast = sc.controller("qp", formulation="dynamics", solver_budget=None, skip_solve_when_feasible=False)
     ref = sc.controller(
         "qp", formulation="dynamics", solver_budget=None, skip_solve_when_feasible=False, compiled_cycle=False
@@ -222,6 +223,8 @@ def test_compiled_gravity_and_own_null_spaces_are_pinocchios_and_the_references(
         t = (1.0, 20.0, 35.0, 50.0)[k % 4]  # each task in turn at the top (the sequence's holds)
         wr.compute(q, dq, t)
         np.testing.assert_allclose(wr._cycle.c.gravity, sc.robot.state(q).gravity, rtol=0, atol=1e-12)
+        an.compute(q, dq, t)
+        np.testing.assert_allclose(an._cycle.c.gravity, sc.robot.state(q).gravity, rtol=0, atol=1e-12)
         for f, r in ((fast, ref), (fast_skip, ref_skip)):
             a, b = f.compute(q, dq, t), r.compute(q, dq, t)
             assert a.status == b.status, (a.status, b.status, a.message, b.message)

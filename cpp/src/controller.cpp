@@ -81,6 +81,8 @@ struct Controller::Impl {
   std::vector<Vec> Jseen;
   std::vector<char> seen_valid;
   std::vector<double> w_seen, h_seen;  // and the weight its LLT, its block H_i were computed with (NaN: none)
+  std::vector<double> sub_mass;  // per joint: its subtree's mass and mass times centre of mass (analytical g)
+  std::vector<Eigen::Vector3d> sub_mc;
   std::vector<char> kept;  // per row of the SVDs: its direction kept in the span (not in N_i)
   std::vector<char> spectral;  // its SVD decides N_i: y_i from S and V (no H_i, no LLT)
   RowMat Vsv;
@@ -148,6 +150,8 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
   s.N.assign((size_t)nt_ * n * n, 0.0);
   s.Ssv = Vec::Zero(m_);
   s.kept.assign(m_, 0);
+  s.sub_mass.assign((size_t)s.model->njoints, 0.0);
+  s.sub_mc.assign((size_t)s.model->njoints, Eigen::Vector3d::Zero());
   s.Vsv = RowMat::Zero(m_, n);
   ns_ = o_.bounds ? n : 0;
   if (o_.mode == kWrench) nx_ = m_ + ns_;
@@ -262,6 +266,32 @@ void Controller::reset() {
 }
 
 // ------------------------------------------------------------------------------ model
+// g (into data.g) from what computeJointJacobians leaves (the placements data.oMi and the
+// joint Jacobians data.J, world frame), no pass of computeGeneralizedGravity: gravity's
+// wrench on the subtree of each joint j, at the world origin, is (m g0, c x m g0) with m the
+// subtree's mass and c its centre of mass, and g_k = -J_k . that wrench for each of j's
+// columns k (the power of gravity at unit joint velocity, negated). mass, mc: njoints each.
+static void gravity_from_jacobians(const Model& model, Data& data, std::vector<double>& mass, std::vector<Eigen::Vector3d>& mc) {
+  const int nj = model.njoints;
+  const Eigen::Vector3d g0 = model.gravity.linear();
+  for (int j = 1; j < nj; ++j) {
+    const pinocchio::Inertia& Y = model.inertias[(size_t)j];
+    mass[(size_t)j] = Y.mass();
+    mc[(size_t)j] = Y.mass() * data.oMi[(size_t)j].act(Y.lever());
+  }
+  for (int j = nj - 1; j > 0; --j) {
+    const auto p = model.parents[(size_t)j];
+    if (p > 0) {
+      mass[p] += mass[(size_t)j];
+      mc[p] += mc[(size_t)j];
+    }
+    const Eigen::Vector3d f = mass[(size_t)j] * g0, n = mc[(size_t)j].cross(g0);
+    const int iv = model.idx_vs[(size_t)j], nvj = model.nvs[(size_t)j];
+    for (int k = iv; k < iv + nvj; ++k)
+      data.g[k] = -(data.J.col(k).head<3>().dot(f) + data.J.col(k).tail<3>().dot(n));
+  }
+}
+
 // gproj_qp/state.py: computeAllTerms (QP backends) or the kinematics and g (analytical).
 bool Controller::update_model(const double* q, const double* v) {
   Impl& s = *impl_;
@@ -274,7 +304,7 @@ bool Controller::update_model(const double* q, const double* v) {
   if (o_.mode == kAnalytical) {
     pinocchio::computeJointJacobians(model, data, s.q);
     for (int f : s.tasks.frames()) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);
-    pinocchio::computeGeneralizedGravity(model, data, s.q);
+    gravity_from_jacobians(model, data, s.sub_mass, s.sub_mc);
   } else {
     // what computeAllTerms gives the reference (M, h, g, joint Jacobians, frames), without
     // the terms it adds that no formulation uses (centre of mass, energies): 3.2 -> 2.6 us.
