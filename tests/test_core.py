@@ -197,9 +197,10 @@ def test_compiled_cycle_gives_the_reference_along_a_closed_loop_run(scenario, ba
 def test_compiled_gravity_and_own_null_spaces_are_pinocchios_and_the_references(scenario):
     """The wrench cycle's g from the CRBA's momentum matrix and the analytical cycle's from the
     joint Jacobians and the subtrees' masses (no gravity pass of their own) are Pinocchio's g;
-    the dynamics cycle's per-task null spaces from each block's SVD (where it decides every direction as the unit rows' projector would) give the reference's torque,
-    at random states, at a singular one (the arm stretched: the fallback decides) and near it
-    (singular values within the band), the QP solved and, where the limits allow, skipped."""
+    the dynamics cycle's per-task null spaces from each block's SVD (where it decides every
+    direction as the unit rows' projector would) give the reference's torque, at random
+    states, at a singular one (the arm stretched: the fallback decides) and near it (singular
+    values within the band), the QP solved and, where the limits allow, skipped."""
     require_core()
     sc = load_scenario(scenario)
     rng = np.random.default_rng(3)
