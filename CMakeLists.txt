@@ -16,7 +16,9 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)
 endif()
 
-find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
+# NumPy: its C API reads a cycle's q and dq and makes its result array (numpy's own calls,
+# a few tens of nanoseconds, where the buffer protocol and ndarray.copy take hundreds)
+find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
 
 # the cmeel prefix of the environment running the build (pip's isolated build env)
 execute_process(
@@ -49,7 +51,7 @@ nanobind_add_module(_core NB_STATIC NOMINSIZE
   cpp/src/timeline.cpp
   cpp/src/wholebody.cpp)
 target_include_directories(_core PRIVATE cpp/include)
-target_link_libraries(_core PRIVATE pinocchio::pinocchio_default proxsuite::proxsuite)
+target_link_libraries(_core PRIVATE pinocchio::pinocchio_default proxsuite::proxsuite Python::NumPy)
 if(DEFINED SKBUILD_PROJECT_VERSION)
   target_compile_definitions(_core PRIVATE GPROJ_QP_VERSION="${SKBUILD_PROJECT_VERSION}")
 endif()

@@ -590,9 +590,10 @@ def test_compiled_cycle_says_why_it_does_not_run(robot):
 
 
 def test_the_cores_step_reads_any_vector_and_refuses_wrong_ones():
-    """The step reads numpy's float64 vectors through the buffer protocol, and converts any
+    """The step reads numpy's float64 vectors where they lie (numpy's C API), and converts any
     other array (another dtype, a strided view) as nanobind does: the same torque; a wrong
-    length is a ValueError, something that is not a native array a TypeError, naming the input."""
+    length is a ValueError, something that is not a native array a TypeError, naming the input.
+    ``step_out`` hands back a new array each cycle, the results' buffer copied."""
     require_core()
     sc = load_scenario("icra2015-static")
     for backend in ("analytical", "qp"):
@@ -600,6 +601,14 @@ def test_the_cores_step_reads_any_vector_and_refuses_wrong_ones():
         q, dq = sc.robot.q0 + 0.1, np.full(7, 0.2)
         assert c.step_at(q, dq, 6.0) >= 0
         tau = np.array(c.out[:7])
+        code, out = c.step_out(q, dq, 6.0)
+        assert code >= 0 and out.flags.owndata and out.dtype == np.float64
+        np.testing.assert_array_equal(out, c.out)
+        kept = out.copy()
+        code2, out2 = c.step_out(q + 0.2, dq, 7.0)  # another cycle: a new array, the last one untouched
+        assert code2 >= 0 and not np.shares_memory(out, out2) and not np.shares_memory(out2, c.out)
+        np.testing.assert_array_equal(out, kept)
+        assert np.abs(out2[:7] - out[:7]).max() > 1e-6
         wide = np.zeros(14)
         wide[::2] = q
         for qq in (wide[::2], q.copy(order="F")):

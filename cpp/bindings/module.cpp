@@ -2,6 +2,7 @@
 // no logic; shapes are checked here, values (finiteness, ranges) by the Python callers
 // (gproj_qp/core.py) and by the core itself.
 #include <cmath>
+#include <cstring>
 #include <stdexcept>
 #include <string>
 
@@ -16,6 +17,9 @@
 #include <pinocchio/config.hpp>
 #include <pinocchio/multibody.hpp>
 #include <proxsuite/config.hpp>
+
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
 
 #include "gproj/controller.hpp"
 #include "gproj/wholebody.hpp"
@@ -55,13 +59,23 @@ struct ArgumentType : std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-// A cycle's 1-D float64 input of n entries, read through the buffer protocol when the object
-// exports a C-contiguous one (a numpy array), else converted by nanobind (a copy). nanobind's
-// ndarray import asks __dlpack__ first, which costs a few tenths of a microsecond an argument
-// on a cycle of a few microseconds.
+// A cycle's 1-D float64 input of n entries: a numpy array's own data when it is one of
+// aligned, C-contiguous, native float64 (numpy's C API: tens of nanoseconds), else read
+// through the buffer protocol when the object exports a C-contiguous one, else converted by
+// nanobind (a copy). nanobind's ndarray import asks __dlpack__ first, which costs a few
+// tenths of a microsecond an argument on a cycle of a few microseconds.
 class VecIn {
  public:
   VecIn(nb::handle h, size_t n, const char* name) {
+    if (PyArray_Check(h.ptr())) {
+      PyArrayObject* a = reinterpret_cast<PyArrayObject*>(h.ptr());
+      if (PyArray_TYPE(a) == NPY_DOUBLE && PyArray_NDIM(a) == 1 && PyArray_ISCARRAY_RO(a) && PyArray_ISNOTSWAPPED(a)) {
+        if ((size_t)PyArray_DIM(a, 0) != n)
+          throw ArgumentShape(std::string(name) + ": unexpected shape (expected " + std::to_string(n) + " entries)");
+        data_ = static_cast<const double*>(PyArray_DATA(a));
+        return;
+      }
+    }
     if (PyObject_GetBuffer(h.ptr(), &view_, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
       held_ = true;
       const char* f = view_.format;
@@ -103,6 +117,16 @@ class VecIn {
   In conv_;
   const double* data_ = nullptr;
 };
+
+// A new numpy array holding a copy of v (the cycle's results: the caller's own, whatever
+// the next cycle writes).
+nb::object fresh_copy(const gproj::Vec& v) {
+  npy_intp dim = (npy_intp)v.size();
+  PyObject* a = PyArray_SimpleNew(1, &dim, NPY_DOUBLE);
+  if (a == nullptr) throw nb::python_error();
+  if (dim > 0) std::memcpy(PyArray_DATA(reinterpret_cast<PyArrayObject*>(a)), v.data(), sizeof(double) * (size_t)dim);
+  return nb::steal(a);
+}
 
 template <typename T>
 View view(T& self, double* data, std::initializer_list<size_t> shape) {
@@ -175,6 +199,7 @@ NB_MODULE(_core, m) {
   m.attr("CORE_VERSION") = "unknown";
 #endif
   m.attr("BUILD_TYPE") = GPROJ_BUILD_TYPE;
+  if (_import_array() < 0) throw nb::python_error();  // numpy's C API (its headers' version checked)
   nb::exception<ArgumentShape>(m, "ArgumentShapeError", PyExc_ValueError);
   nb::exception<ArgumentType>(m, "ArgumentTypeError", PyExc_TypeError);
 
@@ -397,6 +422,15 @@ NB_MODULE(_core, m) {
             return c.step_at(qi.data(), vi.data(), t);
           },
           "q"_a, "v"_a, "t"_a)
+      .def(
+          "step_out",
+          [](C& c, nb::handle q, nb::handle v, double t) {
+            const VecIn qi(q, (size_t)c.nv(), "q");
+            const VecIn vi(v, (size_t)c.nv(), "dq");
+            const int code = c.step_at(qi.data(), vi.data(), t);
+            return nb::make_tuple(code, fresh_copy(c.out));
+          },
+          "q"_a, "v"_a, "t"_a, "step_at, and a copy of the results' buffer: (code, out)")
       .def_prop_ro("timeline", [](C& c) -> gproj::Timeline& { return c.timeline; }, nb::rv_policy::reference_internal)
       .def_prop_ro("out", [](C& c) { return vec_view(c, c.out); }, nb::rv_policy::reference_internal)
       .def_prop_ro("layout", [](C& c) { return layout_list(c.layout()); })
@@ -489,6 +523,15 @@ NB_MODULE(_core, m) {
             return c.step_at(qi.data(), vi.data(), t, lag);
           },
           "q"_a, "v"_a, "t"_a, "lag"_a)
+      .def(
+          "step_out",
+          [](WB& c, nb::handle q, nb::handle v, double t, double lag) {
+            const VecIn qi(q, (size_t)c.nq(), "q");
+            const VecIn vi(v, (size_t)c.nv(), "dq");
+            const int code = c.step_at(qi.data(), vi.data(), t, lag);
+            return nb::make_tuple(code, fresh_copy(c.out));
+          },
+          "q"_a, "v"_a, "t"_a, "lag"_a, "step_at, and a copy of the results' buffer: (code, out)")
       .def_prop_ro("timeline", [](WB& c) -> gproj::Timeline& { return c.timeline; }, nb::rv_policy::reference_internal)
       .def_prop_ro("out", [](WB& c) { return vec_view(c, c.out); }, nb::rv_policy::reference_internal)
       .def_prop_ro("layout", [](WB& c) { return layout_list(c.layout()); })

@@ -36,11 +36,10 @@ class AnalyticalController(Controller):
         self.gain_margins = self.check_gains()
         self._setup_compiled_cycle(0)
 
-    def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
-        cyc = self._cycle
-        if cyc.run(q, dq, t) < 0:
+    def _compiled_result(self, code: int, out: np.ndarray, t: float) -> ControlResult | None:
+        if code < 0:
             return None  # a non-finite state or torque: the Python path diagnoses it
-        return ControlResult._compiled(cyc.out.copy(), cyc.layout, "ok", self._rows)
+        return ControlResult._compiled(out, self._cycle.layout, "ok", self._rows)
 
     def _command(self, inputs: CycleInputs) -> ControlResult:
         P = inputs.projectors

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ..changes import CHANGES as _CHANGES
 from ..errors import ControlFault, InputError, NonFiniteError, ShapeError
 from ..projector import DEFAULT_RTOL, DEFAULT_SINGULAR_BAND, StackProjector
 from ..robot import Robot
@@ -682,9 +683,21 @@ class Controller(ABC):
             o.chunk_iter = sv.chunk_iter
             o.min_outer = sv.min_outer
 
-    def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
-        """The backend's result of a compiled cycle, or None to run the Python path."""
+    def _compiled_result(self, code: int, out: np.ndarray, t: float) -> ControlResult | None:
+        """The backend's result of the compiled cycle at ``t`` that ended with ``code`` (the
+        core's outcome) and wrote ``out`` (a copy of its results' buffer, this cycle's own),
+        or None to run the Python path."""
         raise NotImplementedError
+
+    #: A floating base's contact schedules are read at ``t - _activation_lag`` (its backend
+    #: sets it); a fixed base's cycle does not read it.
+    _activation_lag = 0.0
+
+    def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
+        """One compiled cycle at ``t``: the Python part, the core's step, the backend's result
+        (None: run the Python path). :meth:`compute` runs the same steps inline."""
+        code, out = self._cycle.run(q, dq, t, self._activation_lag)
+        return self._compiled_result(code, out, t)
 
     # ------------------------------------------------------------------ cycle
     def compute(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult:
@@ -709,8 +722,12 @@ class Controller(ABC):
             stack._clock = t  # the stack's clock: no transition may start before it
         if cyc is not None:
             self._cycle_t = t  # for cycle_state() (the core keeps q and dq)
+            # CoreCycle.run, inlined (the per-cycle path): its Python part when there is one
+            # (replaced gains or targets, changed schedules, targets sampled in Python), the step
+            if cyc._moving_tasks or _CHANGES[0] != cyc._seen:
+                cyc.prepare(t)
             try:  # the core reads q and dq where they lie, and checks their sizes and types
-                res = self._compiled(q, dq, t)
+                code, out = cyc.c.step_out(q, dq, t, self._activation_lag) if cyc.floating else cyc.c.step_out(q, dq, t)
             except _core_argument_errors():  # not a float64 array of the size: checked, converted
                 self.cycles -= 1
                 stack._clock = clock
@@ -718,7 +735,8 @@ class Controller(ABC):
                 self.cycles += 1
                 if clock is None or t > clock:
                     stack._clock = t
-                res = self._compiled(q, dq, t)
+                code, out = cyc.run(q, dq, t, self._activation_lag)
+            res = self._compiled_result(code, out, t)
             if res is not None:
                 self._last_compiled = True
                 if res.fallback:

@@ -17,7 +17,7 @@ Python references). Python hands the core a schedule again when it changes, and 
 setter replaces them (one count of changes, :data:`gproj_qp.changes.CHANGES`, checked once
 per cycle, then each object's revision); a target of another kind of trajectory is sampled
 in Python every cycle. The core writes every result of a cycle into
-one buffer, copied once (:class:`CoreLayout` names its parts). The Python implementation of
+one buffer, copied once into a new array by the step (:class:`CoreLayout` names its parts). The Python implementation of
 the same cycle (the controllers' ``_front_end`` and ``_command``) is the reference; tests
 hold both equal along closed-loop runs.
 
@@ -267,18 +267,15 @@ class CoreCycle:
             p, v, a = sample_target(target, t, name)
             c.set_target(i, p, v, a)
 
-    def run(self, q: np.ndarray, dq: np.ndarray, t: float, lag: float = 0.0) -> int:
-        """One cycle at time ``t`` [s]: :meth:`prepare`, then the core's step (its outcome code);
-        a floating base's contact schedules are read at ``t - lag``."""
-        if _CHANGES[0] != self._seen:  # prepare(t), inlined: this is the per-cycle path
-            self._rebind()
-        c = self.c
-        for i, target, name in self._moving_tasks:  # a user's trajectory: its sample checked
-            p, v, a = sample_target(target, t, name)
-            c.set_target(i, p, v, a)
+    def run(self, q: np.ndarray, dq: np.ndarray, t: float, lag: float = 0.0) -> tuple[int, np.ndarray]:
+        """One cycle at time ``t`` [s]: :meth:`prepare`, then the core's step: its outcome code
+        and a copy of its results' buffer (laid out as :attr:`layout`, the caller's own); a
+        floating base's contact schedules are read at ``t - lag``."""
+        if self._moving_tasks or _CHANGES[0] != self._seen:
+            self.prepare(t)
         if self.floating:
-            return c.step_at(q, dq, t, lag)
-        return c.step_at(q, dq, t)
+            return self.c.step_out(q, dq, t, lag)
+        return self.c.step_out(q, dq, t)
 
     def kernel(self, q: np.ndarray, dq: np.ndarray, t: float, lag: float = 0.0) -> int:
         """The compiled part alone, on the inputs :meth:`prepare` gave (for the benchmark)."""

@@ -422,13 +422,12 @@ class QPController(Controller):
         self._core_solver_options(o)
         return o
 
-    def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
+    def _compiled_result(self, code: int, out: np.ndarray, t: float) -> ControlResult | None:
         cyc = self._cycle
-        code = cyc.run(q, dq, t)
         c = cyc.c
         if code == _SOLVER_FAILED:
             self.solves += 1
-            out, lay = cyc.out.copy(), cyc.layout
+            lay = cyc.layout
             W, E = out[lay.W], out[lay.E]
             res = ControlResult(
                 out[lay.tau],
@@ -445,7 +444,7 @@ class QPController(Controller):
             return res
         if code < 0:
             return None  # a non-finite state or torque, M~ not PD: the Python path reports it
-        res = ControlResult._compiled(cyc.out.copy(), cyc.layout, "unconstrained" if code == 0 else "ok", self._rows)
+        res = ControlResult._compiled(out, cyc.layout, "unconstrained" if code == 0 else "ok", self._rows)
         res._dev_src = self._dev_unconstrained if code == 0 else self._dev_compiled
         if code == 1:
             self.solves += 1

@@ -144,6 +144,7 @@ class WholeBodyController(Controller):
 
     backend = "qp"
     needs_dynamics = True
+    _loads_out: np.ndarray | None = None  # a compiled cycle's results, its loads read from them when asked
     _check_loads: bool = True  # the next compiled cycle updates the load memory whatever the core saw
 
     def __init__(
@@ -333,12 +334,11 @@ class WholeBodyController(Controller):
         self._core_solver_options(o)
         return o
 
-    def _compiled(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult | None:
+    def _compiled_result(self, code: int, out: np.ndarray, t: float) -> ControlResult | None:
         cyc = self._cycle
-        code = cyc.run(q, dq, t, self._activation_lag)
         c = cyc.c
         if code == _SOLVER_FAILED:
-            out, lay = cyc.out.copy(), cyc.layout
+            lay = cyc.layout
             W, E = out[lay.W], out[lay.E]
             res = ControlResult(
                 np.zeros(self.n_act),
@@ -354,7 +354,7 @@ class WholeBodyController(Controller):
             return res
         if code < 0:
             return None  # a non-finite state or term: the Python path reports it
-        out, lay = cyc.out.copy(), cyc.layout
+        lay = cyc.layout
         res = ControlResult._compiled(out, lay, "ok", self._rows, self._force_slices)
         res._info = True  # solve time, iterations, active count: read from the buffer when asked
         res._label_fn = self._active_labels
