@@ -364,14 +364,15 @@ int Controller::command_wrench() {
   Impl& s = *impl_;
   const int n = nv_, m = m_;
   const Data& data = s.data;
+  // tau0 = g + sum_i P_i (J_i^T w_i), as the analytical torque: G = [P_i J_i^T] only when
+  // the QP is solved
+  s.g = data.g;
+  s.tau0 = s.g;
   for (int i = 0; i < nt_; ++i) {
     const int r0 = row0_[i], d = row0_[i + 1] - r0;
-    s.G.middleCols(r0, d).noalias() =
-        Eigen::Map<const RowMat>(P_.data() + (size_t)i * n * n, n, n) * J_.middleRows(r0, d).transpose();
+    s.tmp_n.noalias() = J_.middleRows(r0, d).transpose() * W.segment(r0, d);
+    s.tau0.noalias() += Eigen::Map<const RowMat>(P_.data() + (size_t)i * n * n, n, n) * s.tmp_n;
   }
-  s.g = data.g;
-  s.tau0.noalias() = s.G * W;
-  s.tau0 += s.g;
   s.Mt = data.M;
   if (o_.implicit_damping) s.Mt.diagonal() += o_.control_dt * o_.damping;
   s.llt.compute(s.Mt);
@@ -389,6 +390,11 @@ int Controller::command_wrench() {
     ddq = s.ddq0;
     status = "unconstrained";
     return kUnconstrained;
+  }
+  for (int i = 0; i < nt_; ++i) {
+    const int r0 = row0_[i], d = row0_[i + 1] - r0;
+    s.G.middleCols(r0, d).noalias() =
+        Eigen::Map<const RowMat>(P_.data() + (size_t)i * n * n, n, n) * J_.middleRows(r0, d).transpose();
   }
   // M~^-1 without forming it (M~ = L L^T): Z = L^-1 G, K = M~^-1 G = L^-T Z, the blocks
   // G_i^T M~^-1 G_i = Z_i^T Z_i and the scales trace(J_i M~^-1 J_i^T) = ||L^-1 J_i^T||_F^2

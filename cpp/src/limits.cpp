@@ -39,18 +39,19 @@ void joint_bounds(const JointBoundSpec& o, const double* q, const double* v, int
 }
 
 void priority_factors(const double* alpha, int nt, double ratio, Eigen::VectorXd& factors) {
-  Eigen::VectorXd r = Eigen::VectorXd::Zero(nt);
+  // r (each task's rank: how much the others yield to it less how much it yields) in
+  // factors, then the exponents in place (no allocation: this runs every cycle)
+  factors.setZero();
   for (int i = 0; i < nt; ++i)
     for (int j = 0; j < nt; ++j) {
       if (i == j) continue;
-      r[j] += alpha[i * nt + j];
-      r[i] -= alpha[i * nt + j];
+      factors[j] += alpha[i * nt + j];
+      factors[i] -= alpha[i * nt + j];
     }
-  const double rmax = r.maxCoeff();
-  Eigen::VectorXd ex(nt);
-  for (int i = 0; i < nt; ++i) ex[i] = std::clamp((r[i] - rmax) / 2.0, -4.0, 0.0);
-  const double emin = ex.minCoeff();
-  for (int i = 0; i < nt; ++i) factors[i] = std::pow(ratio, ex[i] - emin);
+  const double rmax = factors.maxCoeff();
+  for (int i = 0; i < nt; ++i) factors[i] = std::clamp((factors[i] - rmax) / 2.0, -4.0, 0.0);
+  const double emin = factors.minCoeff();
+  for (int i = 0; i < nt; ++i) factors[i] = std::pow(ratio, factors[i] - emin);
 }
 
 }  // namespace gproj
