@@ -202,7 +202,9 @@ def core_rows(states, binding, *, reference_cycles: int = 1000) -> list[dict[str
     replay their states :data:`REPLAYS` times: their median and p99 are over every cycle,
     and ``state_p99_us`` is the p99 over the states of each state's fastest replay (the
     cost of the costliest states themselves, without the pauses the machine adds to any
-    cycle: on a shared machine the two differ by a factor of 2 to 4)."""
+    cycle: on a shared machine the two differ by a factor of 2 to 4); ``one_state`` times
+    the state of the median cost replayed as many times as there are states: the same work
+    at every cycle, so that its p99 is the tail the machine itself adds to a cycle that long."""
     sc = load_scenario("icra2015-static")
     tight = load_scenario("icra2015-tight-limits")
     out = []
@@ -231,7 +233,15 @@ def core_rows(states, binding, *, reference_cycles: int = 1000) -> list[dict[str
             if label == "compiled":  # the sequence replayed in order REPLAYS times
                 us_r = np.stack([_time_cycles(ctrl.compute, use) for _ in range(REPLAYS)])
                 row[label] = _stats(us_r.ravel())
-                row[label]["state_p99_us"] = float(np.percentile(us_r.min(axis=0), 99))
+                best = us_r.min(axis=0)
+                row[label]["state_p99_us"] = float(np.percentile(best, 99))
+                # the machine's own tail: the state of the median cost replayed as many times
+                # (the same work every cycle, the QP's warm start its own answer), whose
+                # spread only the machine makes
+                k = int(np.argsort(best)[len(best) // 2])
+                one = [use[k]] * len(use)
+                ctrl.compute(*use[k])
+                row[label]["one_state"] = _stats(_time_cycles(ctrl.compute, one))
             else:
                 row[label] = _stats(_time_cycles(ctrl.compute, use))
             row[f"{label}_in_use"] = ctrl.compiled_cycle
@@ -594,22 +604,25 @@ def format_table(record: dict[str, Any]) -> str:
         lines += [
             "the compiled core against the reference implementation, the same states, per control cycle:",
             f"  {'case':<40} {'controller':<12} {'compiled median/p99 [us]':>25} {'states p99':>10} "
-            f"{'reference median/p99 [us]':>26} {'ratio':>7} {'target':>8}",
+            f"{'one state p99':>13} {'reference median/p99 [us]':>26} {'ratio':>7} {'target':>8}",
         ]
         for r in record["core"]:
             c, ref = r["compiled"], r["reference"]
             mark = "met" if r["meets_target"] else "missed"
             sp = c.get("state_p99_us")
+            one = c.get("one_state")
+            op = "" if one is None else f"{one['p99_us']:.1f}"
             lines.append(
                 f"  {r['case']:<40} {r['controller']:<12} {c['median_us']:>12.1f} / {c['p99_us']:<10.1f} "
-                f"{'' if sp is None else f'{sp:.1f}':>10} "
+                f"{'' if sp is None else f'{sp:.1f}':>10} {op:>13} "
                 f"{ref['median_us']:>12.1f} / {ref['p99_us']:<11.1f} {r['ratio']:>6.1f}x "
                 f"{r['target_us']:>5.0f} us {mark}"
             )
         lines += [
             f"  (compiled: every cycle of {REPLAYS} replays of the states in order; states p99: the p99 over the "
             "states of each one's fastest replay,",
-            "   what the costliest states cost without the pauses a shared machine adds to any cycle)",
+            "   what the costliest states cost without the pauses a shared machine adds to any cycle; one state p99:",
+            "   the state of the median cost replayed as often, the same work every cycle: the tail the machine adds)",
             "",
         ]
     if record.get("lexicographic"):

@@ -63,12 +63,14 @@ def test_the_core_rows_compare_both_paths_on_the_same_states(record):
         assert r["compiled_in_use"] and not r["reference_in_use"]
         assert 0.0 < c["median_us"] <= c["p99_us"] and 0.0 < ref["median_us"] <= ref["p99_us"]
         assert 0.0 < c["state_p99_us"] <= c["p99_us"]
+        one = c["one_state"]  # one state's replays: the machine's own spread
+        assert 0.0 < one["median_us"] <= one["p99_us"] and one["median_us"] <= c["p99_us"]
         assert r["ratio"] == pytest.approx(ref["median_us"] / c["median_us"])
         assert r["meets_target"] == (c["median_us"] <= r["target_us"])
     solved = rows[("limits binding, QP solved every cycle", "qp/wrench")]
     assert solved["compiled_solved_fraction"] == pytest.approx(1.0)
     table = bench.format_table(record)
-    assert "states p99" in table and f"{bench.REPLAYS} replays" in table
+    assert "states p99" in table and f"{bench.REPLAYS} replays" in table and "one state p99" in table
 
 
 def test_the_always_solve_rows_really_solve(record):
