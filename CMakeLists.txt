@@ -46,6 +46,7 @@ nanobind_add_module(_core NB_STATIC NOMINSIZE
   cpp/src/controller.cpp
   cpp/src/limits.cpp
   cpp/src/model_io.cpp
+  cpp/src/model_terms.cpp
   cpp/src/qp_solve.cpp
   cpp/src/tasks.cpp
   cpp/src/timeline.cpp

@@ -224,6 +224,7 @@ def test_compiled_gravity_and_own_null_spaces_are_pinocchios_and_the_references(
         t = (1.0, 20.0, 35.0, 50.0)[k % 4]  # each task in turn at the top (the sequence's holds)
         wr.compute(q, dq, t)
         np.testing.assert_allclose(wr._cycle.c.gravity, sc.robot.state(q).gravity, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(wr._cycle.c.nle, sc.robot.state(q, dq).nonlinear_effects, rtol=0, atol=1e-12)
         an.compute(q, dq, t)
         np.testing.assert_allclose(an._cycle.c.gravity, sc.robot.state(q).gravity, rtol=0, atol=1e-12)
         for f, r in ((fast, ref), (fast_skip, ref_skip)):
@@ -232,6 +233,66 @@ def test_compiled_gravity_and_own_null_spaces_are_pinocchios_and_the_references(
             np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-9)
             skipped += a.status == "unconstrained"
     assert skipped >= 3  # the unconstrained path too was compared (random states: limits often bind)
+
+
+def _chain(joints: list) -> pin.Model:
+    """A serial chain of the given Pinocchio joints, each body with its own inertia."""
+    model = pin.Model()
+    rng = np.random.default_rng(len(joints))
+    parent = 0
+    for k, joint in enumerate(joints):
+        placement = pin.SE3(pin.rpy.rpyToMatrix(*rng.uniform(-1, 1, 3)), rng.uniform(-0.3, 0.3, 3))
+        parent = model.addJoint(parent, joint, placement, f"j{k}")
+        inertia = pin.Inertia(rng.uniform(0.5, 3.0), rng.uniform(-0.1, 0.1, 3), np.diag(rng.uniform(0.01, 0.1, 3)))
+        model.appendBodyToJoint(parent, inertia, pin.SE3.Identity())
+    return model
+
+
+def _axis() -> np.ndarray:
+    return np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+
+
+@pytest.mark.parametrize(
+    ("joints", "fast"),
+    [
+        # every joint type the cycles' own passes serve (a constant motion subspace, no bias)
+        (
+            lambda: [
+                pin.JointModelFreeFlyer(),
+                pin.JointModelRX(),
+                pin.JointModelPY(),
+                pin.JointModelRevoluteUnaligned(_axis()),
+                pin.JointModelPrismaticUnaligned(_axis()),
+                pin.JointModelRUBZ(),
+                pin.JointModelRevoluteUnboundedUnaligned(),
+                pin.JointModelHZ(0.05),
+                pin.JointModelHelicalUnaligned(_axis(), 0.1),
+                pin.JointModelSpherical(),
+                pin.JointModelTranslation(),
+                pin.JointModelRZ(),
+            ],
+            True,
+        ),
+        # a joint with a bias c(q, v) or a moving subspace: Pinocchio's nonLinearEffects
+        (lambda: [pin.JointModelRX(), pin.JointModelSphericalZYX(), pin.JointModelRY()], False),
+        (lambda: [pin.JointModelRX(), pin.JointModelUniversal(np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))], False),
+    ],
+)
+def test_the_cores_nonlinear_effects_are_pinocchios_for_every_joint_type(joints, fast):
+    """h(q, v) from the CRBA's joint placements (the cycles' own Newton-Euler passes) is
+    Pinocchio's nonLinearEffects, and a joint type they do not serve goes to Pinocchio."""
+    require_core()
+    model = _chain(joints())
+    core_model = core.require().load_model(model.saveToString())
+    data = model.createData()
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        q = pin.integrate(model, pin.neutral(model), rng.uniform(-1.5, 1.5, model.nv))
+        v = rng.uniform(-3.0, 3.0, model.nv)
+        h, used_own = core.require().nonlinear_effects(core_model, q, v)
+        assert used_own is fast
+        expected = pin.nonLinearEffects(model, data, q, v)
+        np.testing.assert_allclose(h, expected, rtol=0, atol=1e-11 * max(1.0, np.abs(expected).max()))
 
 
 @pytest.mark.parametrize("formulation", ["wrench", "dynamics"])
@@ -763,6 +824,8 @@ def test_compiled_floating_base_cycle_gives_the_reference_along_a_closed_loop_ru
         a, b = fast.compute(q, dq, float(t)), ref.compute(q, dq, float(t))
         assert not a.fallback, a.message
         diffs.append(_assert_same_wholebody(a, b, atol=1e-5))
+        h = sc.robot.state(q, dq).nonlinear_effects  # the free-flyer's h from the CRBA's placements
+        np.testing.assert_allclose(fast._cycle.c.nle, h, rtol=0, atol=1e-11 * max(1.0, np.abs(h).max()))
         switching += bool(np.any((a.activation > 0.0) & (a.activation < 1.0)))
     assert switching > 100  # both switches' blends were exercised (0.5 s or 0.3 s each, every 5th cycle)
     assert np.mean(np.asarray(diffs) < 1e-9) > 0.75  # mostly both polished: equal to rounding (measured 85-97 %)

@@ -22,6 +22,7 @@
 #include <numpy/arrayobject.h>
 
 #include "gproj/controller.hpp"
+#include "gproj/model_terms.hpp"
 #include "gproj/wholebody.hpp"
 #include "gproj/projector.hpp"
 
@@ -209,6 +210,19 @@ NB_MODULE(_core, m) {
       .def_prop_ro("nframes", [](const gproj::Model& mo) { return (int)mo.nframes; })
       .def_prop_ro("gravity", [](const gproj::Model& mo) { return Eigen::Vector3d(mo.gravity.linear()); });
   m.def("load_model", &gproj::model_from_string, "text"_a, "A model serialised by pinocchio.Model.saveToString().");
+  m.def(
+      "nonlinear_effects",
+      [](const gproj::Model& mo, const In& q, const In& v) {
+        need(q, {(size_t)mo.nq}, "q");
+        need(v, {(size_t)mo.nv}, "v");
+        bool fast = false;
+        gproj::Vec h = gproj::nonlinear_effects_after_crba(mo, Eigen::Map<const gproj::Vec>(q.data(), mo.nq),
+                                                           Eigen::Map<const gproj::Vec>(v.data(), mo.nv), &fast);
+        return nb::make_tuple(h, fast);
+      },
+      "model"_a, "q"_a, "v"_a,
+      "h(q, v) [N m] as the cycles compute it (after the world-convention CRBA), and whether it came from "
+      "their own passes (True) or pinocchio::nonLinearEffects (a joint type they do not serve)");
 
   // ---------------------------------------------------------------- projector kernel
   nb::class_<gproj::ProjectorKernel>(m, "ProjectorKernel")
@@ -475,6 +489,7 @@ NB_MODULE(_core, m) {
       .def_prop_ro("q_in", [](C& c) { return gproj::Vec(c.q_in()); })
       .def_prop_ro("q_safe", [](C& c) { return gproj::Vec(c.q_safe()); })
       .def_prop_ro("v_in", [](C& c) { return gproj::Vec(c.v_in()); })
+      .def_prop_ro("nle", [](C& c) { return gproj::Vec(c.nonlinear_effects()); }, "h = C v + g [N m] of the last step (QP)")
       .def_prop_ro("stage_times",
                    [](C& c) { return gproj::Vec(Eigen::Map<const gproj::Vec>(c.stage_times.data(), 6)); })
       .def_ro("status", &C::status)
@@ -574,6 +589,7 @@ NB_MODULE(_core, m) {
                    [](WB& c) { return gproj::Vec(Eigen::Map<const gproj::Vec>(c.stage_times.data(), 6)); })
       .def_prop_ro("q_in", [](WB& c) { return gproj::Vec(c.q_in()); })
       .def_prop_ro("v_in", [](WB& c) { return gproj::Vec(c.v_in()); })
+      .def_prop_ro("nle", [](WB& c) { return gproj::Vec(c.nonlinear_effects()); }, "h = C v + g of the last step")
       .def_ro("status", &WB::status)
       .def_ro("message", &WB::message);
 

@@ -1,6 +1,7 @@
 // The compiled control cycle: see controller.hpp. Every formula mirrors the Python
 // reference named in the comments; the order of operations follows it where that matters.
 #include "gproj/controller.hpp"
+#include "gproj/model_terms.hpp"
 #include "gproj/util.hpp"
 
 #include <algorithm>
@@ -67,6 +68,7 @@ void check_joint_options(const Options& o, int n, const char* what) {
 struct Controller::Impl {
   std::shared_ptr<Model> model;
   Data data, data_safe, data_com;
+  BiasTerms bias_terms;  // h from the CRBA's joint placements (nonLinearEffects' passes)
   TaskSet tasks;
   ProjectorKernel kernel;
   JointBoundSpec bounds;
@@ -102,6 +104,7 @@ struct Controller::Impl {
         data(*model),
         data_safe(*model),
         data_com(*model),
+        bias_terms(*model),
         tasks(*model, std::move(specs)),
         kernel(tasks.sizes(), model->nv, o.rtol, o.zero_tol, o.band) {}
 };
@@ -248,6 +251,7 @@ int Controller::step_at(const double* q, const double* v, double t) {
 const Vec& Controller::q_in() const { return impl_->q; }
 const Vec& Controller::q_safe() const { return impl_->q_safe; }
 const Vec& Controller::v_in() const { return impl_->v; }
+const Vec& Controller::nonlinear_effects() const { return impl_->data.nle; }
 
 void Controller::set_gains(int i, const double* kp, const double* kd, const double* kpa, const double* kda,
                            const double* ff, bool has_accel) {
@@ -313,7 +317,7 @@ bool Controller::update_model(const double* q, const double* v) {
     pinocchio::crba(model, data, s.q, pinocchio::Convention::WORLD);
     for (int f : s.tasks.frames()) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);  // the tasks' only
     data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
-    pinocchio::nonLinearEffects(model, data, s.q, s.v);
+    s.bias_terms.compute(model, data, s.q, s.v);  // nonLinearEffects on the CRBA's placements
     // g = -Ag_lin^T g0 (computeAllTerms' formula): the world-convention CRBA leaves the
     // momentum matrix Ag (each subtree's composite inertia times its joint's column), so
     // gravity needs no pass of its own

@@ -1,6 +1,7 @@
 // The compiled floating-base cycle: see wholebody.hpp. Every formula mirrors
 // gproj_qp/controllers/wholebody.py (WholeBodyController: _state_terms, _blend_ends,
 // _solve, _drift_compensation, _friction_rows) and gproj_qp/contacts.py (Contact.terms).
+#include "gproj/model_terms.hpp"
 #include "gproj/util.hpp"
 #include "gproj/wholebody.hpp"
 
@@ -38,6 +39,7 @@ struct EndSolver {
 struct WholeBody::Impl {
   std::shared_ptr<Model> model;
   Data data, data_com;
+  BiasTerms bias_terms;  // h from the CRBA's joint placements (nonLinearEffects' passes)
   TaskSet tasks;
   std::vector<ContactSpec> contacts;
   ProjectorKernel kernel;  // blocks: the tasks, then the contacts
@@ -77,6 +79,7 @@ struct WholeBody::Impl {
       : model(std::move(m)),
         data(*model),
         data_com(*model),
+        bias_terms(*model),
         tasks(*model, std::move(specs)),
         contacts(std::move(cs)),
         kernel(block_sizes, model->nv, o.rtol, o.zero_tol, o.band) {}
@@ -292,6 +295,7 @@ int WholeBody::step_at(const double* q, const double* v, double t, double lag) {
 
 const Vec& WholeBody::q_in() const { return impl_->q; }
 const Vec& WholeBody::v_in() const { return impl_->v; }
+const Vec& WholeBody::nonlinear_effects() const { return impl_->data.nle; }
 
 void WholeBody::set_gains(int i, const double* kp, const double* kd, const double* kpa, const double* kda,
                           const double* ff, bool has_accel) {
@@ -398,7 +402,7 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   // (frame_drift): no pass of computeJointJacobiansTimeVariation
   pinocchio::crba(model, data, s.q, pinocchio::Convention::WORLD);
   data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
-  pinocchio::nonLinearEffects(model, data, s.q, s.v);
+  s.bias_terms.compute(model, data, s.q, s.v);  // nonLinearEffects on the CRBA's placements
   for (int f : s.frames) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);
   const Clock::time_point t_model = Clock::now();
   stage_times[0] = std::chrono::duration<double>(t_model - s.t_start).count();

@@ -147,6 +147,8 @@ class Controller {
   const Vec& q_in() const;
   const Vec& q_safe() const;  // the measured q of the last cycle that gave a torque (code >= 0)
   const Vec& v_in() const;
+  // h(q, v) = C v + g [N m] of the last step that reached the model terms (QP formulations)
+  const Vec& nonlinear_effects() const;
   // the QP of the last solve: H (nx x nx), g, C (n_in x nx), l, u
   const Mat& qp_H() const { return H_; }
   const Vec& qp_g() const { return gq_; }

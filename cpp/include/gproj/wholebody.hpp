@@ -92,6 +92,8 @@ class WholeBody {
   const std::vector<double>& projectors() const { return P_; }  // the main end's task projectors, nt x nv x nv
   const Vec& q_in() const;  // the last step's measured q and v (once checked finite)
   const Vec& v_in() const;
+  // h(q, v) = C v + g [N m, N] of the last step that reached the model terms
+  const Vec& nonlinear_effects() const;
   // the QP of the last solve: H, g, A, b, C, l, u
   const Mat& qp_H() const;
   const Vec& qp_g() const;
