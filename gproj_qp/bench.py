@@ -135,6 +135,28 @@ def machine_info() -> dict[str, Any]:
     }
 
 
+def machine_pauses(seconds: float = 0.3) -> dict[str, float]:
+    """How often this machine stops this process: a loop doing nothing but read the clock
+    for ``seconds`` [s] (one clock read every ~0.15 us), and the gaps between two reads
+    longer than 5 us and 10 us, per millisecond, and the longest [us]. Nothing in the loop
+    allocates or calls the package: a gap is the machine's (an interrupt, the hypervisor
+    running another guest), the floor under any cycle's p99 here. A cycle of ``d`` us meets
+    a pause of more than 5 us in about ``d * per_ms_over_5us / 1000`` of its cycles."""
+    clock = time.perf_counter_ns
+    n = max(1000, int(seconds * 5e6))
+    ts = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        ts[i] = clock()
+    gaps = np.diff(ts)
+    ms = float(ts[-1] - ts[0]) / 1e6
+    return {
+        "seconds": ms / 1e3,
+        "per_ms_over_5us": float(np.count_nonzero(gaps > 5000)) / ms,
+        "per_ms_over_10us": float(np.count_nonzero(gaps > 10000)) / ms,
+        "longest_us": float(gaps.max()) / 1e3,
+    }
+
+
 # --------------------------------------------------------------------------- lwr bench
 def _replay_states(sc: Scenario, seconds: float) -> list[tuple[np.ndarray, np.ndarray, float]]:
     """States of a closed-loop run (analytical backend) covering strict and soft phases."""
@@ -190,6 +212,9 @@ TARGETS = {
     ("limits binding, QP solved every cycle", "qp/dynamics"): 20.0,
 }
 
+
+#: The issue's p99 target [us], every row.
+P99_TARGET_US = 30.0
 
 #: How many times the compiled rows replay their states (in order, warm starts as in a run).
 REPLAYS = 5
@@ -249,6 +274,8 @@ def core_rows(states, binding, *, reference_cycles: int = 1000) -> list[dict[str
                 row[f"{label}_solved_fraction"] = ctrl.solves / max(ctrl.cycles, 1)
         row["ratio"] = row["reference"]["median_us"] / row["compiled"]["median_us"]
         row["meets_target"] = row["compiled"]["median_us"] <= row["target_us"]
+        row["p99_target_us"] = P99_TARGET_US
+        row["meets_p99_target"] = row["compiled"]["p99_us"] <= P99_TARGET_US
         out.append(row)
     return out
 
@@ -479,6 +506,7 @@ def run_benchmark(
     record: dict[str, Any] = {"machine": machine_info(), "cycles": len(states), "rows": []}
     binding = _binding_states(min(cycles, 2000))
     record["core"] = core_rows(states, binding)
+    record["machine_pauses"] = machine_pauses()
     record["lexicographic"] = lexicographic_rows(binding, cycles=min(cycles, 600))
     if humanoid:
         record["humanoid"] = humanoid_rows(min(cycles, 1000))
@@ -604,7 +632,7 @@ def format_table(record: dict[str, Any]) -> str:
         lines += [
             "the compiled core against the reference implementation, the same states, per control cycle:",
             f"  {'case':<40} {'controller':<12} {'compiled median/p99 [us]':>25} {'states p99':>10} "
-            f"{'one state p99':>13} {'reference median/p99 [us]':>26} {'ratio':>7} {'target':>8}",
+            f"{'one state p99':>13} {'reference median/p99 [us]':>26} {'ratio':>7} {'target':>8}   p99 target",
         ]
         for r in record["core"]:
             c, ref = r["compiled"], r["reference"]
@@ -616,15 +644,27 @@ def format_table(record: dict[str, Any]) -> str:
                 f"  {r['case']:<40} {r['controller']:<12} {c['median_us']:>12.1f} / {c['p99_us']:<10.1f} "
                 f"{'' if sp is None else f'{sp:.1f}':>10} {op:>13} "
                 f"{ref['median_us']:>12.1f} / {ref['p99_us']:<11.1f} {r['ratio']:>6.1f}x "
-                f"{r['target_us']:>5.0f} us {mark}"
+                f"{r['target_us']:>5.0f} us {mark:<6}  {r['p99_target_us']:.0f} us "
+                f"{'met' if r['meets_p99_target'] else 'missed'}"
             )
         lines += [
             f"  (compiled: every cycle of {REPLAYS} replays of the states in order; states p99: the p99 over the "
             "states of each one's fastest replay,",
             "   what the costliest states cost without the pauses a shared machine adds to any cycle; one state p99:",
             "   the state of the median cost replayed as often, the same work every cycle: the tail the machine adds)",
-            "",
         ]
+        mp = record.get("machine_pauses")
+        if mp:
+            lines.append(
+                f"  this machine's own pauses (a loop only reading the clock for {mp['seconds']:.2f} s): "
+                f"{mp['per_ms_over_5us']:.2f} per ms longer than 5 us, {mp['per_ms_over_10us']:.2f} per ms longer "
+                f"than 10 us, the longest {mp['longest_us']:.0f} us"
+            )
+            lines.append(
+                f"   (a 15 us cycle meets one longer than 5 us in {1.5 * mp['per_ms_over_5us']:.1f} % of its cycles, "
+                f"one longer than 10 us in {1.5 * mp['per_ms_over_10us']:.1f} %: above 1 %, the p99 is the machine's)"
+            )
+        lines.append("")
     if record.get("lexicographic"):
         lines += [
             "priority modes on the states where a limit binds (tight-limits run; QP solves per cycle: one per strict "

@@ -67,10 +67,27 @@ def test_the_core_rows_compare_both_paths_on_the_same_states(record):
         assert 0.0 < one["median_us"] <= one["p99_us"] and one["median_us"] <= c["p99_us"]
         assert r["ratio"] == pytest.approx(ref["median_us"] / c["median_us"])
         assert r["meets_target"] == (c["median_us"] <= r["target_us"])
+        assert r["p99_target_us"] == bench.P99_TARGET_US
+        assert r["meets_p99_target"] == (c["p99_us"] <= r["p99_target_us"])
     solved = rows[("limits binding, QP solved every cycle", "qp/wrench")]
     assert solved["compiled_solved_fraction"] == pytest.approx(1.0)
     table = bench.format_table(record)
     assert "states p99" in table and f"{bench.REPLAYS} replays" in table and "one state p99" in table
+
+
+def test_the_machines_own_pauses_are_measured_and_reported(record):
+    """The clock-reading loop's gaps: counted, per millisecond of the loop's own duration,
+    the longer ones a subset of the shorter, and printed under the core rows."""
+    mp = record["machine_pauses"]
+    assert 0.1 < mp["seconds"] < 30.0  # 1.5 million clock reads: tenths of a second
+    assert 0.0 <= mp["per_ms_over_10us"] <= mp["per_ms_over_5us"]
+    assert mp["longest_us"] > 0.0
+    for m in (mp, bench.machine_pauses(0.002)):  # a gap counted over 5 (10) us: the longest is longer
+        assert m["seconds"] > 0.0
+        assert m["per_ms_over_5us"] == 0.0 or m["longest_us"] > 5.0
+        assert m["per_ms_over_10us"] == 0.0 or m["longest_us"] > 10.0
+    table = bench.format_table(record)
+    assert f"{mp['per_ms_over_5us']:.2f} per ms longer than 5 us" in table
 
 
 def test_the_always_solve_rows_really_solve(record):

@@ -211,7 +211,6 @@ bool one_weak_direction(const double* M, int r, bool lower, double thr, double* 
 // + n doubles.
 void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, double thr, double drop, double* work,
                           double* Pis, char* proven, double rtol, double band) {
-  using Seg = Eigen::Map<Eigen::VectorXd>;
   using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   double* E = work;
   double* U = E + (size_t)k * n;
@@ -226,7 +225,8 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
       int best = r;
       double bn = -1.0;
       for (int j = r; j < ge && r < n; ++j) {
-        const double nj = Seg(R + (size_t)j * n + r, n - r).squaredNorm();
+        const double* rj = R + (size_t)j * n + r;
+        const double nj = dot(rj, rj, n - r);
         if (nj > bn) {
           bn = nj;
           best = j;
@@ -239,7 +239,7 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
         ge = r;
         break;
       }
-      if (best != r) Seg(R + (size_t)r * n, n).swap(Seg(R + (size_t)best * n, n));
+      if (best != r) std::swap_ranges(R + (size_t)r * n, R + (size_t)r * n + n, R + (size_t)best * n);
       double* ri = R + (size_t)r * n;
       const double x0 = ri[r];
       const double nx = std::sqrt(bn);
@@ -250,13 +250,13 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
       ri[r] = alpha;
       if (beta[r] != 0.0) {
         const int len = n - r - 1;
-        const Seg vt(ri + r + 1, len);
+        const double* vt = ri + r + 1;
         for (int j = r + 1; j < k; ++j) {  // the dropped rows too (their coordinates)
           double* rj = R + (size_t)j * n;
-          Seg rt(rj + r + 1, len);
-          const double sd = beta[r] * (v0[r] * rj[r] + vt.dot(rt));
+          double* rt = rj + r + 1;
+          const double sd = beta[r] * (v0[r] * rj[r] + dot(vt, rt, len));
           rj[r] -= sd * v0[r];
-          rt -= sd * vt;
+          for (int c = 0; c < len; ++c) rt[c] -= sd * vt[c];
         }
       }
       ++r;
@@ -310,14 +310,15 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
   for (int i = r - 1; i >= 0; --i) {
     if (beta[i] == 0.0) continue;
     const int len = n - i - 1;
-    const Seg vt(R + (size_t)i * n + i + 1, len);
+    const double* vt = R + (size_t)i * n + i + 1;
     for (int a = i; a < last; ++a) {  // e_a^T H_j = e_a^T for j > a: row a is untouched until H_a
       double* ea = E + (size_t)a * n;
-      Seg et(ea + i + 1, len);
-      const double sd = ea[i] * v0[i] + et.dot(vt);
+      double* et = ea + i + 1;
+      const double sd = ea[i] * v0[i] + dot(et, vt, len);
       if (sd == 0.0) continue;
       ea[i] -= beta[i] * sd * v0[i];
-      et -= (beta[i] * sd) * vt;
+      const double bs = beta[i] * sd;
+      for (int c = 0; c < len; ++c) et[c] -= bs * vt[c];
     }
   }
   int prev = 0;
@@ -401,10 +402,17 @@ bool lq_projector(double* R, int k, int n, double thr, double drop, double* work
 }
 
 void normalise_block(const double* J, double* Jn, int r0, int r1, int n, double zero_tol, double band, double* phi) {
-  double top = 0.0;
-  for (int r = r0; r < r1; ++r) top = std::max(top, std::sqrt(dot(J + (size_t)r * n, J + (size_t)r * n, n)));
+  double s2[128];  // the rows' squared norms (a block of more rows computes them twice)
+  const bool kept = r1 - r0 <= 128;
+  double top2 = 0.0;
   for (int r = r0; r < r1; ++r) {
-    const double nr = std::sqrt(dot(J + (size_t)r * n, J + (size_t)r * n, n));
+    const double x = dot(J + (size_t)r * n, J + (size_t)r * n, n);
+    if (kept) s2[r - r0] = x;
+    top2 = std::max(top2, x);
+  }
+  const double top = std::sqrt(top2);
+  for (int r = r0; r < r1; ++r) {
+    const double nr = std::sqrt(kept ? s2[r - r0] : dot(J + (size_t)r * n, J + (size_t)r * n, n));
     double* out = Jn + (size_t)r * n;
     if (top > 0.0 && nr > zero_tol * top) {
       for (int j = 0; j < n; ++j) out[j] = J[(size_t)r * n + j] / nr;
