@@ -421,6 +421,75 @@ def test_a_compiled_result_has_the_parts_of_its_cycle_and_none_of_the_others():
     assert res.ddq.shape == (g1.robot.nv,) and res.task_accelerations is None
 
 
+_RESULT_PARTS = (
+    "tau", "status", "fallback", "iterations", "active", "message", "task_errors", "task_commands",
+    "task_accelerations", "ddq", "alpha", "gravity_exceeds", "task_deviation", "contact_forces", "activation",
+)  # fmt: skip
+
+
+def _same_parts(a, b) -> None:
+    assert (a.solve_time > 0.0) == (b.solve_time > 0.0) == (a.status == "ok" and a.iterations > 0)  # wall times
+    for name in _RESULT_PARTS:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, list | tuple) and x and isinstance(x[0], np.ndarray):
+            assert len(x) == len(y), name
+            for u, v in zip(x, y, strict=True):
+                np.testing.assert_array_equal(u, v, err_msg=name)
+        elif isinstance(x, np.ndarray):
+            np.testing.assert_array_equal(x, y, err_msg=name)
+        else:
+            assert x == y, (name, x, y)
+
+
+@pytest.mark.parametrize(
+    ("scenario", "backend", "opts"),
+    [
+        ("icra2015-static", "analytical", {}),
+        ("icra2015-tight-limits", "qp", {}),
+        ("icra2015-tight-limits", "qp", {"formulation": "dynamics"}),
+    ],
+)
+def test_the_results_the_core_makes_are_the_ones_python_makes(scenario, backend, opts):
+    """The core makes the result of a cycle that gave a torque (ResultMaker): every part of
+    it, the QP solved and not, is the one the backend's _compiled_result makes from the same
+    buffer, and the solves are counted alike; the torque is the result's own array."""
+    require_core()
+    sc = load_scenario(scenario)
+    fast, slow = (sc.controller(backend, **_exact(backend, opts)) for _ in range(2))
+    assert fast._cycle.maker is not None
+    slow._cycle.maker = None  # the Python-made results, from (code, out)
+    log = sc.simulation(sc.controller(backend, **_exact(backend, opts))).run(25.0).log  # the limits bind late
+    statuses = set()
+    last = None
+    for q, dq, t in zip(log["q"][::5], log["dq"][::5], log["t"][::5], strict=True):
+        a, b = fast.compute(q, dq, float(t)), slow.compute(q, dq, float(t))
+        _same_parts(a, b)
+        statuses.add(a.status)
+        if last is not None:
+            assert not np.shares_memory(a.tau, last.tau)  # each result's torque its own
+        last = a
+    assert getattr(fast, "solves", 0) == getattr(slow, "solves", 0) and fast.cycles == slow.cycles
+    if backend == "qp":
+        assert fast.solves > 10
+    assert statuses == ({"ok"} if backend == "analytical" else {"ok", "unconstrained"})
+
+
+def test_a_result_maker_refuses_a_layout_outside_the_buffer():
+    """A ResultMaker whose torque lies past the cycle's results is refused by the step, with
+    the module's error naming the sizes (not a read past the buffer)."""
+    require_core()
+    sc = load_scenario("icra2015-static")
+    ctrl = sc.controller("analytical")
+    mod = core.require()
+    lay = ctrl._cycle.layout
+    size = len(ctrl._cycle.out)
+    bad = mod.ResultMaker(g.ControlResult, lay, ctrl._rows, None, size - 3, 7, "ok", "ok", None, None, None)
+    with pytest.raises(mod.ArgumentShapeError, match=f"{size + 4} > {size} entries"):
+        ctrl._cycle.c.step_result(sc.robot.q0, np.zeros(7), 0.0, bad)
+    with pytest.raises(TypeError, match="expected a class"):
+        mod.ResultMaker(3, lay, ctrl._rows, None, 0, 7, "ok", "ok", None, None, None)
+
+
 def _times(breaks, t_end: float) -> list[float]:
     """A grid of times and every breakpoint with its neighbours (inside and outside a window)."""
     ts = list(np.linspace(-0.5, t_end, 97))

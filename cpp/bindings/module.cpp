@@ -139,6 +139,63 @@ View vec_view(T& self, Eigen::VectorXd& x) {
   return View(x.data(), {(size_t)x.size()}, nb::find(&self));
 }
 
+// A fixed-base cycle's result object (gproj_qp.controllers.base.ControlResult), made here
+// for the outcomes that give a torque (code 0: no QP, or no constraint binding; 1: the QP
+// solved) with the attributes ControlResult._compiled and the backend's _compiled_result set
+// in Python (which still make the results of the other outcomes and of a floating base):
+// the object as object.__new__ makes it, its torque a new array, its status, its copy of
+// the results' buffer with its layout (_flat), and per code the backend's extras. Made in
+// C++: a few hundred nanoseconds less per cycle than the same steps in the interpreter.
+struct ResultMaker {
+  nb::object cls, lay, rows, extra;
+  size_t tau_offset = 0, tau_size = 0;
+  nb::object status[2], dev[2];  // per code 0, 1; dev None: _dev_src left at its default
+  nb::object label_fn;           // code 1, when not None: _info = True, _label_fn = label_fn
+};
+
+PyObject* interned(const char* s) {
+  PyObject* u = PyUnicode_InternFromString(s);
+  if (u == nullptr) throw nb::python_error();
+  return u;  // kept for the module's lifetime
+}
+
+void set(PyObject* obj, PyObject* name, PyObject* value) {
+  if (PyObject_SetAttr(obj, name, value) != 0) throw nb::python_error();
+}
+
+nb::object make_result(const ResultMaker& mk, const gproj::Vec& out, int code) {
+  static PyObject* const empty = PyTuple_New(0);
+  static PyObject* const s_tau = interned("tau");
+  static PyObject* const s_status = interned("status");
+  static PyObject* const s_flat = interned("_flat");
+  static PyObject* const s_dev = interned("_dev_src");
+  static PyObject* const s_info = interned("_info");
+  static PyObject* const s_label = interned("_label_fn");
+  if (mk.tau_offset + mk.tau_size > (size_t)out.size())
+    throw ArgumentShape("ResultMaker: its torque lies outside this cycle's results (" +
+                        std::to_string(mk.tau_offset + mk.tau_size) + " > " + std::to_string(out.size()) + " entries)");
+  PyTypeObject* tp = reinterpret_cast<PyTypeObject*>(mk.cls.ptr());
+  nb::object res = nb::steal(PyBaseObject_Type.tp_new(tp, empty, nullptr));
+  if (!res.is_valid()) throw nb::python_error();
+  npy_intp dim = (npy_intp)mk.tau_size;
+  nb::object tau = nb::steal(PyArray_SimpleNew(1, &dim, NPY_DOUBLE));
+  if (!tau.is_valid()) throw nb::python_error();
+  std::memcpy(PyArray_DATA(reinterpret_cast<PyArrayObject*>(tau.ptr())), out.data() + mk.tau_offset,
+              sizeof(double) * mk.tau_size);
+  nb::object buf = fresh_copy(out);
+  nb::object flat = nb::steal(PyTuple_Pack(4, buf.ptr(), mk.lay.ptr(), mk.rows.ptr(), mk.extra.ptr()));
+  if (!flat.is_valid()) throw nb::python_error();
+  set(res.ptr(), s_tau, tau.ptr());
+  set(res.ptr(), s_status, mk.status[code].ptr());
+  set(res.ptr(), s_flat, flat.ptr());
+  if (!mk.dev[code].is_none()) set(res.ptr(), s_dev, mk.dev[code].ptr());
+  if (code == 1 && !mk.label_fn.is_none()) {
+    set(res.ptr(), s_info, Py_True);
+    set(res.ptr(), s_label, mk.label_fn.ptr());
+  }
+  return res;
+}
+
 nb::list layout_list(const std::vector<gproj::Controller::Slot>& slots) {
   nb::list out;
   for (const auto& sl : slots) out.append(nb::make_tuple(sl.name, sl.offset, sl.size));
@@ -405,6 +462,30 @@ NB_MODULE(_core, m) {
   m.def("transition_profile", &gproj::transition_profile, "t"_a, "t1"_a, "t2"_a);
 
   using C = gproj::Controller;
+  nb::class_<ResultMaker>(m, "ResultMaker")
+      .def(
+          "__init__",
+          [](ResultMaker* mk, nb::handle cls, nb::object lay, nb::object rows, nb::object extra, size_t tau_offset,
+             size_t tau_size, nb::object status0, nb::object status1, nb::object dev0, nb::object dev1,
+             nb::object label_fn) {
+            if (!PyType_Check(cls.ptr())) throw nb::type_error("cls: expected a class");
+            new (mk) ResultMaker();
+            mk->cls = nb::borrow(cls);
+            mk->lay = std::move(lay);
+            mk->rows = std::move(rows);
+            mk->extra = std::move(extra);
+            mk->tau_offset = tau_offset;
+            mk->tau_size = tau_size;
+            mk->status[0] = std::move(status0);
+            mk->status[1] = std::move(status1);
+            mk->dev[0] = std::move(dev0);
+            mk->dev[1] = std::move(dev1);
+            mk->label_fn = std::move(label_fn);
+          },
+          "cls"_a, "layout"_a, "rows"_a, "extra"_a.none(), "tau_offset"_a, "tau_size"_a, "status0"_a, "status1"_a,
+          "dev0"_a.none(), "dev1"_a.none(), "label_fn"_a.none(),
+          "How step_result makes a cycle's result (see ControlResult._compiled)");
+
   nb::class_<C> ctrl(m, "Controller");
   ctrl
       .def(nb::init<std::shared_ptr<gproj::Model>, std::vector<gproj::TaskSpec>, gproj::Options>(), "model"_a,
@@ -445,6 +526,18 @@ NB_MODULE(_core, m) {
             return nb::make_tuple(code, fresh_copy(c.out));
           },
           "q"_a, "v"_a, "t"_a, "step_at, and a copy of the results' buffer: (code, out)")
+      .def(
+          "step_result",
+          [](C& c, nb::handle q, nb::handle v, double t, const ResultMaker& mk) -> nb::object {
+            const VecIn qi(q, (size_t)c.nv(), "q");
+            const VecIn vi(v, (size_t)c.nv(), "dq");
+            const int code = c.step_at(qi.data(), vi.data(), t);
+            if (code == 0 || code == 1) return make_result(mk, c.out, code);
+            return nb::make_tuple(code, fresh_copy(c.out));
+          },
+          "q"_a, "v"_a, "t"_a, "maker"_a,
+          "step_at, and the cycle's result made by maker when it gave a torque (code 0 or 1), else (code, out) "
+          "as step_out")
       .def_prop_ro("timeline", [](C& c) -> gproj::Timeline& { return c.timeline; }, nb::rv_policy::reference_internal)
       .def_prop_ro("out", [](C& c) { return vec_view(c, c.out); }, nb::rv_policy::reference_internal)
       .def_prop_ro("layout", [](C& c) { return layout_list(c.layout()); })

@@ -12,6 +12,8 @@ torque limits (the plant saturates) -- that is what the QP backend adds.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..errors import InputError
@@ -40,6 +42,12 @@ class AnalyticalController(Controller):
         if code < 0:
             return None  # a non-finite state or torque: the Python path diagnoses it
         return ControlResult._compiled(out, self._cycle.layout, "ok", self._rows)
+
+    def _result_maker(self, mod: Any, lay: Any) -> Any:
+        # code 0 only (no QP): the status of ControlResult._compiled above
+        tau = lay.tau
+        size = tau.stop - tau.start
+        return mod.ResultMaker(ControlResult, lay, self._rows, None, tau.start, size, "ok", "ok", None, None, None)
 
     def _command(self, inputs: CycleInputs) -> ControlResult:
         P = inputs.projectors

@@ -612,6 +612,8 @@ class Controller(ABC):
                 raise InputError(f"compiled_cycle=True, but the compiled cycle cannot run: {reason}")
             return
         self._cycle = compiled.CoreCycle(self, self._core_options(int(mode)))  # type: ignore[arg-type]
+        if not self._cycle.floating:  # the results of the cycles that give a torque, made in the core
+            self._cycle.maker = self._result_maker(core.require(), self._cycle.layout)
         self._cycle_built = self._cycle
         self._cycle_solver = getattr(self, "_solver", None)
 
@@ -683,6 +685,12 @@ class Controller(ABC):
             o.chunk_iter = sv.chunk_iter
             o.min_outer = sv.min_outer
 
+    def _result_maker(self, mod: Any, lay: Any) -> Any:
+        """The core's ``ResultMaker`` for this backend's results (the attributes its
+        :meth:`_compiled_result` gives those of codes 0 and 1), or None: every result made by
+        :meth:`_compiled_result`."""
+        return None
+
     def _compiled_result(self, code: int, out: np.ndarray, t: float) -> ControlResult | None:
         """The backend's result of the compiled cycle at ``t`` that ended with ``code`` (the
         core's outcome) and wrote ``out`` (a copy of its results' buffer, this cycle's own),
@@ -727,7 +735,13 @@ class Controller(ABC):
             if cyc._moving_tasks or _CHANGES[0] != cyc._seen:
                 cyc.prepare(t)
             try:  # the core reads q and dq where they lie, and checks their sizes and types
-                code, out = cyc.c.step_out(q, dq, t, self._activation_lag) if cyc.floating else cyc.c.step_out(q, dq, t)
+                mk = cyc.maker
+                if mk is not None:  # the result itself when the cycle gave a torque, else (code, out)
+                    r = cyc.c.step_result(q, dq, t, mk)
+                elif cyc.floating:
+                    r = cyc.c.step_out(q, dq, t, self._activation_lag)
+                else:
+                    r = cyc.c.step_out(q, dq, t)
             except _core_argument_errors():  # not a float64 array of the size: checked, converted
                 self.cycles -= 1
                 stack._clock = clock
@@ -735,8 +749,13 @@ class Controller(ABC):
                 self.cycles += 1
                 if clock is None or t > clock:
                     stack._clock = t
-                code, out = cyc.run(q, dq, t, self._activation_lag)
-            res = self._compiled_result(code, out, t)
+                r = cyc.run(q, dq, t, self._activation_lag)
+            if type(r) is tuple:
+                res = self._compiled_result(r[0], r[1], t)
+            else:
+                res = r
+                if res._info:  # a QP solved (the core's result says so): counted as _compiled_result does
+                    self.solves += 1
             if res is not None:
                 self._last_compiled = True
                 if res.fallback:

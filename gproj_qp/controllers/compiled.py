@@ -185,6 +185,7 @@ class CoreCycle:
         self._moving = [False] * nt  # sampled in Python (a trajectory the core does not know)
         self._moving_tasks: list[tuple[int, Any, str]] = []
         self._schedules: tuple = ()  # the schedules the core holds and their revisions
+        self.maker: Any = None  # the core's ResultMaker (a fixed base; set by the controller)
         c = self.c
         self.timeline = c.timeline
         # views of the core's buffers (sized once, never reallocated): made once, each

@@ -89,6 +89,7 @@ the README gives the figures).
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -160,6 +161,14 @@ def default_joint_deceleration(robot: Any, tau_limit: np.ndarray, cap: float = 1
     st = robot.state(robot.q0)
     Mjj = np.diag(st.mass_matrix) + robot.armature
     return np.minimum(cap, share * tau_limit / Mjj)
+
+
+def _active_labels_of(labels: tuple[str, ...], flags: np.ndarray) -> tuple[str, ...]:
+    """Labels of a compiled QP's active rows (``flags``: -1 lower, 1 upper, 2 both, per row
+    of ``labels``)."""
+    lo = [f"{labels[k]}>=" for k in np.flatnonzero((flags == -1) | (flags == 2))]
+    hi = [f"{labels[k]}<=" for k in np.flatnonzero(flags >= 1)]
+    return tuple(lo + hi)
 
 
 class QPController(Controller):
@@ -449,15 +458,19 @@ class QPController(Controller):
         if code == 1:
             self.solves += 1
             res._info = True  # solve time, iterations, active count: read from the buffer when asked
-            res._label_fn = self._active_labels
+            res._label_fn = self._core_labels
         return res
 
-    def _active_labels(self, flags: np.ndarray) -> tuple[str, ...]:
-        """Labels of the compiled QP's active rows (``flags``: -1 lower, 1 upper, 2 both)."""
-        labels = self._labels(self.torque_limits, self.joint_bounds is not None)
-        lo = [f"{labels[k]}>=" for k in np.flatnonzero((flags == -1) | (flags == 2))]
-        hi = [f"{labels[k]}<=" for k in np.flatnonzero(flags >= 1)]
-        return tuple(lo + hi)
+    def _result_maker(self, mod: Any, lay: Any) -> Any:
+        # the labels of the core's QP rows, as its options were set (the same function for the
+        # results the core makes and those made above)
+        self._core_labels = functools.partial(
+            _active_labels_of, self._labels(self.torque_limits, self.joint_bounds is not None)
+        )
+        return mod.ResultMaker(
+            ControlResult, lay, self._rows, None, lay.tau.start, lay.tau.stop - lay.tau.start,
+            "unconstrained", "ok", self._dev_unconstrained, self._dev_compiled, self._core_labels,
+        )  # fmt: skip
 
     def explain_infeasible(self, q: Any, dq: Any, t: float) -> str:
         """Why the QP at state ``(q, dq)`` and time ``t`` [s] has no solution: the smallest set
