@@ -29,6 +29,14 @@ inline double dot(const double* a, const double* b, int n) {
   return s;
 }
 
+// The same for the factorisations' inner loops: plain for the short rows of an arm (a few
+// entries: Eigen's dynamic-size reduction costs more than it saves), Eigen's vectorised
+// reduction for long ones (a humanoid's 35 columns)
+inline double row_dot(const double* a, const double* b, int n) {
+  if (n < 16) return dot(a, b, n);
+  return Eigen::Map<const Eigen::VectorXd>(a, n).dot(Eigen::Map<const Eigen::VectorXd>(b, n));
+}
+
 // Rows R (k x n) are overwritten by orthogonal rows spanning the same space. A row whose
 // norm falls below 1e-14 is numerical noise left by an exactly dependent row: it counts as
 // zero and is not rotated any more. nrm: k doubles of work.
@@ -226,7 +234,7 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
       double bn = -1.0;
       for (int j = r; j < ge && r < n; ++j) {
         const double* rj = R + (size_t)j * n + r;
-        const double nj = dot(rj, rj, n - r);
+        const double nj = row_dot(rj, rj, n - r);
         if (nj > bn) {
           bn = nj;
           best = j;
@@ -254,7 +262,7 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
         for (int j = r + 1; j < k; ++j) {  // the dropped rows too (their coordinates)
           double* rj = R + (size_t)j * n;
           double* rt = rj + r + 1;
-          const double sd = beta[r] * (v0[r] * rj[r] + dot(vt, rt, len));
+          const double sd = beta[r] * (v0[r] * rj[r] + row_dot(vt, rt, len));
           rj[r] -= sd * v0[r];
           for (int c = 0; c < len; ++c) rt[c] -= sd * vt[c];
         }
@@ -314,7 +322,7 @@ void nested_lq_projectors(double* R, int k, int n, const int* gend, int L, doubl
     for (int a = i; a < last; ++a) {  // e_a^T H_j = e_a^T for j > a: row a is untouched until H_a
       double* ea = E + (size_t)a * n;
       double* et = ea + i + 1;
-      const double sd = ea[i] * v0[i] + dot(et, vt, len);
+      const double sd = ea[i] * v0[i] + row_dot(et, vt, len);
       if (sd == 0.0) continue;
       ea[i] -= beta[i] * sd * v0[i];
       const double bs = beta[i] * sd;
