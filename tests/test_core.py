@@ -474,6 +474,27 @@ def test_the_results_the_core_makes_are_the_ones_python_makes(scenario, backend,
     assert statuses == ({"ok"} if backend == "analytical" else {"ok", "unconstrained"})
 
 
+def test_a_controller_whose_core_makes_its_results_is_freed_when_dropped():
+    """The core's ResultMaker holds the rows, the deviation sources and the labeller, none of
+    which refers back to the controller: no reference cycle through a C++ object (which the
+    garbage collector cannot walk), so a dropped controller and its core are freed (a sweep
+    builds thousands)."""
+    require_core()
+    import gc
+    import weakref
+
+    sc = load_scenario("icra2015-static")
+    refs = []
+    for backend, opts in (("analytical", {}), ("qp", {}), ("qp", {"formulation": "dynamics"})):
+        ctrl = sc.controller(backend, **opts)
+        res = ctrl.compute(sc.robot.q0, np.zeros(7), 0.1)
+        assert ctrl._cycle.maker is not None and not res.fallback
+        refs.append(weakref.ref(ctrl))
+        del ctrl, res
+    gc.collect()
+    assert all(r() is None for r in refs)
+
+
 def test_a_result_maker_refuses_a_layout_outside_the_buffer():
     """A ResultMaker whose torque lies past the cycle's results is refused by the step, with
     the module's error naming the sizes (not a read past the buffer)."""
