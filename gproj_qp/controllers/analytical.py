@@ -43,11 +43,8 @@ class AnalyticalController(Controller):
             return None  # a non-finite state or torque: the Python path diagnoses it
         return ControlResult._compiled(out, self._cycle.layout, "ok", self._rows)
 
-    def _result_maker(self, mod: Any, lay: Any) -> Any:
-        # code 0 only (no QP): the status of ControlResult._compiled above
-        tau = lay.tau
-        size = tau.stop - tau.start
-        return mod.ResultMaker(ControlResult, lay, self._rows, None, tau.start, size, "ok", "ok", None, None, None)
+    def _result_spec(self) -> tuple[Any, ...]:
+        return ("ok", "ok", None, None, None)  # code 0 only (no QP): the status given above
 
     def _command(self, inputs: CycleInputs) -> ControlResult:
         P = inputs.projectors

@@ -687,8 +687,17 @@ class Controller(ABC):
 
     def _result_maker(self, mod: Any, lay: Any) -> Any:
         """The core's ``ResultMaker`` for this backend's results (the attributes its
-        :meth:`_compiled_result` gives those of codes 0 and 1), or None: every result made by
-        :meth:`_compiled_result`."""
+        :meth:`_compiled_result` gives those of codes 0 and 1: :meth:`_result_spec`), or
+        None: every result made by :meth:`_compiled_result`."""
+        spec = self._result_spec()
+        if spec is None:
+            return None
+        return mod.ResultMaker(ControlResult, lay, self._rows, None, lay.tau.start, lay.tau.stop - lay.tau.start, *spec)
+
+    def _result_spec(self) -> tuple[Any, ...] | None:
+        """What :meth:`_compiled_result` sets on a result of code 0 and of code 1: their
+        statuses, their deviation sources (None: left at the default) and the labeller of
+        code 1's active rows (None: not set); None: no result made by the core."""
         return None
 
     def _compiled_result(self, code: int, out: np.ndarray, t: float) -> ControlResult | None:

@@ -102,7 +102,15 @@ from ..projector import hierarchy_rank
 from ..validation import as_float, as_matrix, as_vector, readonly
 from .base import Controller, ControlResult, CycleInputs
 from .joint_limits import JointLimitBounds
-from .qp_problem import QPProblem, QPSolution, active_rows_of, active_set_solve, conflicting_set, elastic_check
+from .qp_problem import (
+    QPProblem,
+    QPSolution,
+    active_labels_of,
+    active_rows_of,
+    active_set_solve,
+    conflicting_set,
+    elastic_check,
+)
 from .solvers import ProxQPSolver, QPSolver, make_solver
 
 _SOLVER_FAILED = -4  # the core's code for a failed solve (gproj_qp._core.SOLVER_FAILED)
@@ -161,14 +169,6 @@ def default_joint_deceleration(robot: Any, tau_limit: np.ndarray, cap: float = 1
     st = robot.state(robot.q0)
     Mjj = np.diag(st.mass_matrix) + robot.armature
     return np.minimum(cap, share * tau_limit / Mjj)
-
-
-def _active_labels_of(labels: tuple[str, ...], flags: np.ndarray) -> tuple[str, ...]:
-    """Labels of a compiled QP's active rows (``flags``: -1 lower, 1 upper, 2 both, per row
-    of ``labels``)."""
-    lo = [f"{labels[k]}>=" for k in np.flatnonzero((flags == -1) | (flags == 2))]
-    hi = [f"{labels[k]}<=" for k in np.flatnonzero(flags >= 1)]
-    return tuple(lo + hi)
 
 
 class QPController(Controller):
@@ -461,16 +461,13 @@ class QPController(Controller):
             res._label_fn = self._core_labels
         return res
 
-    def _result_maker(self, mod: Any, lay: Any) -> Any:
+    def _result_spec(self) -> tuple[Any, ...]:
         # the labels of the core's QP rows, as its options were set (the same function for the
         # results the core makes and those made above)
         self._core_labels = functools.partial(
-            _active_labels_of, self._labels(self.torque_limits, self.joint_bounds is not None)
+            active_labels_of, self._labels(self.torque_limits, self.joint_bounds is not None)
         )
-        return mod.ResultMaker(
-            ControlResult, lay, self._rows, None, lay.tau.start, lay.tau.stop - lay.tau.start,
-            "unconstrained", "ok", self._dev_unconstrained, self._dev_compiled, self._core_labels,
-        )  # fmt: skip
+        return ("unconstrained", "ok", self._dev_unconstrained, self._dev_compiled, self._core_labels)
 
     def explain_infeasible(self, q: Any, dq: Any, t: float) -> str:
         """Why the QP at state ``(q, dq)`` and time ``t`` [s] has no solution: the smallest set

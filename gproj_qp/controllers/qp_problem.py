@@ -20,6 +20,7 @@ from ..errors import ShapeError
 __all__ = [
     "QPProblem",
     "QPSolution",
+    "active_labels_of",
     "active_rows_of",
     "active_set_solve",
     "conflicting_set",
@@ -392,3 +393,11 @@ def conflicting_set(problem: QPProblem, *, max_iter: int = 400) -> list[tuple[in
         side = (-1 if v > 0.0 else 1) if v != 0.0 else (1 if np.isfinite(problem.u[k]) else -1)
         out.append((k, side))
     return out
+
+
+def active_labels_of(labels: tuple[str, ...], flags: np.ndarray) -> tuple[str, ...]:
+    """Labels of a compiled QP's active rows, on either base (``flags``: -1 lower, 1 upper,
+    2 both, per row of ``labels``)."""
+    lo = [f"{labels[k]}>=" for k in np.flatnonzero((flags == -1) | (flags == 2))]
+    hi = [f"{labels[k]}<=" for k in np.flatnonzero(flags >= 1)]
+    return tuple(lo + hi)

@@ -82,7 +82,7 @@ from ..projector import StackProjector, hierarchy_rank
 from ..validation import as_float, as_vector
 from .base import Controller, ControlResult, CycleInputs
 from .joint_limits import JointLimitBounds
-from .qp_problem import QPProblem, polish
+from .qp_problem import QPProblem, active_labels_of, polish
 from .solvers import ProxQPSolver, QPSolver, make_solver
 
 _SOLVER_FAILED = -4  # gproj_qp._core.SOLVER_FAILED
@@ -383,10 +383,7 @@ class WholeBodyController(Controller):
         return labels
 
     def _active_labels(self, flags: np.ndarray) -> tuple[str, ...]:
-        labels = self._compiled_labels()
-        lo = [f"{labels[k]}>=" for k in np.flatnonzero((flags == -1) | (flags == 2))]
-        hi = [f"{labels[k]}<=" for k in np.flatnonzero(flags >= 1)]
-        return tuple(lo + hi)
+        return active_labels_of(self._compiled_labels(), flags)
 
     # ------------------------------------------------------------------ front end
     def _front_end(self, q: np.ndarray, dq: np.ndarray, t: float) -> CycleInputs:
