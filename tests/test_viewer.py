@@ -89,12 +89,19 @@ def test_the_page_shows_the_robot_and_the_heatmap_in_a_real_browser(tmp_path):
     shot = tmp_path / "page.png"
     import matplotlib.image as mpimg
 
-    def robot_pixels() -> tuple:
+    def page_pixels() -> tuple[int, int]:
         img = (mpimg.imread(shot)[:, :, :3] * 255).astype(int)
-        _, w, _ = img.shape
-        scene, panel = img[:, : int(0.7 * w)], img[:, int(0.72 * w) :]
+        h, w, _ = img.shape
+        # the 3-D view without the page's corners (a toast with an orange bar at the top
+        # left, the axes triad at the bottom left) and without the panel on the right
+        scene, panel = img[int(0.16 * h) : int(0.9 * h), int(0.1 * w) : int(0.7 * w)], img[:, int(0.72 * w) :]
         r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
-        return (r > 180) & (g > 60) & (g < 170) & (b < 80), panel  # the LWR's links
+        # the LWR's orange links, by hue, not by saturation: viser fades a new scene in, and
+        # a screenshot taken during the fade shows them pale orange (245, 200, 160)
+        orange = (r - b > 50) & (r > g + 15)
+        pr, pg, pb = panel[..., 0], panel[..., 1], panel[..., 2]
+        dark_blue = (pr < 40) & (pg < 90) & (pb > 80) & (pb < 150)  # the heatmap's alpha = 1 cells
+        return int(orange.sum()), int(dark_blue.sum())
 
     try:
         _wait_for(lambda: v.t > 0.5)
@@ -106,15 +113,15 @@ def test_the_page_shows_the_robot_and_the_heatmap_in_a_real_browser(tmp_path):
                    "--window-size=1400,1000", f"--virtual-time-budget={budget}", f"--screenshot={shot}",
                    v.url]  # fmt: skip
             subprocess.run(cmd, check=True, capture_output=True, timeout=120)
-            orange, panel = robot_pixels()
-            print(f"screenshot with {budget} ms of virtual time: {orange.sum()} orange pixels")
-            if orange.sum() > 2000:
+            orange, dark_blue = page_pixels()
+            print(f"screenshot with {budget} ms of virtual time: {orange} orange pixels, {dark_blue} heatmap pixels")
+            if orange > 3000 and dark_blue > 500:
                 break
     finally:
         v.stop()
-    assert orange.sum() > 2000, f"the robot is not in the 3-D view ({orange.sum()} orange pixels)"
-    dark_blue = (panel[..., 0] < 40) & (panel[..., 1] < 90) & (panel[..., 2] > 80) & (panel[..., 2] < 150)
-    assert dark_blue.sum() > 500, f"the priority heatmap is not on the page ({dark_blue.sum()} pixels)"
+    # the robot alone is ~5000-6000 such pixels; without it ~300 remain (the red target's sphere)
+    assert orange > 3000, f"the robot is not in the 3-D view ({orange} orange pixels)"
+    assert dark_blue > 500, f"the priority heatmap is not on the page ({dark_blue} pixels)"
 
 
 def test_a_recorded_run_is_replayed(tmp_path):
