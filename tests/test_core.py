@@ -321,6 +321,43 @@ def test_compiled_qp_is_the_reference_qp(formulation):
         np.testing.assert_allclose(c.qp_u, p.u, rtol=0, atol=1e-10)
 
 
+@pytest.mark.parametrize("n", [7, 24])
+def test_compiled_qp_of_a_long_chain_is_the_reference_qp(tmp_path, n):
+    """The fixed-base cycle's small dense kernels (products and triangular solves evaluated
+    coefficient by coefficient up to 16 joints, Eigen's blocked ones beyond): both sizes give
+    the reference's torques where the torque limits bind, in both formulations."""
+    require_core()
+    from gproj_qp.bench import chain_mjcf
+
+    path = tmp_path / f"chain{n}.xml"
+    path.write_text(chain_mjcf(n))
+    robot = g.Robot.from_mjcf(path)
+    gains = {"accel_kp": 25.0, "accel_kd": 10.0}
+    stack = g.TaskStack(
+        [
+            g.PositionTask("tip", robot, f"s{n - 1}", [0.3, 0.2, 0.3], kp=400.0, kd=20.0, **gains),
+            g.PositionTask("mid", robot, f"s{n // 2}", [0.1, -0.1, 0.4], kp=100.0, kd=10.0, **gains),
+            g.PostureTask("posture", robot, kp=5.0, kd=0.1, accel_kp=9.0, accel_kd=6.0),
+        ],
+        priority="tip > mid > posture",
+    )
+    rng = np.random.default_rng(n)
+    for formulation in ("wrench", "dynamics"):
+        opts = {"formulation": formulation, "skip_solve_when_feasible": False, "solver_budget": None,
+                "torque_limit_scale": 0.005}  # fmt: skip
+        fast = g.make_controller("qp", robot, stack, **opts)
+        ref = g.make_controller("qp", robot, stack, compiled_cycle=False, **opts)
+        assert fast.compiled_cycle, fast.compiled_cycle_reason
+        bound = 0
+        for _ in range(10):
+            q, dq = robot.q0 + rng.normal(0.0, 0.3, n), rng.normal(0.0, 0.5, n)
+            a, b = fast.compute(q, dq, 0.0), ref.compute(q, dq, 0.0)
+            assert a.status == "ok", a.message
+            _assert_same(a, b)
+            bound += a.n_active > 0
+        assert bound >= 8, bound  # the limits bound: the QP's rows were exercised
+
+
 def test_compiled_cycle_serves_a_branched_robot():
     """A tree (a torso carrying two arms): Pinocchio's algorithms in the core serve any model
     it loads, not only serial chains."""

@@ -2,6 +2,7 @@
 // reference named in the comments; the order of operations follows it where that matters.
 #include "gproj/controller.hpp"
 #include "gproj/model_terms.hpp"
+#include "gproj/small.hpp"
 #include "gproj/util.hpp"
 
 #include <algorithm>
@@ -22,7 +23,6 @@
 #include <pinocchio/spatial.hpp>
 
 namespace gproj {
-
 
 JointBoundSpec joint_bound_spec(const Options& o) {
   JointBoundSpec b;
@@ -397,24 +397,24 @@ int Controller::command_wrench() {
   }
   for (int i = 0; i < nt_; ++i) {
     const int r0 = row0_[i], d = row0_[i + 1] - r0;
-    s.G.middleCols(r0, d).noalias() =
-        Eigen::Map<const RowMat>(P_.data() + (size_t)i * n * n, n, n) * J_.middleRows(r0, d).transpose();
+    small_product(s.G.middleCols(r0, d), Eigen::Map<const RowMat>(P_.data() + (size_t)i * n * n, n, n),
+                  J_.middleRows(r0, d).transpose());
   }
   // M~^-1 without forming it (M~ = L L^T): Z = L^-1 G, K = M~^-1 G = L^-T Z, the blocks
   // G_i^T M~^-1 G_i = Z_i^T Z_i and the scales trace(J_i M~^-1 J_i^T) = ||L^-1 J_i^T||_F^2
   s.Z = s.G;
-  s.llt.matrixL().solveInPlace(s.Z);
+  small_lower_solve(s.llt.matrixLLT(), s.Z, false);
   s.K = s.Z;
-  s.llt.matrixU().solveInPlace(s.K);
+  small_lower_solve(s.llt.matrixLLT(), s.K, true);
   s.YJ = J_.transpose();
-  s.llt.matrixL().solveInPlace(s.YJ);
+  small_lower_solve(s.llt.matrixLLT(), s.YJ, false);
   s.a_free = s.ddq0;
   s.a_free.noalias() -= s.K * W;
   H_.setZero();
   for (int i = 0; i < nt_; ++i) {
     const int r0 = row0_[i], d = row0_[i + 1] - r0;
     Mat& T = s.Tblk[i];
-    T.noalias() = s.Z.middleCols(r0, d).transpose() * s.Z.middleCols(r0, d);
+    small_product(T, s.Z.middleCols(r0, d).transpose(), s.Z.middleCols(r0, d));
     for (int a = 0; a < d; ++a)  // exactly symmetric
       for (int b = a + 1; b < d; ++b) T(a, b) = T(b, a) = 0.5 * (T(a, b) + T(b, a));
     const double ref = s.YJ.middleCols(r0, d).squaredNorm();
@@ -507,7 +507,7 @@ bool Controller::dynamics_block(int i, double wi, bool llt) {
     const auto Ji = J_.middleRows(r0, d);
     Mat& JW = s.JWblk[i];
     JW.noalias() = Ji.transpose() * wi;
-    Hi.noalias() = JW * Ji;
+    small_product(Hi, JW, Ji);
     const double scale = std::max(Hi.trace() / d, 1e-12);
     Hi += (o_.nullspace_regularisation * scale) * Eigen::Map<const RowMat>(s.N.data() + (size_t)i * n * n, n, n);
     if (o_.singularity_band > 0.0) {
@@ -635,7 +635,7 @@ int Controller::command_dynamics() {
   C_.setZero();
   int r = 0;
   if (o_.torque_limits) {
-    C_.block(0, 0, n, ny).noalias() = s.Mt * s.Sdyn;
+    small_product(C_.block(0, 0, n, ny), s.Mt, s.Sdyn);
     l_.head(n) = -o_.tau_limit - s.bias;
     u_.head(n) = o_.tau_limit - s.bias;
     r = n;

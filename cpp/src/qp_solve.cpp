@@ -1,5 +1,6 @@
 // The budgeted, warm-started, polished ProxQP solve of every compiled cycle: see qp_solve.hpp.
 #include "gproj/qp_solve.hpp"
+#include "gproj/small.hpp"
 #include "gproj/util.hpp"
 
 #include <algorithm>
@@ -173,10 +174,10 @@ void held_rows(BudgetedQP::Impl& s, const std::vector<int>& idx) {
     if (s.hdiag[b]) {
       W = s.Ld[b].cwiseInverse().asDiagonal() * W;
     } else {
-      s.LLT[b].matrixL().solveInPlace(W);
+      small_lower_solve(s.LLT[b].matrixLLT(), W, false);
     }
     auto G = s.Sb.topLeftCorner(kb, kb);
-    G.noalias() = W.transpose() * W;
+    small_product(G, W.transpose(), W);
     for (int c = 0; c < kb; ++c)
       for (int r = 0; r < kb; ++r) S(cols[r], cols[c]) += G(r, c);
   }
