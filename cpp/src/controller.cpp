@@ -91,11 +91,11 @@ struct Controller::Impl {
   Vec bias, g, tau0, ddq0, a_free, Ssv;
   std::vector<Mat> Hblk, JWblk, Tblk;
   std::vector<Vec> fblk;
-  std::vector<Eigen::LLT<Mat>> lltblk;
+  std::vector<SmallLLT> lltblk;
   Vec tmp_n, tmp_n2;
   Mat A0;  // no equalities
   Vec b0;
-  Eigen::LLT<Mat> llt;
+  SmallLLT llt;  // of M~ (the wrench formulation)
   Clock::time_point t_start;
   std::vector<std::string> joint_names;
 
@@ -134,7 +134,7 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
     s.JWblk.push_back(Mat::Zero(n, d));
     s.Tblk.push_back(Mat::Zero(d, d));
     s.fblk.push_back(Vec::Zero(n));
-    s.lltblk.emplace_back(n);
+    s.lltblk.emplace_back();
   }
   J_ = RowMat::Zero(m_, n);
   P_.assign((size_t)nt_ * n * n, 0.0);
@@ -379,11 +379,10 @@ int Controller::command_wrench() {
   }
   s.Mt = data.M;
   if (o_.implicit_damping) s.Mt.diagonal() += o_.control_dt * o_.damping;
-  s.llt.compute(s.Mt);
-  if (s.llt.info() != Eigen::Success) return kNotPositiveDefinite;
+  if (!s.llt.compute(s.Mt)) return kNotPositiveDefinite;
   s.bias = data.nle + o_.damping.cwiseProduct(s.v);
   s.ddq0 = s.tau0 - s.bias;
-  s.llt.solveInPlace(s.ddq0);
+  s.llt.solve_in_place(s.ddq0);
   if (o_.bounds) joint_bounds(s.lo, s.hi);
   bool feasible = true;
   if (o_.torque_limits && ((s.tau0.cwiseAbs() - o_.tau_limit).maxCoeff() > 0.0)) feasible = false;
@@ -403,11 +402,11 @@ int Controller::command_wrench() {
   // M~^-1 without forming it (M~ = L L^T): Z = L^-1 G, K = M~^-1 G = L^-T Z, the blocks
   // G_i^T M~^-1 G_i = Z_i^T Z_i and the scales trace(J_i M~^-1 J_i^T) = ||L^-1 J_i^T||_F^2
   s.Z = s.G;
-  small_lower_solve(s.llt.matrixLLT(), s.Z, false);
+  small_lower_solve(s.llt.factor(), s.Z, false);
   s.K = s.Z;
-  small_lower_solve(s.llt.matrixLLT(), s.K, true);
+  small_lower_solve(s.llt.factor(), s.K, true);
   s.YJ = J_.transpose();
-  small_lower_solve(s.llt.matrixLLT(), s.YJ, false);
+  small_lower_solve(s.llt.factor(), s.YJ, false);
   s.a_free = s.ddq0;
   s.a_free.noalias() -= s.K * W;
   H_.setZero();
@@ -526,8 +525,7 @@ bool Controller::dynamics_block(int i, double wi, bool llt) {
     s.w_seen[i] = std::numeric_limits<double>::quiet_NaN();
   }
   if (llt && wi != s.w_seen[i]) {
-    s.lltblk[i].compute(Hi);
-    if (s.lltblk[i].info() != Eigen::Success) return false;
+    if (!s.lltblk[i].compute(Hi)) return false;
     s.w_seen[i] = wi;
   }
   return true;
@@ -598,7 +596,7 @@ int Controller::command_dynamics() {
     } else {
       if (!dynamics_block(i, wi, true)) return kNotPositiveDefinite;
       yi = -s.fblk[i];
-      s.lltblk[i].solveInPlace(yi);
+      s.lltblk[i].solve_in_place(yi);
     }
     const Eigen::Map<const RowMat> Pi(P_.data() + (size_t)i * n * n, n, n);
     ddq.noalias() += Pi * yi;

@@ -42,7 +42,7 @@ struct BudgetedQP::Impl {
   std::vector<Vec> Ld;
   std::vector<char> hdiag;
   std::vector<std::vector<int>> wcols;
-  std::vector<Eigen::LLT<Mat>> LLT;
+  std::vector<SmallLLT> LLT;
   Eigen::LDLT<Mat> LDLT;
   std::vector<int> side, prev, idx;
   bool warm = false, ok = false;
@@ -64,7 +64,7 @@ BudgetedQP::BudgetedQP(int nx, int n_eq, int n_in, std::vector<std::pair<int, in
     s.Hb.push_back(Mat::Zero(blk.second, blk.second));
     s.Wb.push_back(Mat::Zero(blk.second, nr));
     s.Ld.push_back(Vec::Zero(blk.second));
-    s.LLT.emplace_back(blk.second);
+    s.LLT.emplace_back();
   }
   s.hdiag.assign(s.hblocks.size(), 0);
   s.wcols.resize(s.hblocks.size());
@@ -127,13 +127,12 @@ void prepare(BudgetedQP::Impl& s, const Mat& H, const Vec& g) {
     }
     Mat& Hb = s.Hb[b];
     Hb.noalias() = s.D.segment(b0, bn).asDiagonal() * Hblk * s.D.segment(b0, bn).asDiagonal();
-    Eigen::LLT<Mat>& llt = s.LLT[b];
-    llt.compute(Hb);
-    if (llt.info() != Eigen::Success) {
+    SmallLLT& llt = s.LLT[b];
+    if (!llt.compute(Hb)) {
       s.ok = false;
       return;
     }
-    llt.solveInPlace(y0);
+    llt.solve_in_place(y0);
   }
 }
 
@@ -174,7 +173,7 @@ void held_rows(BudgetedQP::Impl& s, const std::vector<int>& idx) {
     if (s.hdiag[b]) {
       W = s.Ld[b].cwiseInverse().asDiagonal() * W;
     } else {
-      small_lower_solve(s.LLT[b].matrixLLT(), W, false);
+      small_lower_solve(s.LLT[b].factor(), W, false);
     }
     auto G = s.Sb.topLeftCorner(kb, kb);
     small_product(G, W.transpose(), W);
@@ -196,7 +195,8 @@ void subtract_held(BudgetedQP::Impl& s, const Eigen::Ref<const Vec>& lam, Vec& y
     if (s.hdiag[b]) {
       t = t.cwiseQuotient(s.Ld[b]);
     } else {
-      s.LLT[b].matrixU().solveInPlace(t);
+      Eigen::Map<Mat> T(t.data(), bn, 1);
+      small_lower_solve(s.LLT[b].factor(), T, true);
     }
     y.segment(b0, bn) -= t;
   }

@@ -5,6 +5,9 @@
 // evaluate coefficient by coefficient up to kSmall rows, and hand larger sizes to Eigen.
 #pragma once
 
+#include <cmath>
+
+#include <Eigen/Cholesky>
 #include <Eigen/Core>
 
 namespace gproj {
@@ -59,5 +62,50 @@ inline void small_lower_solve(const Eigen::MatrixXd& llt_matrix, X_t&& X, bool t
     }
   }
 }
+
+// The Cholesky factor A = L L^T of a symmetric positive definite matrix: its own
+// column-by-column factorisation up to kSmall rows (Eigen's LLT evaluates each column's
+// update through block expressions: several times the flops of a 7 x 7), Eigen's beyond.
+class SmallLLT {
+ public:
+  // false when A is not (numerically) positive definite or not finite
+  bool compute(const Eigen::MatrixXd& A) {
+    const int n = (int)A.rows();
+    big_ = n > kSmall;
+    if (big_) {
+      llt_.compute(A);
+      return llt_.info() == Eigen::Success && std::isfinite(llt_.matrixLLT().diagonal().sum());
+    }
+    L_ = A;  // the lower triangle is overwritten with L (no allocation at a constant size)
+    double* a = L_.data();  // column-major: A(i, j) = a[i + j n]
+    for (int j = 0; j < n; ++j) {
+      double d = a[j + j * n];
+      for (int k = 0; k < j; ++k) d -= a[j + k * n] * a[j + k * n];
+      if (!(d > 0.0) || !std::isfinite(d)) return false;
+      d = std::sqrt(d);
+      a[j + j * n] = d;
+      const double inv = 1.0 / d;
+      for (int k = 0; k < j; ++k) {
+        const double ljk = a[j + k * n];
+        for (int i = j + 1; i < n; ++i) a[i + j * n] -= a[i + k * n] * ljk;
+      }
+      for (int i = j + 1; i < n; ++i) a[i + j * n] *= inv;
+    }
+    return true;
+  }
+  // L in the lower triangle (the strict upper one is not L^T)
+  const Eigen::MatrixXd& factor() const { return big_ ? llt_.matrixLLT() : L_; }
+  // x <- A^-1 x
+  void solve_in_place(Eigen::Ref<Eigen::VectorXd> x) const {
+    Eigen::Map<Eigen::MatrixXd> X(x.data(), x.size(), 1);
+    small_lower_solve(factor(), X, false);
+    small_lower_solve(factor(), X, true);
+  }
+
+ private:
+  bool big_ = false;
+  Eigen::MatrixXd L_;
+  Eigen::LLT<Eigen::MatrixXd> llt_;
+};
 
 }  // namespace gproj
