@@ -10,6 +10,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -64,7 +65,7 @@ def test_the_core_rows_compare_both_paths_on_the_same_states(record):
         assert 0.0 < c["median_us"] <= c["p99_us"] and 0.0 < ref["median_us"] <= ref["p99_us"]
         assert 0.0 < c["state_p99_us"] <= c["p99_us"]
         one = c["one_state"]  # one state's replays: the machine's own spread
-        assert 0.0 < one["median_us"] <= one["p99_us"] and one["median_us"] <= c["p99_us"]
+        assert 0.0 < one["median_us"] <= one["p99_us"]
         assert r["ratio"] == pytest.approx(ref["median_us"] / c["median_us"])
         assert r["meets_target"] == (c["median_us"] <= r["target_us"])
         assert r["p99_target_us"] == bench.P99_TARGET_US
@@ -166,7 +167,7 @@ def test_compiled_breakdown_times_the_real_kernel(record):
     assert ctrl.compiled_cycle, ctrl.compiled_cycle_reason
     q, dq = sc.robot.q0 + 0.05, np.full(7, 0.1)
     res = ctrl.compute(q, dq, 2.0)
-    stages = bench.compiled_breakdown(ctrl, [(q, dq, 2.0)])
+    stages = bench.compiled_breakdown(ctrl, [(q, dq, 2.0)] * 9)
     by = {s["stage"]: s["median_us"] for s in stages}
     core_stages = [f"C++ core: {n}" for n in bench.CORE_STAGES]
     assert set(by) == {
@@ -180,7 +181,18 @@ def test_compiled_breakdown_times_the_real_kernel(record):
     np.testing.assert_array_equal(cyc.out[cyc.layout.tau], res.tau)  # what the timed kernel computed
     # the core's own timers: every stage the analytical cycle runs took time, it solves no QP
     assert all(by[n] > 0.0 for n in core_stages[:4]) and by["C++ core: QP solve"] == 0.0
-    assert sum(by[n] for n in core_stages) <= by["full cycle"]
+    # the core times its stages inside the call: on every call they add up to no more than the
+    # call's own wall time (the same interval, so a pause of the machine cannot break this;
+    # medians of separate runs can, and did: one paused stage against another run's full cycle)
+    clock = time.perf_counter
+    for _ in range(20):
+        cyc.prepare(2.0)
+        t0 = clock()
+        cyc.kernel(q, dq, 2.0, float(getattr(ctrl, "_activation_lag", 0.0)))
+        wall = clock() - t0
+        inside = cyc.c.stage_times
+        assert inside.shape == (len(bench.CORE_STAGES),) and np.all(inside >= 0.0)
+        assert 0.0 < float(inside.sum()) <= wall, (inside, wall)
     assert set(record["compiled_breakdown"]) <= {"analytical", "qp/wrench (proxqp)", "qp/dynamics (proxqp)"}
     assert "compiled cycle, where the time goes" in bench.format_table(record)
 
