@@ -138,11 +138,12 @@ def _print_outcome(outcome) -> None:
                 )
             )
     faults = m.get("faults") or {}
-    if faults.get("fallback_cycles"):
+    if faults.get("fallback_cycles") or faults.get("limited_cycles"):
         from .simulation import FaultSummary
 
         fs = FaultSummary()
         fs.by_status = faults.get("by_status", {})
+        fs.limited = faults.get("limited", {})
         fs.gravity = faults.get("gravity_exceeds_limit", {})
         for line in fs.sentences():
             print(f"    ! {line}")

@@ -188,19 +188,29 @@ def columns_for(
 
 class FaultSummary:
     """What went wrong during a run, for the run summary and ``metrics.json``: failed
-    cycles by status (count, first time and message) and the joints whose gravity torque
-    exceeded their limit (cycles, largest need)."""
+    cycles by status (count, first time and message), the cycles the limits made
+    ``"limited"`` (solved, with joint bounds no torque could meet relaxed: not failed, but
+    flagged), and the joints whose gravity torque exceeded their limit (cycles, largest
+    need)."""
 
     def __init__(self) -> None:
         self.by_status: dict[str, dict[str, Any]] = {}
+        self.limited: dict[str, Any] = {}
         self.gravity: dict[str, dict[str, float]] = {}
 
     def add(self, t: float, res: ControlResult) -> bool:
-        """Count a failed cycle; True if it is the first of its status in the run."""
-        entry = self.by_status.get(res.status)
-        first = entry is None
-        if entry is None:
-            entry = self.by_status[res.status] = {"cycles": 0, "first_t": t, "first_message": res.message}
+        """Count a failed (fallback) or limited cycle; True if it is the first of its
+        status in the run."""
+        if res.fallback:
+            entry = self.by_status.get(res.status)
+            first = entry is None
+            if entry is None:
+                entry = self.by_status[res.status] = {"cycles": 0, "first_t": t, "first_message": res.message}
+        else:
+            first = not self.limited
+            if first:
+                self.limited.update({"cycles": 0, "first_t": t, "first_message": res.message})
+            entry = self.limited
         entry["cycles"] += 1
         for joint, need, limit in res.gravity_exceeds:
             g = self.gravity.setdefault(joint, {"cycles": 0, "max_needed": 0.0, "limit": limit})
@@ -210,20 +220,34 @@ class FaultSummary:
 
     @property
     def cycles(self) -> int:
+        """The failed (fallback) cycles."""
         return sum(int(e["cycles"]) for e in self.by_status.values())
 
     def as_dict(self) -> dict[str, Any]:
-        return {"fallback_cycles": self.cycles, "by_status": self.by_status, "gravity_exceeds_limit": self.gravity}
+        return {
+            "fallback_cycles": self.cycles,
+            "by_status": self.by_status,
+            "limited_cycles": int(self.limited.get("cycles", 0)),
+            "limited": self.limited,
+            "gravity_exceeds_limit": self.gravity,
+        }
 
     def sentences(self) -> list[str]:
-        """One line per kind of failure and per joint that cannot hold gravity."""
+        """One line per kind of failure, for the limited cycles and per joint that cannot
+        hold gravity."""
         out = [
             f"{e['cycles']} cycles {status} (first at t = {e['first_t']:.3f} s: {e['first_message']})"
             + (f"; there, {e['conflict']}" if e.get("conflict") else "")
             for status, e in self.by_status.items()
         ]
+        if self.limited:
+            e = self.limited
+            out.append(
+                f"{e['cycles']} cycles limited, not failed (first at t = {e['first_t']:.3f} s: {e['first_message']})"
+                + (f"; there, {e['conflict']}" if e.get("conflict") else "")
+            )
         out += [
-            f"{joint} cannot hold gravity in {g['cycles']} failed cycles: it needs up to {g['max_needed']:.3g} N m, "
+            f"{joint} cannot hold gravity in {g['cycles']} flagged cycles: it needs up to {g['max_needed']:.3g} N m, "
             f"its limit is {g['limit']:.3g} N m"
             for joint, g in self.gravity.items()
         ]
@@ -573,16 +597,21 @@ class Simulation:
                 row = self._log_cycle(writer, t, tau, res) if writer is not None else None
                 if row is not None and shadow_res is not None:
                     self._log_shadow(writer, row, res, shadow_res)  # type: ignore[arg-type]
-                if res.fallback:
-                    fallbacks += 1
+                if res.fallback or res.status == "limited":
+                    fallbacks += res.fallback
                     first = self.faults.add(t, res)
-                    if first and res.status.startswith("qp failed") and hasattr(ctrl, "explain_infeasible"):
+                    if (
+                        first
+                        and res.status.startswith(("qp failed", "limited"))
+                        and hasattr(ctrl, "explain_infeasible")
+                    ):
                         # once per kind of failure and run: if the constraints conflict, the
                         # smallest set of them that does (a diagnosis outside the control
                         # cycle, tens of milliseconds; '' when they can all hold)
                         why = ctrl.explain_infeasible(q_meas, dq_meas, t)
                         if why:
-                            self.faults.by_status[res.status]["conflict"] = why
+                            entry = self.faults.by_status[res.status] if res.fallback else self.faults.limited
+                            entry["conflict"] = why
                 for _k in range(self.steps_per_cycle):
                     mujoco.mj_step(m, d)
                 limits.check(t, tau, d.qvel[self.robot.joint_v_index])

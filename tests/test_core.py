@@ -129,6 +129,8 @@ def _pair(backend: str, sc, **opts):
 
 def _assert_same(a: g.ControlResult, b: g.ControlResult, atol: float = 1e-9) -> None:
     assert a.status == b.status and a.fallback == b.fallback, (a.status, b.status, a.message, b.message)
+    if not a.fallback:  # solved: "limited" says the same on both paths
+        assert a.message == b.message
     np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=atol)
     for x, y in zip(a.task_errors, b.task_errors, strict=True):
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
@@ -154,7 +156,7 @@ def _replay(sc, backend: str, fast, ref, seconds: float, every: int, **opts):
     for q, dq, t in zip(log["q"][::every], log["dq"][::every], log["t"][::every], strict=True):
         a, b = fast.compute(q, dq, float(t)), ref.compute(q, dq, float(t))
         _assert_same(a, b)
-        solved += a.status == "ok" and backend == "qp"
+        solved += a.status in ("ok", "limited") and backend == "qp"
     return solved
 
 
@@ -309,7 +311,7 @@ def test_compiled_qp_is_the_reference_qp(formulation):
         a, b = fast.compute(q, dq, t), ref.compute(q, dq, t)
         c, p = fast._cycle.c, ref.last_problem
         # the solve's figures travel in the result's buffer, read when asked: the core's own
-        assert a.status == "ok" and a.solve_time == c.solve_time > 0.0 and a.iterations == c.iterations
+        assert a.status in ("ok", "limited") and a.solve_time == c.solve_time > 0.0 and a.iterations == c.iterations
         assert a.n_active == c.n_active  # before the labels are built, then their count
         _assert_same(a, b)
         assert a.n_active == len(a.active)
@@ -352,7 +354,7 @@ def test_compiled_qp_of_a_long_chain_is_the_reference_qp(tmp_path, n):
         for _ in range(10):
             q, dq = robot.q0 + rng.normal(0.0, 0.3, n), rng.normal(0.0, 0.5, n)
             a, b = fast.compute(q, dq, 0.0), ref.compute(q, dq, 0.0)
-            assert a.status == "ok", a.message
+            assert a.status in ("ok", "limited"), a.message  # limited: gravity beyond a tight limit
             _assert_same(a, b)
             bound += a.n_active > 0
         assert bound >= 8, bound  # the limits bound: the QP's rows were exercised
@@ -465,7 +467,8 @@ _RESULT_PARTS = (
 
 
 def _same_parts(a, b) -> None:
-    assert (a.solve_time > 0.0) == (b.solve_time > 0.0) == (a.status == "ok" and a.iterations > 0)  # wall times
+    solved = a.status in ("ok", "limited") and a.iterations > 0
+    assert (a.solve_time > 0.0) == (b.solve_time > 0.0) == solved  # wall times
     for name in _RESULT_PARTS:
         x, y = getattr(a, name), getattr(b, name)
         if isinstance(x, list | tuple) and x and isinstance(x[0], np.ndarray):
@@ -768,7 +771,7 @@ def test_compiled_cycle_says_why_it_does_not_run(robot):
     constrained = g.QPController(
         robot, scenario.stack, constraints=[LinearConstraint.make("cap", "tau", np.eye(7)[[3]], -np.inf, 5.0, 7)]
     )
-    assert not constrained.compiled_cycle and "user constraints" in constrained.compiled_cycle_reason
+    assert constrained.compiled_cycle  # user constraints run in the compiled cycle
     other = g.QPController(robot, scenario.stack, solver="daqp")
     assert not other.compiled_cycle and "daqp" in other.compiled_cycle_reason
     numpy_path = g.QPController(robot, scenario.stack, kernels="numpy")

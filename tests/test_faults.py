@@ -44,30 +44,42 @@ def _check_run(folder: Path, duration: float, dt: float = 1e-3) -> tuple[dict, d
 
 
 @pytest.mark.parametrize("compiled", [True, False])
-def test_limits_that_cannot_hold_the_arm_fail_fast_and_say_why(tmp_path, compiled):
-    """Torque limits x0.1: gravity on j2 needs ~30 N m against 17.6. The failure is
-    expected; the stall (1.4 s cycles, 300 000 iterations) was the bug."""
+def test_limits_that_cannot_hold_the_arm_are_answered_with_the_closest_torque_and_why(tmp_path, compiled):
+    """Torque limits x0.1: gravity on j2 needs ~30 N m against 17.6, the arm falls onto its
+    limit, and there no torque within the limits can brake it. Every cycle is still solved
+    (the joint bounds are soft, above the tasks; the torque limits hard): the QP's torque is
+    sent, flagged "limited" with the bounds it missed and gravity named. The bugs were a
+    stall (1.4 s cycles, 300 000 iterations) and then, for each of these cycles, the whole
+    budget spent and a generic safe torque sent as "budget exceeded"."""
     if compiled:
         require_core()
     sc = load_scenario("icra2015-static", torque_limit_scale=0.1)
     out = run_scenario(sc, "qp", tmp_path, duration=2.0, figures=False, controller_options={"compiled_cycle": compiled})
     m, log = _check_run(tmp_path, 2.0)
-    assert m["fallback_cycles"] > 100
-    failed = log["fallback"] == 1
-    assert np.all(log["iterations"][failed] <= ITERATION_CAP)
-    # bounded by the budget, not by the iteration cap: a generous bound that the stall broke
-    # by three orders of magnitude on every failed cycle (>100 of them). A pause of the
-    # machine itself can hold one cycle for longer (one of 103 ms once, with the machine's
+    assert m["fallback_cycles"] == 0 and out.metrics["fallback_cycles"] == 0
+    limited = m["faults"]["limited"]
+    assert m["faults"]["limited_cycles"] == limited["cycles"] > 1000  # gravity beyond j2's limit: all of them
+    assert limited["first_t"] == 0.0
+    assert "gravity alone needs" in limited["first_message"] and "closest feasible torque" in limited["first_message"]
+    # where the arm falls onto j2's limit, no torque within the limits can brake it: its
+    # bound is relaxed, and said so (the run log keeps each cycle's status code)
+    ctrl = sc.controller("qp", compiled_cycle=compiled)
+    q = log["q"][-1].copy()
+    j2 = 1
+    q[j2] = sc.robot.q_min[j2] + 1e-4
+    dq = np.zeros(7)
+    dq[j2] = -sc.robot.v_max[j2]
+    res = ctrl.compute(q, dq, 1.0)
+    assert res.status == "limited" and "ddq[j2] >=" in res.message and "missed by" in res.message
+    # the torque sent stays within the limits (the hard rows)
+    assert np.all(np.abs(log["tau_cmd"]) <= sc.robot.tau_max * 0.1 + 1e-9)
+    # bounded: a generous bound that the stall broke by three orders of magnitude; a pause of
+    # the machine itself can hold a cycle for longer (one of 103 ms once, with the machine's
     # two cores oversubscribed): a few such cycles are the OS, not the controller
     slow = np.flatnonzero(log["compute_us"] >= 50_000.0)
     assert slow.size <= 3, (slow, log["compute_us"][slow])
-    assert np.median(log["compute_us"][failed]) < 5_000.0  # the stall: 1.4 s on every one
-    statuses = m["faults"]["by_status"]
-    assert set(statuses) <= {"qp failed (budget exceeded)", "qp failed (max iterations)", "qp failed (infeasible)"}
     j2 = m["faults"]["gravity_exceeds_limit"]["j2"]
     assert j2["limit"] == pytest.approx(17.6) and j2["max_needed"] > 25.0
-    assert "gravity alone needs" in next(iter(statuses.values()))["first_message"]
-    assert out.metrics["fallback_cycles"] == m["fallback_cycles"]
 
 
 class _GlitchySensor(Simulation):
@@ -135,22 +147,34 @@ def test_a_failing_solver_is_flagged_with_its_reason():
     assert np.all(np.abs(res.log["tau_cmd"]) <= ctrl.tau_limit + 1e-9)  # held torques were valid ones
 
 
-def test_infeasible_constraints_are_named_in_every_failed_cycle(robot):
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_constraint_that_cannot_hold_is_relaxed_and_named_in_every_cycle(robot, compiled):
+    """A user constraint that contradicts the torque limits (tau_1 >= twice its limit): the
+    torque limits are hard, the constraint soft (its slack above the tasks), so every cycle
+    is solved, sends the torque closest to it (j1 at its limit) and says which constraint it
+    missed by how much; the run summary names the conflicting pair. (It failed every cycle,
+    and took up to 35 ms a cycle, before.)"""
+    if compiled:
+        require_core()
     sc = load_scenario("icra2015-static")
     impossible = LinearConstraint.make("impossible", "tau", np.eye(1, 7), 2 * robot.tau_max[0], np.inf, 7)
-    ctrl = sc.controller("qp", constraints=[impossible], solver_budget=None)
+    ctrl = sc.controller("qp", constraints=[impossible], solver_budget=None, compiled_cycle=compiled)
+    assert ctrl.compiled_cycle is compiled
     res = sc.simulation(ctrl).run(0.05)
-    assert res.fallback_cycles == 50
-    entry = res.faults["by_status"]["qp failed (infeasible)"]
-    assert entry["cycles"] == 50 and "tau[j1]" in entry["first_message"] and "impossible[0]" in entry["first_message"]
+    assert res.fallback_cycles == 0
+    entry = res.faults["limited"]
+    assert res.faults["limited_cycles"] == entry["cycles"] == 50
+    assert "impossible[0] >= 352 N m missed by 176" in entry["first_message"]
+    assert "impossible[0] >= 352 N m" in entry["conflict"]
+    one = ctrl.compute(robot.q0, np.zeros(7), 0.5)
+    assert one.status == "limited" and not one.fallback and one.tau[0] == pytest.approx(robot.tau_max[0])
 
 
 @pytest.mark.parametrize("compiled", [True, False])
 def test_the_solver_budget_stops_a_solve_and_the_cycle_says_so(compiled):
-    """A budget far below what the binding cycles need: every solve it stops is flagged,
-    after its first iterations (min_outer), with the budget named. (Without the warm
-    active-set step, whose few passes of linear algebra run before the solver and may find
-    the optimum without it.)"""
+    """A budget far below what the binding cycles need: the solve it stops is flagged, with
+    the budget named. (Without the warm active-set step, whose few passes of linear algebra
+    run before the solver and may find the optimum without it.)"""
     if compiled:
         require_core()
     sc = load_scenario("icra2015-tight-limits")
@@ -160,7 +184,7 @@ def test_the_solver_budget_stops_a_solve_and_the_cycle_says_so(compiled):
     q, dq = sc.robot.q0 + 0.4, np.full(7, 0.3)
     res = ctrl.compute(q, dq, 12.0)
     assert res.fallback and res.status == "qp failed (budget exceeded)"
-    assert "time budget" in res.message and res.iterations >= 3
+    assert "time budget (0.1 us)" in res.message
     generous = sc.controller("qp", solver_budget=None, compiled_cycle=compiled, skip_solve_when_feasible=False)
     assert not generous.compute(q, dq, 12.0).fallback
 

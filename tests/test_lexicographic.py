@@ -172,11 +172,9 @@ def test_an_infeasible_problem_names_the_smallest_conflicting_set(robot):
     impossible = LinearConstraint.make("impossible", "tau", np.eye(1, 7), 2 * robot.tau_max[0], np.inf, 7)
     ctrl = sc.controller("qp", constraints=[impossible])
     res = sc.simulation(ctrl).run(0.02)
-    ((status, entry),) = res.faults["by_status"].items()
-    assert status.startswith("qp failed")
-    why = entry["conflict"]
-    assert why.startswith("2 constraint(s) cannot hold together")
-    assert "tau[j1] <= +176 N m" in why and "user constraint impossible[0] >= 352 N m" in why
+    assert not res.faults["by_status"]  # solved: the constraint relaxed ("limited"), the limits held
+    why = res.faults["limited"]["conflict"]
+    assert "constraint(s) cannot hold together" in why and "user constraint impossible[0] >= 352 N m" in why
     counters = (ctrl.cycles, ctrl.solves, ctrl.fallbacks)
     assert ctrl.explain_infeasible(robot.q0, np.zeros(7), 0.5) == why
     assert (ctrl.cycles, ctrl.solves, ctrl.fallbacks) == counters  # a diagnosis leaves no trace

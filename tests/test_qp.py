@@ -121,8 +121,9 @@ def test_dynamics_lower_tasks_change_no_higher_task_acceleration(scenario, robot
         np.testing.assert_allclose(J_ee @ moved.ddq, J_ee @ base.ddq, atol=1e-9)
 
 
-def _oracle_wrench(ctrl, q, dq, t):
-    """The wrench QP written independently with casadi Opti (qpOASES)."""
+def _oracle_wrench(ctrl, q, dq, t, hard=True):
+    """The wrench QP written independently with casadi Opti (qpOASES); ``hard``: the joint
+    bounds held exactly (their slacks 0), as the controller does first."""
     robot, stack = ctrl.robot, ctrl.stack
     s = robot.state(q, dq)
     alpha = stack.alpha_at(t)
@@ -155,14 +156,17 @@ def _oracle_wrench(ctrl, q, dq, t):
     lo, hi = ctrl.joint_bounds.acceleration_bounds(q, dq)
     opti.subject_to(opti.bounded(-ctrl.tau_limit, tau, ctrl.tau_limit))
     opti.subject_to(opti.bounded(lo, ddq + slack, hi))
+    if hard:
+        opti.subject_to(slack == 0)
     opti.minimize(cost + ctrl.slack_weight * wmax * ca.sumsqr(slack))
     opti.solver("qpoases", {"printLevel": "none", "error_on_fail": True})
     sol = opti.solve()
     return np.array(sol.value(tau)).ravel()
 
 
-def _oracle_dynamics(ctrl, q, dq, t):
-    """The dynamics QP in SPEC's variables [ddq; tau; ddq_1 .. ddq_nt], with casadi Opti."""
+def _oracle_dynamics(ctrl, q, dq, t, hard=True):
+    """The dynamics QP in SPEC's variables [ddq; tau; ddq_1 .. ddq_nt], with casadi Opti;
+    ``hard`` as for the wrench oracle."""
     robot, stack = ctrl.robot, ctrl.stack
     s = robot.state(q, dq)
     alpha = stack.alpha_at(t)
@@ -199,6 +203,8 @@ def _oracle_dynamics(ctrl, q, dq, t):
     opti.subject_to(opti.bounded(-ctrl.tau_limit, tau, ctrl.tau_limit))
     lo, hi = ctrl.joint_bounds.acceleration_bounds(q, dq)
     opti.subject_to(opti.bounded(lo, ddq + slack, hi))
+    if hard:
+        opti.subject_to(slack == 0)
     opti.minimize(cost + ctrl.slack_weight * hmax * ca.sumsqr(slack))
     # the equations of motion and ddq = sum P_i ddq_i declared as equalities: as pairs of
     # bounds qpOASES failed ("conic process failed") on an instance whose projectors moved
@@ -218,9 +224,11 @@ def test_casadi_oracle_and_proxqp_agree_on_random_constrained_instances(scenario
         for t in (6.5, 12.0, 45.0):
             res = ctrl.compute(q, dq, t)
             assert not res.fallback, res.message
-            ref = oracle(ctrl, q, dq, t)
+            # the bounds held exactly where they can ("ok"), relaxed by their slacks where not
+            relaxed = res.status == "limited" and "cannot all hold" in res.message
+            ref = oracle(ctrl, q, dq, t, hard=not relaxed)
             np.testing.assert_allclose(res.tau, ref, atol=1e-5, err_msg=f"t = {t}, active {res.active}")
-            constrained += res.status == "ok" and bool(res.active)
+            constrained += res.status in ("ok", "limited") and bool(res.active)
             assert np.all(np.abs(res.tau) <= ctrl.tau_limit)
     assert constrained >= 6  # the instances did exercise active constraints
 
@@ -246,24 +254,21 @@ def test_unknown_solver_lists_the_installed_ones(scenario, robot):
         QPController(robot, scenario.stack, formulation="kinematic")
 
 
-def test_infeasible_qp_falls_back_to_the_safe_torque_or_raises(scenario, robot):
-    # a user constraint that contradicts the torque limits: tau_1 >= 2 tau_max,1
+@pytest.mark.parametrize("compiled", [None, False])
+def test_a_constraint_against_the_torque_limits_is_relaxed_not_failed(scenario, robot, compiled):
+    """A user constraint that contradicts the torque limits (tau_1 >= 2 tau_max,1): the torque
+    limits are hard, the constraint gives way by as little as it must. The cycle is solved
+    ("limited", not a fallback, nothing raised with on_fault="raise"), the certificate and
+    the miss are named, and the torque is the closest one within the limits."""
     impossible = LinearConstraint.make("impossible", "tau", np.eye(1, 7), 2 * robot.tau_max[0], np.inf, 7)
-    ctrl = QPController(robot, scenario.stack, constraints=[impossible], solver_budget=None)
-    res = ctrl.compute(robot.q0, np.zeros(7), 0.0)
-    assert res.fallback
-    assert res.status == "qp failed (infeasible)"
-    assert "the constraints cannot all hold" in res.message
-    assert "tau[j1]" in res.message and "impossible[0]" in res.message  # the two rows that conflict
-    np.testing.assert_allclose(res.tau, np.clip(robot.state().gravity, -robot.tau_max, robot.tau_max))
-    assert ctrl.fallbacks == 1
-    strict = QPController(robot, scenario.stack, constraints=[impossible], on_fault="raise", solver_budget=None)
-    with pytest.raises(g.ControlFault, match=r"qp failed \(infeasible\)"):
-        strict.compute(robot.q0, np.zeros(7), 0.0)
-    # within the default budget the reference path stops in time; it may not get to decide
-    budgeted = QPController(robot, scenario.stack, constraints=[impossible])
-    res = budgeted.compute(robot.q0, np.zeros(7), 0.0)
-    assert res.fallback and res.status in ("qp failed (infeasible)", "qp failed (budget exceeded)")
+    for on_fault in ("fallback", "raise"):
+        ctrl = QPController(robot, scenario.stack, constraints=[impossible], on_fault=on_fault, compiled_cycle=compiled)
+        res = ctrl.compute(robot.q0, np.zeros(7), 0.0)
+        assert not res.fallback and res.status == "limited" and ctrl.fallbacks == 0
+        assert "(tau[j1], impossible[0])" in res.message  # the two rows that conflict
+        assert "impossible[0] >= 352 N m missed by 176" in res.message
+        assert res.tau[0] == pytest.approx(robot.tau_max[0])
+        assert np.all(np.abs(res.tau) <= robot.tau_max + 1e-9)
 
 
 def test_user_constraints_are_enforced(scenario, robot, rng):
@@ -514,7 +519,7 @@ def test_a_new_controller_has_solved_once_and_forgotten_it(scenario, robot, form
         assert ctrl._cycle.c.skip_solve_when_feasible is True
         assert ctrl._cycle.c.budget == pytest.approx(ctrl.solver_budget)
     else:
-        assert ctrl.solver._qp is not None  # ProxQP set up and warm for this problem's shape
+        assert ctrl.solver._qps  # the solver set up for this problem's shape
     res = ctrl.compute(robot.q0 + 0.1, np.full(robot.nv, 0.05), t=6.5)
     assert not res.fallback, res.message
 
@@ -551,7 +556,7 @@ def test_task_deviation_says_which_task_paid_for_a_binding_limit(robot, formulat
         dev = a.task_deviation
         assert dev is not None and dev.shape == (3, 2)
         assert np.array_equal(b.task_deviation, np.zeros((3, 2)))  # nothing to yield to
-        if a.status != "ok":
+        if a.status == "unconstrained":
             assert np.array_equal(dev, np.zeros((3, 2)))
             continue
         paid += 1

@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 import gproj_qp as g
-from gproj_qp.controllers import LinearConstraint, make_controller
+from gproj_qp.controllers import make_controller
+from gproj_qp.controllers.qp_problem import QPSolution
+from gproj_qp.controllers.solvers import QPSolver
 from gproj_qp.experiment import run_scenario
 from gproj_qp.runlog import load_log
 from gproj_qp.scenario import load_scenario
@@ -90,12 +92,23 @@ def test_a_non_finite_target_is_diagnosed_flagged_and_the_run_goes_on(tmp_path, 
     assert (tmp_path / "log.npz").exists()
 
 
+class _BrokenSolver(QPSolver):
+    """A solver that fails every solve (a user's solver may)."""
+
+    name = "broken"
+
+    def solve(self, problem, x0=None, *, deadline=None):
+        out = QPSolution(None, False, "error", 0.0, 0)
+        out.failure, out.reason = "error", "broken raised an internal error"
+        return out
+
+
 def test_a_run_with_failed_qps_still_writes_log_and_metrics(tmp_path):
     sc = load_scenario("icra2015-static")
-    impossible = LinearConstraint.make("impossible", "tau", np.eye(1, 7), 1e4, np.inf, 7)
     out = run_scenario(
-        sc, "qp", tmp_path, duration=0.3, figures=False, controller_options={"constraints": [impossible]}
-    )
+        sc, "qp", tmp_path, duration=0.3, figures=False,
+        controller_options={"solver": _BrokenSolver(), "skip_solve_when_feasible": False, "warm_active_set": False},
+    )  # fmt: skip
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["fallback_cycles"] == 300 == out.metrics["fallback_cycles"]
     assert m["partial"] is False

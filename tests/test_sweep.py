@@ -172,7 +172,9 @@ def _kill_first_started(folder: Path, killed: list[int]) -> None:
 
 @pytest.mark.parametrize("executor", ["local", "ray"])
 def test_a_killed_worker_reruns_its_run_and_leaves_the_others_intact(tmp_path, executor):
-    spec = sweep_from_dict(_spec(duration=3.0, samples=1))
+    # long enough that the kill lands mid-run (3 s of simulation took 0.3 s once the
+    # compiled cycle's solver got faster, and the kill found its worker done)
+    spec = sweep_from_dict(_spec(duration=8.0, samples=1))
     killed: list[int] = []
     watcher = threading.Thread(target=_kill_first_started, args=(tmp_path, killed))
     watcher.start()

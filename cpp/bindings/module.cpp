@@ -11,6 +11,7 @@
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/pair.h>
 #include <nanobind/stl/shared_ptr.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
@@ -379,6 +380,14 @@ NB_MODULE(_core, m) {
       .def_rw("q_rows", &gproj::TaskSpec::q_rows)
       .def_rw("weight", &gproj::TaskSpec::weight);
 
+  nb::class_<gproj::UserConstraint>(m, "UserConstraint")
+      .def(nb::init<>())
+      .def_rw("name", &gproj::UserConstraint::name)
+      .def_rw("on", &gproj::UserConstraint::on)
+      .def_rw("E", &gproj::UserConstraint::E)
+      .def_rw("lower", &gproj::UserConstraint::lower)
+      .def_rw("upper", &gproj::UserConstraint::upper);
+
   nb::class_<gproj::Options>(m, "Options")
       .def(nb::init<>())
       .def_rw("mode", &gproj::Options::mode)
@@ -406,18 +415,14 @@ NB_MODULE(_core, m) {
       .def_rw("singularity_band", &gproj::Options::singularity_band)
       .def_rw("wrench_regularisation", &gproj::Options::wrench_regularisation)
       .def_rw("slack_weight", &gproj::Options::slack_weight)
+      .def_rw("constraints", &gproj::Options::constraints)
       .def_rw("regularisation", &gproj::Options::regularisation)
       .def_rw("force_regularisation", &gproj::Options::force_regularisation)
       .def_rw("release_weight", &gproj::Options::release_weight)
       .def_rw("mass", &gproj::Options::mass)
       .def_rw("skip_solve_when_feasible", &gproj::Options::skip_solve_when_feasible)
       .def_rw("warm_active_set", &gproj::Options::warm_active_set)
-      .def_rw("eps", &gproj::Options::eps)
       .def_rw("max_iter", &gproj::Options::max_iter)
-      .def_rw("warm_max_iter", &gproj::Options::warm_max_iter)
-      .def_rw("max_iter_in", &gproj::Options::max_iter_in)
-      .def_rw("chunk_iter", &gproj::Options::chunk_iter)
-      .def_rw("min_outer", &gproj::Options::min_outer)
       .def_rw("budget", &gproj::Options::budget);
 
   using TL = gproj::Timeline;
@@ -588,6 +593,59 @@ NB_MODULE(_core, m) {
       .def_ro("status", &C::status)
       .def_ro("message", &C::message);
 
+  // ---------------------------------------------------------------- the QP solver
+  // The cycles' dual active-set solver on a QP of the caller's (the Python path's solver
+  // "gi", gproj_qp/controllers/solvers.py): arrays checked against the sizes it was made with.
+  using QP = gproj::BudgetedQP;
+  nb::class_<QP>(m, "DenseQP")
+      .def(
+          "__init__",
+          [](QP* self, int nx, int n_eq, int n_in, std::vector<std::pair<int, int>> blocks) {
+            if (nx < 1 || n_eq < 0 || n_in < 0) throw nb::value_error("DenseQP: need nx >= 1, n_eq >= 0, n_in >= 0");
+            int next = 0;
+            for (const auto& b : blocks) {
+              if (b.first != next || b.second < 1) throw nb::value_error("DenseQP: blocks must tile 0..nx in order");
+              next += b.second;
+            }
+            if (next != nx) throw nb::value_error("DenseQP: blocks must tile 0..nx in order");
+            new (self) QP(nx, n_eq, n_in, std::move(blocks));
+          },
+          "nx"_a, "n_eq"_a, "n_in"_a, "blocks"_a,
+          "A solver of QPs of nx variables, n_eq equalities, n_in inequalities; H's diagonal blocks (start, size)")
+      .def(
+          "solve",
+          [](QP& qp, const In& H, const In& g, const In& A, const In& b, const In& C, const In& l, const In& u,
+             double budget, int max_iter) {
+            const size_t nx = (size_t)qp.nx(), ne = (size_t)qp.n_eq(), ni = (size_t)qp.n_in();
+            need(H, {nx, nx}, "H");
+            need(g, {nx}, "g");
+            need(A, {ne, nx}, "A");
+            need(b, {ne}, "b");
+            need(C, {ni, nx}, "C");
+            need(l, {ni}, "l");
+            need(u, {ni}, "u");
+            using RM = Eigen::Map<const gproj::RowMat>;
+            using VM = Eigen::Map<const gproj::Vec>;
+            const gproj::Mat Hm = RM(H.data(), (long)nx, (long)nx), Am = RM(A.data(), (long)ne, (long)nx),
+                             Cm = RM(C.data(), (long)ni, (long)nx);
+            gproj::SolverSettings set;
+            set.warm_active_set = false;  // the callers try the previous active set themselves
+            set.max_iter = max_iter;
+            const int out = qp.solve(Hm, VM(g.data(), (long)nx), Am, VM(b.data(), (long)ne), Cm, VM(l.data(), (long)ni),
+                                     VM(u.data(), (long)ni), set, gproj::Clock::now(), budget);
+            return out;
+          },
+          "H"_a, "g"_a, "A"_a, "b"_a, "C"_a, "l"_a, "u"_a, "budget"_a, "max_iter"_a = 0,
+          "Solve (budget [s] from the call, <= 0: none; max_iter: cap on the steps, 0: automatic): 0 solved, 1 out "
+          "of time, 2 step cap, 3 infeasible")
+      .def("reset", &QP::reset)
+      .def_prop_ro("x", [](QP& qp) { return gproj::Vec(qp.x); })
+      .def_prop_ro("active", [](QP& qp) { return Eigen::VectorXi(qp.active); })
+      .def_ro("iterations", &QP::iterations)
+      .def_ro("solve_time", &QP::solve_time)
+      .def_ro("solved_by_active_set", &QP::solved_by_active_set)
+      .def_ro("conflict", &QP::conflict);
+
   // ---------------------------------------------------------------- floating base
   nb::class_<gproj::ContactSpec>(m, "ContactSpec")
       .def(nb::init<>())
@@ -688,6 +746,7 @@ NB_MODULE(_core, m) {
 
   m.attr("UNCONSTRAINED") = (int)gproj::kUnconstrained;
   m.attr("SOLVED") = (int)gproj::kSolved;
+  m.attr("LIMITED") = (int)gproj::kLimited;
   m.attr("NON_FINITE_STATE") = (int)gproj::kNonFiniteState;
   m.attr("NON_FINITE_COMMAND") = (int)gproj::kNonFiniteCommand;
   m.attr("NOT_POSITIVE_DEFINITE") = (int)gproj::kNotPositiveDefinite;

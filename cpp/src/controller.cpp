@@ -41,12 +41,7 @@ JointBoundSpec joint_bound_spec(const Options& o) {
 
 SolverSettings solver_settings(const Options& o) {
   SolverSettings s;
-  s.eps = o.eps;
   s.max_iter = o.max_iter;
-  s.warm_max_iter = o.warm_max_iter;
-  s.max_iter_in = o.max_iter_in;
-  s.chunk_iter = o.chunk_iter;
-  s.min_outer = o.min_outer;
   s.warm_active_set = o.warm_active_set;
   return s;
 }
@@ -73,10 +68,16 @@ struct Controller::Impl {
   ProjectorKernel kernel;
   JointBoundSpec bounds;
   SolverSettings solver;
-  std::unique_ptr<BudgetedQP> qp;
+  std::unique_ptr<BudgetedQP> qp;       // the QP with its slacks (joint bounds, user rows soft)
+  std::unique_ptr<BudgetedQP> qp_hard;  // the same rows held exactly, without the slacks' columns
+  Mat Hh, Ch, Ah;                       // the hard QP's H and C (the command variables' part)
+  Vec gh;
+  std::vector<int> hard_conflict;       // the last hard solve's certificate, when it was infeasible
   // cycle state
   Vec q, v, q_safe, drift, B, factors, lo, hi;
   Mat M, G, K, Z, YJ, Mt, Sdyn;  // Z = L^-1 G, YJ = L^-1 J^T (M~ = L L^T)
+  Mat Cu_map;  // dynamics: Mt S, the torque's map (user constraints on tau)
+  Vec ubase;   // the user constraints' rows at the unconstrained or constant part
   std::vector<double> N;  // nt x nv x nv, row-major
   // per task: the Jacobian block its N, singular values and vectors were computed from (a
   // block that did not move, a posture's, keeps them)
@@ -157,9 +158,21 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
   s.sub_mc.assign((size_t)s.model->njoints, Eigen::Vector3d::Zero());
   s.Vsv = RowMat::Zero(m_, n);
   ns_ = o_.bounds ? n : 0;
-  if (o_.mode == kWrench) nx_ = m_ + ns_;
-  if (o_.mode == kDynamics) nx_ = nt_ * n + ns_;
-  n_in_ = o_.mode == kAnalytical ? 0 : (o_.torque_limits ? n : 0) + ns_;
+  if (o_.mode == kAnalytical && !o_.constraints.empty())
+    throw std::invalid_argument("user constraints need a QP formulation");
+  for (const UserConstraint& c : o_.constraints) {
+    const int k = (int)c.E.rows();
+    if (c.E.cols() != n || k < 1 || c.lower.size() != k || c.upper.size() != k || (c.on != 0 && c.on != 1))
+      throw std::invalid_argument("constraint '" + c.name + "': E must be k x " + std::to_string(n) +
+                                  " (k >= 1), lower and upper k entries, on 0 (ddq) or 1 (tau)");
+    for (int i = 0; i < k; ++i)
+      if (!(c.lower[i] <= c.upper[i]) || !c.E.row(i).allFinite())
+        throw std::invalid_argument("constraint '" + c.name + "': need finite E and lower <= upper (no NaN)");
+    nu_ += k;
+  }
+  if (o_.mode == kWrench) nx_ = m_ + ns_ + nu_;
+  if (o_.mode == kDynamics) nx_ = nt_ * n + ns_ + nu_;
+  n_in_ = o_.mode == kAnalytical ? 0 : (o_.torque_limits ? n : 0) + ns_ + nu_;
   H_ = Mat::Zero(nx_, nx_);
   C_ = Mat::Zero(n_in_, nx_);
   gq_ = Vec::Zero(nx_);
@@ -167,17 +180,27 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
   x = Vec::Zero(nx_);
   active = Eigen::VectorXi::Zero(n_in_);
   row_lo = row_hi = row_val = Vec::Zero(n_in_);
-  if (o_.mode == kDynamics) s.Sdyn = Mat::Zero(n, (Eigen::Index)nt_ * n);
+  if (o_.mode == kDynamics) s.Sdyn = s.Cu_map = Mat::Zero(n, (Eigen::Index)nt_ * n);
+  s.ubase = Vec::Zero(nu_);
   // the QP Hessian's diagonal blocks: one per task (wrench: its rows; dynamics: its nv
   // joint accelerations), then one per slack
   if (o_.mode == kWrench)
     for (int i = 0; i < nt_; ++i) hblocks_.emplace_back(row0_[i], row0_[i + 1] - row0_[i]);
   if (o_.mode == kDynamics)
     for (int i = 0; i < nt_; ++i) hblocks_.emplace_back(i * n, n);
-  for (int k = 0; k < ns_; ++k) hblocks_.emplace_back(nx_ - ns_ + k, 1);
+  for (int k = 0; k < ns_ + nu_; ++k) hblocks_.emplace_back(nx_ - ns_ - nu_ + k, 1);
   s.qp = std::make_unique<BudgetedQP>(nx_, 0, n_in_, hblocks_);
   s.A0 = Mat::Zero(0, nx_);
   s.b0 = Vec::Zero(0);
+  if (ns_ + nu_ > 0) {
+    const int nvar = nx_ - ns_ - nu_;
+    std::vector<std::pair<int, int>> hard(hblocks_.begin(), hblocks_.end() - (ns_ + nu_));
+    s.qp_hard = std::make_unique<BudgetedQP>(nvar, 0, n_in_, hard);
+    s.Hh = Mat::Zero(nvar, nvar);
+    s.Ch = Mat::Zero(n_in_, nvar);
+    s.Ah = Mat::Zero(0, nvar);
+    s.gh = Vec::Zero(nvar);
+  }
   timeline = Timeline(nt_, s.tasks.target_sizes(), 0);
   // the results' buffer
   auto slot = [&](const char* name, int size) { add_slot(layout_, name, size); };
@@ -266,6 +289,7 @@ void Controller::set_rotation(int i, const double* R) { impl_->tasks.set_rotatio
 
 void Controller::reset() {
   impl_->qp->reset();
+  if (impl_->qp_hard) impl_->qp_hard->reset();
   solves = 0;
 }
 
@@ -321,7 +345,7 @@ bool Controller::update_model(const double* q, const double* v) {
     // g = -Ag_lin^T g0 (computeAllTerms' formula): the world-convention CRBA leaves the
     // momentum matrix Ag (each subtree's composite inertia times its joint's column), so
     // gravity needs no pass of its own
-    if (o_.mode == kWrench) data.g.noalias() = -data.Ag.middleRows<3>(pinocchio::Force::LINEAR).transpose() * model.gravity.linear();
+    data.g.noalias() = -data.Ag.middleRows<3>(pinocchio::Force::LINEAR).transpose() * model.gravity.linear();
     // the dynamics formulation's task drifts come from nonLinearEffects' accelerations at
     // ddq = 0 (frame_drift): no pass of computeJointJacobiansTimeVariation
   }
@@ -387,6 +411,7 @@ int Controller::command_wrench() {
   bool feasible = true;
   if (o_.torque_limits && ((s.tau0.cwiseAbs() - o_.tau_limit).maxCoeff() > 0.0)) feasible = false;
   if (o_.bounds && ((s.lo - s.ddq0).maxCoeff() > 0.0 || (s.ddq0 - s.hi).maxCoeff() > 0.0)) feasible = false;
+  if (feasible && nu_ && !user_feasible(s.tau0, s.ddq0)) feasible = false;
   if (feasible && o_.skip_solve_when_feasible) {
     if (!all_finite(s.tau0.data(), n)) return kNonFiniteCommand;
     tau = s.tau0;
@@ -421,13 +446,13 @@ int Controller::command_wrench() {
     T.diagonal().array() += o_.wrench_regularisation * scale;
     H_.block(r0, r0, d, d) = (s.factors[i] * s.tasks.specs()[i].weight) * T;
   }
-  if (ns_) {
+  if (ns_ + nu_) {
     const double wmax = H_.diagonal().head(m).maxCoeff();
-    H_.diagonal().tail(ns_).setConstant(o_.slack_weight * wmax);
+    H_.diagonal().tail(ns_ + nu_).setConstant(o_.slack_weight * wmax);
   }
   gq_.head(m).noalias() = H_.topLeftCorner(m, m) * W;
   gq_.head(m) = -gq_.head(m);
-  gq_.tail(ns_).setZero();
+  gq_.tail(ns_ + nu_).setZero();
   C_.setZero();
   int r = 0;
   if (o_.torque_limits) {
@@ -441,7 +466,9 @@ int Controller::command_wrench() {
     C_.block(r, m, n, n).setIdentity();
     l_.segment(r, n) = s.lo - s.a_free;
     u_.segment(r, n) = s.hi - s.a_free;
+    r += n;
   }
+  if (nu_) user_rows(r, m, s.g, s.G, s.a_free, s.K);
   W0 = W;  // the unconstrained commands w*, for the diagnostics
   const int code = solve_qp();
   if (code != kSolved) return code;
@@ -452,8 +479,7 @@ int Controller::command_wrench() {
   ddq = s.a_free;
   ddq.noalias() += s.K * W;
   if (!all_finite(tau.data(), n)) return kNonFiniteCommand;
-  status = "ok";
-  return kSolved;
+  return solved_status();
 }
 
 // gproj_qp/controllers/qp_controller.py: _task_hessians and _command_dynamics
@@ -611,6 +637,7 @@ int Controller::command_dynamics() {
   bool feasible = true;
   if (o_.torque_limits && ((s.tau0.cwiseAbs() - o_.tau_limit).maxCoeff() > 0.0)) feasible = false;
   if (o_.bounds && ((s.lo - s.ddq0).maxCoeff() > 0.0 || (s.ddq0 - s.hi).maxCoeff() > 0.0)) feasible = false;
+  if (feasible && nu_ && !user_feasible(s.tau0, s.ddq0)) feasible = false;
   if (feasible && o_.skip_solve_when_feasible) {
     if (!all_finite(s.tau0.data(), n)) return kNonFiniteCommand;
     tau = s.tau0;
@@ -625,10 +652,10 @@ int Controller::command_dynamics() {
     gq_.segment((Eigen::Index)i * n, n) = s.fblk[i];
     s.Sdyn.middleCols((Eigen::Index)i * n, n) = Eigen::Map<const RowMat>(P_.data() + (size_t)i * n * n, n, n);
   }
-  if (ns_) {
+  if (ns_ + nu_) {
     const double hmax = H_.diagonal().head(ny).maxCoeff();
-    H_.diagonal().tail(ns_).setConstant(o_.slack_weight * hmax);
-    gq_.tail(ns_).setZero();
+    H_.diagonal().tail(ns_ + nu_).setConstant(o_.slack_weight * hmax);
+    gq_.tail(ns_ + nu_).setZero();
   }
   C_.setZero();
   int r = 0;
@@ -643,6 +670,12 @@ int Controller::command_dynamics() {
     C_.block(r, ny, n, n).setIdentity();
     l_.segment(r, n) = s.lo;
     u_.segment(r, n) = s.hi;
+    r += n;
+  }
+  if (nu_) {
+    s.tmp_n2.setZero();
+    small_product(s.Cu_map, s.Mt, s.Sdyn);  // tau = bias + Mt S y, ddq = S y
+    user_rows(r, ny, s.bias, s.Cu_map, s.tmp_n2, s.Sdyn);
   }
   Y0 = Y;  // the unconstrained per-task accelerations, for the diagnostics
   const int code = solve_qp();
@@ -653,70 +686,159 @@ int Controller::command_dynamics() {
   tau.noalias() += s.Mt * ddq;
   if (o_.torque_limits) tau = tau.cwiseMax(-o_.tau_limit).cwiseMin(o_.tau_limit);
   if (!all_finite(tau.data(), n)) return kNonFiniteCommand;
+  return solved_status();
+}
+
+// gproj_qp/controllers/qp_controller.py: _solved_status. A solved QP whose joint-bound
+// slacks are not negligible (|s_j| > 1e-3 (1 + |bound|) [rad/s^2]) met every hard limit
+// and relaxed the joint bounds no torque within the limits could meet: kLimited, and the
+// message names each missed bound (and gravity beyond a torque limit, if it is).
+int Controller::solved_status() {
+  Impl& s = *impl_;
   status = "ok";
-  return kSolved;
+  if (!relaxed_) {
+    // held exactly; the robot's own weight beyond a torque limit still makes it limited
+    const std::string diag = gravity_diagnosis();
+    if (diag.empty()) return kSolved;
+    status = "limited";
+    message = diag + "; the closest feasible torque was sent";
+    return kLimited;
+  }
+  std::ostringstream os;
+  bool any = false;
+  const int s0 = nx_ - ns_ - nu_;
+  for (int j = 0; j < ns_; ++j) {
+    const double sj = x[s0 + j];
+    const double b = sj > 0.0 ? s.lo[j] : s.hi[j];
+    if (!(std::fabs(sj) > 1e-9 * (1.0 + std::fabs(b)))) continue;
+    os << (any ? ", " : "") << "ddq[" << s.joint_names[j] << "] " << (sj > 0.0 ? ">= " : "<= ") << fmt("%.4g", b)
+       << " rad/s^2 missed by " << fmt("%.3g", std::fabs(sj));
+    any = true;
+  }
+  int k0 = s0 + ns_;
+  for (const UserConstraint& c : o_.constraints) {
+    for (int i = 0; i < c.E.rows(); ++i) {
+      const double si = x[k0 + i];
+      const double b = si > 0.0 ? c.lower[i] : c.upper[i];
+      if (!(std::fabs(si) > 1e-9 * (1.0 + std::fabs(b)))) continue;
+      os << (any ? ", " : "") << c.name << "[" << i << "] " << (si > 0.0 ? ">= " : "<= ") << fmt("%.4g", b) << " "
+         << (c.on == 0 ? "rad/s^2" : "N m") << " missed by " << fmt("%.3g", std::fabs(si));
+      any = true;
+    }
+    k0 += (int)c.E.rows();
+  }
+  std::ostringstream cs;
+  for (size_t k = 0; k < s.hard_conflict.size(); ++k) cs << (k ? ", " : "") << row_label(s.hard_conflict[k]);
+  status = "limited";
+  message = "the joint bounds and constraints cannot all hold with the torque available (" + cs.str() + "): " +
+            (any ? os.str() : std::string("each missed by less than 1e-9")) + "; the closest feasible torque was sent";
+  const std::string diag = gravity_diagnosis();
+  if (!diag.empty()) message += "; " + diag;
+  return kLimited;
+}
+
+// the user constraints' rows of the QP from row r: tau = tau0 + tau_map x[0..nvar), ddq =
+// ddq0 + ddq_map x[0..nvar); each row's slack in its column after the joint bounds'
+void Controller::user_rows(int r, int nvar, const Vec& tau0, const Mat& tau_map, const Vec& ddq0, const Mat& ddq_map) {
+  int sc = nvar + ns_, u0 = 0;
+  Vec& base = impl_->ubase;
+  for (const UserConstraint& c : o_.constraints) {
+    const int k = (int)c.E.rows();
+    const bool on_tau = c.on == 1;
+    C_.block(r, 0, k, nvar).noalias() = c.E * (on_tau ? tau_map : ddq_map);
+    C_.block(r, sc, k, k).setIdentity();
+    base.segment(u0, k).noalias() = c.E * (on_tau ? tau0 : ddq0);
+    l_.segment(r, k) = c.lower - base.segment(u0, k);
+    u_.segment(r, k) = c.upper - base.segment(u0, k);
+    r += k;
+    sc += k;
+    u0 += k;
+  }
+}
+
+// whether the unconstrained tau and ddq meet every user constraint
+bool Controller::user_feasible(const Vec& tau0, const Vec& ddq0) const {
+  Vec& v = impl_->ubase;
+  int u0 = 0;
+  for (const UserConstraint& c : o_.constraints) {
+    const int k = (int)c.E.rows();
+    v.segment(u0, k).noalias() = c.E * (c.on == 1 ? tau0 : ddq0);
+    if ((c.lower - v.segment(u0, k)).maxCoeff() > 0.0 || (v.segment(u0, k) - c.upper).maxCoeff() > 0.0) return false;
+    u0 += k;
+  }
+  return true;
 }
 
 // ------------------------------------------------------------------------------ solver
-// BudgetedQP (qp_solve.cpp) within the cycle's budget; a failure is diagnosed: the elastic
-// check (time permitting) names the rows that cannot hold together.
+// BudgetedQP (qp_solve.cpp) within what is left of the cycle's budget (it runs from the
+// cycle's start); a failure says why: out of time, or the rows that cannot hold together.
 int Controller::solve_qp() {
   Impl& s = *impl_;
   const Clock::time_point t0 = Clock::now();
   ++solves;
-  BudgetedQP& qp = *s.qp;
-  const int out = qp.solve(H_, gq_, s.A0, s.b0, C_, l_, u_, s.solver, t0, o_.budget);
-  iterations = qp.iterations;
+  relaxed_ = false;
+  s.hard_conflict.clear();
+  BudgetedQP* used = s.qp.get();
+  int out;
+  iterations = 0;
+  if (s.qp_hard) {
+    // every row held exactly first (the slacks' columns left out): the usual case; only when
+    // the rows cannot all hold (certified) the slacks take the least they must
+    const int nvar = nx_ - ns_ - nu_;
+    s.Hh = H_.topLeftCorner(nvar, nvar);
+    s.gh = gq_.head(nvar);
+    s.Ch = C_.leftCols(nvar);
+    out = s.qp_hard->solve(s.Hh, s.gh, s.Ah, s.b0, s.Ch, l_, u_, s.solver, s.t_start, o_.budget);
+    iterations = s.qp_hard->iterations;
+    used = s.qp_hard.get();
+    if (out == kQPSolved) {
+      x.head(nvar) = s.qp_hard->x;
+      x.tail(ns_ + nu_).setZero();
+    } else if (out == kQPInfeasible) {
+      s.hard_conflict = s.qp_hard->conflict;
+      relaxed_ = true;
+      out = s.qp->solve(H_, gq_, s.A0, s.b0, C_, l_, u_, s.solver, s.t_start, o_.budget);
+      iterations += s.qp->iterations;
+      used = s.qp.get();
+      if (out == kQPSolved) x = s.qp->x;
+    }
+  } else {
+    out = s.qp->solve(H_, gq_, s.A0, s.b0, C_, l_, u_, s.solver, s.t_start, o_.budget);
+    iterations = s.qp->iterations;
+    if (out == kQPSolved) x = s.qp->x;
+  }
+  BudgetedQP& qp = *used;
   polished = qp.polished;
   solved_by_active_set = qp.solved_by_active_set;
+  solve_time = seconds_since(t0);
   if (out == kQPSolved) {
-    x = qp.x;
     active = qp.active;
     n_active = qp.n_active;
     row_val = qp.row_val;
     row_lo = l_;
     row_hi = u_;
-    solve_time = seconds_since(t0);
     return kSolved;
   }
-  const double budget = o_.budget;
-  // the elastic check only with half the budget left: it tells an infeasible problem from a
-  // slow one, and is stopped at the budget
-  const bool time_for_check = budget <= 0.0 || seconds_since(t0) < 0.5 * budget;
-  if (time_for_check && out != kQPPrimalInfeasible && out != kQPDualInfeasible) {
-    std::string rows;
-    const int inf = elastic_check(C_, l_, u_, t0, budget, [this](int k) { return row_label(k); }, rows);
-    if (inf == 1) {
-      solve_time = seconds_since(t0);
-      status = "qp failed (infeasible)";
-      message = "proxqp: the constraints cannot all hold: " + rows;
-      const std::string diag = gravity_diagnosis();
-      if (!diag.empty()) message += "; " + diag;
-      return kSolverFailed;
-    }
-  }
-  solve_time = seconds_since(t0);
   std::string why;
   switch (out) {
     case kQPOutOfTime:
-      why = "out of the cycle's time budget (" + fmt("%.0f", budget * 1e6) + " us) after " +
-            std::to_string(iterations) + " iterations";
+      why = "out of the cycle's time budget (" + fmt("%.3g", o_.budget * 1e6) + " us) after " +
+            std::to_string(iterations) + " steps";
       status = "qp failed (budget exceeded)";
       break;
-    case kQPPrimalInfeasible:
-      why = "the problem is infeasible (primal infeasibility detected)";
+    case kQPInfeasible: {
+      std::ostringstream os;
+      for (size_t k = 0; k < qp.conflict.size(); ++k) os << (k ? ", " : "") << row_label(qp.conflict[k]);
+      why = "the constraints cannot all hold: " + os.str();
       status = "qp failed (infeasible)";
       break;
-    case kQPDualInfeasible:
-      why = "the problem is dual infeasible";
-      status = "qp failed (infeasible)";
-      break;
+    }
     default:
-      why = "no convergence within " + std::to_string(iterations) + " iterations";
+      why = "no convergence within " + std::to_string(iterations) + " steps";
       status = "qp failed (max iterations)";
       break;
   }
-  message = "proxqp: " + why;
+  message = "qp: " + why;
   const std::string diag = gravity_diagnosis();
   if (!diag.empty()) message += "; " + diag;
   return kSolverFailed;
@@ -729,7 +851,14 @@ std::string Controller::row_label(int k) const {
     if (r < nv_) return "tau[" + s.joint_names[r] + "]";
     r -= nv_;
   }
-  if (ns_ && r < nv_) return "ddq[" + s.joint_names[r] + "]";
+  if (ns_) {
+    if (r < nv_) return "ddq[" + s.joint_names[r] + "]";
+    r -= nv_;
+  }
+  for (const UserConstraint& c : o_.constraints) {
+    if (r < c.E.rows()) return c.name + "[" + std::to_string(r) + "]";
+    r -= (int)c.E.rows();
+  }
   return "row" + std::to_string(k);
 }
 
@@ -737,11 +866,7 @@ std::string Controller::row_label(int k) const {
 // more than a joint's torque limit.
 std::string Controller::gravity_diagnosis() {
   Impl& s = *impl_;
-  if (!o_.torque_limits) return "";
-  if (o_.mode == kDynamics) {  // its cycle does not compute g on its own
-    pinocchio::computeGeneralizedGravity(*s.model, s.data_safe, s.q);
-    gravity = s.data_safe.g;
-  }
+  if (!o_.torque_limits || (gravity.cwiseAbs() - o_.tau_limit).maxCoeff() <= 0.0) return "";
   std::ostringstream os;
   bool any = false;
   for (int j = 0; j < nv_; ++j) {

@@ -1,4 +1,4 @@
-// The budgeted, warm-started, polished ProxQP solve of every compiled cycle: see qp_solve.hpp.
+// The budgeted dual active-set solve of every compiled cycle: see qp_solve.hpp.
 #include "gproj/qp_solve.hpp"
 #include "gproj/small.hpp"
 #include "gproj/util.hpp"
@@ -10,19 +10,19 @@
 #include <sstream>
 
 #include <Eigen/Cholesky>
-#include <proxsuite/proxqp/dense/dense.hpp>
 
 namespace gproj {
 
-namespace px = proxsuite::proxqp;
 using Vec = Eigen::VectorXd;
 using Mat = Eigen::MatrixXd;
 using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
 struct BudgetedQP::Impl {
   std::vector<std::pair<int, int>> hblocks;
-  std::unique_ptr<px::dense::QP<double>> qp;
-  bool qp_warm = false;
+  // the dual method's factors (J = L^-T Q, R) and vectors, preallocated (nx; grn: per row)
+  Mat GJ, GR;
+  Vec gd, gz, gr, gu, gn, gy, grn;
+  std::vector<int> gact, gside;
   // the active-set solves (exact optimum of a guessed active set) over the rows [A; C]
   // (the equalities first, always held), preallocated; A and C are the solve's own (read,
   // not copied: a whole-body QP's C is 106 x 65)
@@ -71,6 +71,11 @@ BudgetedQP::BudgetedQP(int nx, int n_eq, int n_in, std::vector<std::pair<int, in
   for (auto& w : s.wcols) w.reserve(nr);
   s.side.assign(nr, 0);
   s.prev.assign(nr, 0);
+  s.GJ = s.GR = Mat::Zero(nx, nx);
+  s.gd = s.gz = s.gr = s.gu = s.gn = s.gy = Vec::Zero(nx);
+  s.grn = Vec::Zero(nr);
+  s.gact.assign(nx, 0);
+  s.gside.assign(nx, 0);
   x = Vec::Zero(nx);
   active = Eigen::VectorXi::Zero(n_in);
   row_val = Vec::Zero(n_in);
@@ -80,11 +85,7 @@ BudgetedQP::~BudgetedQP() = default;
 BudgetedQP::BudgetedQP(BudgetedQP&&) noexcept = default;
 BudgetedQP& BudgetedQP::operator=(BudgetedQP&&) noexcept = default;
 
-void BudgetedQP::reset() {
-  impl_->qp.reset();
-  impl_->qp_warm = false;
-  impl_->warm = false;
-}
+void BudgetedQP::reset() { impl_->warm = false; }
 
 namespace {
 
@@ -291,26 +292,242 @@ bool active_set(BudgetedQP::Impl& s, int n_eq, int max_passes, std::vector<int>&
   return false;
 }
 
-// the rows a solver's answer x leaves at a finite bound (within 1e-6 (1 + |bound|))
-void sides_from_x(BudgetedQP::Impl& s, int n_eq, const Vec& x, std::vector<int>& side) {
-  row_values(s, x);
-  const Vec& cx = s.Cp;
-  const int nr = (int)s.lall.size();
-  for (int k = 0; k < nr; ++k) {
-    const double l = s.lall[k], u = s.uall[k];
-    side[k] = 0;
-    const bool fl = std::isfinite(l), fu = std::isfinite(u);
-    if (fu && u - cx[k] <= 1e-6 * (1.0 + std::fabs(u))) side[k] = 1;
-    if (fl && cx[k] - l <= 1e-6 * (1.0 + std::fabs(l))) side[k] = -1;
-    if ((fl && fu && l == u) || k < n_eq) side[k] = 2;
+// ------------------------------------------------------------------ the dual active-set solver
+// Goldfarb and Idnani's dual method (Math. Programming 27, 1983) in the variables scaled by
+// prepare() (x = D y: H's diagonal 1). Every iterate is the exact optimum of the rows held
+// (the active set: the equalities, then inequality rows at the bound they were violated at),
+// with their multipliers of the right sign; a row violated at the iterate is added, after
+// the partial steps that drop a held row whose multiplier would change sign. Each step costs
+// O(nx^2): J = L^-T Q (H = L L^T, Q orthogonal), R upper triangular with L^-1 N = Q [R; 0]
+// over the held rows' normals N, both updated by Givens rotations. It ends in a finite
+// number of steps: at the optimum, or with a row that cannot be added (no step makes it hold
+// and no held row can be released: the rows are infeasible, and the row with the held rows
+// it depends on is the certificate). The clock is read at every step.
+
+// add the normal whose J^T n is d to the held set at position q: rotations zero d[q+1..],
+// applied to J's columns; R's column q = d[0..q]
+void gi_add(BudgetedQP::Impl& s, int q) {
+  const int nx = (int)s.gd.size();
+  double* d = s.gd.data();
+  for (int j = nx - 1; j > q; --j) {
+    double c = d[j - 1], sn = d[j];
+    const double h = std::hypot(c, sn);
+    if (h == 0.0) continue;
+    c /= h;
+    sn /= h;
+    d[j] = 0.0;
+    d[j - 1] = h;
+    double* a = s.GJ.col(j - 1).data();
+    double* b = s.GJ.col(j).data();
+    for (int k = 0; k < nx; ++k) {
+      const double t1 = a[k], t2 = b[k];
+      a[k] = c * t1 + sn * t2;
+      b[k] = -sn * t1 + c * t2;
+    }
+  }
+  for (int i = 0; i <= q; ++i) s.GR(i, q) = d[i];
+  for (int i = q + 1; i < nx; ++i) s.GR(i, q) = 0.0;
+}
+
+// release the held row at position l of q: R's columns after it shift left, the rotations
+// that make R upper triangular again applied to J's columns
+void gi_drop(BudgetedQP::Impl& s, int l, int q) {
+  const int nx = (int)s.gd.size();
+  for (int j = l; j < q - 1; ++j) {
+    s.gact[j] = s.gact[j + 1];
+    s.gside[j] = s.gside[j + 1];
+    s.gu[j] = s.gu[j + 1];
+    for (int i = 0; i <= j + 1; ++i) s.GR(i, j) = s.GR(i, j + 1);
+  }
+  for (int j = l; j < q - 1; ++j) {  // R(j + 1, j) below the diagonal
+    double c = s.GR(j, j), sn = s.GR(j + 1, j);
+    const double h = std::hypot(c, sn);
+    if (h == 0.0) continue;
+    c /= h;
+    sn /= h;
+    s.GR(j, j) = h;
+    s.GR(j + 1, j) = 0.0;
+    for (int k = j + 1; k < q - 1; ++k) {
+      const double t1 = s.GR(j, k), t2 = s.GR(j + 1, k);
+      s.GR(j, k) = c * t1 + sn * t2;
+      s.GR(j + 1, k) = -sn * t1 + c * t2;
+    }
+    double* a = s.GJ.col(j).data();
+    double* b = s.GJ.col(j + 1).data();
+    for (int k = 0; k < nx; ++k) {
+      const double t1 = a[k], t2 = b[k];
+      a[k] = c * t1 + sn * t2;
+      b[k] = -sn * t1 + c * t2;
+    }
+  }
+}
+
+// row k of [A; C] scaled (times D) into n
+void scaled_row(const BudgetedQP::Impl& s, int k, Vec& n) {
+  if (k < s.n_eq)
+    n = s.A->row(k).transpose().cwiseProduct(s.D);
+  else
+    n = s.C->row(k - s.n_eq).transpose().cwiseProduct(s.D);
+}
+
+// d = J^T n, z = J2 d2 (the step in y that keeps the held rows), r = R^-1 d1 (how the held
+// multipliers change): the step of adding n at q held rows
+void gi_directions(BudgetedQP::Impl& s, const Vec& n, int q) {
+  const int nx = (int)n.size();
+  s.gd.noalias() = s.GJ.transpose() * n;
+  if (q < nx)
+    s.gz.noalias() = s.GJ.rightCols(nx - q) * s.gd.tail(nx - q);
+  else
+    s.gz.setZero();
+  for (int i = q - 1; i >= 0; --i) {
+    double v = s.gd[i];
+    for (int k = i + 1; k < q; ++k) v -= s.GR(i, k) * s.gr[k];
+    s.gr[i] = v / s.GR(i, i);
+  }
+}
+
+enum GIOutcome { kGISolved = 0, kGIOutOfTime = 1, kGIMaxIter = 2, kGIInfeasible = 3 };
+
+// The dual method from the unconstrained optimum (prepare's Y0). y: the solution (scaled);
+// side: per row of [A; C] where it is held (2 equality, -1 lower, +1 upper, 0 free); conflict:
+// on infeasibility, the row that could not be added first, then the held rows it depends on.
+int gi_solve(BudgetedQP::Impl& s, Clock::time_point t0, double budget, int max_steps, int& steps,
+             std::vector<int>& conflict) {
+  const int nx = (int)s.D.size(), n_eq = s.n_eq, nr = (int)s.lall.size();
+  steps = 0;
+  conflict.clear();
+  if (!s.ok) return kGIMaxIter;
+  // J = L^-T block by block (the scaled blocks' factors from prepare)
+  s.GJ.setZero();
+  for (size_t b = 0; b < s.hblocks.size(); ++b) {
+    const int b0 = s.hblocks[b].first, bn = s.hblocks[b].second;
+    if (s.hdiag[b]) {
+      for (int i = 0; i < bn; ++i) s.GJ(b0 + i, b0 + i) = 1.0 / s.Ld[b][i];
+    } else {
+      auto Jb = s.GJ.block(b0, b0, bn, bn);
+      Jb.setIdentity();
+      small_lower_solve(s.LLT[b].factor(), Jb, true);
+    }
+  }
+  Vec& y = s.gy;
+  y = s.Y0;
+  int q = 0;
+  std::fill(s.side.begin(), s.side.end(), 0);
+  for (int k = 0; k < nr; ++k) {  // the scaled rows' norms
+    s.grn[k] = (k < n_eq ? s.A->row(k) : s.C->row(k - n_eq)).cwiseProduct(s.D.transpose()).norm();
+  }
+  auto over = [&]() { return budget > 0.0 && seconds_since(t0) > budget; };
+  auto dependent = [&](int p) {  // the certificate: p and the held rows it combines
+    conflict.push_back(p);
+    const double rmax = q ? s.gr.head(q).cwiseAbs().maxCoeff() : 0.0;
+    for (int j = 0; j < q; ++j)
+      if (std::fabs(s.gr[j]) > 1e-9 * rmax) conflict.push_back(s.gact[j]);
+  };
+  // the equalities, each held from the start (a row that depends on those before it and
+  // holds with them is left out; one that does not hold makes the rows infeasible)
+  for (int k = 0; k < n_eq; ++k) {
+    ++steps;
+    scaled_row(s, k, s.gn);
+    const double tol = 1e-9 * (1.0 + std::fabs(s.lall[k]));
+    const double res = s.gn.dot(y) - s.lall[k];  // A_k x - b_k (x = D y)
+    gi_directions(s, s.gn, q);
+    const double dd = s.gd.squaredNorm(), zz = q < nx ? s.gd.tail(nx - q).squaredNorm() : 0.0;
+    if (!(zz > 1e-14 * dd)) {
+      if (std::fabs(res) <= tol) continue;
+      dependent(k);
+      return kGIInfeasible;
+    }
+    const double t = -res / zz;
+    y.noalias() += t * s.gz;
+    for (int j = 0; j < q; ++j) s.gu[j] -= t * s.gr[j];
+    gi_add(s, q);
+    s.gact[q] = k;
+    s.gside[q] = 2;
+    s.gu[q] = t;
+    ++q;
+    s.side[k] = 2;
+  }
+  for (;;) {
+    if (over()) return kGIOutOfTime;
+    // the most violated row (by its distance in y) not held
+    s.X = s.D.cwiseProduct(y);
+    row_values(s, s.X);
+    int p = -1, sg = 0;
+    double worst = 0.0;
+    for (int k = n_eq; k < nr; ++k) {
+      if (s.side[k] != 0 || !(s.grn[k] > 0.0)) continue;
+      const double l = s.lall[k], u = s.uall[k], v = s.Cp[k];
+      double viol = 0.0;
+      int side = 0;
+      if (std::isfinite(l) && v < l - 1e-9 * (1.0 + std::fabs(l))) {
+        viol = l - v;
+        side = -1;
+      } else if (std::isfinite(u) && v > u + 1e-9 * (1.0 + std::fabs(u))) {
+        viol = v - u;
+        side = 1;
+      }
+      if (side != 0 && viol / s.grn[k] > worst) {
+        worst = viol / s.grn[k];
+        p = k;
+        sg = side;
+      }
+    }
+    if (p < 0) return kGISolved;
+    // n . y >= bnd with n pointing to the feasible side
+    scaled_row(s, p, s.gn);
+    double bnd = s.lall[p];
+    if (sg == 1) {
+      s.gn = -s.gn;
+      bnd = -s.uall[p];
+    }
+    double up = 0.0;
+    for (;;) {
+      if (++steps > max_steps) return kGIMaxIter;
+      if (over()) return kGIOutOfTime;
+      const double sp = s.gn.dot(y) - bnd;
+      gi_directions(s, s.gn, q);
+      double t1 = std::numeric_limits<double>::infinity();
+      int l = -1;
+      const double rmax = q ? s.gr.head(q).cwiseAbs().maxCoeff() : 0.0;
+      for (int j = 0; j < q; ++j) {
+        if (s.gside[j] == 2 || !(s.gr[j] > 1e-12 * rmax)) continue;
+        const double ratio = s.gu[j] / s.gr[j];
+        if (ratio < t1) {
+          t1 = ratio;
+          l = j;
+        }
+      }
+      const double dd = s.gd.squaredNorm(), zz = q < nx ? s.gd.tail(nx - q).squaredNorm() : 0.0;
+      const bool full = zz > 1e-14 * dd;
+      const double t2 = full ? -sp / zz : std::numeric_limits<double>::infinity();
+      if (!full && l < 0) {
+        dependent(p);
+        return kGIInfeasible;
+      }
+      const double t = std::min(t1, t2);
+      if (full) y.noalias() += t * s.gz;
+      for (int j = 0; j < q; ++j) s.gu[j] -= t * s.gr[j];
+      up += t;
+      if (full && t2 <= t1) {  // p holds: held from now
+        gi_add(s, q);
+        s.gact[q] = p;
+        s.gside[q] = sg;
+        s.gu[q] = up;
+        ++q;
+        s.side[p] = sg;
+        break;
+      }
+      s.side[s.gact[l]] = 0;  // a held row's multiplier reached 0: released
+      gi_drop(s, l, q);
+      --q;
+    }
   }
 }
 
 }  // namespace
 
-// gproj_qp/controllers/solvers.py: ProxQPSolver.solve (warm start, cold retry), each solve
-// run in as few calls as the budget allows, the budget checked between them; then the
-// polish (qp_problem.py: polish).
+// gproj_qp/controllers/solvers.py: the dual active-set solver; the previous solve's active
+// set first (exact, its KKT conditions checked), then the dual method within the budget.
 int BudgetedQP::solve(const Mat& H, const Vec& g, const Mat& A, const Vec& b, const Mat& C, const Vec& l,
                       const Vec& u, const SolverSettings& set, Clock::time_point t0, double budget) {
   Impl& s = *impl_;
@@ -318,6 +535,7 @@ int BudgetedQP::solve(const Mat& H, const Vec& g, const Mat& A, const Vec& b, co
   iterations = 0;
   polished = false;
   solved_by_active_set = false;
+  conflict.clear();
   s.A = &A;
   s.C = &C;
   if (n_eq_) {
@@ -330,11 +548,7 @@ int BudgetedQP::solve(const Mat& H, const Vec& g, const Mat& A, const Vec& b, co
   auto finish = [&]() {
     solve_time = seconds_since(ts);
     n_active = 0;
-    if (polished) {
-      row_val = s.Cp.tail(n_in_);  // the active-set step's last rows, at x
-    } else {
-      row_val.noalias() = C * x;
-    }
+    row_val = s.Cp.tail(n_in_);  // the last rows' values, at x
     const double tol = 1e-7;
     for (int k = 0; k < n_in_; ++k) {
       active[k] = 0;
@@ -342,163 +556,47 @@ int BudgetedQP::solve(const Mat& H, const Vec& g, const Mat& A, const Vec& b, co
       if (u[k] - row_val[k] <= tol * (1.0 + std::fabs(u[k]))) active[k] = active[k] == -1 ? 2 : 1;
       n_active += active[k] == 0 ? 0 : (active[k] == 2 ? 2 : 1);
     }
+    polished = true;
     return kQPSolved;
   };
   // the previous solve's active set, kept if it is still optimal (exactly: the KKT
-  // conditions are checked): consecutive cycles rarely change it, and then no solver runs
+  // conditions are checked): consecutive cycles rarely change it, and then no step of the
+  // dual method runs
   if (s.warm && set.warm_active_set) {
     std::vector<int> side = s.prev;
     int passes = 0;
     if (active_set(s, n_eq_, set.active_set_passes, side, passes, x)) {
       s.prev = side;
       iterations = passes;
-      polished = solved_by_active_set = true;
+      solved_by_active_set = true;
       return finish();
     }
   }
-  // the solver gets 3/4 of the budget; the rest tells an infeasible problem from a slow one
-  auto out_of_time = [&]() { return budget > 0.0 && seconds_since(t0) > 0.75 * budget; };
-  // the outer iterations of the next call: all that are left without a budget; with one, as
-  // many as the solver's share of it still fits at the measured time per outer iteration (80 %),
-  // at least min_outer in all, chunk_iter while that time is unknown. Each call into ProxQP
-  // restarts its inner tolerance schedule (calls of one iteration each made a warm solve of a
-  // whole-body QP take 91 outer iterations where one call takes 3 to 6).
-  auto batch = [&](int left, int outer) -> int {
-    if (budget <= 0.0) return left;
-    const int floor_ = std::max(set.min_outer - outer, 1);
-    if (outer_time <= 0.0) return std::min(left, std::max(set.chunk_iter, floor_));
-    const double fits = 0.8 * (0.75 * budget - seconds_since(t0)) / outer_time;
-    const int n = fits > (double)left ? left : (int)std::max(fits, 0.0);
-    return std::min(left, std::max(n, floor_));
-  };
-  auto run = [&](int max_outer) -> px::QPSolverOutput {
-    int outer = 0;
-    for (;;) {
-      s.qp->settings.max_iter = batch(max_outer - outer, outer);
-      const Clock::time_point c0 = Clock::now();
-      s.qp->solve();
-      const double dt = seconds_since(c0);
-      const int done = (int)s.qp->results.info.iter_ext;
-      iterations += (int)s.qp->results.info.iter;
-      outer += done;
-      if (done > 0) outer_time = std::max(dt / done, 0.9 * outer_time);
-      const px::QPSolverOutput st = s.qp->results.info.status;
-      if (st != px::QPSolverOutput::PROXQP_MAX_ITER_REACHED) return st;
-      if (outer >= max_outer) return st;
-      // the budget stops a solve only after its first min_outer iterations, so that a pause
-      // of the machine does not fail a solve that would converge in a few
-      if (outer >= set.min_outer && out_of_time()) return px::QPSolverOutput::PROXQP_NOT_RUN;  // marks the budget
-      if (done == 0) return st;  // no progress possible
+  const int cap = set.max_iter > 0 ? set.max_iter : 10 * (nx_ + n_eq_ + n_in_) + 50;
+  int steps = 0;
+  const int out = gi_solve(s, t0, budget, cap, steps, conflict);
+  iterations += steps;
+  if (out == kGISolved) {
+    x = s.X;  // D y at the last check (row values s.Cp at it)
+    if (!all_finite(x.data(), nx_)) {
+      s.warm = false;
+      solve_time = seconds_since(ts);
+      return kQPMaxIter;
     }
-  };
-  auto solved = [&]() {
-    x = s.qp->results.x;
-    sides_from_x(s, n_eq_, x, s.side);
-    int passes = 0;
-    polished = active_set(s, n_eq_, set.active_set_passes, s.side, passes, x);
-    s.warm = polished;
-    if (polished) s.prev = s.side;
+    s.prev = s.side;
+    s.warm = true;
     return finish();
-  };
-  // the equalities (none: ProxQP's nullopt)
-  proxsuite::optional<px::dense::MatRef<double>> Ao;
-  proxsuite::optional<px::dense::VecRef<double>> bo;
-  if (n_eq_) {
-    Ao.emplace(A);
-    bo.emplace(b);
-  }
-  px::QPSolverOutput st = px::QPSolverOutput::PROXQP_NOT_RUN;
-  const bool warm = s.qp != nullptr && s.qp_warm;
-  if (warm) {
-    s.qp->update(H, g, Ao, bo, C, l, u, false);
-    st = run(set.warm_max_iter);
-    if (st == px::QPSolverOutput::PROXQP_SOLVED) return solved();
-    if (iterations > 0 && out_of_time()) st = px::QPSolverOutput::PROXQP_NOT_RUN;
-  }
-  // a cold start (equilibration and a first factorization: a few hundred microseconds on a
-  // hard problem) only if most of the budget is left
-  const bool time_for_cold = !warm || budget <= 0.0 || seconds_since(t0) < 0.25 * budget;
-  if (!(warm && st == px::QPSolverOutput::PROXQP_NOT_RUN) && time_for_cold) {
-    s.qp = std::make_unique<px::dense::QP<double>>(nx_, n_eq_, n_in_);
-    px::Settings<double>& ps = s.qp->settings;
-    ps.eps_abs = set.eps;
-    ps.eps_rel = 0.0;
-    ps.eps_primal_inf = 1e-8;  // solvers.py INFEASIBILITY_EPS (ProxQP's 1e-4 declared feasible QPs infeasible)
-    ps.eps_dual_inf = 1e-8;
-    ps.verbose = false;
-    ps.max_iter_in = set.max_iter_in;
-    ps.initial_guess = px::InitialGuessStatus::WARM_START_WITH_PREVIOUS_RESULT;
-    s.qp->init(H, g, Ao, bo, C, l, u);
-    st = run(set.max_iter);
-  }
-  if (st == px::QPSolverOutput::PROXQP_SOLVED) {
-    s.qp_warm = true;
-    return solved();
   }
   s.warm = false;
   solve_time = seconds_since(ts);
-  s.qp.reset();  // a failed solve must not poison the next warm start
-  s.qp_warm = false;
-  if (!time_for_cold && st == px::QPSolverOutput::PROXQP_MAX_ITER_REACHED) st = px::QPSolverOutput::PROXQP_NOT_RUN;
-  switch (st) {
-    case px::QPSolverOutput::PROXQP_NOT_RUN:
+  switch (out) {
+    case kGIOutOfTime:
       return kQPOutOfTime;
-    case px::QPSolverOutput::PROXQP_PRIMAL_INFEASIBLE:
-      return kQPPrimalInfeasible;
-    case px::QPSolverOutput::PROXQP_DUAL_INFEASIBLE:
-      return kQPDualInfeasible;
+    case kGIInfeasible:
+      return kQPInfeasible;
     default:
       return kQPMaxIter;
   }
-}
-
-// gproj_qp/controllers/qp_problem.py: elastic_check.
-int elastic_check(const Mat& C, const Vec& l, const Vec& u, Clock::time_point t0, double budget,
-                  const std::function<std::string(int)>& label, std::string& rows) {
-  const int nx = (int)C.cols(), ni = (int)C.rows();
-  if (ni == 0) return 0;
-  Vec scale(ni);
-  for (int k = 0; k < ni; ++k) {
-    const double nr = C.row(k).norm();
-    scale[k] = nr > 0.0 ? nr : 1.0;
-  }
-  Mat He = Mat::Zero(nx + ni, nx + ni);
-  He.diagonal().head(nx).setConstant(1e-12);
-  He.diagonal().tail(ni).setOnes();
-  Mat Ce(ni, nx + ni);
-  Ce.leftCols(nx) = scale.cwiseInverse().asDiagonal() * C;
-  Ce.rightCols(ni).setIdentity();
-  const Vec ln = l.cwiseQuotient(scale), un = u.cwiseQuotient(scale);
-  px::dense::QP<double> qp(nx + ni, 0, ni);
-  qp.settings.eps_abs = 1e-8;
-  qp.settings.eps_rel = 0.0;
-  qp.settings.verbose = false;
-  qp.settings.max_iter_in = 20;
-  qp.settings.initial_guess = px::InitialGuessStatus::WARM_START_WITH_PREVIOUS_RESULT;
-  qp.init(He, Vec::Zero(nx + ni), proxsuite::nullopt, proxsuite::nullopt, Ce, ln, un);
-  int outer = 0;
-  for (;;) {
-    qp.settings.max_iter = 1;
-    qp.solve();
-    outer += (int)qp.results.info.iter_ext;
-    const px::QPSolverOutput st = qp.results.info.status;
-    if (st == px::QPSolverOutput::PROXQP_SOLVED) break;
-    if (st != px::QPSolverOutput::PROXQP_MAX_ITER_REACHED || outer >= 200 || qp.results.info.iter_ext == 0) return -1;
-    if (budget > 0.0 && seconds_since(t0) > budget) return -1;
-  }
-  bool any = false;
-  std::ostringstream os;
-  for (int k = 0; k < ni; ++k) {
-    const double sv = qp.results.x[nx + k];
-    const double bd =
-        std::max(std::isfinite(ln[k]) ? std::fabs(ln[k]) : 0.0, std::isfinite(un[k]) ? std::fabs(un[k]) : 0.0);
-    if (std::fabs(sv) > 1e-6 * (1.0 + bd)) {
-      os << (any ? ", " : "") << label(k) << " (off by " << fmt("%+.3g", sv * scale[k]) << ")";
-      any = true;
-    }
-  }
-  rows = os.str();
-  return any ? 1 : 0;
 }
 
 }  // namespace gproj

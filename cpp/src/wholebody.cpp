@@ -630,16 +630,11 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
     EndSolver& end = s.ends[lkey];
     if (!end.qp) {
       end.qp = std::make_unique<BudgetedQP>(nx_, 6, n_in_, s.hblocks);
-      // the time per outer iteration the other ends measured (the same QP's size): without
-      // it a first solve is cut into calls of min_outer iterations, each restarting
-      // ProxQP's inner tolerances (an abrupt switch's first cold solve ran out of its 5 ms)
-      for (const auto& kv : s.ends)
-        if (kv.second.qp) end.qp->outer_time = std::max(end.qp->outer_time, kv.second.qp->outer_time);
     }
     if (end.used < s.cycle - 1) end.qp->reset();  // its warm start is from another time
     end.used = s.cycle;
     BudgetedQP& qp = *end.qp;
-    const int out = qp.solve(s.H, s.g, s.A, s.b, s.C, s.l, s.u, s.solver, t0, o_.budget);
+    const int out = qp.solve(s.H, s.g, s.A, s.b, s.C, s.l, s.u, s.solver, s.t_start, o_.budget);
     ++solves;
     ++ends;
     iterations += qp.iterations;
@@ -648,14 +643,14 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
       std::string failure = "max iterations", reason;
       if (out == kQPOutOfTime) {
         failure = "budget exceeded";
-        reason = "out of the cycle's time budget after " + std::to_string(qp.iterations) +
-                 " iterations (not converged)";
-      } else if (out == kQPPrimalInfeasible || out == kQPDualInfeasible) {
+        reason = "out of the cycle's time budget after " + std::to_string(qp.iterations) + " steps (not converged)";
+      } else if (out == kQPInfeasible) {
         failure = "infeasible";
-        reason = out == kQPPrimalInfeasible ? "the problem is infeasible (PROXQP_PRIMAL_INFEASIBLE)"
-                                            : "the problem is infeasible (PROXQP_DUAL_INFEASIBLE)";
+        std::ostringstream os;
+        for (size_t k = 0; k < qp.conflict.size(); ++k) os << (k ? ", " : "") << row_label(qp.conflict[k], load);
+        reason = "the constraints cannot all hold: " + os.str();
       } else {
-        reason = "no convergence within " + std::to_string(qp.iterations) + " iterations";
+        reason = "no convergence within " + std::to_string(qp.iterations) + " steps";
       }
       std::string msg = "the whole-body QP failed: " + reason;
       if (!switching.empty()) {
@@ -690,6 +685,34 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   stage_times[4] = solve_time;
   stage_times[3] = std::max(0.0, seconds_since(t0) - stage_times[2] - solve_time);
   return kSolved;
+}
+
+// Row k of the QP of an end ([A; C]: the base's six rows, torque limits, joint bounds, the
+// contacts' force rows), as wholebody.py's labels name it (contacts by their index)
+std::string WholeBody::row_label(int k, const std::vector<double>& load) const {
+  const Impl& s = *impl_;
+  const Model& mo = *s.model;
+  if (k < 6) return "base[" + std::to_string(k) + "]";
+  int r = k - 6;
+  const int n = na_;
+  if (o_.torque_limits) {
+    if (r < n) return "tau[" + mo.names[(size_t)r + 2] + "]";
+    r -= n;
+  }
+  if (o_.bounds) {
+    if (r < n) return "ddq[" + mo.names[(size_t)r + 2] + "]";
+    r -= n;
+  }
+  for (int c = 0; c < nc_; ++c) {
+    const int rows = 5 * s.cnp[c] + 1;
+    if (r < rows) {
+      if (r == rows - 1) return "load[contact " + std::to_string(c) + "] (" + fmt("%.2g", load[c]) + ")";
+      static const char* edge[] = {"fz", "+x", "-x", "+y", "-y"};
+      return "force[contact " + std::to_string(c) + "][" + std::to_string(r / 5) + "]" + edge[r % 5];
+    }
+    r -= rows;
+  }
+  return "row" + std::to_string(k);
 }
 
 }  // namespace gproj

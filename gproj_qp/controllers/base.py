@@ -499,6 +499,7 @@ class Controller(ABC):
         self._last_compiled = False
         self.compiled_cycle_reason = "not set up by this backend"
         self._solver_budget: float | None = None
+        self._t_start = 0.0  # when the current cycle started (perf_counter): its budget runs from it
 
     @property
     def solver_budget(self) -> float | None:
@@ -595,8 +596,8 @@ class Controller(ABC):
         from .. import core
         from . import compiled
 
-        reason = why_not
-        if reason is None and mode is None:
+        reason = None
+        if mode is None:
             reason = "this backend has no compiled cycle"
         if reason is None and self._cycle_request is False:
             reason = "disabled (compiled_cycle=False)"
@@ -604,6 +605,8 @@ class Controller(ABC):
             reason = "kernels='numpy': the reference implementation runs"
         if reason is None and not core.available():
             reason = core.status()
+        if reason is None:
+            reason = why_not
         if reason is None:
             reason = compiled.unsupported_reason(self.robot, self.stack)
         self.compiled_cycle_reason = reason or "in use"
@@ -672,18 +675,8 @@ class Controller(ABC):
             o.bound_tau_v = jb.time_constant
 
     def _core_solver_options(self, o: Any) -> None:
-        """The cycle's budget and the ProxQP solver's settings in the core's options."""
-        from .solvers import ProxQPSolver
-
+        """The cycle's budget in the core's options."""
         o.budget = -1.0 if self.solver_budget is None else self.solver_budget
-        sv = self.solver
-        if type(sv) is ProxQPSolver:
-            o.eps = sv.eps
-            o.max_iter = sv.max_iter
-            o.warm_max_iter = sv.warm_max_iter
-            o.max_iter_in = sv.max_iter_in
-            o.chunk_iter = sv.chunk_iter
-            o.min_outer = sv.min_outer
 
     def _result_maker(self, mod: Any, lay: Any) -> Any:
         """The core's ``ResultMaker`` for this backend's results (the attributes its
@@ -724,7 +717,7 @@ class Controller(ABC):
         :class:`~gproj_qp.errors.InputError`; a non-finite state, a failed solve or any
         numerical fault returns the safe torque, flagged (``fallback=True``) with its reason.
         """
-        t_start = _clock()
+        t_start = self._t_start = _clock()  # the cycle's budget runs from here
         if type(t) is not float:
             t = _as_time(t)
         if not _isfinite(t):

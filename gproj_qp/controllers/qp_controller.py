@@ -111,12 +111,16 @@ from .qp_problem import (
     conflicting_set,
     elastic_check,
 )
-from .solvers import ProxQPSolver, QPSolver, make_solver
+from .solvers import DualActiveSetSolver, QPSolver, default_solver, make_solver
 
 _SOLVER_FAILED = -4  # the core's code for a failed solve (gproj_qp._core.SOLVER_FAILED)
 
-#: Wall-clock budget of one cycle's QP solve [s]: half of the LWR's 1 ms control period.
+#: Wall-clock budget of one compiled cycle [s], from its start to its torque: half of the
+#: LWR's 1 ms control period.
 DEFAULT_SOLVER_BUDGET = 5e-4
+#: The default budget of a cycle on the Python path [s] (the reference implementation,
+#: 0.2-0.5 ms a cycle on the LWR before its solve: not a 1 kHz controller).
+REFERENCE_SOLVER_BUDGET = 5e-3
 #: The lexicographic cascade's default budget [s]: it runs in the Python path, one QP per
 #: strict level, two cascades in a transition (p99 ~3.5 ms on binding states of the LWR,
 #: gproj-qp bench; over 5 ms in 5 % of the cycles of a fast transition): a stall guard, not
@@ -129,6 +133,7 @@ __all__ = [
     "FORMULATIONS",
     "LEXICOGRAPHIC_SOLVER_BUDGET",
     "PRIORITY_MODES",
+    "REFERENCE_SOLVER_BUDGET",
     "LinearConstraint",
     "QPController",
 ]
@@ -233,14 +238,16 @@ class QPController(Controller):
             checks ``solver_budget`` after each level: out of it, the cycle fails (the safe
             torque, flagged; counted in ``cascades_stopped``); a level's solve itself
             (quadprog, a finite active-set method) is not interrupted.
-        solver_budget: wall-clock budget of the QP solve of one cycle [s] (default 0.5 ms,
-            half of the LWR's control period; 20 ms in the lexicographic mode, a stall guard
-            for its Python cascade; ``None``: none). A solve that has not
-            converged when it runs out stops: the cycle sends the safe torque, flagged
-            (status ``"qp failed (budget exceeded)"``), and says why. The solver gets three
-            quarters of it; the rest tells an infeasible problem from a slow one when it
-            fails (status ``"qp failed (infeasible)"``, with the rows that conflict). The
-            rest of the cycle (model, tasks, projectors, assembly) takes a fixed time.
+        solver_budget: wall-clock budget of one cycle [s], from the start of
+            :meth:`compute` to its torque (default 0.5 ms, half of the LWR's control period,
+            where the compiled cycle runs; 5 ms on the Python path, the reference
+            implementation; 20 ms in the lexicographic mode, a stall guard for its Python
+            cascade; ``None``: none). The solver reads the clock at every step: a solve that
+            has not converged when it runs out stops, and the cycle sends the safe torque,
+            flagged (status ``"qp failed (budget exceeded)"``), and says why. An infeasible
+            problem is certified at once (``"qp failed (infeasible)"``, with the rows that
+            conflict); joint bounds and user constraints that no torque within the limits can
+            meet are relaxed instead (``"limited"``).
 
     Other options of every backend (``torque_limit_scale``, ``singular_band``,
     ``compiled_cycle``, ...) are those of
@@ -255,7 +262,7 @@ class QPController(Controller):
         stack: Any,
         *,
         formulation: str = "wrench",
-        solver: str | QPSolver = "proxqp",
+        solver: str | QPSolver | None = None,
         torque_limits: bool = True,
         position_limits: bool = True,
         velocity_limits: bool = True,
@@ -315,10 +322,13 @@ class QPController(Controller):
             solver
             if isinstance(solver, QPSolver)
             else make_solver(
-                solver, eps=as_float(solver_eps, "solver_eps", low=0.0, low_open=True), max_iter=int(solver_max_iter)
+                default_solver() if solver is None else solver,
+                eps=as_float(solver_eps, "solver_eps", low=0.0, low_open=True),
+                max_iter=int(solver_max_iter),
             )
         )
-        if solver_budget is _DEFAULT_BUDGET:
+        default_budget = solver_budget is _DEFAULT_BUDGET
+        if default_budget:
             lexicographic = priority_mode == "lexicographic"
             solver_budget = LEXICOGRAPHIC_SOLVER_BUDGET if lexicographic else DEFAULT_SOLVER_BUDGET
         self.solver_budget = solver_budget
@@ -398,24 +408,33 @@ class QPController(Controller):
         self._factors_key: bytes | None = None
         self._factors = np.ones(len(stack))
         self._problems: dict[tuple[int, bool], QPProblem] = {}
-        slack_names = tuple(f"slack[{j}]" for j in self.joint_names)
-        self._wrench_vars = tuple(f"w_{t.name}[{k}]" for t in stack.tasks for k in range(t.dim)) + slack_names
-        self._dynamics_vars = tuple(f"ddq_{t.name}[{j}]" for t in stack.tasks for j in self.joint_names) + slack_names
+        #: the user constraints' rows: each has a slack, like the joint bounds (after theirs)
+        self._nu = sum(c.E.shape[0] for c in self.constraints)
+        self._slack_names = tuple(f"slack[{j}]" for j in self.joint_names)
+        self._user_slack_names = tuple(f"slack[{c.name}][{k}]" for c in self.constraints for k in range(c.E.shape[0]))
+        self._wrench_vars = tuple(f"w_{t.name}[{k}]" for t in stack.tasks for k in range(t.dim))
+        self._dynamics_vars = tuple(f"ddq_{t.name}[{j}]" for t in stack.tasks for j in self.joint_names)
         why_not = None
         if self.priority_mode == "lexicographic":
             why_not = "priority_mode='lexicographic' runs in the Python path"
-        elif self.constraints:
-            why_not = "user constraints run in the Python path"
         elif self.formulation == "wrench" and self.wrench_metric != "acceleration":
             why_not = f"wrench_metric={self.wrench_metric!r} runs in the Python path"
         elif self.formulation == "dynamics" and self.task_damping != 0.0:
             why_not = "task_damping != 0 runs in the Python path"
-        elif type(self.solver) is not ProxQPSolver:  # a subclass may solve differently
-            why_not = f"the solver {self.solver.name!r} runs in the Python path (the compiled cycle solves with ProxQP)"
+        elif type(self.solver) is not DualActiveSetSolver:  # a subclass may solve differently
+            why_not = (
+                f"the solver {self.solver.name!r} runs in the Python path (the compiled cycle solves with its "
+                "dual active-set solver, 'gi')"
+            )
         self._setup_compiled_cycle(1 if self.formulation == "wrench" else 2, why_not)
+        if default_budget and self._cycle is None and self.priority_mode == "weighted":
+            self.solver_budget = REFERENCE_SOLVER_BUDGET
         self._prime()  # the first cycle must not pay for the first cold solve and first-use costs
 
     def _core_options(self, mode: int) -> Any:
+        from .. import core
+
+        mod = core.require()
         o = super()._core_options(mode)
         self._core_limit_options(o)
         o.damping = np.array(self.damping, dtype=float)
@@ -426,6 +445,13 @@ class QPController(Controller):
         o.singularity_band = self.singularity_band
         o.wrench_regularisation = self.wrench_regularisation
         o.slack_weight = self.slack_weight
+        cons = []
+        for c in self.constraints:
+            uc = mod.UserConstraint()
+            uc.name, uc.on = c.name, 1 if c.on == "tau" else 0
+            uc.E, uc.lower, uc.upper = np.array(c.E, dtype=float), np.array(c.lower), np.array(c.upper)
+            cons.append(uc)
+        o.constraints = cons
         o.skip_solve_when_feasible = self.skip_solve_when_feasible
         o.warm_active_set = self.warm_active_set
         self._core_solver_options(o)
@@ -453,12 +479,15 @@ class QPController(Controller):
             return res
         if code < 0:
             return None  # a non-finite state or torque, M~ not PD: the Python path reports it
-        res = ControlResult._compiled(out, cyc.layout, "unconstrained" if code == 0 else "ok", self._rows)
+        res = ControlResult._compiled(out, cyc.layout, "unconstrained" if code == 0 else c.status, self._rows)
         res._dev_src = self._dev_unconstrained if code == 0 else self._dev_compiled
-        if code == 1:
+        if code >= 1:  # solved (2: limited, joint bounds relaxed: the message says which)
             self.solves += 1
             res._info = True  # solve time, iterations, active count: read from the buffer when asked
             res._label_fn = self._core_labels
+            if code == 2:
+                res.message = c.message
+                res.gravity_exceeds = self.gravity_exceeds(c.gravity)
         return res
 
     def _result_spec(self) -> tuple[Any, ...]:
@@ -470,8 +499,9 @@ class QPController(Controller):
         return ("unconstrained", "ok", self._dev_unconstrained, self._dev_compiled, self._core_labels)
 
     def explain_infeasible(self, q: Any, dq: Any, t: float) -> str:
-        """Why the QP at state ``(q, dq)`` and time ``t`` [s] has no solution: the smallest set
-        of its constraints that cannot hold together (:func:`~gproj_qp.controllers.qp_problem.conflicting_set`),
+        """Why the QP at state ``(q, dq)`` and time ``t`` [s] has no solution, or why its cycle
+        is ``"limited"`` (its rows held without their slacks have none): the smallest set of
+        its constraints that cannot hold together (:func:`~gproj_qp.controllers.qp_problem.conflicting_set`),
         in a sentence naming each constraint, its bound and what can be changed; '' if the
         constraints can hold there. A diagnosis, outside the control loop: it rebuilds the
         cycle's problem in the Python path (tens of milliseconds) and leaves the controller's
@@ -618,8 +648,9 @@ class QPController(Controller):
     def _fill_rows(
         self, C: np.ndarray, lo: np.ndarray, hi: np.ndarray, nvar: int, ns: int, bounds, tau_map, ddq_map
     ) -> None:
-        """Constraint rows in the variables x (``nvar`` command variables, ``ns`` slacks):
-        ``tau = tau_map[0] + tau_map[1] x``, ``ddq = ddq_map[0] + ddq_map[1] x``."""
+        """Constraint rows in the variables x (``nvar`` command variables, ``ns`` joint-bound
+        slacks, then one slack per user constraint row): ``tau = tau_map[0] + tau_map[1] x``,
+        ``ddq = ddq_map[0] + ddq_map[1] x``."""
         n = self.nv
         r = 0
         C.fill(0.0)
@@ -634,10 +665,13 @@ class QPController(Controller):
             np.subtract(bounds[0], ddq_map[0], out=lo[r : r + n])
             np.subtract(bounds[1], ddq_map[0], out=hi[r : r + n])
             r += n
+        su = nvar + ns  # the user rows' slacks, after the joint bounds'
         for c in self.constraints:
             c0, V = ddq_map if c.on == "ddq" else tau_map
             k = c.E.shape[0]
             C[r : r + k, :nvar] = c.E @ V
+            C[r : r + k, su : su + k] = np.eye(k)
+            su += k
             base = c.E @ c0
             lo[r : r + k] = c.lower - base
             hi[r : r + k] = c.upper - base
@@ -680,7 +714,8 @@ class QPController(Controller):
         self.last_problem = problem
         self.solves += 1
         now = time.perf_counter()
-        start = now if start is None else start
+        if start is None:  # the cycle's budget runs from its start
+            start = self._t_start if 0.0 < self._t_start <= now else now
         solver = self.solver if solver is None else solver
         # the previous cycle's active set, kept if it is still optimal (exactly: the KKT
         # conditions are checked): consecutive cycles rarely change it, and then no solver runs
@@ -696,11 +731,14 @@ class QPController(Controller):
                 sol = QPSolution(x, True, "solved (active set)", time.perf_counter() - now, passes)
                 sol.extras["active_set"] = True
                 return x, sol
-        # the solver gets 3/4 of the budget; the rest is kept to tell an infeasible problem
-        # from a slow one if it fails
+        # a solver that certifies infeasibility gets the whole budget; another gets 3/4 of it,
+        # the rest kept to tell an infeasible problem from a slow one if it fails
         budget = self.solver_budget
         deadline = None if budget is None else start + budget
-        sol = solver.solve(problem, x0, deadline=None if budget is None else start + 0.75 * budget)
+        share = 1.0 if getattr(solver, "certifies_infeasibility", False) else 0.75
+        sol = solver.solve(problem, x0, deadline=None if budget is None else start + share * budget)
+        if sol.failure == "budget exceeded" and budget is not None:
+            sol.reason = f"out of the cycle's time budget ({budget * 1e6:.3g} us) after {sol.iterations} steps"
         time_for_check = budget is None or time.perf_counter() < start + 0.5 * budget
         if sol.x is None and sol.failure != "infeasible" and time_for_check:
             infeasible, violation = elastic_check(problem, deadline=deadline)
@@ -789,7 +827,7 @@ class QPController(Controller):
             H[: io.size, : io.size] = Ho
             H[io.size : io.size + r, io.size : io.size + r] = eps * np.eye(r)
             if ns:
-                H[io.size + r :, io.size + r :] = self._eye * (self.slack_weight * hmax)
+                H[io.size + r :, io.size + r :] = np.eye(ns) * (self.slack_weight * hmax)
             gsub = np.zeros(nsub)
             gsub[: io.size] = p.g[io]
             Csub = np.hstack([Co, U, p.C[:, slack]])
@@ -871,6 +909,82 @@ class QPController(Controller):
             message=message,
             task_commands=commands,
         )
+
+    def _var_labels(self, command_vars: tuple[str, ...], with_bounds: bool) -> tuple[str, ...]:
+        return command_vars + (self._slack_names if with_bounds else ()) + self._user_slack_names
+
+    def _solve_rows(
+        self, p: QPProblem, x0: np.ndarray, nvar: int
+    ) -> tuple[np.ndarray | None, Any, tuple[str, ...] | None]:
+        """Solve ``p`` (``nvar`` command variables, then the slacks of the joint bounds and
+        the user rows) with every row held exactly, the slacks' columns left out: the usual
+        case. Only when those rows cannot all hold (certified infeasible, or no solution from
+        a solver that does not certify) the slacks take the least they must. ``(x, solution,
+        conflict)``: conflict None when held exactly, else the rows the certificate named."""
+        if p.nx == nvar:
+            x, sol = self._solve(p, x0)
+            return x, sol, None
+        hard = QPProblem(
+            np.ascontiguousarray(p.H[:nvar, :nvar]), p.g[:nvar], np.ascontiguousarray(p.C[:, :nvar]), p.l, p.u,
+            row_labels=p.row_labels, var_labels=p.var_labels[:nvar],
+        )  # fmt: skip
+        x, sol = self._solve(hard, x0[:nvar], key="hard")
+        self.last_problem = p  # the cycle's QP (the hard one is its restriction)
+        if x is not None:
+            full = np.zeros(p.nx)
+            full[:nvar] = x
+            return full, sol, None
+        certifies = getattr(self.solver, "certifies_infeasibility", False)
+        if sol.failure == "infeasible" or (not certifies and sol.failure == "max iterations"):
+            labels = p.row_labels or tuple(f"row{k}" for k in range(p.n_in))
+            conflict = tuple(labels[k] for k in sol.extras.get("conflict", ()))
+            self._infeasible_problem = hard  # its rows cannot all hold: explain_infeasible names them
+            x, sol = self._solve(p, x0, key="soft")
+            self._infeasible_problem = hard
+            if x is not None:
+                return x, sol, conflict
+        return None, sol, None
+
+    def _solved_status(
+        self, x: np.ndarray, nvar: int, ns: int, bounds: Any, g: np.ndarray, p: QPProblem, conflict: Any
+    ) -> tuple[str, str]:
+        """A solved QP's status and message: ``"ok"``, or ``"limited"`` when the rows could
+        not all hold (``conflict``: the rows its certificate named; None when they held): every
+        hard limit (the torques) held, and the joint bounds and user constraints that no torque
+        within the limits could meet were relaxed as little as the slacks' weights allow (the
+        message names each, and gravity ``g`` [N m] beyond a torque limit if it is). Gravity
+        beyond a torque limit alone also makes a cycle ``"limited"``."""
+        why = self.gravity_diagnosis(g)
+        if conflict is None:
+            if not why:
+                return "ok", ""
+            return "limited", why + "; the closest feasible torque was sent"
+        parts = []
+        if ns and bounds is not None:
+            sj = x[nvar : nvar + ns]
+            b = np.where(sj > 0.0, bounds[0], bounds[1])
+            for j in np.flatnonzero(np.abs(sj) > 1e-9 * (1.0 + np.abs(b))):
+                parts.append(
+                    f"ddq[{self.joint_names[j]}] {'>=' if sj[j] > 0 else '<='} {b[j]:.4g} rad/s^2 missed by "
+                    f"{abs(sj[j]):.3g}"
+                )
+        k0 = nvar + ns
+        for c in self.constraints:
+            k = c.E.shape[0]
+            su = x[k0 : k0 + k]
+            b = np.where(su > 0.0, c.lower, c.upper)
+            unit = "rad/s^2" if c.on == "ddq" else "N m"
+            for i in np.flatnonzero(np.abs(su) > 1e-9 * (1.0 + np.abs(b))):
+                parts.append(
+                    f"{c.name}[{i}] {'>=' if su[i] > 0 else '<='} {b[i]:.4g} {unit} missed by {abs(su[i]):.3g}"
+                )
+            k0 += k
+        message = (
+            f"the joint bounds and constraints cannot all hold with the torque available ({', '.join(conflict)}): "
+            + (", ".join(parts) if parts else "each missed by less than 1e-9")
+            + "; the closest feasible torque was sent"
+        )
+        return "limited", message + (f"; {why}" if why else "")
 
     def gravity_exceeds(self, g: np.ndarray) -> tuple[tuple[str, float, float], ...]:
         """``(joint, |g_j| [N m], limit [N m])`` for every joint whose gravity torque ``g``
@@ -989,29 +1103,37 @@ class QPController(Controller):
         a_free = ddq0 - K @ w_star
         factors = self.priority_factors(inputs.alpha)
         ns = self.nv if bounds is not None else 0
-        nx = m + ns
-        p = self._problem(nx, ns, bounds is not None, self._wrench_vars[:nx])
+        nsl = ns + self._nu  # every slack: the joint bounds', the user rows'
+        nx = m + nsl
+        p = self._problem(nx, nsl, bounds is not None, self._var_labels(self._wrench_vars, bounds is not None))
         H = p.H
         H.fill(0.0)
         for i, task in enumerate(tasks):
             r = rows[i]
             H[r, r] = factors[i] * self._wrench_metric(task, G[:, r], K[:, r], terms[i].jacobian, Minv)
-        if ns:
+        if nsl:
             wmax = float(np.max(np.diagonal(H)[:m]))
-            H[m:, m:] = self._eye * (self.slack_weight * wmax)
+            H[m:, m:] = np.eye(nsl) * (self.slack_weight * wmax)
         p.g[:m] = -(H[:m, :m] @ w_star)
         p.g[m:] = 0.0
         self._fill_rows(p.C, p.l, p.u, m, ns, bounds, (g, G), (a_free, K))
         x0 = np.zeros(nx)
         x0[:m] = w_star
-        x, solution = self._solve(p, x0) if levels is None else self._cascade(p, x0, rows, ns, levels, key, start)
+        conflict = None
+        if levels is None:
+            x, solution, conflict = self._solve_rows(p, x0, m)
+        else:
+            x, solution = self._cascade(p, x0, rows, nsl, levels, key, start)
         if x is None:
             return self._fail(solution, commands, inputs)
         w = x[:m]
         tau = self._finish_tau(g + G @ w)
+        status, message = self._solved_status(x, m, ns, bounds, st.gravity, p, conflict)
         res = ControlResult(
             tau,
-            status="ok",
+            status=status,
+            message=message,
+            gravity_exceeds=self.gravity_exceeds(st.gravity) if status == "limited" else (),
             solve_time=solution.solve_time,
             iterations=solution.iterations,
             active=p.active_rows(x),
@@ -1119,8 +1241,9 @@ class QPController(Controller):
             return res
         ny = nt * n
         ns = n if bounds is not None else 0
-        nx = ny + ns
-        p = self._problem(nx, ns, bounds is not None, self._dynamics_vars[:nx])
+        nsl = ns + self._nu
+        nx = ny + nsl
+        p = self._problem(nx, nsl, bounds is not None, self._var_labels(self._dynamics_vars, bounds is not None))
         H, gvec = p.H, p.g
         H.fill(0.0)
         gvec.fill(0.0)
@@ -1128,24 +1251,28 @@ class QPController(Controller):
             sl = slice(i * n, (i + 1) * n)
             H[sl, sl] = Hi
             gvec[sl] = fi
-        if ns:
+        if nsl:
             hmax = float(np.max(np.diagonal(H)[:ny]))
-            H[ny:, ny:] = self._eye * (self.slack_weight * hmax)
+            H[ny:, ny:] = np.eye(nsl) * (self.slack_weight * hmax)
         self._fill_rows(p.C, p.l, p.u, ny, ns, bounds, (bias, Mt @ S), (self._zero_n, S))
         x0 = np.zeros(nx)
         x0[:ny] = y0
+        conflict = None
         if levels is None:
-            x, solution = self._solve(p, x0)
+            x, solution, conflict = self._solve_rows(p, x0, ny)
         else:
             blocks = [slice(i * n, (i + 1) * n) for i in range(nt)]
-            x, solution = self._cascade(p, x0, blocks, ns, levels, key, start)
+            x, solution = self._cascade(p, x0, blocks, nsl, levels, key, start)
         if x is None:
             return self._fail(solution, commands, inputs)
         ddq = S @ x[:ny]
         tau = self._finish_tau(Mt @ ddq + bias)
+        status, message = self._solved_status(x, ny, ns, bounds, st.gravity, p, conflict)
         res = ControlResult(
             tau,
-            status="ok",
+            status=status,
+            message=message,
+            gravity_exceeds=self.gravity_exceeds(st.gravity) if status == "limited" else (),
             solve_time=solution.solve_time,
             iterations=solution.iterations,
             active=p.active_rows(x),

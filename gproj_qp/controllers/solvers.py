@@ -1,9 +1,15 @@
-"""QP solvers behind one interface: ProxQP (default), any qpsolvers backend, casadi conic.
+"""QP solvers behind one interface: the core's dual active-set solver (default), ProxQP,
+any qpsolvers backend, casadi conic.
 
 Names:
 
+* ``"gi"`` -- the compiled core's dual active-set solver (Goldfarb-Idnani), the one every
+  compiled cycle solves with: exact (the optimum of its active set), a certificate of
+  infeasibility naming the rows that conflict, and the clock read at every step, so a
+  solve stops within one step (microseconds) of its deadline. The default where the core
+  is installed; without it, ``"quadprog"`` (the same method, no deadline inside a solve);
 * ``"proxqp"`` -- proxsuite's dense ProxQP, the QP object kept across cycles and warm
-  started from the previous solution (the default);
+  started from the previous solution;
 * any name in ``qpsolvers.available_solvers`` (``"daqp"``, ``"quadprog"``, ``"osqp"``...),
   optionally written ``"qpsolvers:<name>"``;
 * ``"casadi:<plugin>"`` -- casadi's ``conic`` interface (``casadi:qpoases``,
@@ -12,7 +18,8 @@ Names:
 Tolerances are always set explicitly (ProxQP's default ``eps_abs`` is 1e-3).
 
 Every solver has a hard iteration cap and honours a wall-clock ``deadline``
-(``time.perf_counter()`` value) passed by the controller: ProxQP runs its iterations in
+(``time.perf_counter()`` value) passed by the controller: ``"gi"`` reads the clock at every
+step; ProxQP runs its iterations in
 batches and stops between two of them once the deadline has passed (a warm solve converges
 within the first batch); the qpsolvers backends get a time limit where their solver has
 one, and a result that arrives after the deadline is reported as such. A solve that
@@ -32,7 +39,16 @@ import numpy as np
 from ..errors import SolverNotFoundError
 from .qp_problem import QPProblem, QPSolution
 
-__all__ = ["CasadiSolver", "ProxQPSolver", "QPSolver", "QpsolversSolver", "available_solvers", "make_solver"]
+__all__ = [
+    "CasadiSolver",
+    "DualActiveSetSolver",
+    "ProxQPSolver",
+    "QPSolver",
+    "QpsolversSolver",
+    "available_solvers",
+    "default_solver",
+    "make_solver",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -57,11 +73,21 @@ def _casadi_plugins() -> list[str]:
     return out
 
 
+def default_solver() -> str:
+    """The solver a controller uses unless told: ``"gi"`` where the compiled core is
+    installed, else ``"quadprog"``."""
+    from .. import core
+
+    return "gi" if core.available() else "quadprog"
+
+
 def available_solvers() -> list[str]:
     """Every solver name that :func:`make_solver` accepts on this machine."""
     import qpsolvers
 
-    names = ["proxqp"]
+    from .. import core
+
+    names = (["gi"] if core.available() else []) + ["proxqp"]
     names += [s for s in qpsolvers.available_solvers if s != "proxqp"]
     names += ["qpsolvers:proxqp"] if "proxqp" in qpsolvers.available_solvers else []
     names += [f"casadi:{p}" for p in _casadi_plugins()]
@@ -79,6 +105,14 @@ def make_solver(name: str, *, eps: float = DEFAULT_EPS, max_iter: int = 200) -> 
 def _make_solver(name: str, *, eps: float, max_iter: int) -> QPSolver:
     if not isinstance(name, str):
         raise SolverNotFoundError(repr(name), available_solvers())
+    if name == "gi":
+        from .. import core
+
+        if not core.available():
+            from ..errors import InputError
+
+            raise InputError(f"the solver 'gi' is the compiled core's, which cannot run here: {core.status()}")
+        return DualActiveSetSolver()
     if name == "proxqp":
         return ProxQPSolver(eps=eps, max_iter=max_iter, warm_max_iter=max(1, max_iter // 4))
     if name.startswith("casadi:"):
@@ -106,6 +140,94 @@ class QPSolver(ABC):
 
     def reset(self) -> None:  # noqa: B027 - stateless solvers need not override it
         """Forget warm-start data."""
+
+
+def _diagonal_blocks(H: np.ndarray) -> list[tuple[int, int]]:
+    """The diagonal blocks (start, size) of H's pattern: the finest split with no entry
+    coupling two blocks."""
+    nx = H.shape[0]
+    nz = H != 0.0
+    # last[i]: the largest column with an entry in rows 0..i (the block of row i ends at or
+    # after it); a block ends at i where no row up to i reaches past i
+    reach = np.maximum.accumulate(np.where(nz.any(axis=1), nx - 1 - np.argmax(nz[:, ::-1], axis=1), 0))
+    ends = np.flatnonzero(reach <= np.arange(nx))
+    out, start = [], 0
+    for e in ends:
+        out.append((start, int(e) + 1 - start))
+        start = int(e) + 1
+    return out
+
+
+class DualActiveSetSolver(QPSolver):
+    """The compiled core's dual active-set solver (``gproj_qp._core.DenseQP``, the solver of
+    every compiled cycle): Goldfarb and Idnani's method on H's diagonal blocks, from the
+    unconstrained optimum. Each step is O(nx^2) and reads the clock: a solve stops within a
+    step of its deadline. An infeasible problem is certified, with the rows that conflict
+    (``failure="infeasible"``). No warm start here: the controllers try the previous
+    cycle's active set before calling a solver.
+
+    Args:
+        max_iter: cap on the method's steps (0: ``10 (nx + rows) + 50``); a safeguard, the
+            method ends in finitely many.
+    """
+
+    name = "gi"
+    #: infeasibility is certified, never guessed: the controllers need no elastic check
+    certifies_infeasibility = True
+
+    def __init__(self, *, max_iter: int = 0) -> None:
+        from .. import core
+
+        self._mod = core.require()
+        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
+            from ..errors import InputError
+
+            raise InputError(f"DualActiveSetSolver: max_iter must be an integer >= 0, got {max_iter!r}")
+        self.max_iter = int(max_iter)
+        self._qps: dict[tuple, Any] = {}
+
+    def reset(self) -> None:
+        self._qps.clear()
+
+    def solve(self, problem: QPProblem, x0: np.ndarray | None = None, *, deadline: float | None = None) -> QPSolution:
+        t0 = time.perf_counter()
+        blocks = _diagonal_blocks(problem.H)
+        key = (problem.nx, problem.n_eq, problem.n_in, tuple(blocks))
+        qp = self._qps.get(key)
+        if qp is None:
+            if len(self._qps) > 16:
+                self._qps.clear()
+            qp = self._qps[key] = self._mod.DenseQP(problem.nx, problem.n_eq, problem.n_in, blocks)
+        A = problem.A if problem.A is not None else np.zeros((0, problem.nx))
+        b = problem.b if problem.b is not None else np.zeros(0)
+        budget = -1.0 if deadline is None else max(deadline - time.perf_counter(), 1e-9)
+        c = np.ascontiguousarray
+        code = qp.solve(
+            c(problem.H), c(problem.g), c(A), c(b), c(problem.C), c(problem.l), c(problem.u), budget, self.max_iter
+        )
+        names = {0: "solved", 1: "out of time", 2: "step cap", 3: "infeasible"}
+        found = code == 0
+        sol = QPSolution(qp.x if found else None, found, names[code], time.perf_counter() - t0, qp.iterations)
+        if not found:
+            if code == 1:
+                sol.failure = "budget exceeded"
+                sol.reason = f"out of the cycle's time budget after {qp.iterations} steps (not converged)"
+            elif code == 3:
+                labels = problem.row_labels or ()
+                ne = problem.n_eq
+
+                def label(k: int) -> str:
+                    if k < ne:
+                        return f"equality {k}"
+                    return labels[k - ne] if k - ne < len(labels) else f"row{k - ne}"
+
+                sol.failure = "infeasible"
+                sol.reason = "the constraints cannot all hold: " + ", ".join(label(k) for k in qp.conflict)
+                sol.extras["conflict"] = tuple(qp.conflict)
+            else:
+                sol.failure = "max iterations"
+                sol.reason = f"no convergence within {qp.iterations} steps"
+        return sol
 
 
 #: ProxQP's tolerance on its primal and dual infeasibility certificates (its default: 1e-4)

@@ -82,8 +82,9 @@ from ..projector import StackProjector, hierarchy_rank
 from ..validation import as_float, as_vector
 from .base import Controller, ControlResult, CycleInputs
 from .joint_limits import JointLimitBounds
+from .qp_controller import _DEFAULT_BUDGET, DEFAULT_SOLVER_BUDGET, REFERENCE_SOLVER_BUDGET
 from .qp_problem import QPProblem, active_labels_of, polish
-from .solvers import ProxQPSolver, QPSolver, make_solver
+from .solvers import DualActiveSetSolver, ProxQPSolver, QPSolver, default_solver, make_solver
 
 _SOLVER_FAILED = -4  # gproj_qp._core.SOLVER_FAILED
 
@@ -139,7 +140,8 @@ class WholeBodyController(Controller):
             higher tasks through the robot's inertia (measured on ``g1-foot-switch``: the
             robot falls at the end of its weight shift).
         implicit_damping: model the plant's implicit joint damping (``M + T D``).
-        solver_eps, solver_max_iter, solver_budget: as for the arm's QP.
+        solver_eps, solver_max_iter, solver_budget: as for the arm's QP (the budget: 0.5 ms
+            where the compiled cycle runs, 5 ms on the Python path).
     """
 
     backend = "qp"
@@ -153,7 +155,7 @@ class WholeBodyController(Controller):
         stack: Any,
         *,
         formulation: str = "dynamics",
-        solver: str | QPSolver = "proxqp",
+        solver: str | QPSolver | None = None,
         torque_limits: bool = True,
         position_limits: bool = True,
         velocity_limits: bool = True,
@@ -171,7 +173,7 @@ class WholeBodyController(Controller):
         implicit_damping: bool = True,
         solver_eps: float = 1e-9,
         solver_max_iter: int = 200,
-        solver_budget: float | None = 5e-4,
+        solver_budget: Any = _DEFAULT_BUDGET,
         **kwargs: Any,
     ) -> None:
         if not getattr(robot, "floating", False):
@@ -199,6 +201,8 @@ class WholeBodyController(Controller):
         ):
             raise InputError(f"solver_max_iter must be a positive integer, got {solver_max_iter!r}")
         eps = as_float(solver_eps, "solver_eps", low=0.0, low_open=True)
+        if solver is None:
+            solver = default_solver()
         if isinstance(solver, QPSolver):
             self.solver = solver
         elif solver == "proxqp":
@@ -208,7 +212,8 @@ class WholeBodyController(Controller):
             self.solver = ProxQPSolver(eps=eps, max_iter=int(solver_max_iter), warm_max_iter=15)
         else:
             self.solver = make_solver(solver, eps=eps, max_iter=int(solver_max_iter))
-        self.solver_budget = solver_budget
+        default_budget = solver_budget is _DEFAULT_BUDGET
+        self.solver_budget = DEFAULT_SOLVER_BUDGET if default_budget else solver_budget
         self.torque_limits = bool(torque_limits)
         n = robot.n_joints
         self.n_act = n
@@ -302,9 +307,14 @@ class WholeBodyController(Controller):
             why_not = "the floating-base wrench formulation runs in Python (the reference implementation)"
         elif contact_switching == "interpolate":
             why_not = "contact_switching='interpolate' runs in Python (the reference implementation)"
-        elif type(self.solver) is not ProxQPSolver:
-            why_not = f"the solver {self.solver.name!r} runs in the Python path (the compiled cycle solves with ProxQP)"
+        elif type(self.solver) is not DualActiveSetSolver:
+            why_not = (
+                f"the solver {self.solver.name!r} runs in the Python path (the compiled cycle solves with its "
+                "dual active-set solver, 'gi')"
+            )
         self._setup_compiled_cycle(2, why_not)
+        if default_budget and self._cycle is None:
+            self.solver_budget = REFERENCE_SOLVER_BUDGET
         self.solves = 0  # counted from the core's own count from here
         if self._cycle is not None:
             self._moved_at = int(self._cycle.layout.moved.start)
@@ -803,8 +813,9 @@ class WholeBodyController(Controller):
             row_labels=self._row_labels(labels),
         )
         self.last_problem = problem
-        if deadline[0] is None and self.solver_budget is not None:
-            deadline[0] = time.perf_counter() + self.solver_budget  # the cycle's solves share it
+        if deadline[0] is None and self.solver_budget is not None:  # the cycle's solves share it, from its start
+            now = time.perf_counter()
+            deadline[0] = (self._t_start if 0.0 < self._t_start <= now else now) + self.solver_budget
         sol = solver.solve(problem, deadline=deadline[0])
         self.solves += 1
         if not sol.found or sol.x is None:

@@ -31,6 +31,16 @@ std::shared_ptr<Model> model_from_string(const std::string& text);
 
 enum Mode { kAnalytical = 0, kWrench = 1, kDynamics = 2 };
 
+// gproj_qp/controllers/qp_controller.py: LinearConstraint. lower <= E v <= upper on v = ddq
+// [rad/s^2] (on = 0) or tau [N m] (on = 1), E k x nv; soft like the joint bounds: one slack
+// per row, weighted slack_weight times the largest task weight.
+struct UserConstraint {
+  std::string name;
+  int on = 0;
+  Mat E;
+  Vec lower, upper;
+};
+
 struct Options {
   int mode = kAnalytical;
   // projector
@@ -49,16 +59,17 @@ struct Options {
   // formulations
   double priority_weight_ratio = 10.0, nullspace_regularisation = 1.0, singularity_band = 0.1;
   double wrench_regularisation = 1e-3, slack_weight = 1e6;
+  std::vector<UserConstraint> constraints;  // the QP formulations' user constraints (fixed base)
   // the floating-base cycle (WholeBody): the dynamics formulation's floor on its QP's scale,
   // the force regularisation (rho_f, relative to the accelerations' scale, per kg^2), the
   // extra force weight of a contact released (kappa), the robot's mass [kg]
   double regularisation = 1e-8, force_regularisation = 1e-2, release_weight = 10.0, mass = 1.0;
   bool skip_solve_when_feasible = true;
   bool warm_active_set = true;  // try the previous cycle's active set before the solver
-  // solver (ProxQP dense) and the cycle's wall-clock budget
-  double eps = 1e-9;
-  int max_iter = 200, warm_max_iter = 50, max_iter_in = 20, chunk_iter = 1, min_outer = 3;
-  double budget = 5e-4;  // [s] of the QP solve (3/4 for the solver, 1/4 to diagnose a failure); <= 0: none
+  // the solver (the dual active-set method: a cap on its steps, 0 automatic) and the
+  // cycle's wall-clock budget [s], from the cycle's start to its torque (<= 0: none)
+  int max_iter = 0;
+  double budget = 5e-4;
 };
 
 // The parts of Options the shared units take, and the check of its per-joint vectors (n
@@ -71,6 +82,7 @@ void check_joint_options(const Options& o, int n, const char* what);
 enum Code {
   kUnconstrained = 0,  // the unconstrained optimum met every limit (or the analytical torque)
   kSolved = 1,         // the QP was solved
+  kLimited = 2,        // solved with joint bounds relaxed: no torque within the limits meets them
   kNonFiniteState = -1,
   kNonFiniteCommand = -2,  // a non-finite task term or torque: the caller diagnoses it
   kNotPositiveDefinite = -3,
@@ -129,7 +141,7 @@ class Controller {
   Vec x;         // the QP solution (when solved)
   Eigen::VectorXi active;  // per inequality row: -1 at its lower bound, +1 at its upper, 0
   Vec row_lo, row_hi, row_val;  // the QP's inequality rows at the solution (for diagnostics)
-  Vec gravity;                  // g(q) [N m] of the last step (dynamics: of the last failed step)
+  Vec gravity;                  // g(q) [N m] of the last step
   int iterations = 0, solves = 0, n_active = 0;
   bool polished = false;  // the last solution is the exact optimum of its active set
   bool solved_by_active_set = false;  // the previous active set was still optimal: no solver ran
@@ -159,7 +171,8 @@ class Controller {
  private:
   struct Impl;
   std::unique_ptr<Impl> impl_;
-  int nv_, m_, nt_, nx_, n_in_, ns_;
+  int nv_, m_, nt_, nx_, n_in_, ns_, nu_ = 0;
+  bool relaxed_ = false;  // the last solve needed the slacks (its rows could not all hold)  // ns_: joint-bound slacks, nu_: user rows (each a slack)
   Options o_;
   std::vector<int> row0_;
   std::vector<std::pair<int, int>> hblocks_;  // the QP Hessian's diagonal blocks (start, size)
@@ -176,12 +189,15 @@ class Controller {
   bool task_terms();
   void priority_factors(const double* alpha);
   void joint_bounds(Vec& lo, Vec& hi) const;
+  void user_rows(int r, int nvar, const Vec& tau0, const Mat& tau_map, const Vec& ddq0, const Mat& ddq_map);
+  bool user_feasible(const Vec& tau, const Vec& ddq) const;
   int command_analytical();
   int command_wrench();
   bool nullspace_from_svd(const double* Ji, int d, int r0, double* N);
   bool dynamics_block(int i, double wi, bool llt);
   int command_dynamics();
   int solve_qp();
+  int solved_status();
   std::string row_label(int k) const;
   int fail(int code, const std::string& st, const std::string& msg);
   std::string gravity_diagnosis();

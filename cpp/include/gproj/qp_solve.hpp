@@ -1,16 +1,17 @@
-// A dense QP solved with ProxQP within a wall-clock budget, warm started, its answer
-// polished to the exact optimum of its active set: the solver of every compiled cycle.
+// A dense QP solved by a dual active-set method (Goldfarb-Idnani) within a wall-clock
+// budget, warm started from the previous solve's active set: the solver of every compiled
+// cycle. Its answer is the exact optimum of its active set; infeasible rows are certified
+// (the row that cannot hold and the rows it conflicts with), and the clock is read at every
+// step of the method (each O(nx^2)), so a solve stops within one step of its budget.
 //
 //   min 1/2 x^T H x + g^T x   subject to   A x = b,   l <= C x <= u
 //
-// H is block diagonal (the blocks are given once): the active-set steps use its blocks'
-// factors. The Python reference is gproj_qp/controllers/solvers.py (ProxQPSolver: the
-// budgeted calls, the warm start and cold retry) and gproj_qp/controllers/qp_problem.py
-// (active_set_solve, polish, elastic_check).
+// H is block diagonal (the blocks are given once): the steps use its blocks' factors. The
+// Python reference is gproj_qp/controllers/qp_problem.py (active_set_solve) and
+// gproj_qp/controllers/solvers.py (its solvers, ProxQP among them).
 #pragma once
 
 #include <chrono>
-#include <functional>
 #include <memory>
 #include <string>
 #include <utility>
@@ -23,8 +24,7 @@ namespace gproj {
 using Clock = std::chrono::steady_clock;
 
 struct SolverSettings {
-  double eps = 1e-9;  // ProxQP's eps_abs (eps_rel 0)
-  int max_iter = 200, warm_max_iter = 50, max_iter_in = 20, chunk_iter = 1, min_outer = 3;
+  int max_iter = 0;             // steps of the dual method (0: 10 (nx + rows) + 50)
   bool warm_active_set = true;  // try the previous solve's active set before the solver
   int active_set_passes = 4;    // of the active-set step (qp_problem.py: active_set_solve's passes)
 };
@@ -32,10 +32,9 @@ struct SolverSettings {
 // Outcome of BudgetedQP::solve.
 enum QPOutcome {
   kQPSolved = 0,
-  kQPOutOfTime = 1,  // the budget stopped it (or left no time for a cold start)
-  kQPMaxIter = 2,
-  kQPPrimalInfeasible = 3,
-  kQPDualInfeasible = 4,
+  kQPOutOfTime = 1,  // the budget stopped it
+  kQPMaxIter = 2,    // the step cap (a safeguard against cycling on rounding), or H not positive definite
+  kQPInfeasible = 3,  // the rows cannot all hold: conflict names them
 };
 
 class BudgetedQP {
@@ -47,12 +46,11 @@ class BudgetedQP {
   BudgetedQP(BudgetedQP&&) noexcept;
   BudgetedQP& operator=(BudgetedQP&&) noexcept;
 
-  // Solve; the budget [s] (<= 0: none) runs from t0 (a cycle's solves share it): the solver
-  // gets 3/4 of it, the rest is left to tell an infeasible problem from a slow one.
+  // Solve; the budget [s] (<= 0: none) runs from t0 (a cycle's solves share it).
   int solve(const Eigen::MatrixXd& H, const Eigen::VectorXd& g, const Eigen::MatrixXd& A, const Eigen::VectorXd& b,
             const Eigen::MatrixXd& C, const Eigen::VectorXd& l, const Eigen::VectorXd& u, const SolverSettings& set,
             Clock::time_point t0, double budget);
-  // Forget every warm start (the solver's and the active set's).
+  // Forget the warm start (the previous active set).
   void reset();
 
   int nx() const { return nx_; }
@@ -67,7 +65,9 @@ class BudgetedQP {
   bool polished = false;              // x is the exact optimum of its active set
   bool solved_by_active_set = false;  // the previous active set was still optimal: no solver ran
   double solve_time = 0.0;            // [s]
-  double outer_time = -1.0;           // [s] per outer iteration: the largest measured, decaying 10 % a call
+  // when infeasible: the rows of [A; C] (k < n_eq: equality k, else inequality k - n_eq)
+  // that cannot hold together, the one that could not be added first
+  std::vector<int> conflict;
 
   struct Impl;  // opaque (qp_solve.cpp)
 
@@ -75,11 +75,5 @@ class BudgetedQP {
   std::unique_ptr<Impl> impl_;
   int nx_, n_eq_, n_in_;
 };
-
-// min 1/2 ||s||^2 + mu/2 ||x||^2 subject to l <= C x + s <= u (rows of C scaled to unit
-// norm): 1 if the least-squares violation is not zero (rows lists the rows that conflict,
-// named by label), 0 if it is, -1 if undecided (no convergence, or past t0 + budget).
-int elastic_check(const Eigen::MatrixXd& C, const Eigen::VectorXd& l, const Eigen::VectorXd& u, Clock::time_point t0,
-                  double budget, const std::function<std::string(int)>& label, std::string& rows);
 
 }  // namespace gproj

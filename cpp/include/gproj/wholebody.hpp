@@ -116,6 +116,7 @@ class WholeBody {
   int cycle(const double* q, const double* v, const double* alpha, const double* s, const double* engaging);
   void pack(const double* alpha, const double* s);
   void mark_moved(int code, const double* s);
+  std::string row_label(int k, const std::vector<double>& load) const;
   std::vector<double> s_prev_;  // the activations of the last solved cycle (NaN: none)
 };
 
