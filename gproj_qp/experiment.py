@@ -26,7 +26,7 @@ from .runlog import load_log
 from .scenario import Scenario
 from .tasks import PositionTask
 from .trajectories import ConstantTarget
-from .validation import as_float
+from .validation import as_float, check_folder_name, safe_file_stem
 
 __all__ = ["RunOutcome", "run_data", "run_scenario", "scenario_metrics"]
 
@@ -312,6 +312,8 @@ def run_scenario(
     name = f"{scenario.name}-{backend}" + (f"-{formulation}" if formulation else "")
     if priority_mode == "lexicographic":
         name += "-lexicographic"
+    if out is None:  # a name with a separator or '..' would write outside runs/
+        check_folder_name(scenario.name, "the scenario name", "runs/")
     folder = Path(out) if out is not None else Path("runs") / name
     folder.mkdir(parents=True, exist_ok=True)
     info: dict[str, Any] = {
@@ -399,7 +401,7 @@ def write_figures(scenario: Scenario, log: dict[str, np.ndarray], ctrl: Any, fol
             out.append(
                 plot_task_path(
                     [data],
-                    folder / f"{task}_path.png",
+                    folder / f"{safe_file_stem(task)}_path.png",
                     task,
                     windows,
                     title=f"{title}: {task} path, desired vs actual (paper Fig. 4)",

@@ -67,13 +67,14 @@ from typing import Any
 import numpy as np
 
 from .contacts import Contact
-from .errors import GprojError, ScenarioError, UnknownScenarioError
+from .errors import GprojError, InputError, ScenarioError, UnknownScenarioError
 from .resources import scenarios_dir
 from .robot import Robot, load_robot
 from .simulation import PlantMismatch
 from .stack import TaskStack
 from .tasks import CoMTask, OrientationTask, PoseTask, PositionTask, PostureTask, Task
 from .trajectories import ConstantTarget, Lemniscate, MinimumJerk, Trajectory, Waypoints
+from .validation import check_folder_name
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -542,6 +543,10 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
             sc[key] = v
     ctx.check_keys(sc, _SCENARIO_KEYS, "scenario")
     name = ctx.string(sc, "name", "scenario")
+    try:  # the default run folder is runs/<name>-<backend>
+        check_folder_name(name, "the scenario name", "runs/")
+    except InputError as exc:
+        raise ctx.fail("scenario.name", str(exc)) from exc
     robot_name = ctx.string(sc, "robot", "scenario", default="lwr4")
     try:
         if robot_name.endswith((".xml", ".urdf")) and path is not None:

@@ -84,7 +84,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import GprojError, SweepError, UnknownNameError
+from .errors import GprojError, InputError, SweepError, UnknownNameError
+from .validation import check_folder_name
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -394,6 +395,10 @@ def sweep_from_dict(data: Mapping[str, Any], *, path: Path | None = None) -> Swe
         return tuple(v)
 
     name = text("name")
+    try:  # the default output folder is sweeps/<name>
+        check_folder_name(name, "the sweep name", "sweeps/")
+    except InputError as exc:
+        raise _fail(path, "sweep.name", str(exc)) from exc
     backend = text("backend", "qp")
     if backend not in ("analytical", "qp"):
         raise _fail(path, "sweep.backend", f"must be 'analytical' or 'qp', got {backend!r}")
@@ -848,6 +853,8 @@ def run_sweep(
         raise SweepError(f"workers must be a whole number in [1, 4096], got {workers!r}")
     if address is not None and executor != "ray":
         raise SweepError("--address names a Ray cluster: use it with executor 'ray'")
+    if out is None:  # a name with a separator or '..' would write outside sweeps/
+        check_folder_name(spec.name, "the sweep name", "sweeps/")
     folder = Path(out) if out is not None else Path("sweeps") / spec.name
     folder.mkdir(parents=True, exist_ok=True)
     runs_dir = folder / "runs"

@@ -6,6 +6,7 @@ package's errors naming the argument, the expected and the actual value.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -13,7 +14,15 @@ import numpy as np
 
 from .errors import InputError, NonFiniteError, RangeError, ShapeError
 
-__all__ = ["as_float", "as_matrix", "as_vector", "readonly"]
+__all__ = ["FOLDER_NAME_MAX", "as_float", "as_matrix", "as_vector", "check_folder_name", "readonly", "safe_file_stem"]
+
+#: the longest name that becomes a folder or file name (a run folder adds a backend suffix)
+FOLDER_NAME_MAX = 100
+_FOLDER_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
+FOLDER_NAME_RULE = (
+    f"1-{FOLDER_NAME_MAX} characters of letters, digits, '.', '_', '-' or '+', starting with a letter or "
+    "a digit (no path separator, no absolute path, no '..')"
+)
 
 
 def _to_float_array(value: Any, name: str) -> np.ndarray:
@@ -83,6 +92,28 @@ def as_float(
     if high is not None and x > high:
         raise RangeError(f"{name} must be <= {high}, got {x}")
     return x
+
+
+def check_folder_name(name: Any, what: str, parent: str) -> str:
+    """Return ``name`` if it can name a folder or file directly under ``parent``, else raise.
+
+    A name with a path separator, an absolute path or ``..`` would put the folder outside
+    ``parent``; such names are refused (not rewritten), so that the folder is where the
+    user looks for it.
+    """
+    if not isinstance(name, str):
+        raise InputError(f"{what} must be a string, got {name!r} ({type(name).__name__})")
+    if len(name) > FOLDER_NAME_MAX or _FOLDER_NAME.fullmatch(name) is None or ".." in name:
+        raise InputError(f"{what} {name!r} cannot name a folder in {parent}: use {FOLDER_NAME_RULE}")
+    return name
+
+
+def safe_file_stem(name: str) -> str:
+    """``name`` with every character but letters, digits, '.', '_', '-' and '+' replaced by
+    '_' (a leading '.' too): a file name that stays in its folder, for names (tasks...) that
+    may hold any character."""
+    stem = re.sub(r"[^A-Za-z0-9._+-]", "_", name)[:FOLDER_NAME_MAX]
+    return "_" + stem[1:] if stem.startswith(".") or not stem else stem
 
 
 def readonly(arr: np.ndarray) -> np.ndarray:

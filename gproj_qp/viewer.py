@@ -47,6 +47,7 @@ import mujoco
 import numpy as np
 
 from .errors import GprojError, InputError
+from .validation import check_folder_name
 
 __all__ = ["LiveViewer", "ReplayViewer", "ViewerError", "priority_heatmap", "require_viser"]
 
@@ -408,6 +409,8 @@ class LiveViewer:
             scenario.duration if duration is None else as_float(duration, "duration [s]", low=0.0, low_open=True)
         )
         self.speed = as_float(speed, "speed", low=1e-3, high=100.0)
+        if out is None:  # a name with a separator or '..' would write outside runs/
+            check_folder_name(scenario.name, "the scenario name", "runs/")
         self.out = Path(out) if out is not None else Path("runs") / f"view-{scenario.name}"
         if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
             raise InputError(f"port must be an integer in [0, 65535] (0: a free one), got {port!r}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 
 import numpy as np
 import pytest
@@ -277,3 +278,38 @@ def test_fuzzed_entries_of_a_valid_scenario(table, index, key, value):
     node[key] = value
     with contextlib.suppress(g.ScenarioError):
         scenario_from_dict(d)
+
+
+_ESCAPING_NAMES = ["../escape", "/tmp/absolute", "a/b", "a\\b", "..", ".hidden", "-flag", "", "x" * 101]
+
+
+@pytest.mark.parametrize("name", _ESCAPING_NAMES)
+def test_a_scenario_name_that_would_leave_runs_is_refused_at_load(tmp_path, name):
+    p = tmp_path / "s.toml"
+    p.write_text(f'[scenario]\nbase = "icra2015-static"\nname = {json.dumps(name)}\n')
+    with pytest.raises(g.ScenarioError, match=r"\[scenario.name\]") as err:
+        load_scenario(p)
+    if name:  # an empty name fails as a missing string, before the folder rule
+        assert repr(name) in str(err.value) and "no path separator, no absolute path" in str(err.value)
+
+
+def test_a_run_folder_is_never_made_outside_runs_from_a_name(tmp_path, monkeypatch):
+    from gproj_qp.experiment import run_scenario
+
+    (tmp_path / "work").mkdir()
+    monkeypatch.chdir(tmp_path / "work")
+    sc = load_scenario("icra2015-static")
+    for name in ("../escape", str(tmp_path / "absolute")):
+        sc.name = name  # a Scenario built or changed in code, not read from a file
+        with pytest.raises(g.InputError, match=r"cannot name a folder in runs/: use 1-100 characters"):
+            run_scenario(sc, "analytical", duration=0.002, figures=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["work"] and not (tmp_path / "work" / "runs").exists()
+    out = run_scenario(sc, "analytical", tmp_path / "work" / "mine", duration=0.002, figures=False)  # explicit
+    assert out.folder == tmp_path / "work" / "mine" and (out.folder / "metrics.json").is_file()
+
+
+def test_a_task_name_makes_a_figure_file_inside_the_run_folder():
+    from gproj_qp.validation import safe_file_stem
+
+    assert safe_file_stem("../../etc/x") == "_._.._etc_x"  # no separator, no leading '.'
+    assert safe_file_stem("..") == "_." and safe_file_stem("ee") == "ee" and safe_file_stem("") == "_"

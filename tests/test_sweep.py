@@ -105,6 +105,18 @@ def test_bad_specs_name_the_entry_and_the_fault(change, match):
         sweep_from_dict(d)
 
 
+@pytest.mark.parametrize("name", ["../escape", "/tmp/absolute", "a/b", ".."])
+def test_a_sweep_name_that_would_leave_sweeps_is_refused(tmp_path, monkeypatch, name):
+    with pytest.raises(g.SweepError, match=r"\[sweep.name\] the sweep name .* cannot name a folder in sweeps/"):
+        sweep_from_dict(_spec(name=name))
+    spec = sweep_from_dict(_spec())
+    spec.name = name  # a spec changed in code
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(g.InputError, match=r"no path separator, no absolute path, no '\.\.'"):
+        run_sweep(spec, workers=1, figures=False)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_runs_are_deterministic_and_every_draw_in_range():
     a, b = sweep_from_dict(_spec()).runs(), sweep_from_dict(_spec()).runs()
     assert a == b and len(a) == 4
