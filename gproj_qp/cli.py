@@ -332,16 +332,22 @@ def _sweep_list() -> str:
     for name in available_sweeps():
         try:
             spec = load_sweep(name)
-            lines.append(f"  {name:28s} {len(spec.runs()):4d} runs  {spec.description}")
+            lines.append(f"  {name:28s} {spec.count():4d} runs  {spec.description}")
         except GprojError as exc:  # pragma: no cover - shipped specs are tested
             lines.append(f"  {name:28s} (invalid: {exc})")
     return "\n".join(lines)
 
 
+def _max_runs() -> int:
+    from .sweep import MAX_RUNS
+
+    return MAX_RUNS
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from .sweep import load_sweep, run_sweep
 
-    spec = load_sweep(args.spec)
+    spec = load_sweep(args.spec, max_runs=args.max_runs)
     if args.samples is not None:
         spec.samples = args.samples
     _install_sigterm()
@@ -668,6 +674,12 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", default=None, help="output folder (default sweeps/<name>); rerun it to resume")
     sweep.add_argument(
         "--samples", type=_count("--samples"), default=None, help="random draws per grid point (default: the spec's)"
+    )
+    sweep.add_argument(
+        "--max-runs",
+        type=_count("--max-runs"),
+        default=None,
+        help=f"refuse a sweep of more runs (default: the spec's max_runs, else {_max_runs()})",
     )
     sweep.add_argument("--retry-failed", action="store_true", help="also rerun the failed and crashed runs")
     sweep.add_argument("--no-figures", action="store_true", help="skip the figures")

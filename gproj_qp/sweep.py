@@ -12,6 +12,7 @@ A sweep spec is a TOML file (shipped ones in ``tasks/sweeps/``)::
     # duration = 10.0               # [s] simulated per run (default: the scenario's)
     # retries = 1                   # reruns of a run whose worker process died
     # keep_logs = false             # keep every run's log.npz (large: ~50 MB per minute)
+    # max_runs = 100000             # refuse more runs than this (default MAX_RUNS)
     metrics = ["max_torque_ratio", "max_torque_rate", "fallback_cycles", "top_task_error"]
     success = ["fallback_cycles == 0", "max_torque_ratio <= 1.0"]
 
@@ -36,7 +37,9 @@ Parameter paths address the scenario's TOML document: ``scenario.<key>`` (e.g.
 is a scenario file that inherits the base with ``base = ...`` and other phases).
 
 The runs are the grid's points (the ``values`` axes crossed, in the order given), each with
-``samples`` random draws. Run ``k`` draws from ``numpy.random.SeedSequence([seed, k])``, and
+``samples`` random draws. They are counted before any is made: a sweep of more than
+``max_runs`` runs (:data:`MAX_RUNS`, 100,000, unless the spec or ``gproj-qp sweep --max-runs``
+raises it) is refused with its count. Run ``k`` draws from ``numpy.random.SeedSequence([seed, k])``, and
 its plant noise seed comes from the same sequence (unless a parameter sets ``plant.seed``):
 a sweep's table depends on its spec only, not on the executor or the number of workers.
 
@@ -76,7 +79,7 @@ import sys
 import tempfile
 import time
 import traceback
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
@@ -95,6 +98,7 @@ else:  # pragma: no cover
 __all__ = [
     "DERIVED_METRICS",
     "EXECUTORS",
+    "MAX_RUNS",
     "METRICS_KEYS",
     "Parameter",
     "SweepOutcome",
@@ -118,7 +122,11 @@ _OPS: dict[str, Callable[[float, float], bool]] = {
     "<": operator.lt,
     ">": operator.gt,
 }
+#: the most runs a sweep may have unless its spec (``max_runs``) or the caller raises it: the
+#: runs are counted before any is made, so a spec of 5e11 runs is refused at once
+MAX_RUNS = 100_000
 _SWEEP_KEYS = {
+    "max_runs",
     "name",
     "description",
     "scenario",
@@ -227,11 +235,33 @@ class SweepSpec:
     document: dict[str, Any] = field(default_factory=dict)
     scenario_path: Path | None = None
 
-    def runs(self) -> list[dict[str, Any]]:
-        """Every run: ``{"run": k, "seed": s, "params": {name: value}}``, in order."""
+    #: the most runs allowed (:data:`MAX_RUNS` unless the spec's ``max_runs`` or the caller's)
+    max_runs: int = MAX_RUNS
+
+    def count(self) -> int:
+        """The number of runs (the grid's points times ``samples``), counted without making them."""
+        return math.prod(len(p.args) for p in self.parameters if p.is_grid) * self.samples
+
+    def check_size(self) -> int:
+        """The number of runs, or a :class:`~gproj_qp.errors.SweepError` past ``max_runs``."""
+        n = self.count()
+        if n > self.max_runs:
+            axes = [f"{len(p.args)} ({p.name})" for p in self.parameters if p.is_grid]
+            grid = f"grid points {' x '.join(axes)}" if axes else "1 grid point"
+            raise _fail(
+                self.path,
+                "sweep",
+                f"the sweep has {n:,} runs ({grid}, each x {self.samples:,} samples), more than the limit of "
+                f"{self.max_runs:,}: shrink it, or raise the limit with max_runs = {n} in [sweep] "
+                f"(gproj-qp sweep --max-runs {n})",
+            )
+        return n
+
+    def iter_runs(self) -> Iterator[dict[str, Any]]:
+        """The runs one at a time (see :meth:`runs`); refused past ``max_runs``."""
+        self.check_size()
         grid = [p for p in self.parameters if p.is_grid]
         draws = [p for p in self.parameters if not p.is_grid]
-        out = []
         k = 0
         for point in itertools.product(*(p.args for p in grid)):
             for _ in range(self.samples):
@@ -241,9 +271,13 @@ class SweepSpec:
                 for p in draws:
                     params[p.name] = p.draw(rng)
                 noise_seed = int(ss.generate_state(1)[0])
-                out.append({"run": k, "seed": noise_seed, "params": {p.name: params[p.name] for p in self.parameters}})
+                yield {"run": k, "seed": noise_seed, "params": {p.name: params[p.name] for p in self.parameters}}
                 k += 1
-        return out
+
+    def runs(self) -> list[dict[str, Any]]:
+        """Every run: ``{"run": k, "seed": s, "params": {name: value}}``, in order (refused
+        past ``max_runs``, before any run is made)."""
+        return list(self.iter_runs())
 
     def as_dict(self) -> dict[str, Any]:
         """The spec as JSON (what ``spec.json`` holds and what a resumed sweep must match)."""
@@ -258,6 +292,7 @@ class SweepSpec:
             "duration": self.duration,
             "retries": self.retries,
             "keep_logs": self.keep_logs,
+            "max_runs": self.max_runs,
             "metrics": list(self.metrics),
             "success": list(self.success),
             "options": self.options,
@@ -265,9 +300,9 @@ class SweepSpec:
         }
 
     def fingerprint(self) -> str:
-        """SHA-256 of what decides the runs and their results (not retries or keep_logs)."""
+        """SHA-256 of what decides the runs and their results (not retries, keep_logs or max_runs)."""
         d = self.as_dict()
-        for k in ("retries", "keep_logs", "description"):
+        for k in ("retries", "keep_logs", "description", "max_runs"):
             d.pop(k)
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
@@ -280,8 +315,9 @@ def available_sweeps() -> dict[str, Path]:
     return {p.stem.replace("_", "-"): p for p in sorted(root.glob("*.toml"))} if root.is_dir() else {}
 
 
-def load_sweep(name_or_path: str | Path) -> SweepSpec:
-    """Load a shipped sweep by name or a sweep spec file by path."""
+def load_sweep(name_or_path: str | Path, *, max_runs: int | None = None) -> SweepSpec:
+    """Load a shipped sweep by name or a sweep spec file by path (``max_runs``: see
+    :func:`sweep_from_dict`)."""
     p = Path(name_or_path)
     if p.suffix != ".toml":
         shipped = available_sweeps()
@@ -295,7 +331,7 @@ def load_sweep(name_or_path: str | Path) -> SweepSpec:
         data = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"not valid TOML: {exc}", path=p) from exc
-    return sweep_from_dict(data, path=p.resolve())
+    return sweep_from_dict(data, path=p.resolve(), max_runs=max_runs)
 
 
 def _fail(path: Path | None, entry: str, message: str) -> SweepError:
@@ -360,11 +396,12 @@ def _check_path(where: str, path: Path | None, entry: str) -> None:
         )
 
 
-def sweep_from_dict(data: Mapping[str, Any], *, path: Path | None = None) -> SweepSpec:
+def sweep_from_dict(data: Mapping[str, Any], *, path: Path | None = None, max_runs: int | None = None) -> SweepSpec:
     """Build a :class:`SweepSpec` from parsed TOML (``path``: for messages and relative files).
 
-    The first run's scenario is built here, so that a wrong path or value fails now, with
-    the spec's entry named, not in every worker.
+    The runs are counted first: more than ``max_runs`` (default the spec's ``max_runs``, else
+    :data:`MAX_RUNS`) are refused before any is made. The first run's scenario is built here,
+    so that a wrong path or value fails now, with the spec's entry named, not in every worker.
     """
     if not isinstance(data, Mapping) or not isinstance(data.get("sweep"), Mapping):
         raise _fail(path, "sweep", "a sweep spec needs a [sweep] table (see gproj_qp.sweep)")
@@ -454,12 +491,19 @@ def sweep_from_dict(data: Mapping[str, Any], *, path: Path | None = None) -> Swe
         options=dict(options),
         path=path,
     )
+    if max_runs is not None:
+        if isinstance(max_runs, bool) or not isinstance(max_runs, int) or max_runs < 1:
+            raise SweepError(f"max_runs must be a whole number >= 1, got {max_runs!r}")
+        spec.max_runs = max_runs
+    else:
+        spec.max_runs = whole("max_runs", MAX_RUNS, 1)
+    spec.check_size()  # counted before the scenario is read or any run made
     spec.scenario_path, spec.document = _scenario_document(spec.scenario, path, "sweep.scenario")
-    runs = spec.runs()
-    if not runs:  # pragma: no cover - every axis is non-empty
+    first = next(spec.iter_runs(), None)
+    if first is None:  # pragma: no cover - every axis is non-empty
         raise _fail(path, "parameters", "the sweep has no runs")
     try:  # the first run's scenario, and every grid value of the scenario itself
-        _build_scenario(spec, runs[0])
+        _build_scenario(spec, first)
         for p in params:
             if p.path == "scenario":
                 for v in p.args:
@@ -847,6 +891,7 @@ def run_sweep(
     """
     if not isinstance(spec, SweepSpec):
         spec = load_sweep(spec)
+    spec.check_size()  # before any folder is made (a spec changed after loading too)
     if executor not in EXECUTORS:
         raise UnknownNameError(executor, EXECUTORS, what="executor")
     if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= 4096:

@@ -117,6 +117,32 @@ def test_a_sweep_name_that_would_leave_sweeps_is_refused(tmp_path, monkeypatch, 
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_huge_sweep_is_refused_before_any_run_is_made(tmp_path, capsys):
+    huge = _spec(samples=500_000_000_000)  # 2 formulations x 5e11 draws: 1e12 runs
+    t0 = time.perf_counter()
+    with pytest.raises(g.SweepError, match=r"1,000,000,000,000 runs .* more than the limit of 100,000: .*max_runs"):
+        sweep_from_dict(huge)
+    assert time.perf_counter() - t0 < 5.0  # counted, not expanded (which took minutes and gigabytes)
+    assert g.sweep.MAX_RUNS == 100_000
+    with pytest.raises(g.SweepError, match=r"4 runs .* more than the limit of 3"):  # a lower limit, by the caller
+        sweep_from_dict(_spec(), max_runs=3)
+    assert sweep_from_dict(_spec(samples=60_000, max_runs=120_000)).count() == 120_000  # the spec raises it
+    assert sweep_from_dict(_spec(samples=60_000), max_runs=120_000).max_runs == 120_000  # or the caller
+    with pytest.raises(g.SweepError, match=r"\[sweep.max_runs\] must be a whole number >= 1"):
+        sweep_from_dict(_spec(max_runs=0))
+    spec = sweep_from_dict(_spec())
+    spec.samples = 10**9  # changed after loading: refused by run_sweep before a folder is made
+    with pytest.raises(g.SweepError, match=r"2,000,000,000 runs"):
+        run_sweep(spec, tmp_path / "o", workers=1, figures=False)
+    assert not (tmp_path / "o").exists()
+    p = tmp_path / "huge.toml"
+    p.write_text('[sweep]\nname = "huge"\nscenario = "icra2015-static"\nsamples = 500000000000\n')
+    assert main(["sweep", str(p), "--out", str(tmp_path / "h"), "--quiet"]) == 2
+    assert "500,000,000,000 runs" in capsys.readouterr().err
+    assert main(["sweep", str(p), "--out", str(tmp_path / "h"), "--quiet", "--max-runs", "10"]) == 2
+    assert "more than the limit of 10:" in capsys.readouterr().err and not (tmp_path / "h").exists()
+
+
 def test_runs_are_deterministic_and_every_draw_in_range():
     a, b = sweep_from_dict(_spec()).runs(), sweep_from_dict(_spec()).runs()
     assert a == b and len(a) == 4
