@@ -19,6 +19,9 @@ Where a robot comes from:
 * :meth:`Robot.from_models` -- a ``pinocchio.Model`` and a ``mujoco.MjModel`` built by the
   user (motors only: convert servos with :meth:`from_mjcf`).
 
+Model files are sized before any parser reads them (file size, links, joints, depth, with
+the limits of :mod:`gproj_qp.model_size`): a huge model crashes Pinocchio's parser.
+
 Every constructor compares the two models at random configurations inside the limits (the
 mass matrix, gravity, and the positions and Jacobians of the frames both name) and refuses
 them if they disagree (:attr:`Robot.agreement` holds the figures).
@@ -69,6 +72,7 @@ import copy
 import logging
 import re
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -78,6 +82,7 @@ import numpy as np
 import pinocchio as pin
 
 from .errors import ModelError, UnknownFrameError, UnknownRobotError
+from .model_size import ModelLimits, size_model_file
 from .resources import robots_dir
 from .validation import as_float, as_vector, readonly
 
@@ -356,12 +361,20 @@ class Robot:
 
     @classmethod
     def from_mjcf(
-        cls, path: str | Path, *, name: str | None = None, velocity_limits: Any = None, q0: Any = None
+        cls,
+        path: str | Path,
+        *,
+        name: str | None = None,
+        velocity_limits: Any = None,
+        q0: Any = None,
+        limits: ModelLimits | Mapping[str, Any] | None = None,
     ) -> Robot:
-        """A robot from one MJCF file (servo actuators become torque motors, see the module)."""
+        """A robot from one MJCF file (servo actuators become torque motors, see the module).
+        The file is sized first (``limits``: see :mod:`gproj_qp.model_size`)."""
         path = Path(path).resolve()
         if not path.is_file():
             raise ModelError(f"robot model file {path} does not exist")
+        size_model_file(path, limits)  # before a parser sees it: a huge model crashes Pinocchio's
         notes: list[str] = []
         try:
             spec = mujoco.MjSpec.from_file(str(path))
@@ -404,6 +417,7 @@ class Robot:
         velocity_limits: Any = None,
         q0: Any = None,
         floating_base: bool | None = None,
+        limits: ModelLimits | Mapping[str, Any] | None = None,
     ) -> Robot:
         """A robot from one URDF file: Pinocchio reads it, and the MuJoCo plant is generated
         from the same file (MuJoCo's URDF importer) with a torque motor per joint limited by
@@ -414,10 +428,12 @@ class Robot:
         ``floating_base`` (default: the side file's, else False): root the robot on a free
         joint; then the plant keeps its collision geometry in contact with a floor (the
         side file's ``[robot.contact]`` parameters) and shows the URDF's visual meshes.
+        The file is sized first (``limits``: see :mod:`gproj_qp.model_size`).
         """
         path = Path(path).resolve()
         if not path.is_file():
             raise ModelError(f"robot model file {path} does not exist")
+        size_model_file(path, limits)  # before a parser sees it: a huge model crashes Pinocchio's
         side = _side_file(path)
         text = path.read_text()
         dirs = tuple(

@@ -278,3 +278,104 @@ def test_generated_urdf_gives_the_same_pinocchio_model(robot, rng, tmp_path):
             np.testing.assert_allclose(
                 du.oMf[mu.getFrameId(f)].homogeneous, dm.oMf[robot.model.getFrameId(f)].homogeneous, atol=1e-12
             )
+
+
+# ---------------------------------------------------------------- model files sized before parsing
+_INERTIAL = '<inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>'
+
+
+def _chain_urdf(n: int, *, star: bool = False) -> str:
+    """n links, each on a revolute joint to the previous one (or all to the first: a star)."""
+    out = ['<?xml version="1.0"?>', '<robot name="chain">', f'<link name="l0">{_INERTIAL}</link>']
+    for k in range(1, n):
+        parent = 0 if star else k - 1
+        out.append(f'<link name="l{k}">{_INERTIAL}</link>')
+        out.append(
+            f'<joint name="j{k}" type="revolute"><parent link="l{parent}"/><child link="l{k}"/>'
+            '<origin xyz="0 0 0.1"/><axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="10" velocity="1"/></joint>'
+        )
+    return "\n".join([*out, "</robot>"])
+
+
+def test_a_10000_link_urdf_is_refused_at_once_not_a_crash(tmp_path):
+    # Pinocchio's parser crashed the process on it (SIGSEGV): the check runs in a child
+    p = tmp_path / "chain.urdf"
+    p.write_text(_chain_urdf(10_000))
+    code = (
+        "import sys, time, gproj_qp as g\n"
+        "t0 = time.perf_counter()\n"
+        "try:\n"
+        f"    g.Robot.from_urdf({str(p)!r})\n"
+        "except g.ModelError as exc:\n"
+        "    print(f'{time.perf_counter() - t0:.3f}', exc)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+    seconds, _, message = out.stdout.strip().partition(" ")
+    assert "10,000 links (URDF links or MJCF bodies), more than the limit of 500" in message
+    assert 'GPROJ_QP_MODEL_LIMITS="links=10000"' in message and str(p) in message
+    assert float(seconds) < 1.0  # the brief's bound: streamed and counted, never parsed
+
+
+def _mjcf(body: str) -> str:
+    return f'<mujoco model="m"><worldbody>{body}</worldbody></mujoco>'
+
+
+def _nested_bodies(n: int) -> str:
+    return "".join(f'<body name="b{k}"><geom size="0.1" mass="1"/>' for k in range(n)) + "</body>" * n
+
+
+@pytest.mark.parametrize(
+    ("name", "text", "message"),
+    [
+        ("star.urdf", _chain_urdf(202, star=True), r"201 moving joints, more than the limit of 200"),
+        ("deep.xml", _mjcf(_nested_bodies(201)), r"a depth of 201 links from the root .* limit of 200"),
+        (
+            "many.xml",
+            _mjcf("".join(f'<body name="b{k}"><geom size="0.1"/></body>' for k in range(150)))
+            .replace("<worldbody>", '<worldbody><replicate count="4" offset="1 0 0">')
+            .replace("</worldbody>", "</replicate></worldbody>"),
+            r"600 links .* limit of 500",  # <replicate> copies counted
+        ),
+        ("big.urdf", _chain_urdf(3) + "<!--" + "x" * 5_000_001 + "-->", r"5,000,\d+ bytes of XML .* 5,000,000"),
+        ("bomb.urdf", '<?xml version="1.0"?><!DOCTYPE r [<!ENTITY a "aaaa">]><robot name="r"/>', r"XML entities"),
+        ("broken.urdf", "<robot><link></robot>", r"not valid XML"),
+    ],
+)
+def test_model_files_past_the_stated_limits_are_refused(tmp_path, name, text, message):
+    from gproj_qp.model_size import size_model_file
+
+    p = tmp_path / name
+    p.write_text(text)
+    with pytest.raises(g.ModelError, match=message):
+        size_model_file(p)
+    with pytest.raises(g.ModelError, match=message):  # before either parser reads it
+        g.Robot.from_file(p)
+
+
+def test_model_size_limits_are_stated_and_can_be_raised(tmp_path, monkeypatch):
+    from gproj_qp import model_size as ms
+
+    assert ms.ModelLimits(bytes=5_000_000, links=500, joints=200, depth=200) == ms.DEFAULT_LIMITS
+    from gproj_qp.resources import robots_dir
+
+    sizes = {r: ms.size_model_file(robots_dir() / r / f"{r}.urdf") for r in ("lwr4", "g1", "go2")}
+    assert (sizes["g1"].links, sizes["g1"].joints, sizes["g1"].depth) == (43, 29, 13)
+    assert sizes["lwr4"].joints == 7 and sizes["go2"].joints == 12
+    p = tmp_path / "star.urdf"
+    p.write_text(_chain_urdf(202, star=True))
+    assert ms.size_model_file(p, {"joints": 300}).joints == 201  # raised by the caller
+    monkeypatch.setenv(ms.LIMITS_ENV, "joints=300, depth=400")
+    assert ms.model_limits() == ms.ModelLimits(joints=300, depth=400)
+    assert ms.size_model_file(p).links == 202  # raised by the environment
+    inc = tmp_path / "part.xml"
+    inc.write_text(f"<mujoco>{_nested_bodies(3)}</mujoco>")
+    main = tmp_path / "main.xml"
+    main.write_text(_mjcf('<body name="root"><include file="part.xml"/></body>'))
+    assert ms.size_model_file(main) == ms.ModelSize(main.stat().st_size + inc.stat().st_size, 4, 0, 4, 2)
+    monkeypatch.setenv(ms.LIMITS_ENV, "links=lots")
+    with pytest.raises(g.ModelError, match=r"GPROJ_QP_MODEL_LIMITS links must be a whole number >= 1, got 'lots'"):
+        ms.size_model_file(p)
+    monkeypatch.setenv(ms.LIMITS_ENV, "legs=4")
+    with pytest.raises(g.ModelError, match=r"<limit> one of \['bytes', 'links', 'joints', 'depth'\], got 'legs=4'"):
+        ms.size_model_file(p)
