@@ -459,7 +459,7 @@ def humanoid_rows(cycles: int = 1000) -> list[dict[str, Any]]:
         where = "compiled core" if compiled else "reference implementation"
         out.append(
             {
-                "controller": f"qp/{form} (proxqp), {where}",
+                "controller": f"qp/{form} (gi), {where}",
                 "cycle": _stats(total * 1e6),
                 "solve": _stats(solve * 1e6),
                 # the cycles of a contact switch: the blend solves the QP at both ends
@@ -486,9 +486,16 @@ def humanoid_rows(cycles: int = 1000) -> list[dict[str, Any]]:
 
 
 def run_benchmark(
-    cycles: int = 4000, *, solvers: Sequence[str] | None = None, naive_cycles: int = 400, humanoid: bool = True
+    cycles: int = 4000,
+    *,
+    solvers: Sequence[str] | None = None,
+    naive_cycles: int = 400,
+    humanoid: bool = True,
+    adversarial: bool = True,
 ) -> dict[str, Any]:
-    """Per-cycle times on the LWR paper stack; returns a JSON-ready record."""
+    """Per-cycle times on the LWR paper stack (and the G1's, and the adversarial states'
+    families of :mod:`gproj_qp.adversarial`, ``min(cycles, 3000)`` states each); returns a
+    JSON-ready record."""
     sc = load_scenario("icra2015-static")
     # the whole sequence (65 s): its five strict holds (posture > ee > elbow, ee > elbow >
     # posture, elbow > ee > posture, ee > posture with the elbow removed, elbow > ee > posture
@@ -510,6 +517,10 @@ def run_benchmark(
     record["lexicographic"] = lexicographic_rows(binding, cycles=min(cycles, 600))
     if humanoid:
         record["humanoid"] = humanoid_rows(min(cycles, 1000))
+    if adversarial:
+        from .adversarial import adversarial_rows
+
+        record["adversarial"] = adversarial_rows(min(cycles, 3000))
 
     def add(name: str, fn: Callable, sts: Sequence, **extra: Any) -> dict[str, Any]:
         for q, dq, t in sts[:20]:  # warm up (first-use compilation, caches)
@@ -520,7 +531,7 @@ def run_benchmark(
         return row
 
     solver_list = (
-        list(solvers) if solvers else ["proxqp"] + [s for s in ("daqp", "quadprog") if s in available_solvers()]
+        list(solvers) if solvers else [s for s in ("gi", "proxqp", "daqp", "quadprog") if s in available_solvers()]
     )
     # projectors alone (the three LWR projectors together)
     sp_native = StackProjector(sc.stack.block_sizes, sc.robot.nv, singular_band=1e-3)
@@ -573,7 +584,7 @@ def run_benchmark(
     add("analytical (Python front end)", ana_py.compute, states, compiled_cycle=False)
     for form in ("wrench", "dynamics"):
         py = make_controller("qp", sc.robot, sc.stack, formulation=form, compiled_cycle=False)
-        row = add(f"qp/{form} (proxqp, Python front end)", py.compute, states, compiled_cycle=False)
+        row = add(f"qp/{form} ({py.solver.name}, Python front end)", py.compute, states, compiled_cycle=False)
         row["solved_fraction"] = getattr(py, "solves", 0) / max(py.cycles, 1)
     for s in solver_list:
         for form in ("wrench", "dynamics"):
@@ -588,23 +599,23 @@ def run_benchmark(
     for p in phases:
         for c_name, ctrl in (
             ("analytical", make_controller("analytical", sc.robot, sc.stack)),
-            ("qp/wrench (proxqp)", make_controller("qp", sc.robot, sc.stack)),
+            ("qp/wrench (gi)", make_controller("qp", sc.robot, sc.stack)),
         ):
             add(f"{c_name} [{p} phases only]", ctrl.compute, phases[p])
     record["breakdown"] = {
         name: stage_breakdown(make_controller(backend, sc.robot, sc.stack, compiled_cycle=False, **opts), states)
         for name, backend, opts in (
             ("analytical", "analytical", {}),
-            ("qp/wrench (proxqp)", "qp", {"formulation": "wrench"}),
-            ("qp/dynamics (proxqp)", "qp", {"formulation": "dynamics"}),
+            ("qp/wrench (gi)", "qp", {"formulation": "wrench"}),
+            ("qp/dynamics (gi)", "qp", {"formulation": "dynamics"}),
         )
     }
     compiled_ctrls = [
         (name, c)
         for name, c in (
             ("analytical", make_controller("analytical", sc.robot, sc.stack)),
-            ("qp/wrench (proxqp)", make_controller("qp", sc.robot, sc.stack)),
-            ("qp/dynamics (proxqp)", make_controller("qp", sc.robot, sc.stack, formulation="dynamics")),
+            ("qp/wrench (gi)", make_controller("qp", sc.robot, sc.stack)),
+            ("qp/dynamics (gi)", make_controller("qp", sc.robot, sc.stack, formulation="dynamics")),
         )
         if c.compiled_cycle
     ]
@@ -707,6 +718,10 @@ def format_table(record: dict[str, Any]) -> str:
                 parts = ", ".join(f"{k} {v:.0f}" for k, v in r["stages_us"].items())
                 lines.append(f"    where its time goes, medians [us]: {parts}")
         lines.append("")
+    if record.get("adversarial"):
+        from .adversarial import format_rows
+
+        lines += [format_rows(record["adversarial"]), ""]
     lines += [
         f"{'per control cycle (LWR paper stack: posture 7 + ee 3 + elbow 3)':<58} "
         f"{'median':>9} {'p99':>9} {'vs naive':>9}",

@@ -22,7 +22,7 @@ from gproj_qp.scenario import load_scenario
 
 @pytest.fixture(scope="module")
 def record():
-    return bench.run_benchmark(120, solvers=["proxqp"], naive_cycles=10, humanoid=True)
+    return bench.run_benchmark(120, solvers=["gi"], naive_cycles=10, humanoid=True)
 
 
 def test_every_backend_and_the_baseline_are_timed(record):
@@ -33,10 +33,10 @@ def test_every_backend_and_the_baseline_are_timed(record):
         "one projector P_i (generalized_projector)",
         "one projector P_i (naive baseline)",
         "analytical",
-        "qp/wrench (proxqp)",
-        "qp/wrench (proxqp, always solve)",
-        "qp/dynamics (proxqp)",
-        "qp/dynamics (proxqp, always solve)",
+        "qp/wrench (gi)",
+        "qp/wrench (gi, always solve)",
+        "qp/dynamics (gi)",
+        "qp/dynamics (gi, always solve)",
         "naive baseline: literal Alg. 1-2 + plain eq. 5",
         "analytical [strict phases only]",
         "analytical [soft phases only]",
@@ -94,8 +94,8 @@ def test_the_machines_own_pauses_are_measured_and_reported(record):
 def test_the_always_solve_rows_really_solve(record):
     rows = {r["name"]: r for r in record["rows"]}
     # the paper stack at nominal limits: the unconstrained optimum is feasible
-    assert rows["qp/wrench (proxqp)"]["solved_fraction"] == pytest.approx(0.0)
-    assert rows["qp/wrench (proxqp, always solve)"]["solved_fraction"] == pytest.approx(1.0)
+    assert rows["qp/wrench (gi)"]["solved_fraction"] == pytest.approx(0.0)
+    assert rows["qp/wrench (gi, always solve)"]["solved_fraction"] == pytest.approx(1.0)
 
 
 def test_machine_record_names_cpu_versions_and_threads(record):
@@ -141,7 +141,7 @@ def test_scaling_fits_exponents_and_plots(tmp_path):
 
 def test_cli_json_record():
     out = subprocess.run(
-        [sys.executable, "-m", "gproj_qp.cli", "bench", "--cycles", "60", "--solvers", "proxqp", "--json"],
+        [sys.executable, "-m", "gproj_qp.cli", "bench", "--cycles", "60", "--solvers", "gi", "--json"],
         capture_output=True,
         text=True,
         check=True,
@@ -193,7 +193,7 @@ def test_compiled_breakdown_times_the_real_kernel(record):
         inside = cyc.c.stage_times
         assert inside.shape == (len(bench.CORE_STAGES),) and np.all(inside >= 0.0)
         assert 0.0 < float(inside.sum()) <= wall, (inside, wall)
-    assert set(record["compiled_breakdown"]) <= {"analytical", "qp/wrench (proxqp)", "qp/dynamics (proxqp)"}
+    assert set(record["compiled_breakdown"]) <= {"analytical", "qp/wrench (gi)", "qp/dynamics (gi)"}
     assert "compiled cycle, where the time goes" in bench.format_table(record)
 
 

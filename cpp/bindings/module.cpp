@@ -653,7 +653,8 @@ NB_MODULE(_core, m) {
       .def_rw("kind", &gproj::ContactSpec::kind)
       .def_rw("points", &gproj::ContactSpec::points)
       .def_rw("mu", &gproj::ContactSpec::mu)
-      .def_rw("f_max", &gproj::ContactSpec::f_max);
+      .def_rw("f_max", &gproj::ContactSpec::f_max)
+      .def_rw("name", &gproj::ContactSpec::name);
 
   using WB = gproj::WholeBody;
   nb::class_<WB> wb(m, "WholeBody");

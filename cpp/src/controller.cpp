@@ -689,10 +689,11 @@ int Controller::command_dynamics() {
   return solved_status();
 }
 
-// gproj_qp/controllers/qp_controller.py: _solved_status. A solved QP whose joint-bound
-// slacks are not negligible (|s_j| > 1e-3 (1 + |bound|) [rad/s^2]) met every hard limit
-// and relaxed the joint bounds no torque within the limits could meet: kLimited, and the
-// message names each missed bound (and gravity beyond a torque limit, if it is).
+// gproj_qp/controllers/qp_controller.py: _solved_status. A QP solved with its rows held
+// exactly is kSolved, or kLimited when gravity alone exceeds a torque limit; one that needed
+// the slacks (solve_qp: the rows certified infeasible) met every hard limit and relaxed the
+// joint bounds and user rows no torque within the limits could meet: kLimited, the message
+// names the certificate and each row missed by more than 1e-6 (1 + |bound|).
 int Controller::solved_status() {
   Impl& s = *impl_;
   status = "ok";
@@ -710,7 +711,7 @@ int Controller::solved_status() {
   for (int j = 0; j < ns_; ++j) {
     const double sj = x[s0 + j];
     const double b = sj > 0.0 ? s.lo[j] : s.hi[j];
-    if (!(std::fabs(sj) > 1e-9 * (1.0 + std::fabs(b)))) continue;
+    if (!(std::fabs(sj) > 1e-6 * (1.0 + std::fabs(b)))) continue;
     os << (any ? ", " : "") << "ddq[" << s.joint_names[j] << "] " << (sj > 0.0 ? ">= " : "<= ") << fmt("%.4g", b)
        << " rad/s^2 missed by " << fmt("%.3g", std::fabs(sj));
     any = true;
@@ -720,7 +721,7 @@ int Controller::solved_status() {
     for (int i = 0; i < c.E.rows(); ++i) {
       const double si = x[k0 + i];
       const double b = si > 0.0 ? c.lower[i] : c.upper[i];
-      if (!(std::fabs(si) > 1e-9 * (1.0 + std::fabs(b)))) continue;
+      if (!(std::fabs(si) > 1e-6 * (1.0 + std::fabs(b)))) continue;
       os << (any ? ", " : "") << c.name << "[" << i << "] " << (si > 0.0 ? ">= " : "<= ") << fmt("%.4g", b) << " "
          << (c.on == 0 ? "rad/s^2" : "N m") << " missed by " << fmt("%.3g", std::fabs(si));
       any = true;
@@ -731,7 +732,7 @@ int Controller::solved_status() {
   for (size_t k = 0; k < s.hard_conflict.size(); ++k) cs << (k ? ", " : "") << row_label(s.hard_conflict[k]);
   status = "limited";
   message = "the joint bounds and constraints cannot all hold with the torque available (" + cs.str() + "): " +
-            (any ? os.str() : std::string("each missed by less than 1e-9")) + "; the closest feasible torque was sent";
+            (any ? os.str() : std::string("each missed by less than 1e-6 of its bound")) + "; the closest feasible torque was sent";
   const std::string diag = gravity_diagnosis();
   if (!diag.empty()) message += "; " + diag;
   return kLimited;

@@ -31,6 +31,7 @@ constexpr double kInf = 1e20;  // a bound ProxQP treats as none (wholebody.py: _
 
 struct EndSolver {
   std::unique_ptr<BudgetedQP> qp;
+  std::unique_ptr<BudgetedQP> soft;  // the same QP with the joint bounds' slacks (made when first needed)
   long used = -2;  // the cycle it was last used at
 };
 
@@ -65,6 +66,10 @@ struct WholeBody::Impl {
   // the QP of one end
   Mat H, A, C;
   Vec g, b, l, u;
+  // the same with a slack on each joint bound (when its rows cannot all hold): [x; s]
+  Mat Hs, As, Cs;
+  Vec gs;
+  std::vector<std::pair<int, int>> hblocks_soft;
   Eigen::SelfAdjointEigenSolver<Mat> es;
   // per task, preallocated: J P J^T (symmetrised), its damping R, b, the eigensolver
   std::vector<Mat> Gm, Rt, GG;
@@ -189,6 +194,16 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
   s.C = Mat::Zero(n_in_, nx_);
   s.l = Vec::Constant(n_in_, -kInf);
   s.u = Vec::Constant(n_in_, kInf);
+  if (o_.bounds) {
+    const int nxs = nx_ + n, rb = o_.torque_limits ? n : 0;
+    s.Hs = Mat::Zero(nxs, nxs);
+    s.gs = Vec::Zero(nxs);
+    s.As = Mat::Zero(6, nxs);
+    s.Cs = Mat::Zero(n_in_, nxs);
+    s.Cs.block(rb, nx_, n, n).setIdentity();  // the slacks' columns: on the joint bounds' rows
+    s.hblocks_soft = s.hblocks;
+    for (int j = 0; j < n; ++j) s.hblocks_soft.emplace_back(nx_ + j, 1);
+  }
   // the force rows (wholebody.py: _friction_rows): per point f_z >= 0 and the pyramid
   // inscribed in the friction cone, then the contact's load; fixed
   int r = (o_.torque_limits ? n : 0) + (o_.bounds ? n : 0);
@@ -266,7 +281,7 @@ void WholeBody::mark_moved(int code, const double* s_act) {
   bool moved = false;
   for (int k = 0; k < nc_; ++k) moved = moved || !(s_act[k] == s_prev_[k]);  // NaN: never equal
   out[out.size() - 1] = moved ? 1.0 : 0.0;
-  if (code == kSolved) std::copy(s_act, s_act + nc_, s_prev_.begin());
+  if (code == kSolved || code == kLimited) std::copy(s_act, s_act + nc_, s_prev_.begin());
 }
 
 int WholeBody::step(const double* q, const double* v, const double* alpha, const double* s_act,
@@ -487,6 +502,7 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   ddq.setZero();
   forces.setZero();
   std::vector<double> s_end(nc_), load(nc_);
+  std::string limited;  // an end whose joint bounds were relaxed: what it missed
   const int n = na_, ny = m_;
   for (int e = 0; e < n_ends; ++e) {
     for (int k = 0; k < nc_; ++k) s_end[k] = load[k] = s_act[k];
@@ -633,12 +649,47 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
     }
     if (end.used < s.cycle - 1) end.qp->reset();  // its warm start is from another time
     end.used = s.cycle;
-    BudgetedQP& qp = *end.qp;
-    const int out = qp.solve(s.H, s.g, s.A, s.b, s.C, s.l, s.u, s.solver, s.t_start, o_.budget);
+    BudgetedQP* used = end.qp.get();
+    int out = used->solve(s.H, s.g, s.A, s.b, s.C, s.l, s.u, s.solver, s.t_start, o_.budget);
     ++solves;
     ++ends;
-    iterations += qp.iterations;
-    solve_time += qp.solve_time;
+    iterations += used->iterations;
+    solve_time += used->solve_time;
+    if (out == kQPInfeasible && o_.bounds) {
+      // the rows cannot all hold (certified): the joint bounds take a slack each, weighted
+      // slack_weight times the QP's largest diagonal entry, the other rows held as before
+      // (wholebody.py: _solve's soft problem)
+      std::ostringstream cs;
+      for (size_t k = 0; k < used->conflict.size(); ++k) cs << (k ? ", " : "") << row_label(used->conflict[k]);
+      const int rb = o_.torque_limits ? n : 0;
+      s.Hs.topLeftCorner(nx_, nx_) = s.H;
+      s.Hs.diagonal().tail(n).setConstant(o_.slack_weight * s.H.diagonal().maxCoeff());
+      s.gs.head(nx_) = s.g;
+      s.As.leftCols(nx_) = s.A;
+      s.Cs.leftCols(nx_) = s.C;
+      if (!end.soft) end.soft = std::make_unique<BudgetedQP>(nx_ + n, 6, n_in_, s.hblocks_soft);
+      used = end.soft.get();
+      out = used->solve(s.Hs, s.gs, s.As, s.b, s.Cs, s.l, s.u, s.solver, s.t_start, o_.budget);
+      ++solves;
+      iterations += used->iterations;
+      solve_time += used->solve_time;
+      if (out == kQPSolved) {
+        std::ostringstream os;
+        bool any = false;
+        for (int j = 0; j < n; ++j) {
+          const double sj = used->x[nx_ + j];
+          const double bnd = sj > 0.0 ? s.l[rb + j] + s.a0[6 + j] : s.u[rb + j] + s.a0[6 + j];
+          if (!(std::fabs(sj) > 1e-6 * (1.0 + std::fabs(bnd)))) continue;
+          os << (any ? ", " : "") << "ddq[" << s.model->names[(size_t)j + 2] << "] " << (sj > 0.0 ? ">= " : "<= ")
+             << fmt("%.4g", bnd) << " rad/s^2 missed by " << fmt("%.3g", std::fabs(sj));
+          any = true;
+        }
+        limited = "the joint bounds cannot all hold with the torque available (" + cs.str() +
+                  "): " + (any ? os.str() : std::string("each missed by less than 1e-6 of its bound")) +
+                  "; the closest feasible torque was sent";
+      }
+    }
+    BudgetedQP& qp = *used;
     if (out != kQPSolved) {
       std::string failure = "max iterations", reason;
       if (out == kQPOutOfTime) {
@@ -647,7 +698,7 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
       } else if (out == kQPInfeasible) {
         failure = "infeasible";
         std::ostringstream os;
-        for (size_t k = 0; k < qp.conflict.size(); ++k) os << (k ? ", " : "") << row_label(qp.conflict[k], load);
+        for (size_t k = 0; k < qp.conflict.size(); ++k) os << (k ? ", " : "") << row_label(qp.conflict[k]);
         reason = "the constraints cannot all hold: " + os.str();
       } else {
         reason = "no convergence within " + std::to_string(qp.iterations) + " steps";
@@ -662,16 +713,16 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
       }
       return fail(kSolverFailed, "QP " + failure, msg);
     }
-    const Vec& x = qp.x;
+    const Vec& x = qp.x;  // (the soft QP's: its first nx entries)
     const double w = weight[e];
     Vec te = s.MB.bottomRows(n) * x.head(ny);
-    te.noalias() -= s.F.bottomRows(n) * x.tail(nf_);
+    te.noalias() -= s.F.bottomRows(n) * x.segment(ny, nf_);
     te += s.k0.tail(n);
     tau += w * te;
     Vec de = s.a0;
     de.noalias() += s.B * x.head(ny);
     ddq += w * de;
-    forces += w * x.tail(nf_);
+    forces += w * x.segment(ny, nf_);
     if (e == main) {
       active = qp.active;
       n_active = qp.n_active;
@@ -680,16 +731,19 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
     }
   }
   if (!all_finite(tau.data(), n)) return fail(kNonFiniteCommand, "non-finite command", "the command is not finite");
-  status = "ok";
+  // the solver meets the limits to its tolerance: that residue removed exactly (wholebody.py)
+  if (o_.torque_limits) tau = tau.cwiseMax(-o_.tau_limit).cwiseMin(o_.tau_limit);
+  status = limited.empty() ? "ok" : "limited";
+  message = limited;
   cycle_time = seconds_since(s.t_start);
   stage_times[4] = solve_time;
   stage_times[3] = std::max(0.0, seconds_since(t0) - stage_times[2] - solve_time);
-  return kSolved;
+  return limited.empty() ? kSolved : kLimited;
 }
 
 // Row k of the QP of an end ([A; C]: the base's six rows, torque limits, joint bounds, the
 // contacts' force rows), as wholebody.py's labels name it (contacts by their index)
-std::string WholeBody::row_label(int k, const std::vector<double>& load) const {
+std::string WholeBody::row_label(int k) const {
   const Impl& s = *impl_;
   const Model& mo = *s.model;
   if (k < 6) return "base[" + std::to_string(k) + "]";
@@ -705,10 +759,11 @@ std::string WholeBody::row_label(int k, const std::vector<double>& load) const {
   }
   for (int c = 0; c < nc_; ++c) {
     const int rows = 5 * s.cnp[c] + 1;
+    const std::string& name = s.contacts[(size_t)c].name;
     if (r < rows) {
-      if (r == rows - 1) return "load[contact " + std::to_string(c) + "] (" + fmt("%.2g", load[c]) + ")";
+      if (r == rows - 1) return "load[" + name + "]";
       static const char* edge[] = {"fz", "+x", "-x", "+y", "-y"};
-      return "force[contact " + std::to_string(c) + "][" + std::to_string(r / 5) + "]" + edge[r % 5];
+      return "force[" + name + "][" + std::to_string(r / 5) + "]" + edge[r % 5];
     }
     r -= rows;
   }

@@ -107,6 +107,7 @@ def _contact_spec(core: Any, contact: Any) -> Any:
     s.points = [float(x) for x in np.asarray(contact.points, dtype=float).ravel()]
     s.mu = float(contact.mu)
     s.f_max = float(contact.f_max)
+    s.name = str(contact.name)
     return s
 
 

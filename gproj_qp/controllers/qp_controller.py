@@ -963,7 +963,7 @@ class QPController(Controller):
         if ns and bounds is not None:
             sj = x[nvar : nvar + ns]
             b = np.where(sj > 0.0, bounds[0], bounds[1])
-            for j in np.flatnonzero(np.abs(sj) > 1e-9 * (1.0 + np.abs(b))):
+            for j in np.flatnonzero(np.abs(sj) > 1e-6 * (1.0 + np.abs(b))):
                 parts.append(
                     f"ddq[{self.joint_names[j]}] {'>=' if sj[j] > 0 else '<='} {b[j]:.4g} rad/s^2 missed by "
                     f"{abs(sj[j]):.3g}"
@@ -974,14 +974,14 @@ class QPController(Controller):
             su = x[k0 : k0 + k]
             b = np.where(su > 0.0, c.lower, c.upper)
             unit = "rad/s^2" if c.on == "ddq" else "N m"
-            for i in np.flatnonzero(np.abs(su) > 1e-9 * (1.0 + np.abs(b))):
+            for i in np.flatnonzero(np.abs(su) > 1e-6 * (1.0 + np.abs(b))):
                 parts.append(
                     f"{c.name}[{i}] {'>=' if su[i] > 0 else '<='} {b[i]:.4g} {unit} missed by {abs(su[i]):.3g}"
                 )
             k0 += k
         message = (
             f"the joint bounds and constraints cannot all hold with the torque available ({', '.join(conflict)}): "
-            + (", ".join(parts) if parts else "each missed by less than 1e-9")
+            + (", ".join(parts) if parts else "each missed by less than 1e-6 of its bound")
             + "; the closest feasible torque was sent"
         )
         return "limited", message + (f"; {why}" if why else "")

@@ -187,7 +187,7 @@ class DualActiveSetSolver(QPSolver):
         self._qps: dict[tuple, Any] = {}
 
     def reset(self) -> None:
-        self._qps.clear()
+        self._qps = {}  # (a copy of this solver shares nothing after its reset)
 
     def solve(self, problem: QPProblem, x0: np.ndarray | None = None, *, deadline: float | None = None) -> QPSolution:
         t0 = time.perf_counter()

@@ -116,6 +116,10 @@ class WholeBodyController(Controller):
         wrench_regularisation: the ``wrench`` formulation's relative regularisation.
         force_regularisation: :math:`\\rho_f` (relative to the accelerations' scale).
         release_weight: :math:`\\kappa`, the extra force weight of a contact at ``s = 0``.
+        slack_weight: where the rows cannot all hold (certified infeasible), each joint
+            bound gets a slack of this weight times the QP's largest diagonal entry, the
+            other rows held as before: the cycle is ``"limited"``, the message names the
+            bounds missed (as the arm's QP does).
         release_acceleration: :math:`a_r` [m/s^2, rad/s^2]: the acceleration of a contact
             being released stays within :math:`a_r (1 - s) / s` of zero (held at ``s = 1``,
             free at ``s = 0``); one being engaged is held from its first cycle.
@@ -169,6 +173,7 @@ class WholeBodyController(Controller):
         release_weight: float = 10.0,
         release_acceleration: float = 1.0,
         contact_switching: str = "blend",
+        slack_weight: float = 1e6,
         wrench_projector: str | None = None,
         implicit_damping: bool = True,
         solver_eps: float = 1e-9,
@@ -231,6 +236,7 @@ class WholeBodyController(Controller):
         self.wrench_regularisation = as_float(wrench_regularisation, "wrench_regularisation", low=0.0, low_open=True)
         self.force_regularisation = as_float(force_regularisation, "force_regularisation", low=0.0, low_open=True)
         self.release_weight = as_float(release_weight, "release_weight", low=0.0)
+        self.slack_weight = as_float(slack_weight, "slack_weight", low=0.0, low_open=True)
         self.release_acceleration = as_float(
             release_acceleration, "release_acceleration [m/s^2, rad/s^2]", low=0.0, low_open=True
         )
@@ -258,6 +264,7 @@ class WholeBodyController(Controller):
         #: whether the cycle needs the joint-space projectors over the tasks and the contacts
         self._joint_space_projectors = not (formulation == "wrench" and wrench_projector == "dynamic")
         self._end_solvers: dict[tuple[float, ...], QPSolver] = {}
+        self._soft_solvers: dict[int, tuple[QPSolver, QPSolver]] = {}
         self._end_solvers_of: QPSolver | None = None
         self._end_used: dict[tuple[float, ...], int] = {}  # the cycle each was last used at
         self._tril = np.tril_indices(robot.nv, -1)
@@ -340,6 +347,7 @@ class WholeBodyController(Controller):
         o.regularisation = self.regularisation
         o.force_regularisation = self.force_regularisation
         o.release_weight = self.release_weight
+        o.slack_weight = self.slack_weight
         o.mass = float(self._mass)
         self._core_solver_options(o)
         return o
@@ -365,7 +373,9 @@ class WholeBodyController(Controller):
         if code < 0:
             return None  # a non-finite state or term: the Python path reports it
         lay = cyc.layout
-        res = ControlResult._compiled(out, lay, "ok", self._rows, self._force_slices)
+        res = ControlResult._compiled(out, lay, "limited" if code == 2 else "ok", self._rows, self._force_slices)
+        if code == 2:  # solved with joint bounds relaxed: the message says which
+            res.message = c.message
         res._info = True  # solve time, iterations, active count: read from the buffer when asked
         res._label_fn = self._active_labels
         if out[self._moved_at] or self._check_loads:  # a switch may start or end: the load memory
@@ -818,6 +828,34 @@ class WholeBodyController(Controller):
             deadline[0] = (self._t_start if 0.0 < self._t_start <= now else now) + self.solver_budget
         sol = solver.solve(problem, deadline=deadline[0])
         self.solves += 1
+        limited = ""
+        if not sol.found and sol.failure == "infeasible" and self.joint_bounds is not None:
+            # the rows cannot all hold (certified): the joint bounds take a slack each, the
+            # other rows held as before
+            labels_ = problem.row_labels or ()
+            ne = problem.n_eq
+            cert = ", ".join(labels_[k - ne] if k >= ne else f"base[{k}]" for k in sol.extras.get("conflict", ()))
+            soft, rb = self._soft_problem(problem, n)
+            sol = self._soft_solver(solver).solve(soft, deadline=deadline[0])
+            self.solves += 1
+            if sol.found and sol.x is not None:
+                xs = polish(soft, sol.x, passes=8) if self.formulation == "dynamics" else None
+                xs = sol.x if xs is None else xs
+                sl = xs[problem.nx :]
+                parts = []
+                for j in range(n):
+                    bnd = (problem.l if sl[j] > 0.0 else problem.u)[rb + j] + a0[6 + j]
+                    if abs(sl[j]) > 1e-6 * (1.0 + abs(bnd)):
+                        parts.append(
+                            f"ddq[{self._joint_names[j]}] {'>=' if sl[j] > 0 else '<='} {bnd:.4g} rad/s^2 missed by "
+                            f"{abs(sl[j]):.3g}"
+                        )
+                limited = (
+                    f"the joint bounds cannot all hold with the torque available ({cert}): "
+                    + (", ".join(parts) if parts else "each missed by less than 1e-6 of its bound")
+                    + "; the closest feasible torque was sent"
+                )
+                sol.x = xs[: problem.nx].copy()
         if not sol.found or sol.x is None:
             return ControlResult(
                 np.zeros(n),
@@ -831,14 +869,17 @@ class WholeBodyController(Controller):
         # dynamics: the exact optimum of the solver's active set (the compiled cycle's too:
         # the two agree to rounding, not to the solver's tolerance); the wrench formulation,
         # which has no compiled cycle, keeps the solver's answer (the polish doubled its cycle)
-        xp = polish(problem, sol.x, passes=8) if self.formulation == "dynamics" else None
+        xp = polish(problem, sol.x, passes=8) if self.formulation == "dynamics" and not limited else None
         x = sol.x if xp is None else xp
         tau = K[6:] @ x + k0[6:]
+        if self.torque_limits:  # the solver meets the limits to its tolerance: that residue removed exactly
+            np.clip(tau, -self.tau_limit, self.tau_limit, out=tau)
         ddq = a0 + B @ x[:ny] + Bl @ x[ny + nf :]
         forces = {c.name: x[fsl[k]].reshape(-1, 3).copy() for k, c in enumerate(self.contacts)}
         res = ControlResult(
             tau,
-            status="ok",
+            status="limited" if limited else "ok",
+            message=limited,
             solve_time=sol.solve_time,
             iterations=sol.iterations,
             active=problem.active_rows(x),
@@ -847,6 +888,32 @@ class WholeBodyController(Controller):
         )
         res.contact_forces = forces
         return res
+
+    def _soft_problem(self, problem: QPProblem, n: int) -> tuple[QPProblem, int]:
+        """``problem`` with a slack on each joint bound's row (its variables ``[x; s]``, the
+        slacks weighted ``slack_weight`` times H's largest diagonal entry); and the first
+        joint bound's row."""
+        nx = problem.nx
+        rb = n if self.torque_limits else 0
+        H = np.zeros((nx + n, nx + n))
+        H[:nx, :nx] = problem.H
+        H[nx:, nx:] = np.eye(n) * (self.slack_weight * float(np.max(np.diagonal(problem.H))))
+        C = np.zeros((problem.n_in, nx + n))
+        C[:, :nx] = problem.C
+        C[rb : rb + n, nx:] = np.eye(n)
+        assert problem.A is not None
+        A = np.hstack([problem.A, np.zeros((problem.n_eq, n))])
+        g = np.concatenate([problem.g, np.zeros(n)])
+        return QPProblem(H, g, C, problem.l, problem.u, A=A, b=problem.b, row_labels=problem.row_labels), rb
+
+    def _soft_solver(self, solver: QPSolver) -> QPSolver:
+        """The solver of an end's soft problem (its own warm start)."""
+        out = self._soft_solvers.get(id(solver))
+        if out is None or out[0] is not solver:
+            twin = copy.copy(solver)
+            twin.reset()
+            out = self._soft_solvers[id(solver)] = (solver, twin)
+        return out[1]
 
     def _dynamic_task_part(
         self, inputs: CycleInputs, engaged: list[int], Lm: np.ndarray

@@ -30,6 +30,7 @@ struct ContactSpec {
   std::vector<double> points;  // n_points x 3 [m] in the frame, row-major (a point contact: its origin)
   double mu = 0.7;             // friction coefficient (the inscribed pyramid is used)
   double f_max = 1e3;          // [N] the contact's largest normal load
+  std::string name;            // for the messages (a row's label)
 };
 
 class WholeBody {
@@ -116,7 +117,7 @@ class WholeBody {
   int cycle(const double* q, const double* v, const double* alpha, const double* s, const double* engaging);
   void pack(const double* alpha, const double* s);
   void mark_moved(int code, const double* s);
-  std::string row_label(int k, const std::vector<double>& load) const;
+  std::string row_label(int k) const;
   std::vector<double> s_prev_;  // the activations of the last solved cycle (NaN: none)
 };
 
