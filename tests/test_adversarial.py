@@ -65,7 +65,8 @@ def test_an_unknown_family_is_refused_with_the_known_ones():
 def test_the_table_says_which_targets_are_met():
     row = {
         "family": "weak", "formulation": "wrench", "budget_us": 500.0,
-        "cycle_us": {"median": 20.0, "p99": 40.0, "max": 900.0}, "own_cycle_us": {"median": 20.0, "p99": 40.0, "max": 80.0},
+        "cycle_us": {"median": 20.0, "p99": 40.0, "max": 900.0},
+        "own_cycle_us": {"median": 20.0, "p99": 40.0, "max": 80.0},
         "paused": 1, "over_budget": 0, "flagged": 3, "flagged_with_reason": 3,
         "flagged_cycle_us": {"median": 20.0, "p99": 30.0, "max": 35.0}, "statuses": {"limited": 3},
         "meets_budget": True, "meets_p99": True, "meets_answer": True,
