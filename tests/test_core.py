@@ -846,9 +846,14 @@ def test_compute_hands_the_core_any_state_and_says_what_was_wrong(scenario, back
         ctrl.compute(q[:-1], dq, 2.0)
     with pytest.raises(g.ShapeError, match="dq"):
         ctrl.compute(q, np.zeros((sc.robot.nv, 1)), 2.0)
-    with pytest.raises(g.InputError, match=rf"q must be a 1-D array of {sc.robot.nq} floats \[rad\], got 'abc'"):
+    unit = "base position m, quaternion x y z w, joints rad" if sc.robot.floating else "rad"
+    with pytest.raises(
+        g.InputError, match=rf"q must be a real 1-D array of {sc.robot.nq} floats \[{unit}\], got str: 'abc'"
+    ):
         ctrl.compute("abc", dq, 2.0)
-    with pytest.raises(g.InputError, match=r"dq must be a 1-D array of \d+ floats \[rad/s\], got \[None"):
+    with pytest.raises(
+        g.InputError, match=r"dq must be a real 1-D array of \d+ floats \[.*\], got a list of dtype object: \[None"
+    ):
         ctrl.compute(q, [None, "x"], 2.0)
     assert ctrl.cycles == cycles and ctrl.stack._clock == clock
     ref = ctrl.compute(q, dq, 1.0).tau.copy()

@@ -397,3 +397,138 @@ def test_a_feasible_whole_body_qp_is_not_declared_infeasible():
         assert S.ProxQPSolver().solve(p).failure == "infeasible"
     finally:
         S.INFEASIBILITY_EPS = old
+
+
+# --------------------------------------------------------------------------- implausible states
+_BACKENDS = [("analytical", True), ("analytical", False), ("qp", True), ("qp", False)]
+
+
+@pytest.mark.parametrize(("backend", "compiled"), _BACKENDS)
+def test_an_implausible_state_is_a_fault_on_every_backend(robot, backend, compiled):
+    """A finite state no robot can be in (q = 1e300 gave status 'ok' and 5e300 N m; a joint
+    3 pi past its stop, 150 times its speed limit): the safe torque, flagged, the joint and
+    the range expected named; the state is never taken as the last valid one."""
+    if compiled:
+        require_core()
+    sc = load_scenario("icra2015-static")
+    ctrl = sc.controller(backend, compiled_cycle=compiled)
+    assert ctrl.compiled_cycle is compiled
+    q0, v0 = robot.q0.copy(), np.zeros(7)
+    good = ctrl.compute(q0, v0, 0.0)
+    assert not good.fallback
+    res = ctrl.compute(np.full(7, 1e300), v0, 0.001)
+    assert res.status == "implausible state" and res.fallback
+    assert "joint 'j1' is at 1e+300 rad" in res.message and "expected within [-9.25, 9.25] rad" in res.message
+    np.testing.assert_array_equal(res.tau, good.tau)  # the last valid torque held, not 5e300 N m
+    q = q0.copy()
+    q[1] = robot.q_max[1] + 3 * np.pi
+    res = ctrl.compute(q, v0, 0.002)
+    assert res.status == "implausible state" and res.message.startswith(
+        "joint 'j2' is at 11.5192 rad, 9.425 rad beyond"
+    )
+    v = v0.copy()
+    v[6] = -150 * robot.v_max[6]
+    res = ctrl.compute(q0, v, 0.003)
+    assert res.status == "implausible state"
+    assert "joint 'j7' moves at -481.711 rad/s, 150 times its velocity limit 3.211 rad/s" in res.message
+    assert "expected |dq| <= 321.1 rad/s" in res.message
+    q[1] = robot.q_max[1] + 2 * np.pi - 1e-3  # beyond its stop, but not implausibly far
+    v[6] = -99 * robot.v_max[6]
+    for qq, vv in ((q, v0), (q0, v), (robot.q_min - 6.0, v0)):
+        assert ctrl.compute(qq, vv, 0.004).status != "implausible state"
+    assert ctrl.fallbacks == 3
+    after = ctrl.compute(q0, v0, 0.005)  # the safe torque was computed at a valid q, not at 1e300
+    assert not after.fallback and np.all(np.abs(after.tau) < 1e3)
+    strict = sc.controller(backend, compiled_cycle=compiled, on_fault="raise")
+    with pytest.raises(g.ControlFault, match=r"failed \(implausible state\): joint 'j1' is at 1e\+300 rad"):
+        strict.compute(np.full(7, 1e300), v0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def g1_scenario():
+    return load_scenario("g1-foot-switch")
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_floating_base_quaternion_that_is_not_unit_is_a_fault(g1_scenario, compiled):
+    if compiled:
+        require_core()
+    sc = g1_scenario
+    ctrl = sc.controller("qp", compiled_cycle=compiled, solver_budget=None)
+    assert ctrl.compiled_cycle is compiled
+    q0, v0 = sc.robot.q0.copy(), np.zeros(sc.robot.nv)
+    assert ctrl.compute(q0, v0, 0.0).status != "implausible state"
+    for quat, norm in (([0.0, 0.0, 0.0, 0.0], "0"), ([0.0, 0.0, 0.0, 1.5], "1.5"), ([0.002, 0.0, 0.0, 1.002], "1.002")):
+        q = q0.copy()
+        q[3:7] = quat
+        res = ctrl.compute(q, v0, 0.001)
+        assert res.status == "implausible state" and res.fallback and np.all(np.isfinite(res.tau))
+        assert f"quaternion q[3:7] (x y z w) = {quat} has norm {norm}: expected a unit quaternion" in res.message
+    q = q0.copy()
+    q[3:7] = [0.0, 0.0, 0.0, 1.0005]  # within the tolerance: left to the controller
+    assert ctrl.compute(q, v0, 0.002).status != "implausible state"
+    q = q0.copy()
+    q[0] = 3e5
+    assert "base's position q[0] = 300000 m" in ctrl.compute(q, v0, 0.003).message
+    q = q0.copy()
+    q[7] = 1e300  # a joint, after the base's 7 coordinates
+    res = ctrl.compute(q, v0, 0.004)
+    assert res.status == "implausible state" and f"joint {sc.robot.joint_names[0]!r} is at 1e+300 rad" in res.message
+
+
+_NOT_STATES = {
+    "None": None,
+    "a string": "abc",
+    "a short list": [0.0] * 3,
+    "a 2-D array": "2d",
+    "complex": "complex",
+    "an object array": "object",
+    "strings of numbers": "strings",
+    "booleans": "bool",
+}
+
+
+def _bad(kind, x):
+    return (
+        {
+            "2d": x.reshape(-1, 1),
+            "complex": x + 1e-3j,
+            "object": x.astype(object),
+            "strings": [str(v) for v in x],
+            "bool": np.ones(x.size, dtype=bool),
+        }.get(kind, kind)
+        if isinstance(kind, str)
+        else kind
+    )
+
+
+@pytest.mark.parametrize("which", ["lwr4", "g1"])
+@pytest.mark.parametrize("compiled", [True, False])
+def test_compute_refuses_what_is_not_a_real_state_vector(robot, g1_scenario, which, compiled):
+    """None raised nanobind's own TypeError on the compiled path; a complex q lost its
+    imaginary part without a word, strings of numbers were parsed: each is now the package's
+    InputError (ShapeError for a shape) saying what was expected, for q and dq alike."""
+    if compiled:
+        require_core()
+    sc = g1_scenario if which == "g1" else load_scenario("icra2015-static")
+    opts = {"solver_budget": None} if which == "g1" else {}  # the same work whatever the machine's load
+    ctrl = sc.controller("qp" if which == "g1" else "analytical", compiled_cycle=compiled, **opts)
+    assert ctrl.compiled_cycle is compiled
+    q0, v0 = sc.robot.q0.copy(), np.zeros(sc.robot.nv)
+    for name, kind in _NOT_STATES.items():
+        for arg in ("q", "dq"):
+            x = q0 if arg == "q" else v0
+            bad = _bad(kind, x)
+            args = (bad, v0) if arg == "q" else (q0, bad)
+            with pytest.raises(g.InputError) as err:
+                ctrl.compute(*args, 0.0)
+            text = str(err.value)
+            n = x.size
+            if name in ("a short list", "a 2-D array"):
+                assert isinstance(err.value, g.ShapeError) and "must have shape" in text, (name, arg, text)
+            else:
+                assert f"{arg} must be a real 1-D array of {n} floats" in text, (name, arg, text)
+    assert ctrl.cycles == 0  # nothing refused was counted as a cycle
+    assert not ctrl.compute(list(q0), list(v0), 0.0).fallback  # sequences of numbers are fine
+    if which == "lwr4":
+        assert not ctrl.compute(np.zeros(7, dtype=np.int64), np.zeros(7, dtype=np.int32), 0.001).fallback

@@ -46,6 +46,7 @@ def _ro(a: np.ndarray) -> np.ndarray:
 _F64 = np.dtype(np.float64)
 _clock = time.perf_counter
 _isfinite = math.isfinite
+_hypot = math.hypot
 _ARG_ERRORS: tuple[type[BaseException], ...] | None = None
 
 
@@ -713,9 +714,13 @@ class Controller(ABC):
     def compute(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult:
         """One control cycle at measured ``q`` [rad], ``dq`` [rad/s] and time ``t`` [s].
 
-        Wrong shapes or a non-finite or non-numeric ``t`` raise an
-        :class:`~gproj_qp.errors.InputError`; a non-finite state, a failed solve or any
-        numerical fault returns the safe torque, flagged (``fallback=True``) with its reason.
+        ``q`` and ``dq`` must be real 1-D arrays of ``nq`` and ``nv`` numbers: anything else
+        (None, strings, complex or object arrays, wrong shapes) and a non-finite or
+        non-numeric ``t`` raise an :class:`~gproj_qp.errors.InputError` (a
+        :class:`~gproj_qp.errors.ShapeError` for a shape). A non-finite state, an implausible
+        one (far beyond the joint range or velocity limits, a base quaternion that is not a
+        unit one: :mod:`~gproj_qp.controllers.plausibility`), a failed solve or any numerical
+        fault returns the safe torque, flagged (``fallback=True``) with its reason.
         """
         t_start = self._t_start = _clock()  # the cycle's budget runs from here
         if type(t) is not float:
@@ -725,11 +730,23 @@ class Controller(ABC):
         cyc = self._cycle
         if cyc is None:
             q, dq = self._checked_state(q, dq)
+        try:  # plausible (see plausibility): one norm bounds every coordinate; the exact check past it
+            far = _hypot(*q.tolist(), *dq.tolist()) > self._plausible_radius
+        except (AttributeError, TypeError):  # not 1-D arrays of real numbers: said by _checked_state
+            q, dq = self._checked_state(q, dq)
+            far = True
+        why = None
+        if far:
+            q, dq = self._checked_state(q, dq)
+            why = self._implausible(q, dq)
         stack = self.stack
         clock = stack._clock
         self.cycles += 1
         if clock is None or t > clock:
             stack._clock = t  # the stack's clock: no transition may start before it
+        if why is not None:  # never handed to the core (which would keep it as the last valid q)
+            self._last_compiled = False
+            return self._finish(self._fault("implausible state", why), q, t, t_start)
         if cyc is not None:
             self._cycle_t = t  # for cycle_state() (the core keeps q and dq)
             # CoreCycle.run, inlined (the per-cycle path): its Python part when there is one
@@ -773,8 +790,24 @@ class Controller(ABC):
         res = self._python_cycle(q, dq, t)
         return self._finish(res, q, t, t_start)
 
+    #: |(q, dq)| below which every coordinate is plausible (set from the robot's bounds at the
+    #: first cycle's exact check: see :mod:`~gproj_qp.controllers.plausibility`)
+    _plausible_radius = -1.0
+    _state_bounds: Any = None
+
+    def _implausible(self, q: np.ndarray, dq: np.ndarray) -> str | None:
+        """Why the measured ``q``, ``dq`` (checked arrays) are implausible, or None."""
+        b = self._state_bounds
+        if b is None:
+            from .plausibility import StateBounds
+
+            b = self._state_bounds = StateBounds(self.robot)
+            self._plausible_radius = b.radius
+        return b.check(q, dq)
+
     def _checked_state(self, q: Any, dq: Any) -> tuple[np.ndarray, np.ndarray]:
-        """``q`` and ``dq`` as float arrays of the robot's shapes, or a ShapeError."""
+        """``q`` and ``dq`` as float arrays of the robot's shapes, or an InputError (a
+        ShapeError for a shape) saying what was expected."""
         # (an identity test first: numpy's float64 dtype is one object; an equal one that is
         # not, or another type, goes through asarray, which returns a float64 array as it is)
         if type(q) is not np.ndarray or q.dtype is not _F64:
@@ -791,12 +824,22 @@ class Controller(ABC):
         return q, dq
 
     def _as_floats(self, x: Any, name: str, unit: str) -> np.ndarray:
-        """``x`` as a float array, or an InputError saying what was expected."""
+        """``x`` as a float array, or an InputError saying what was expected: real numbers
+        only (integers are converted; None, strings, booleans, complex and object arrays
+        refused: a complex q would lose its imaginary part)."""
         n = self.nq if name == "q" else self.nv
         try:
-            return np.asarray(x, dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(f"{name} must be a 1-D array of {n} floats [{unit}], got {x!r:.80}") from None
+            a = np.asarray(x)
+        except (TypeError, ValueError):  # a ragged list
+            a = None
+        if a is None or a.dtype.kind not in "fiu":
+            kind = type(x).__name__
+            if a is not None and isinstance(x, (np.ndarray, list, tuple)):
+                kind = f"{'an array' if isinstance(x, np.ndarray) else f'a {kind}'} of dtype {a.dtype}"
+            if self.nq != self.nv:  # a floating base
+                unit = "base position m, quaternion x y z w, joints rad" if name == "q" else "m/s, rad/s"
+            raise InputError(f"{name} must be a real 1-D array of {n} floats [{unit}], got {kind}: {x!r:.80}") from None
+        return a.astype(float, copy=False)
 
     def _python_cycle(self, q: np.ndarray, dq: np.ndarray, t: float) -> ControlResult:
         """The reference implementation of one cycle."""
