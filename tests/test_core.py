@@ -1072,3 +1072,31 @@ def test_the_cores_target_setter_checks_the_tasks_size():
         c.set_target(1, np.zeros(3), np.zeros(3), np.zeros(4))
     with pytest.raises(ValueError, match=r"target p: unexpected shape \(expected 7 entries\)"):
         c.set_target(0, np.zeros(6), np.zeros(6), np.zeros(6))
+
+
+def test_the_private_bindings_refuse_wrong_indices_and_sizes():
+    """The core's own calls check what they read: a gain of another task's size, a task or
+    path index out of range (each read memory past its buffer before), a QP whose bounds cross
+    (certified infeasible, naming the row: it was 'solved') or whose Hessian is not positive
+    definite (its own outcome, not 'no convergence')."""
+    require_core()
+    mod = core.require()
+    sc = load_scenario("icra2015-static")
+    c = sc.controller("qp")._cycle.c  # tasks: posture (7 rows), ee (3), elbow (3)
+    c.set_gains(1, np.eye(3), np.eye(3), None, None, np.zeros(3))  # the right size: taken
+    for d in (2, 7, 50):
+        with pytest.raises(ValueError, match="unexpected shape"):
+            c.set_gains(1, np.eye(d), np.eye(d), None, None, np.zeros(d))
+    with pytest.raises(ValueError, match="unexpected shape"):
+        c.set_gains(1, np.eye(2), np.eye(2), None, None, np.zeros(3))
+    for i in (-1, 3):
+        with pytest.raises(IndexError):
+            c.set_gains(i, np.eye(3), np.eye(3), None, None, np.zeros(3))
+        with pytest.raises(IndexError):
+            c.timeline.path_kind(i)
+    qp = mod.DenseQP(3, 0, 1, [(0, 3)])
+    none = (np.zeros((0, 3)), np.zeros(0))
+    assert qp.solve(np.eye(3), np.ones(3), *none, np.ones((1, 3)), np.ones(1), -np.ones(1), 1.0) == 3
+    assert list(qp.conflict) == [0]
+    for H in (-np.eye(3), np.full((3, 3), np.nan)):
+        assert qp.solve(H, np.ones(3), *none, np.ones((1, 3)), np.zeros(1), np.ones(1), 1.0) == 4

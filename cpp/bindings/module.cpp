@@ -210,7 +210,8 @@ void bind_task_setters(Cls& cls) {
          "set_gains",
          [](C& c, int i, const In& kp, const In& kd, nb::object kpa, nb::object kda, const In& ff) {
            if (i < 0 || i >= c.nt()) throw nb::index_error("task index out of range");
-           const size_t d = ff.ndim() == 1 ? ff.shape(0) : 0;
+           const size_t d = (size_t)c.task_dim(i);  // the task's rows: every gain d x d, ff d
+           need(ff, {d}, "ff");
            need(kp, {d, d}, "kp");
            need(kd, {d, d}, "kd");
            const bool accel = !kpa.is_none() && !kda.is_none();
@@ -637,7 +638,7 @@ NB_MODULE(_core, m) {
           },
           "H"_a, "g"_a, "A"_a, "b"_a, "C"_a, "l"_a, "u"_a, "budget"_a, "max_iter"_a = 0,
           "Solve (budget [s] from the call, <= 0: none; max_iter: cap on the steps, 0: automatic): 0 solved, 1 out "
-          "of time, 2 step cap, 3 infeasible")
+          "of time, 2 step cap, 3 infeasible, 4 H not positive definite")
       .def("reset", &QP::reset)
       .def_prop_ro("x", [](QP& qp) { return gproj::Vec(qp.x); })
       .def_prop_ro("active", [](QP& qp) { return Eigen::VectorXi(qp.active); })

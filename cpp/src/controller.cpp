@@ -834,6 +834,10 @@ int Controller::solve_qp() {
       status = "qp failed (infeasible)";
       break;
     }
+    case kQPNotConvex:
+      why = "the QP's Hessian is not positive definite (or not finite)";
+      status = "qp failed (error)";
+      break;
     default:
       why = "no convergence within " + std::to_string(iterations) + " steps";
       status = "qp failed (max iterations)";

@@ -386,7 +386,7 @@ void gi_directions(BudgetedQP::Impl& s, const Vec& n, int q) {
   }
 }
 
-enum GIOutcome { kGISolved = 0, kGIOutOfTime = 1, kGIMaxIter = 2, kGIInfeasible = 3 };
+enum GIOutcome { kGISolved = 0, kGIOutOfTime = 1, kGIMaxIter = 2, kGIInfeasible = 3, kGINotConvex = 4 };
 
 // The dual method from the unconstrained optimum (prepare's Y0). y: the solution (scaled);
 // side: per row of [A; C] where it is held (2 equality, -1 lower, +1 upper, 0 free); conflict:
@@ -396,7 +396,13 @@ int gi_solve(BudgetedQP::Impl& s, Clock::time_point t0, double budget, int max_s
   const int nx = (int)s.D.size(), n_eq = s.n_eq, nr = (int)s.lall.size();
   steps = 0;
   conflict.clear();
-  if (!s.ok) return kGIMaxIter;
+  if (!s.ok) return kGINotConvex;
+  // a row whose bounds cross (beyond the rows' tolerance) cannot hold whatever x is
+  for (int k = n_eq; k < nr; ++k)
+    if (s.lall[k] > s.uall[k] + 1e-9 * (1.0 + std::fabs(s.uall[k]))) {
+      conflict.push_back(k);
+      return kGIInfeasible;
+    }
   // J = L^-T block by block (the scaled blocks' factors from prepare)
   s.GJ.setZero();
   for (size_t b = 0; b < s.hblocks.size(); ++b) {
@@ -594,6 +600,8 @@ int BudgetedQP::solve(const Mat& H, const Vec& g, const Mat& A, const Vec& b, co
       return kQPOutOfTime;
     case kGIInfeasible:
       return kQPInfeasible;
+    case kGINotConvex:
+      return kQPNotConvex;
     default:
       return kQPMaxIter;
   }

@@ -700,6 +700,9 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
         std::ostringstream os;
         for (size_t k = 0; k < qp.conflict.size(); ++k) os << (k ? ", " : "") << row_label(qp.conflict[k]);
         reason = "the constraints cannot all hold: " + os.str();
+      } else if (out == kQPNotConvex) {
+        failure = "error";
+        reason = "the QP's Hessian is not positive definite (or not finite)";
       } else {
         reason = "no convergence within " + std::to_string(qp.iterations) + " steps";
       }
@@ -740,6 +743,8 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   stage_times[3] = std::max(0.0, seconds_since(t0) - stage_times[2] - solve_time);
   return limited.empty() ? kSolved : kLimited;
 }
+
+int WholeBody::task_dim(int i) const { return impl_->tasks.sizes()[(size_t)i]; }
 
 // Row k of the QP of an end ([A; C]: the base's six rows, torque limits, joint bounds, the
 // contacts' force rows), as wholebody.py's labels name it (contacts by their index)

@@ -205,7 +205,7 @@ class DualActiveSetSolver(QPSolver):
         code = qp.solve(
             c(problem.H), c(problem.g), c(A), c(b), c(problem.C), c(problem.l), c(problem.u), budget, self.max_iter
         )
-        names = {0: "solved", 1: "out of time", 2: "step cap", 3: "infeasible"}
+        names = {0: "solved", 1: "out of time", 2: "step cap", 3: "infeasible", 4: "not convex"}
         found = code == 0
         sol = QPSolution(qp.x if found else None, found, names[code], time.perf_counter() - t0, qp.iterations)
         if not found:
@@ -224,6 +224,9 @@ class DualActiveSetSolver(QPSolver):
                 sol.failure = "infeasible"
                 sol.reason = "the constraints cannot all hold: " + ", ".join(label(k) for k in qp.conflict)
                 sol.extras["conflict"] = tuple(qp.conflict)
+            elif code == 4:
+                sol.failure = "error"
+                sol.reason = "the QP's Hessian is not positive definite (or not finite)"
             else:
                 sol.failure = "max iterations"
                 sol.reason = f"no convergence within {qp.iterations} steps"

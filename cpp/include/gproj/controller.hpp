@@ -97,6 +97,7 @@ class Controller {
   int nv() const { return nv_; }
   int m() const { return m_; }
   int nt() const { return nt_; }
+  int task_dim(int i) const { return row0_[(size_t)i + 1] - row0_[(size_t)i]; }  // i in [0, nt)
   int nx() const { return nx_; }
   int n_in() const { return n_in_; }
 

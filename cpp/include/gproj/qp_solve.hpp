@@ -33,8 +33,9 @@ struct SolverSettings {
 enum QPOutcome {
   kQPSolved = 0,
   kQPOutOfTime = 1,  // the budget stopped it
-  kQPMaxIter = 2,    // the step cap (a safeguard against cycling on rounding), or H not positive definite
-  kQPInfeasible = 3,  // the rows cannot all hold: conflict names them
+  kQPMaxIter = 2,     // the step cap (a safeguard against cycling on rounding)
+  kQPInfeasible = 3,  // the rows cannot all hold (or a row's bounds cross): conflict names them
+  kQPNotConvex = 4,   // H is not positive definite, or not finite
 };
 
 class BudgetedQP {

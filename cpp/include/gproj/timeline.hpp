@@ -11,6 +11,7 @@
 // Units: t [s]; targets in the task's units (m, m/s, m/s^2; rad, rad/s, rad/s^2).
 #pragma once
 
+#include <stdexcept>
 #include <vector>
 
 namespace gproj {
@@ -43,7 +44,10 @@ class Timeline {
   // (times[2k], times[2k+1], goals[k])); 3: the lemniscate (points = center, u, v;
   // times = size, period, phase, t0).
   void set_path(int i, int kind, const std::vector<double>& points, const std::vector<double>& times);
-  int path_kind(int i) const { return paths_[i].kind; }
+  int path_kind(int i) const {
+    if (i < 0 || i >= (int)paths_.size()) throw std::out_of_range("timeline: task index out of range");
+    return paths_[(size_t)i].kind;
+  }
   bool has_paths() const { return n_paths_ > 0; }
 
   // Everything at t: alpha (if a priority schedule was set), every contact's activation and

@@ -45,6 +45,7 @@ class WholeBody {
   int n_act() const { return na_; }
   int m() const { return m_; }
   int nt() const { return nt_; }
+  int task_dim(int i) const;  // i in [0, nt)
   int nc() const { return nc_; }
   int nf() const { return nf_; }
   int n_in() const { return n_in_; }
