@@ -209,7 +209,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
     if args.replay is not None:
         if args.scenario is not None:
             raise InputError("give a scenario to run live, or --replay RUN_DIR to scrub a recorded run, not both")
-        viewer: Any = ReplayViewer(args.replay, host=args.host, port=args.port).start()
+        viewer: Any = ReplayViewer(args.replay, host=args.host, port=args.port, allow_remote=args.allow_remote).start()
         return serve_forever(viewer)
     if args.scenario is None:
         raise InputError("gproj-qp view needs a scenario (gproj-qp list shows them) or --replay RUN_DIR")
@@ -228,6 +228,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
         host=args.host,
         port=args.port,
         mujoco_viewer=args.mujoco_viewer,
+        allow_remote=args.allow_remote,
     )
     if args.paused:
         viewer.pause()
@@ -702,7 +703,16 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--duration", type=_number("--duration", low=0.0), default=None, help="simulated time [s]")
     view.add_argument("--paused", action="store_true", help="start paused (resume or step on the page)")
     view.add_argument("--out", default=None, help="run folder for the log (default runs/view-<scenario>)")
-    view.add_argument("--host", default="127.0.0.1", help="address to serve on (default: %(default)s)")
+    view.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to serve on (default: %(default)s); another than loopback needs --allow-remote",
+    )
+    view.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="serve on a non-loopback --host (0.0.0.0...), guarded by a token printed at start",
+    )
     view.add_argument("--port", type=_count("--port", 0), default=0, help="port (default: a free one, printed)")
     view.add_argument("--mujoco-viewer", action="store_true", help="also open MuJoCo's viewer (needs a display)")
     view.set_defaults(func=_cmd_view)

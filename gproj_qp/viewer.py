@@ -3,7 +3,8 @@ priorities changed while it runs (``gproj-qp view``; the optional ``viz`` extra:
 
 :class:`LiveViewer` runs a scenario's simulation in a thread, paced to real time (or a
 multiple of it; pause and single steps), and serves a page on ``127.0.0.1`` (the port
-printed; 0 picks a free one) with:
+printed; 0 picks a free one; another host only with ``allow_remote`` and a token, see
+:mod:`gproj_qp.viewer_access`) with:
 
 * the plant from its model's own geometry (MuJoCo geoms: meshes, boxes, spheres,
   capsules, cylinders), posed at every displayed frame;
@@ -334,6 +335,42 @@ def _hex(rgb: tuple[int, int, int]) -> str:
     return "#{:02x}{:02x}{:02x}".format(*rgb)
 
 
+def _serve(viewer: Any) -> None:
+    """Start the viewer's server: viser on its host and port, or (a remote host) viser on
+    loopback behind a :class:`~gproj_qp.viewer_access.TokenGate` there; sets its
+    ``server``, ``gate``, ``port``, ``token`` and ``url``."""
+    if not viewer.remote:
+        viewer.server = _start_server(viewer.viser, viewer.host, viewer.port)
+        viewer.port = int(viewer.server.get_port())
+        viewer.url = f"http://{viewer.host}:{viewer.port}"
+        return
+    from .viewer_access import TokenGate
+
+    viewer.server = _start_server(viewer.viser, "127.0.0.1", 0)
+    try:
+        viewer.gate = TokenGate(viewer.host, viewer.port, int(viewer.server.get_port()))
+    except GprojError as exc:
+        viewer.server.stop()
+        viewer.server = None
+        raise ViewerError(str(exc)) from exc
+    viewer.port, viewer.token, viewer.url = viewer.gate.port, viewer.gate.token, viewer.gate.url
+    logger.warning(
+        "the viewer is served to other machines on %s:%d; only a browser given its token (in %s) can use it",
+        viewer.host,
+        viewer.port,
+        viewer.url,
+    )
+
+
+def _check_host(host: Any, allow_remote: bool) -> bool:
+    from .viewer_access import check_host
+
+    try:
+        return check_host(host, bool(allow_remote))
+    except GprojError as exc:
+        raise ViewerError(str(exc)) from exc
+
+
 def _start_server(viser: Any, host: str, port: int) -> Any:
     if port == 0:
         import socket
@@ -376,7 +413,9 @@ class LiveViewer:
         duration: simulated time [s] (default the scenario's); the viewer keeps serving the
             last state when it ends.
         speed: simulated seconds per wall-clock second (1: real time).
-        host, port: where to serve (default 127.0.0.1 and a free port).
+        host, port: where to serve (default 127.0.0.1 and a free port). A host that is not a
+            loopback address is refused unless ``allow_remote``; then the page needs a token
+            (:mod:`gproj_qp.viewer_access`; :attr:`url` holds it, :attr:`token` is it).
         history: seconds of errors and torques shown.
         mujoco_viewer: also open MuJoCo's passive viewer (needs a display).
 
@@ -398,9 +437,13 @@ class LiveViewer:
         history: float = 10.0,
         mujoco_viewer: bool = False,
         frame_rate: float = 20.0,
+        allow_remote: bool = False,
     ) -> None:
         from .validation import as_float
 
+        self.remote = _check_host(host, allow_remote)  # before anything is built
+        self.gate: Any = None
+        self.token: str | None = None
         self.viser = require_viser()
         self.scenario = scenario
         self.controller = scenario.controller(backend, **(options or {}))
@@ -443,9 +486,7 @@ class LiveViewer:
 
     # ------------------------------------------------------------------ life
     def start(self) -> LiveViewer:
-        self.server = _start_server(self.viser, self.host, self.port)
-        self.port = int(self.server.get_port())
-        self.url = f"http://{self.host}:{self.port}"
+        _serve(self)
         self.scene = _Scene(self.server, self.sim.plant)
         self.panels = _Panels(self.server, self.scenario, self.scenario.robot.joint_names[: self.controller.n_act])
         self._controls()
@@ -472,6 +513,9 @@ class LiveViewer:
             self._ui_thread.join(timeout)
         if self._passive is not None:
             self._passive.close()
+        if self.gate is not None:
+            self.gate.stop()
+            self.gate = None
         if self.server is not None:
             self.server.stop()
             self.server = None
@@ -724,12 +768,23 @@ class ReplayViewer:
     browser with the live viewer's panels: a time slider, play/pause, the robot at the
     logged configuration, the priority matrix, errors and torques around the time shown."""
 
-    def __init__(self, run_dir: str | Path, *, host: str = "127.0.0.1", port: int = 0, history: float = 10.0) -> None:
+    def __init__(
+        self,
+        run_dir: str | Path,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        history: float = 10.0,
+        allow_remote: bool = False,
+    ) -> None:
         import json
 
         from .runlog import load_log
         from .scenario import load_scenario
 
+        self.remote = _check_host(host, allow_remote)  # as the live viewer's host
+        self.gate: Any = None
+        self.token: str | None = None
         self.viser = require_viser()
         run_dir = Path(run_dir)
         metrics_path = run_dir / "metrics.json"
@@ -749,9 +804,7 @@ class ReplayViewer:
         self.url = ""
 
     def start(self) -> ReplayViewer:
-        self.server = _start_server(self.viser, self.host, self.port)
-        self.port = int(self.server.get_port())
-        self.url = f"http://{self.host}:{self.port}"
+        _serve(self)
         robot = self.scenario.robot
         self.model = robot.plant_model()
         self.data = mujoco.MjData(self.model)
@@ -819,6 +872,9 @@ class ReplayViewer:
     def stop(self) -> None:
         if getattr(self, "_stop", None) is not None:
             self._stop.set()
+        if self.gate is not None:
+            self.gate.stop()
+            self.gate = None
         if self.server is not None:
             self.server.stop()
             self.server = None
@@ -827,6 +883,11 @@ class ReplayViewer:
 def serve_forever(viewer: Any, *, print_fn: Callable[[str], None] = print) -> int:
     """Print the address and serve until Ctrl-C (the CLI's loop)."""
     print_fn(f"viewer on {viewer.url}  (Ctrl-C to stop)")
+    if getattr(viewer, "token", None):
+        print_fn(
+            f"  served to other machines: the page needs its token {viewer.token} (in the URL above); anyone "
+            "given it can pause the robot and change its priorities"
+        )
     try:
         while True:
             time.sleep(0.5)

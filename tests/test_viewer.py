@@ -78,14 +78,21 @@ def _chromium() -> str | None:
     return None
 
 
-def test_the_page_shows_the_robot_and_the_heatmap_in_a_real_browser(tmp_path):
+@pytest.mark.parametrize("remote", [False, True])
+def test_the_page_shows_the_robot_and_the_heatmap_in_a_real_browser(tmp_path, remote):
+    """On loopback (the default), and served to other machines behind its token (the page
+    and its websocket go through the token gate: the scene arrives)."""
     browser = _chromium()
     if browser is None:
         if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
             pytest.fail("no Chromium on a CI machine (.ci/run installs Debian's chromium)")
         pytest.skip("no Chromium here: apt-get install chromium to run the browser test")
     sc = load_scenario("icra2015-static")
-    v = viewer.LiveViewer(sc, "analytical", out=tmp_path / "run", duration=30.0).start()
+    where = {"host": "0.0.0.0", "allow_remote": True} if remote else {}
+    v = viewer.LiveViewer(sc, "analytical", out=tmp_path / "run", duration=30.0, **where).start()
+    token = getattr(v, "token", None)
+    url = f"http://127.0.0.1:{v.port}/{token}/" if remote else v.url
+    assert (token is not None) is remote  # loopback: no token, the page as before
     shot = tmp_path / "page.png"
     import matplotlib.image as mpimg
 
@@ -111,7 +118,7 @@ def test_the_page_shows_the_robot_and_the_heatmap_in_a_real_browser(tmp_path):
         for budget in (8000, 12000, 16000, 24000, 32000):
             cmd = [browser, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                    "--window-size=1400,1000", f"--virtual-time-budget={budget}", f"--screenshot={shot}",
-                   v.url]  # fmt: skip
+                   url]  # fmt: skip
             subprocess.run(cmd, check=True, capture_output=True, timeout=120)
             orange, dark_blue = page_pixels()
             print(f"screenshot with {budget} ms of virtual time: {orange} orange pixels, {dark_blue} heatmap pixels")
@@ -149,3 +156,63 @@ def test_wrong_uses_get_clear_errors(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(__import__("sys").modules, "viser", None)  # as if the extra were not installed
     with pytest.raises(viewer.ViewerError, match=r"pip install 'gproj-qp\[viz\]'"):
         viewer.require_viser()
+
+
+def test_a_host_other_than_loopback_needs_allow_remote(tmp_path, capsys):
+    """--host 0.0.0.0 served every interface without a word and without authentication;
+    now it is refused, saying why and what to do, unless --allow-remote is given."""
+    from gproj_qp.viewer_access import check_host, is_loopback
+
+    sc = load_scenario("icra2015-static")
+    for host in ("0.0.0.0", "::", ""):
+        with pytest.raises(viewer.ViewerError, match=rf"host '{host}' would serve the viewer to other machines"):
+            viewer.LiveViewer(sc, "analytical", out=tmp_path / "run", host=host)
+    with pytest.raises(viewer.ViewerError, match="or pass --allow-remote"):
+        viewer.ReplayViewer(tmp_path, host="0.0.0.0")
+    assert main(["view", "icra2015-static", "--host", "0.0.0.0"]) == 2
+    err = capsys.readouterr().err
+    assert "would serve the viewer to other machines" in err and "--allow-remote" in err
+    assert all(is_loopback(h) for h in ("127.0.0.1", "127.0.0.2", "::1", "localhost"))
+    assert not check_host("127.0.0.1", False) and not check_host("localhost", True)  # no token on loopback
+    assert check_host("0.0.0.0", True)
+
+
+def _raw(port: int, path: str, *, upgrade: bool = False) -> bytes:
+    import socket
+
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+        head = f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\n"
+        if upgrade:
+            head = (
+                f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+                f"Sec-WebSocket-Protocol: viser-v{__import__('viser').__version__}\r\n"
+            )
+        s.sendall((head + "\r\n").encode())
+        return s.recv(4096).split(b"\r\n")[0]
+
+
+def test_a_remote_viewer_answers_only_requests_with_its_token(tmp_path, monkeypatch):
+    sc = load_scenario("icra2015-static")
+    v = viewer.LiveViewer(sc, "analytical", out=tmp_path / "run", duration=30.0, host="0.0.0.0", allow_remote=True)
+    v.pause()
+    v.start()
+    try:
+        token, port = v.token, v.port
+        assert token and len(token) >= 32 and v.url.endswith(f":{port}/{token}/")
+        for path in ("/", "/index.html", f"/{token[:-1]}/", f"/x{token}/", f"/{token}x/", f"/../{token}/"):
+            assert _raw(port, path) == b"HTTP/1.1 403 Forbidden", path
+            assert _raw(port, path, upgrade=True) == b"HTTP/1.1 403 Forbidden", path  # the websocket too
+        assert _raw(port, f"/{token}/") == b"HTTP/1.1 200 OK"
+        assert _raw(port, f"/{token}", upgrade=True) == b"HTTP/1.1 101 Switching Protocols"
+        assert v.gate.refused == 12
+        printed = []
+
+        def interrupt(_):
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(viewer.time, "sleep", interrupt)
+        assert viewer.serve_forever(v, print_fn=printed.append) == 0  # stops the viewer
+        assert printed[0].startswith(f"viewer on {v.url}") and f"needs its token {token}" in printed[1]
+    finally:
+        v.stop()
