@@ -51,11 +51,17 @@ def _cxx_compiler_works() -> bool:
 
 
 def core_expected() -> str | None:
-    """Why the compiled core must be in use here (CI, or a working C++ compiler), or None."""
-    if os.environ.get("GPROJ_QP_NATIVE", "1").strip().lower() in ("0", "false", "off", "no"):
-        return None
+    """Why the compiled core must be in use here (CI, or a working C++ compiler), or None.
+
+    In CI it must be in use whatever else is set: GPROJ_QP_NATIVE=0 there would otherwise
+    skip every test of the core and pass the suite on the reference path alone."""
+    disabled = os.environ.get("GPROJ_QP_NATIVE", "1").strip().lower() in ("0", "false", "off", "no")
     if os.environ.get("CI", "").strip().lower() in ("1", "true", "yes"):
+        if disabled:
+            return "CI=true, where GPROJ_QP_NATIVE=0 must not be set: unset it so that CI tests the compiled core"
         return "CI=true"
+    if disabled:
+        return None
     if _cxx_compiler_works():
         return "a C++ compiler works on this machine"
     return None

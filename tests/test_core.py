@@ -37,6 +37,28 @@ def test_the_compiled_core_is_built_where_it_should_be():
     assert "compiled core in use" in core.status()
 
 
+@pytest.mark.parametrize(
+    ("env", "message"),
+    [
+        ({"CI": "true", "GPROJ_QP_NATIVE": "0"}, "GPROJ_QP_NATIVE=0 must not be set: unset it"),
+        ({"CI": "1", "GPROJ_QP_NATIVE": "off"}, "GPROJ_QP_NATIVE=0 must not be set: unset it"),
+    ],
+)
+def test_ci_without_the_core_fails_the_suite_whatever_disables_it(env, message):
+    """CI=true GPROJ_QP_NATIVE=0 skipped the "core must be built in CI" test (and every test
+    of the core): the suite passed on the reference path alone. It fails now, saying why."""
+    test = "tests/test_core.py::test_the_compiled_core_is_built_where_it_should_be"
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rA", test],
+        capture_output=True, text=True, env=dict(os.environ, **env), timeout=300, cwd=root,
+    )  # fmt: skip
+    text = out.stdout + out.stderr
+    assert out.returncode == 1 and "1 failed" in text, text[-3000:]
+    assert "the compiled core should be in use (CI=true, where " in text and message in text
+    assert "disabled by GPROJ_QP_NATIVE=0" in text  # core.status(): what is in use instead
+
+
 def test_the_core_reports_the_versions_it_was_built_against():
     mod = require_core()
     assert pin.__version__ == mod.PINOCCHIO_VERSION
