@@ -21,11 +21,58 @@ radius of its one-period map is at most 1 (directions the task does not control 
 1). The **margin** is 1 / (the largest factor by which both gains could be multiplied
 with the loop still stable): below 1 stable. ``kd_max`` is the largest stable
 :math:`k_d` with the task's :math:`k_p` (a multiple of :math:`K_d` for matrix gains).
-Each task is checked on its own (unprojected: the task alone on the robot, the worst case
-of the paper's projections), at the robot's ``q0`` and at random configurations inside
-the joint limits. The acceleration-level gains of the ``dynamics`` formulation act on
+Each task is first checked on its own (unprojected: the task alone on the robot), at the
+robot's ``q0`` and at random configurations inside the joint limits, then the stack
+combined (below). The acceleration-level gains of the ``dynamics`` formulation act on
 :math:`\ddot x = a^*` (the model cancels the inertia): margin
 :math:`(2 T k^a_d + T^2 k^a_p) / 4`.
+
+**The combined stack** (:func:`check_controller_gains`). The tasks act on the joints
+together, so each being stable alone is not enough: three posture tasks on the same joints,
+free of each other, each at 0.45 of its bound, are 1.35 times the bound. At an equilibrium
+(every task error zero) the torque of eq. 5, linearised in the state, is
+:math:`\tau = -K_q\,\delta q - K_v\,\dot q` with
+
+.. math::  K_q = \sum_i P_i J_i^T K_{p,i} J_i, \qquad K_v = \sum_i P_i J_i^T K_{d,i} J_i
+
+(the projectors :math:`P_i(\alpha)` at the configuration: a removed task adds nothing, a
+task strictly below another nothing along the other's rows, free tasks on the same joints
+add up). The sampled loop above (:math:`M(q)`, :math:`D`, the plant steps of one control
+period) with these sums must have a spectral radius of at most 1. The ``dynamics``
+formulation commands :math:`\ddot q = \sum_i P_i G_i a^*_i`, :math:`G_i` its own map of a
+task's desired acceleration (:math:`J_i^+` away from singularities; with ``task_damping``
+:math:`\lambda^2`, :math:`(f_i J_i^T W_i J_i + \epsilon s N_i + \lambda^2 I)^{-1} f_i
+J_i^T W_i` with the task's weight :math:`W_i` and priority factor :math:`f_i`), checked as
+:math:`K^a_q = \sum_i P_i G_i K^a_{p,i} J_i` (and :math:`K^a_v`) on :math:`\ddot q` held
+over :math:`T`. It is checked at ``q0`` and, once a cycle ran, at the last cycle's
+configuration, for the matrix the schedule holds at the stack's clock and at the start,
+middle and end of every transition still to come. Unconstrained, the wrench law does not
+depend on the weights (:math:`w = w^*`) nor, without task damping, does the ``dynamics``
+one (a scalar weight cancels in :math:`J^+`): only there can a weight change the verdict.
+Not modelled: limits that bind (a saturated torque opens the loop), a floating base's
+contacts (the free-floating mass matrix and the tasks' priorities are used: a contact only
+takes mobility away) and its ``dynamics`` map (the arm's is used). The QP's options set
+after its gains are checked at construction (``task_damping``, ``singularity_band``...)
+are taken at their defaults there (no task damping: the full map, the larger).
+
+**Checked as they act.** :meth:`~gproj_qp.controllers.base.Controller.check_gains`, at
+construction, registers the controller with its stack and tasks (weak references). From
+then on every change of a gain (``task.kd = ...``, :meth:`~gproj_qp.tasks.base.Task.set_gains`),
+a weight or a priority (``set_priority``, ``transition_to``, ``swap``, ``set_soft``,
+``remove``, ``insert``) is checked against every controller using it before it is made; a
+change that makes the combined loop unstable, or more unstable than it was, is refused
+(:class:`~gproj_qp.errors.GainError` naming the largest stable value: the changed gain with
+the others kept, or the common factor on every gain under the new priority) and nothing is
+assigned: the task's revision and the change count (:mod:`gproj_qp.changes`) do not move,
+so a compiled cycle never sees it. ``check_gains="warn"`` logs it and makes it; ``"off"``
+skips. A new weight is refused, whatever the mode, by a controller whose compiled cycle
+runs (the core takes the weights at construction). A controller dropped is forgotten (a
+weak reference); each task alone and the random
+configurations are checked at construction only. A change costs one projector and one
+eigenvalue problem of the 2n x 2n loop per matrix and configuration, never a cycle:
+0.4 ms for the LWR's three-task stack and its 8 matrices at ``q0`` (0.9 ms with the last
+cycle's configuration), 1.6 ms on the G1; a refusal, with its bisection for the largest
+stable value, about 1 ms.
 
 **Gains scaled to the robot** (:func:`auto_gains`, ``gains="auto"`` on a task or in a
 scenario): the task-space inertia :math:`\Lambda = A^{-1}` at ``q0`` gives
@@ -44,6 +91,7 @@ import mujoco
 import numpy as np
 
 from .errors import GainError, InputError
+from .tasks.base import Gain
 from .validation import as_float, as_vector
 
 if TYPE_CHECKING:
@@ -56,10 +104,14 @@ __all__ = [
     "AutoGains",
     "GainMargin",
     "StableGain",
+    "StackMargin",
     "auto_gains",
+    "check_controller_gains",
     "check_stack_gains",
     "gain_margins",
     "stable_gain_table",
+    "vet_schedule_change",
+    "vet_task_change",
 ]
 
 logger = logging.getLogger(__name__)
@@ -412,3 +464,519 @@ def stable_gain_table(
         unit = "N m s/rad" if task.name.startswith("joint") else "N s/m"
         rows.append(StableGain(task.name, worst.kd_max, home.kd_max, unit))
     return rows
+
+
+# ---------------------------------------------------------------------------- the combined stack
+#: Where in a transition still to come the combined check samples the priority matrix.
+TRANSITION_SAMPLES = (0.0, 0.5, 1.0)
+_ATTRS = ("kp", "kd", "accel_kp", "accel_kd", "weight")
+_UNITS = {"kp": "", "kd": "", "accel_kp": " 1/s^2", "accel_kd": " 1/s", "weight": ""}
+
+
+@dataclass(frozen=True)
+class StackMargin:
+    """The combined stack's sampled loop at one configuration and one priority matrix (see
+    the module): every task's stiffness and damping summed through its projector."""
+
+    level: str  #: "torque" (kp, kd) or "acceleration" (accel_kp, accel_kd)
+    radius: float  #: spectral radius of the one-period map: stable at most 1
+    where: str  #: "q0" or "the last cycle's configuration"
+    t: float  #: the time [s] of the priority matrix checked
+    priority: str  #: which matrix of the schedule (its description)
+    joint: str  #: the joint the fastest-growing mode moves most ('' when stable)
+    dt: float  #: control period [s]
+    q: tuple[float, ...]  #: the configuration [rad]
+    scale: float = float("nan")  #: largest stable common factor of every task's gains (nan: not computed)
+
+    @property
+    def stable(self) -> bool:
+        return self.radius <= 1.0 + _Loop.TOL
+
+    @property
+    def margin(self) -> float:
+        """1 / :attr:`scale` (< 1 stable), nan when not computed."""
+        return 1.0 / self.scale if self.scale > 0.0 else (float("inf") if self.scale == 0.0 else float("nan"))
+
+    def sentence(self) -> str:
+        names = "kp, kd" if self.level == "torque" else "accel_kp, accel_kd"
+        state = (
+            "stable"
+            if self.stable
+            else f"unstable (spectral radius {self.radius:.4g} > 1, growing on joint {self.joint})"
+        )
+        text = (
+            f"the stack's {names} summed over its tasks at a control period of {self.dt * 1e3:g} ms are {state} "
+            f"at {self.where}, priority {self.priority}"
+        )
+        if self.scale == self.scale:
+            text += f"; every task's {names} scaled by {self.scale:.4g} at most would be stable"
+        return text
+
+
+def _schedule_samples(schedule: Any, t_from: float) -> list[tuple[float, str, np.ndarray]]:
+    """``(t, label, alpha)``: the matrix held at ``t_from`` and at the start, middle and end
+    of every transition that ends after it (each distinct matrix once)."""
+    from .priority import PriorityMatrix
+
+    out: list[tuple[float, str, np.ndarray]] = []
+    seen: set[bytes] = set()
+
+    def add(t: float, label: str) -> None:
+        A = np.array(schedule.values_at(t), dtype=float)
+        key = A.tobytes()
+        if key not in seen:
+            seen.add(key)
+            out.append((t, label, A))
+
+    names = schedule.names
+    add(t_from, f"{PriorityMatrix(names, schedule.values_at(t_from)).describe()!r} (t = {t_from:g} s)")
+    for tr in schedule.transitions:
+        if tr.t2 <= t_from:
+            continue
+        for s in TRANSITION_SAMPLES:
+            t = tr.t1 + s * (tr.t2 - tr.t1)
+            if t >= t_from:
+                where = {0.0: "start", 0.5: "middle", 1.0: "end"}.get(s, f"{s:g}")
+                add(t, f"at the {where} of {tr.label or 'a transition'!r} (t = {t:g} s)")
+    return out
+
+
+class _Config:
+    """One configuration of the combined check: its torque-level loop and every task's J."""
+
+    __slots__ = ("J", "loop", "q", "where")
+
+    def __init__(self, robot: Robot, ctrl: Any, q: np.ndarray, where: str) -> None:
+        self.q = np.array(q, dtype=float)
+        self.where = where
+        (self.loop,), (st,) = _loops(robot, ctrl.control_dt, [self.q])
+        t = ctrl.stack.clock or 0.0
+        self.J = [np.array(task.compute(st, t).jacobian, dtype=float) for task in ctrl.stack.tasks]
+
+
+class _Guard:
+    """A controller's combined check (built by :func:`check_controller_gains`): the
+    configuration ``q0``'s loop and Jacobians, a projector of the controller's own settings,
+    the projectors of the matrices seen at ``q0``. No reference to the controller (it is
+    passed in): dropping the controller frees it."""
+
+    def __init__(self, ctrl: Any) -> None:
+        from .projector import StackProjector
+
+        p = ctrl.projector
+        self.tasks = ctrl.stack.tasks
+        self.robot = ctrl.robot
+        self.dt = ctrl.control_dt
+        self.projector = StackProjector(
+            ctrl.stack.block_sizes, ctrl.nv, rtol=p.rtol, zero_tol=p.zero_tol, singular_band=p.singular_band,
+            backend="numpy" if ctrl.kernels == "numpy" else "auto",
+        )  # fmt: skip
+        self.home = _Config(ctrl.robot, ctrl, ctrl.robot.q0, "q0")
+        self._P: dict[tuple[int, bytes], np.ndarray] = {}
+        self._accel_loop = _Loop(np.eye(ctrl.nv), np.zeros(ctrl.nv), ctrl.control_dt, 1, False)
+        self._nullspaces: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def valid_for(self, ctrl: Any) -> bool:
+        """Whether the stack, robot and period are still those it was built for."""
+        return (
+            self.robot is ctrl.robot
+            and self.dt == ctrl.control_dt
+            and len(self.tasks) == len(ctrl.stack)
+            and all(a is b for a, b in zip(self.tasks, ctrl.stack.tasks))
+        )
+
+    def projectors(self, cfg: _Config, alpha: np.ndarray) -> np.ndarray:
+        key = (id(cfg), alpha.tobytes())
+        P = self._P.get(key) if cfg is self.home else None
+        if P is None:
+            P = self.projector.compute_unchecked(np.ascontiguousarray(np.vstack(cfg.J)), alpha)
+            if cfg is self.home:
+                if len(self._P) > 256:
+                    self._P.clear()
+                self._P[key] = P
+        return P
+
+    def _block_terms(self, cfg: _Config) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each task's null space and block SVD at ``cfg`` (the dynamics formulation's map)."""
+        hit = self._nullspaces.get(id(cfg))
+        if hit is None or cfg is not self.home:
+            J = np.ascontiguousarray(np.vstack(cfg.J))
+            S, V = self.projector.block_svd(J)
+            hit = (self.projector.block_nullspaces(J), S, V)
+            if cfg is self.home:
+                self._nullspaces[id(cfg)] = hit
+        return hit
+
+    def accel_map(self, ctrl: Any, cfg: _Config, i: int, weight: Gain, factor: float) -> np.ndarray:
+        """``G_i`` (n x m): the dynamics formulation's joint acceleration of task ``i`` per unit
+        of its desired acceleration, ``(f J^T W J + eps s N + band + lambda^2 I)^-1 f J^T W``
+        (:meth:`~gproj_qp.controllers.qp_controller.QPController._task_hessians`, unconstrained)."""
+        J = cfg.J[i]
+        m, n = J.shape
+        N, S, V = self._block_terms(cfg)
+        JW = J.T * (factor * weight.value) if weight.is_scalar else J.T @ (factor * weight.matrix)
+        H = JW @ J
+        scale = max(float(np.trace(H)) / m, 1e-12)
+        H = H + float(getattr(ctrl, "nullspace_regularisation", 1.0)) * scale * N[i]
+        band = float(getattr(ctrl, "singularity_band", 0.1))  # (the QP's defaults while it is being built)
+        sl = ctrl._rows[i]
+        s_b, V_b = S[sl], V[sl]
+        if band > 0.0 and s_b.size:
+            eps = band * float(np.max(s_b))
+            near = (s_b > 0.0) & (s_b < eps)
+            if np.any(near):
+                w_i = factor * (weight.value if weight.is_scalar else float(np.trace(weight.matrix)) / m)
+                H = H + (V_b[near].T * ((eps * eps - s_b[near] ** 2) * w_i)) @ V_b[near]
+        lam2 = float(getattr(ctrl, "task_damping", 0.0))
+        if lam2:
+            H = H + lam2 * np.eye(n)
+        return np.linalg.solve(H, JW)
+
+
+def _factors(ctrl: Any, alpha: np.ndarray) -> np.ndarray:
+    """The QP's priority weight factors (they change the dynamics map only with task damping)."""
+    from .projector import hierarchy_rank
+
+    ratio = float(getattr(ctrl, "priority_weight_ratio", 1.0))
+    r = hierarchy_rank(alpha)
+    expo = np.clip((r - r.max()) / 2.0, -4.0, 0.0)
+    return np.asarray(ratio ** (expo - expo.min()), dtype=float)
+
+
+def _gains_of(task: Task, new: dict[str, Any] | None) -> dict[str, Any]:
+    d = {a: getattr(task, a) for a in _ATTRS}
+    if new:
+        d.update(new)
+    return d
+
+
+def _terms(
+    ctrl: Any, guard: _Guard, level: str, cfg: _Config, alpha: np.ndarray, gains: list[dict[str, Any]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every task's projected stiffness and damping in joint space at ``cfg`` under ``alpha``:
+    ``(nt, n, n)`` each, ``P_i J_i^T K_i J_i`` (torque) or ``P_i G_i K^a_i J_i`` (acceleration)."""
+    P = guard.projectors(cfg, alpha)
+    nt, n = len(gains), ctrl.nv
+    Cq, Cv = np.zeros((nt, n, n)), np.zeros((nt, n, n))
+    damped = level == "acceleration" and float(getattr(ctrl, "task_damping", 0.0)) != 0.0
+    f = _factors(ctrl, alpha) if damped else None
+    for i, gi in enumerate(gains):
+        if alpha[i, i] >= 1.0:
+            continue  # removed: P_i = 0
+        J = cfg.J[i]
+        if level == "torque":
+            kp, kd = gi["kp"], gi["kd"]
+            L = P[i] @ J.T
+        else:
+            kp, kd = gi["accel_kp"], gi["accel_kd"]
+            if kp is None or kd is None:
+                continue  # the dynamics formulation refuses such a task anyway
+            L = P[i] @ guard.accel_map(ctrl, cfg, i, gi["weight"], 1.0 if f is None else float(f[i]))
+        Cq[i] = L @ (kp.matrix @ J)
+        Cv[i] = L @ (kd.matrix @ J)
+    return Cq, Cv
+
+
+def _loop_of(guard: _Guard, level: str, cfg: _Config) -> _Loop:
+    return cfg.loop if level == "torque" else guard._accel_loop
+
+
+def _growing_joint(ctrl: Any, loop: _Loop, Kq: np.ndarray, Kv: np.ndarray) -> str:
+    """The joint the fastest-growing mode of the loop moves most."""
+    Phi = loop.Ak - loop.G @ np.hstack([Kq, Kv])
+    z, X = np.linalg.eig(Phi)
+    x = X[:, int(np.argmax(np.abs(z)))]
+    n = loop.n
+    amp = np.abs(x[:n]) + np.abs(x[n:])
+    robot = ctrl.robot
+    idx = np.asarray(robot.joint_v_index)
+    if idx.size:
+        return str(robot.joint_names[int(np.argmax(amp[idx]))])
+    return str(int(np.argmax(amp)))
+
+
+@dataclass
+class _Item:
+    level: str
+    cfg: _Config
+    t: float
+    label: str
+    alpha: np.ndarray
+    Cq: np.ndarray
+    Cv: np.ndarray
+    radius: float
+
+
+def _items(
+    ctrl: Any,
+    guard: _Guard,
+    gains: list[dict[str, Any]],
+    schedule: Any,
+    configs: list[_Config],
+) -> list[_Item]:
+    t_from = ctrl.stack.clock or 0.0
+    samples = _schedule_samples(schedule, t_from)
+    out = []
+    for level in ctrl.gain_levels:
+        for cfg in configs:
+            loop = _loop_of(guard, level, cfg)
+            for t, label, alpha in samples:
+                Cq, Cv = _terms(ctrl, guard, level, cfg, alpha, gains)
+                out.append(_Item(level, cfg, t, label, alpha, Cq, Cv, loop.radius(Cq.sum(0), Cv.sum(0))))
+    return out
+
+
+def _configs(ctrl: Any, guard: _Guard) -> list[_Config]:
+    """``q0`` and, once a cycle ran, the last cycle's configuration."""
+    out = [guard.home]
+    if ctrl.cycles > 0:
+        q = np.array(ctrl.cycle_state().q, dtype=float)
+        if np.all(np.isfinite(q)) and not np.allclose(q, guard.home.q, rtol=0.0, atol=1e-9):
+            out.append(_Config(ctrl.robot, ctrl, q, "the last cycle's configuration"))
+    return out
+
+
+def _largest_common_scale(
+    guard: _Guard, items: list[_Item], which: list[int] | None = None, attrs: tuple[str, ...] = ("q", "v")
+) -> float:
+    """The largest factor on the stiffness (``"q"`` in ``attrs``) and damping (``"v"``) of the
+    tasks ``which`` (default all) with every item stable."""
+
+    def stable(x: float) -> bool:
+        for it in items:
+            Cq, Cv = it.Cq, it.Cv
+            if which is None:
+                Kq = x * Cq.sum(0) if "q" in attrs else Cq.sum(0)
+                Kv = x * Cv.sum(0) if "v" in attrs else Cv.sum(0)
+            else:
+                sq = np.ones(len(Cq))
+                sv = np.ones(len(Cv))
+                if "q" in attrs:
+                    sq[which] = x
+                if "v" in attrs:
+                    sv[which] = x
+                Kq = np.tensordot(sq, Cq, 1)
+                Kv = np.tensordot(sv, Cv, 1)
+            if not _loop_of(guard, it.level, it.cfg).stable(Kq, Kv):
+                return False
+        return True
+
+    return _largest_stable_scale(stable)
+
+
+def _margin_of_item(ctrl: Any, guard: _Guard, it: _Item, scale: float = float("nan")) -> StackMargin:
+    loop = _loop_of(guard, it.level, it.cfg)
+    Kq, Kv = it.Cq.sum(0), it.Cv.sum(0)
+    joint = "" if it.radius <= 1.0 + _Loop.TOL else _growing_joint(ctrl, loop, Kq, Kv)
+    return StackMargin(
+        level=it.level, radius=it.radius, where=it.cfg.where, t=it.t, priority=it.label, joint=joint,
+        dt=ctrl.control_dt, q=tuple(float(x) for x in it.cfg.q), scale=float(scale),
+    )  # fmt: skip
+
+
+def _guard_of(ctrl: Any) -> _Guard:
+    guard = ctrl.__dict__.get("_gain_guard")
+    if guard is None or not guard.valid_for(ctrl):
+        guard = ctrl._gain_guard = _Guard(ctrl)
+    return guard
+
+
+def watch(ctrl: Any) -> None:
+    """Register ``ctrl`` with its stack and every task of it (weak references): their gain,
+    weight and priority changes are then checked against it before they are made."""
+    import weakref
+
+    for obj in (ctrl.stack, *ctrl.stack.tasks):
+        ws = obj.__dict__.get("_watchers")
+        if ws is None:
+            ws = obj._watchers = weakref.WeakSet()
+        ws.add(ctrl)
+
+
+def check_controller_gains(ctrl: Any, mode: str) -> tuple[list[GainMargin], list[StackMargin]]:
+    """What :meth:`~gproj_qp.controllers.base.Controller.check_gains` runs: each task alone
+    (:func:`check_stack_gains`), then the combined stack at ``q0`` (the last cycle's
+    configuration too once a cycle ran) for every priority matrix the schedule holds from
+    the stack's clock on (an unstable one: :class:`~gproj_qp.errors.GainError` in ``"error"``
+    mode, a warning in ``"warn"``). Registers the controller with the stack and its tasks
+    (:func:`watch`) so that later changes are checked (:func:`vet_task_change`,
+    :func:`vet_schedule_change`). Returns the per-task margins and the combined stack's worst margin per level."""
+    margins = check_stack_gains(ctrl.robot, ctrl.stack, ctrl.control_dt, levels=ctrl.gain_levels, mode=mode)
+    watch(ctrl)
+    if mode == "off":
+        return margins, []
+    guard = _guard_of(ctrl)
+    gains = [_gains_of(t, None) for t in ctrl.stack.tasks]
+    items = _items(ctrl, guard, gains, ctrl.stack.schedule, _configs(ctrl, guard))
+    bad = [it for it in items if it.radius > 1.0 + _Loop.TOL]
+    worst: list[StackMargin] = []
+    for level in ctrl.gain_levels:
+        mine = [it for it in items if it.level == level]
+        if mine:
+            it = max(mine, key=lambda x: x.radius)
+            worst.append(_margin_of_item(ctrl, guard, it, _largest_common_scale(guard, mine)))
+    if bad:
+        text = "; ".join(m.sentence() for m in worst if not m.stable)
+        alone = ", ".join(f"{m.task!r} {m.at_home:.3g}" for m in margins)
+        text += f" (each task alone: margin {alone} at q0)"
+        if mode == "error":
+            raise GainError(
+                f"{text}. The tasks' stiffness and damping add up on the joints they share: lower their gains, "
+                "raise the control rate, or pass check_gains='warn' to run anyway"
+            )
+        logger.warning("%s", text)
+    return margins, worst
+
+
+def _watchers_of(obj: Any) -> list[Any]:
+    """The live controllers registered with ``obj`` (a task or a stack)."""
+    ws = obj.__dict__.get("_watchers")
+    return list(ws) if ws else []
+
+
+def _value_text(attr: str, g: Any) -> str:
+    return "None" if g is None else f"{g!r}{_UNITS[attr]}"
+
+
+def vet_task_change(task: Task, new: dict[str, Any]) -> None:
+    """Check a change of ``task``'s gains or weight (``new``: attribute -> validated new value)
+    against every controller that uses it, before it is made: a change that makes the
+    combined stack unstable (or more unstable than it was) at ``q0`` or at the last cycle's
+    configuration, under any priority matrix still to come, raises
+    :class:`~gproj_qp.errors.GainError` with the largest stable value (a controller's
+    ``check_gains="warn"``: logged instead; ``"off"``: not checked). The task is then left as
+    it was."""
+    errors: list[str] = []
+    warnings: list[str] = []
+    for ctrl in _watchers_of(task):
+        if not any(t is task for t in ctrl.stack.tasks):
+            continue
+        k = next(i for i, t in enumerate(ctrl.stack.tasks) if t is task)
+        same = "weight" in new and np.array_equal(new["weight"].matrix, task.weight.matrix)
+        if "weight" in new and not same and getattr(ctrl, "_cycle_built", None) is not None:
+            errors.append(
+                f"task {task.name!r}: weight = {new['weight']!r} refused: a controller's compiled cycle took the "
+                "weight at construction (the core has no setter for it); build the controller again with the new "
+                "weight, or with compiled_cycle=False"
+            )
+            continue
+        if ctrl.check_gains_mode == "off":
+            continue
+        guard = _guard_of(ctrl)
+        before = [_gains_of(t, None) for t in ctrl.stack.tasks]
+        after = list(before)
+        after[k] = _gains_of(task, new)
+        configs = _configs(ctrl, guard)
+        items = _items(ctrl, guard, after, ctrl.stack.schedule, configs)
+        bad = [it for it in items if it.radius > 1.0 + _Loop.TOL]
+        if not bad:
+            continue
+        prev = _items(ctrl, guard, before, ctrl.stack.schedule, configs)
+        worse = [it for it, p in zip(items, prev) if it.radius > 1.0 + _Loop.TOL and it.radius > p.radius + 1e-9]
+        if not worse:
+            continue  # the stack was as unstable before: the change does not make it worse
+        it = max(worse, key=lambda x: x.radius)
+        what = ", ".join(f"{a} = {_value_text(a, v)}" for a, v in new.items())
+        largest = _largest_values(ctrl, guard, task, k, new, after, items)
+        refuse = ctrl.check_gains_mode == "error"
+        msg = (
+            f"task {task.name!r}: {what} {'refused' if refuse else 'made although unstable'} (controller "
+            f"{ctrl.backend!r}, control period {ctrl.control_dt * 1e3:g} ms): "
+            f"{_margin_of_item(ctrl, guard, it).sentence()}; {largest}"
+        )
+        if refuse:
+            errors.append(msg + "; the old value stays in force")
+        else:
+            warnings.append(msg + " (check_gains='warn')")
+    _report(errors, warnings)
+
+
+def _report(errors: list[str], warnings: list[str]) -> None:
+    """Raise the refusals, else log the warnings (a change refused by one controller is not made)."""
+    if errors:
+        raise GainError("; ".join(errors))
+    for w in warnings:
+        logger.warning("%s", w)
+
+
+def _largest_values(
+    ctrl: Any, guard: _Guard, task: Task, k: int, new: dict[str, Any], gains: list[dict[str, Any]], items: list[_Item]
+) -> str:
+    """The largest stable value of the changed attributes of task ``k`` (the others kept)."""
+    attrs = [a for a in new if a != "weight" and new[a] is not None]
+    parts = []
+    if attrs:
+        levels = {a: ("torque" if a in ("kp", "kd") else "acceleration") for a in attrs}
+        for level in sorted(set(levels.values())):
+            mine = [a for a in attrs if levels[a] == level]
+            which = "".join("q" if a in ("kp", "accel_kp") else "v" for a in mine)
+            its = [it for it in items if it.level == level]
+            x = _largest_common_scale(guard, its, [k], tuple(which))
+            vals = []
+            for a in mine:
+                g = new[a]
+                top = float(np.linalg.eigvalsh(g.matrix).max())
+                vals.append(
+                    f"{a} = {x * top:.4g}{_UNITS[a]}" + ("" if g.is_scalar else " (a multiple of the new matrix)")
+                )
+            parts.append(" and ".join(vals))
+    if "weight" in new:
+        w = new["weight"]
+
+        def stable(x: float) -> bool:
+            if x <= 0.0:
+                return True  # no weight: the task's acceleration map vanishes with task damping
+            g2 = list(gains)
+            g2[k] = dict(
+                gains[k], weight=Gain(x * (w.value if w.is_scalar else w.matrix), task.dim, "w", definite=True)
+            )
+            for it in items:
+                Cq, Cv = _terms(ctrl, guard, it.level, it.cfg, it.alpha, g2)
+                if not _loop_of(guard, it.level, it.cfg).stable(Cq.sum(0), Cv.sum(0)):
+                    return False
+            return True
+
+        x = _largest_stable_scale(stable, iterations=16)
+        top = w.value if w.is_scalar else float(np.linalg.eigvalsh(w.matrix).max())
+        parts.append(f"weight = {x * top:.4g}")
+    return "the largest stable " + ", ".join(parts) + " with the other gains kept"
+
+
+def vet_schedule_change(stack: TaskStack, schedule: Any, what: str) -> None:
+    """Check a priority change of ``stack`` (``schedule``: the schedule it would make) against
+    every controller that uses the stack, before it is made (see :func:`vet_task_change`);
+    the message gives the largest common factor on every task's gains that would make the
+    new priorities stable."""
+    errors: list[str] = []
+    warnings: list[str] = []
+    for ctrl in _watchers_of(stack):
+        if ctrl.stack is not stack or ctrl.check_gains_mode == "off":
+            continue
+        guard = _guard_of(ctrl)
+        gains = [_gains_of(t, None) for t in stack.tasks]
+        configs = _configs(ctrl, guard)
+        items = _items(ctrl, guard, gains, schedule, configs)
+        bad = [it for it in items if it.radius > 1.0 + _Loop.TOL]
+        if not bad:
+            continue
+        prev = {
+            (it.level, id(it.cfg), it.alpha.tobytes()): it.radius
+            for it in _items(ctrl, guard, gains, stack.schedule, configs)
+        }
+        worse = [it for it in bad if it.radius > prev.get((it.level, id(it.cfg), it.alpha.tobytes()), 0.0) + 1e-9]
+        if not worse:
+            continue
+        it = max(worse, key=lambda x: x.radius)
+        scale = _largest_common_scale(guard, items)
+        refuse = ctrl.check_gains_mode == "error"
+        msg = (
+            f"the priority change {what!r} {'refused' if refuse else 'made although unstable'} (controller "
+            f"{ctrl.backend!r}, control period {ctrl.control_dt * 1e3:g} ms): "
+            f"{_margin_of_item(ctrl, guard, it).sentence()}; the largest stable factor on every task's gains "
+            f"under it is {scale:.4g}"
+        )
+        if refuse:
+            errors.append(msg + "; the schedule stays as it was")
+        else:
+            warnings.append(msg + " (check_gains='warn')")
+    _report(errors, warnings)

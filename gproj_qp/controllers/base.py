@@ -406,8 +406,10 @@ class Controller(ABC):
         check_gains: at construction, check every task's gains against the robot's inertia
             and ``control_dt`` (:mod:`gproj_qp.gains`): ``"error"`` (default: an unstable
             gain raises :class:`~gproj_qp.errors.GainError` naming the largest stable kd),
-            ``"warn"`` (log it and go on) or ``"off"``. Gains changed later are checked by
-            :meth:`check_gains`.
+            ``"warn"`` (log it and go on) or ``"off"``; then the combined stack, every task's
+            stiffness and damping summed through its projector (:meth:`check_gains`). Gains,
+            weights and priorities changed later are checked before they are made (a change
+            that would be unstable is refused, or logged with ``"warn"``).
     """
 
     backend = "base"
@@ -544,13 +546,21 @@ class Controller(ABC):
 
     def check_gains(self, mode: str | None = None) -> list:
         """Check the stack's gains against the robot and ``control_dt`` (see
-        :mod:`gproj_qp.gains`); returns the :class:`~gproj_qp.gains.GainMargin` of every task.
-        ``mode`` defaults to the controller's ``check_gains``."""
-        from ..gains import check_stack_gains
+        :mod:`gproj_qp.gains`): each task alone, then the combined stack (the stiffness and
+        damping every task applies through its projector, summed) under every priority
+        matrix still to come; returns the :class:`~gproj_qp.gains.GainMargin` of every task
+        and keeps the combined stack's worst :class:`~gproj_qp.gains.StackMargin` per level
+        in :attr:`stack_margins`. ``mode`` defaults to the controller's ``check_gains``.
 
-        return check_stack_gains(
-            self.robot, self.stack, self.control_dt, levels=self.gain_levels, mode=mode or self.check_gains_mode
-        )
+        It registers the controller with its stack and tasks: from then on every change of a
+        gain, a weight or a priority is checked before it is made (refused with a
+        :class:`~gproj_qp.errors.GainError` naming the largest stable value if it would make
+        the combined stack unstable; logged with ``check_gains="warn"``; not checked with
+        ``"off"``; the mode read is :attr:`check_gains_mode` at the time of the change)."""
+        from ..gains import check_controller_gains
+
+        margins, self.stack_margins = check_controller_gains(self, mode or self.check_gains_mode)
+        return margins
 
     @property
     def last_jacobian(self) -> np.ndarray:
