@@ -16,6 +16,7 @@ is added with ``active=False`` and inserted with :meth:`TaskStack.insert`.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING
 
@@ -182,8 +183,35 @@ class TaskStack:
         else:
             A = self.build_matrix(priority, removed=inactive)
         default_label = priority if isinstance(priority, str) else A.describe()
-        self._schedule = PrioritySchedule(A, label=label or default_label)
+        schedule = PrioritySchedule(A, label=label or default_label)
+        self._vet(schedule, label or default_label)
+        self._schedule = schedule
         return A
+
+    def _vet(self, schedule: PrioritySchedule, what: str) -> None:
+        """Have every controller using this stack check the schedule a priority change would
+        make before it is made (:func:`gproj_qp.gains.vet_schedule_change`: a GainError
+        leaves the schedule as it was). Nothing to do before a controller is built."""
+        if self.__dict__.get("_watchers"):
+            from .gains import vet_schedule_change
+
+            vet_schedule_change(self, schedule, what)
+
+    def _add_transition(self, target: PriorityMatrix, t1: float, t2: float, label: str) -> None:
+        """``schedule.add``, checked first on a copy of the schedule by the controllers using the stack."""
+        if self.__dict__.get("_watchers"):
+            sch = self.schedule
+            trial = copy.copy(sch)
+            trial.transitions, trial._masks, trial._deltas = list(sch.transitions), list(sch._masks), list(sch._deltas)
+            trial._starts, trial._ends_max, trial._hold_cache = list(sch._starts), list(sch._ends_max), {}
+            trial.add(target, t1, t2, label=label)  # the schedule's own errors first
+            self._vet(trial, label)
+        self.schedule.add(target, t1, t2, label=label)
+
+    def __getstate__(self) -> dict[str, object]:
+        state = dict(self.__dict__)
+        state.pop("_watchers", None)  # weak references to the controllers: not copied or pickled
+        return state
 
     @property
     def schedule(self) -> PrioritySchedule:
@@ -294,14 +322,14 @@ class TaskStack:
             text += f" ({', '.join(remove)} removed)"
         if insert:
             text += f" ({', '.join(insert)} inserted)"
-        self.schedule.add(target, t1, t2, label=label or text)
+        self._add_transition(target, t1, t2, label or text)
         return target
 
     def swap(self, a: str, b: str, start: float | str, duration: float, *, label: str | None = None) -> PriorityMatrix:
         """Exchange the priorities of two tasks (``alpha_ab <-> alpha_ba``), eq. 7."""
         t1, t2 = self._check_window(start, duration)
         target = self.final_priority.swapped(a, b)
-        self.schedule.add(target, t1, t2, label=label or f"swap {a}, {b}")
+        self._add_transition(target, t1, t2, label or f"swap {a}, {b}")
         return target
 
     def set_soft(
@@ -319,14 +347,14 @@ class TaskStack:
         t1, t2 = self._check_window(start, duration)
         v = as_float(value, f"alpha[{i}, {j}]", low=0.0, high=1.0)
         target = self.final_priority.with_soft(i, j, v, complementary=complementary)
-        self.schedule.add(target, t1, t2, label=label or f"alpha[{i},{j}] = {v:g}")
+        self._add_transition(target, t1, t2, label or f"alpha[{i},{j}] = {v:g}")
         return target
 
     def remove(self, name: str, start: float | str, duration: float, *, label: str | None = None) -> PriorityMatrix:
         """Remove a task smoothly: ramp ``alpha_ii`` to 1 and release the tasks that yielded to it."""
         t1, t2 = self._check_window(start, duration)
         target = self.final_priority.removed(name)
-        self.schedule.add(target, t1, t2, label=label or f"{name} removed")
+        self._add_transition(target, t1, t2, label or f"{name} removed")
         return target
 
     def insert(
@@ -343,7 +371,7 @@ class TaskStack:
         ``above`` and strictly below those of ``below``."""
         t1, t2 = self._check_window(start, duration)
         target = self.final_priority.inserted(name, above=above, below=below)
-        self.schedule.add(target, t1, t2, label=label or f"{name} inserted")
+        self._add_transition(target, t1, t2, label or f"{name} inserted")
         return target
 
     def priority_at(self, t: float) -> PriorityMatrix:

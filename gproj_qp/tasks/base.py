@@ -31,6 +31,8 @@ if TYPE_CHECKING:
 
 __all__ = ["Gain", "Task", "TaskTerms"]
 
+_UNSET: Any = object()  # an argument of Task.set_gains not given
+
 
 @dataclass
 class TaskTerms:
@@ -184,7 +186,7 @@ class Task(ABC):
         self.kd = kd
         self.accel_kp = accel_kp
         self.accel_kd = accel_kd
-        self.weight = Gain(weight, self.dim, f"task {name!r}: weight", definite=True)
+        self.weight = weight
         self.wrench_feedforward = wrench_feedforward
 
     def _finish_init(self, robot: Any) -> None:
@@ -205,11 +207,52 @@ class Task(ABC):
         from ..gains import auto_gains
 
         g = auto_gains(robot, self, bandwidth=bandwidth, damping_ratio=damping_ratio, q=q)
-        self.kp = g.kp
-        self.kd = g.kd
-        self.accel_kp = g.accel_kp
-        self.accel_kd = g.accel_kd
+        self.set_gains(kp=g.kp, kd=g.kd, accel_kp=g.accel_kp, accel_kd=g.accel_kd)
         return g
+
+    def set_gains(
+        self, *, kp: Any = _UNSET, kd: Any = _UNSET, accel_kp: Any = _UNSET, accel_kd: Any = _UNSET,
+        weight: Any = _UNSET,
+    ) -> None:  # fmt: skip
+        """Replace several gains (and the weight) at once: each is validated, then the
+        controllers using the task check them together as one change (one at a time, a new
+        kp with the old kd could be refused), then all are assigned. A refused change leaves
+        every one as it was."""
+        given = {
+            a: v
+            for a, v in (("kp", kp), ("kd", kd), ("accel_kp", accel_kp), ("accel_kd", accel_kd), ("weight", weight))
+            if v is not _UNSET
+        }
+        new = {a: self._gain(a, v) for a, v in given.items()}
+        pa = new.get("accel_kp", self.accel_kp)
+        pd = new.get("accel_kd", self.accel_kd)
+        if (pa is None) != (pd is None):
+            raise GainError(f"task {self.name!r}: give both accel_kp and accel_kd, or neither")
+        self._vet(new)
+        for a, v in new.items():
+            setattr(self, "_" + a, v)
+        if new:
+            self._touch()
+
+    def _gain(self, attr: str, value: Any) -> Gain | None:
+        """``value`` as the validated gain ``attr`` of this task (None for a missing acceleration gain)."""
+        if value is None and attr in ("accel_kp", "accel_kd"):
+            return None
+        return Gain(value, self.dim, f"task {self.name!r}: {attr}", definite=attr in ("kp", "weight", "accel_kp"))
+
+    def _vet(self, new: dict[str, Any]) -> None:
+        """Have every controller using this task check the new values before they are
+        assigned (:func:`gproj_qp.gains.vet_task_change`; a GainError leaves the task as it
+        was). Nothing to do before a controller is built."""
+        if new and self.__dict__.get("_watchers"):
+            from ..gains import vet_task_change
+
+            vet_task_change(self, new)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop("_watchers", None)  # weak references to the controllers: not copied or pickled
+        return state
 
     # Gains and the feed-forward may be replaced between cycles (each assignment is
     # validated and makes a new object, which the compiled cycle notices); a Gain itself
@@ -221,7 +264,9 @@ class Task(ABC):
 
     @kp.setter
     def kp(self, value: Any) -> None:
-        self._kp = Gain(value, self.dim, f"task {self.name!r}: kp", definite=True)
+        g = Gain(value, self.dim, f"task {self.name!r}: kp", definite=True)
+        self._vet({"kp": g})
+        self._kp = g
         self._touch()
 
     @property
@@ -231,7 +276,9 @@ class Task(ABC):
 
     @kd.setter
     def kd(self, value: Any) -> None:
-        self._kd = Gain(value, self.dim, f"task {self.name!r}: kd", definite=False)
+        g = Gain(value, self.dim, f"task {self.name!r}: kd", definite=False)
+        self._vet({"kd": g})
+        self._kd = g
         self._touch()
 
     @property
@@ -241,9 +288,9 @@ class Task(ABC):
 
     @accel_kp.setter
     def accel_kp(self, value: Any) -> None:
-        self._accel_kp = (
-            None if value is None else Gain(value, self.dim, f"task {self.name!r}: accel_kp", definite=True)
-        )
+        g = self._gain("accel_kp", value)
+        self._vet({"accel_kp": g})
+        self._accel_kp = g
         self._touch()
 
     @property
@@ -253,9 +300,21 @@ class Task(ABC):
 
     @accel_kd.setter
     def accel_kd(self, value: Any) -> None:
-        self._accel_kd = (
-            None if value is None else Gain(value, self.dim, f"task {self.name!r}: accel_kd", definite=False)
-        )
+        g = self._gain("accel_kd", value)
+        self._vet({"accel_kd": g})
+        self._accel_kd = g
+        self._touch()
+
+    @property
+    def weight(self) -> Gain:
+        """Weight of the task's objective in the QP backends (scalar or matrix), positive definite."""
+        return self._weight
+
+    @weight.setter
+    def weight(self, value: Any) -> None:
+        g = Gain(value, self.dim, f"task {self.name!r}: weight", definite=True)
+        self._vet({"weight": g})
+        self._weight = g
         self._touch()
 
     @property
