@@ -16,9 +16,9 @@ range expected) when
 
 The bounds are far outside anything a controller should see, so that a state near a limit
 (the limits' own business) is never refused here. The check costs one norm per cycle on a
-fixed base (:attr:`StateBounds.radius`: below it every coordinate is inside its bounds);
-the exact comparisons run only when the norm is larger, and on every cycle of a floating
-base (its quaternion).
+fixed base (:attr:`StateBounds.radius`: below it every coordinate is inside its bounds),
+three on a floating base (its quaternion's, its position's, the joints' and velocities');
+the exact comparisons run only when a norm is past its bound.
 """
 
 from __future__ import annotations
@@ -75,17 +75,27 @@ class StateBounds:
         self._qj = slice(off_q, off_q + n)  # the joints' entries of q and dq
         self._vj = slice(off_v, off_v + n)
         self._lo, self._hi, self._v_abs = lo, hi, v_abs
+        r = min(float(np.min(-lo, initial=np.inf)), float(np.min(hi, initial=np.inf)))
+        r = max(min(r, float(np.min(v_abs, initial=np.inf))), 0.0)
         #: |(q, dq)| (one Euclidean norm of both) below which every coordinate is inside its
         #: bounds; -1 for a floating base (its quaternion is checked every cycle)
-        self.radius = -1.0
-        if not self.floating:
-            r = min(float(np.min(-lo, initial=np.inf)), float(np.min(hi, initial=np.inf)))
-            r = min(r, float(np.min(v_abs, initial=np.inf)))
-            self.radius = max(r, 0.0)
+        self.radius = -1.0 if self.floating else r
+        # a floating base's quick test: |(joints' q, dq)| below this (the base's velocities
+        # included: their bound is larger), its position and its quaternion's norm in bounds
+        self._radius_joints = min(r, UNLIMITED_VELOCITY)
 
     def check(self, q: np.ndarray, dq: np.ndarray) -> str | None:
         """Why ``(q, dq)`` (1-D float arrays of the robot's sizes) is implausible, or None
         (a non-finite state too: the cycle's finiteness check reports it)."""
+        if self.floating:  # every cycle: norms first (about 1 us on the G1), the comparisons past them
+            ql = q.tolist()
+            hyp = math.hypot
+            if (
+                abs(hyp(*ql[3:7]) - 1.0) <= QUATERNION_TOLERANCE
+                and hyp(*ql[:3]) <= BASE_POSITION
+                and hyp(*ql[7:], *dq.tolist()) <= self._radius_joints
+            ):
+                return None
         if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             return None
         if self.floating:
