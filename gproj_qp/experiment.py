@@ -336,7 +336,10 @@ def run_scenario(
     if windows:
         # a twin whose contact activations lag one cycle: what each switch alone does to the
         # command (metrics: switches[*].switch_torque_step)
-        twin = scenario.controller(backend, **dict(options, on_fault="fallback"))  # a measurement never stops a run
+        twin_opts = dict(options, on_fault="fallback")  # a measurement never stops a run
+        if hasattr(ctrl, "mass_estimate"):  # the twin follows the controller's mass estimate (its torque is never sent)
+            twin_opts["mass_estimate"] = "off"
+        twin = scenario.controller(backend, **twin_opts)
         twin.activation_lag = ctrl.control_dt
         sim.shadow(twin, windows)
     files: list[Path] = []

@@ -572,6 +572,8 @@ class Simulation:
         interrupted = False
         wall0 = time.perf_counter()
         prev_tau: np.ndarray | None = None
+        est = getattr(ctrl, "mass_estimate", None)
+        feel_loads = est is not None and est.mode == "loads" and bool(self._contact_geoms)
         try:
             for _ in range(n_cycles):
                 # the time is counted in cycles (MuJoCo's accumulated d.time drifts: 1.99999999999989
@@ -581,9 +583,13 @@ class Simulation:
                 q_meas, dq_meas = self._measure()
                 if latency and not self._in_flight:  # until the first command arrives: the safe torque
                     self._in_flight.extend(ctrl.safe_torque() for _ in range(latency))
+                if feel_loads:  # the feet's force sensors: the plant's normal loads, for the mass estimate
+                    ctrl.observe_loads(self.plant_contact_forces()[0][:, 2])  # type: ignore[attr-defined]
                 res: ControlResult = ctrl.compute(q_meas, dq_meas, t)
                 shadow_res = None
                 if self._shadow is not None and any(a <= t <= b for a, b in self._shadow_windows):
+                    if hasattr(ctrl, "mass_scale") and hasattr(self._shadow, "mass_scale"):
+                        self._shadow.mass_scale = ctrl.mass_scale  # the twin sees the plant as the controller does
                     shadow_res = self._shadow.compute(q_meas, dq_meas, t)  # never applied
                 tau = res.tau
                 if not np.all(np.isfinite(tau)):  # defence in depth: never send NaN

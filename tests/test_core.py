@@ -1076,7 +1076,9 @@ def test_a_compiled_floating_base_run_reports_the_reference_runs_metrics(tmp_pat
         support.append(json.loads((out.folder / "metrics.json").read_text())["support"])
     a, b = support
     assert a["double_support_load_ratio"] is not None and a["max_slip_m"] > 0.0
-    np.testing.assert_allclose(a["double_support_load_ratio"], b["double_support_load_ratio"], rtol=1e-9)
+    # (two closed loops: the mass estimate's measured accelerations, velocity changes over a
+    # millisecond, amplify the two paths' rounding a thousandfold: they agree to 1e-6)
+    np.testing.assert_allclose(a["double_support_load_ratio"], b["double_support_load_ratio"], rtol=1e-6)
     for key in ("base_height_deviation_m", "max_slip_m", "min_cone_margin", "min_cop_margin_m"):
         assert a[key] == pytest.approx(b[key], rel=1e-6, abs=1e-9), key
 

@@ -421,6 +421,8 @@ NB_MODULE(_core, m) {
       .def_rw("force_regularisation", &gproj::Options::force_regularisation)
       .def_rw("release_weight", &gproj::Options::release_weight)
       .def_rw("mass", &gproj::Options::mass)
+      .def_rw("mass_estimate", &gproj::Options::mass_estimate)
+      .def_rw("mass_estimate_time_constant", &gproj::Options::mass_estimate_time_constant)
       .def_rw("skip_solve_when_feasible", &gproj::Options::skip_solve_when_feasible)
       .def_rw("warm_active_set", &gproj::Options::warm_active_set)
       .def_rw("max_iter", &gproj::Options::max_iter)
@@ -671,6 +673,10 @@ NB_MODULE(_core, m) {
       .def_prop_ro("nf", &WB::nf)
       .def_prop_ro("n_in", &WB::n_in);
   bind_task_setters<WB>(wb);
+  wb.def("observe_loads", &WB::observe_loads, "total"_a,
+         "The contacts' measured normal loads this cycle, summed [N] (mass_estimate 2)")
+      .def_prop_rw("mass_scale", &WB::mass_scale, &WB::set_mass_scale,
+                   "The estimate of the plant's mass over the model's (set: mass_estimate off only)");
   wb.def(
         "step",
         [](WB& c, const In& q, const In& v, const In& alpha, const In& s, const In& engaging) {

@@ -29,6 +29,27 @@ namespace {
 
 constexpr double kInf = 1e20;  // a bound ProxQP treats as none (wholebody.py: _INF)
 
+// gproj_qp/controllers/mass_estimate.py: MassEstimate
+struct MassEstimate {
+  int mode = 0;  // 0 off, 1 joints, 2 loads
+  double beta = 0.0, alpha = 1.0, num = 0.0, den = 0.0, weight = 0.0, loads = -1.0;
+  double t = std::numeric_limits<double>::quiet_NaN();       // this cycle's time [s] (NaN: none)
+  double t_prev = std::numeric_limits<double>::quiet_NaN();  // the remembered cycle's
+  std::vector<std::vector<char>> holds;  // per velocity index: the contacts whose frame it supports
+  bool has_prev = false;
+  int nrows = 0;
+  std::vector<int> rows;
+  Mat Mp;
+  Vec hp, vp, rhs, y;
+  void reset() {
+    alpha = 1.0;
+    num = den = mode == 2 ? weight : 0.0;  // loads: from alpha = 1 (mass_estimate.py)
+    loads = -1.0;
+    has_prev = false;
+    t_prev = std::numeric_limits<double>::quiet_NaN();
+  }
+};
+
 struct EndSolver {
   std::unique_ptr<BudgetedQP> qp;
   std::unique_ptr<BudgetedQP> soft;  // the same QP with the joint bounds' slacks (made when first needed)
@@ -70,6 +91,7 @@ struct WholeBody::Impl {
   Mat Hs, As, Cs;
   Vec gs;
   std::vector<std::pair<int, int>> hblocks_soft;
+  MassEstimate mass;
   Eigen::SelfAdjointEigenSolver<Mat> es;
   // per task, preallocated: J P J^T (symmetrised), its damping R, b, the eigensolver
   std::vector<Mat> Gm, Rt, GG;
@@ -194,6 +216,26 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
   s.C = Mat::Zero(n_in_, nx_);
   s.l = Vec::Constant(n_in_, -kInf);
   s.u = Vec::Constant(n_in_, kInf);
+  // the mass estimate (mass_estimate.py): which contacts each joint holds up
+  {
+    MassEstimate& me = s.mass;
+    me.mode = o_.mass_estimate;
+    if (me.mode < 0 || me.mode > 2) throw std::invalid_argument("mass_estimate must be 0 (off), 1 (joints) or 2 (loads)");
+    if (!(o_.mass_estimate_time_constant > 0.0)) throw std::invalid_argument("mass_estimate_time_constant must be > 0");
+    me.beta = o_.control_dt / (o_.mass_estimate_time_constant + o_.control_dt);
+    me.weight = o_.mass * mo.gravity.linear().norm();
+    me.holds.assign((size_t)nv_, std::vector<char>((size_t)nc_, 0));
+    for (int k = 0; k < nc_; ++k)
+      for (const auto j : mo.supports[mo.frames[(size_t)s.contacts[(size_t)k].frame].parentJoint])
+        if (j >= 2)
+          for (int i = mo.joints[j].idx_v(); i < mo.joints[j].idx_v() + mo.joints[j].nv(); ++i)
+            me.holds[(size_t)i][(size_t)k] = 1;
+    me.rows.assign((size_t)n, 0);
+    me.Mp = Mat::Zero(n, nv_);
+    me.hp = me.rhs = me.y = Vec::Zero(n);
+    me.vp = Vec::Zero(nv_);
+    me.reset();
+  }
   if (o_.bounds) {
     const int nxs = nx_ + n, rb = o_.torque_limits ? n : 0;
     s.Hs = Mat::Zero(nxs, nxs);
@@ -286,6 +328,7 @@ void WholeBody::mark_moved(int code, const double* s_act) {
 
 int WholeBody::step(const double* q, const double* v, const double* alpha, const double* s_act,
                     const double* engaging) {
+  impl_->mass.t = std::numeric_limits<double>::quiet_NaN();  // no clock: the mass estimate does not update
   const int code = cycle(q, v, alpha, s_act, engaging);
   pack(alpha, s_act);
   mark_moved(code, s_act);
@@ -300,6 +343,7 @@ int WholeBody::step_at(const double* q, const double* v, double t, double lag) {
     for (int i = 0; i < nt_; ++i)
       if (tl.path_kind(i)) impl_->tasks.set_target(i, tl.p[i].data(), tl.v[i].data(), tl.a[i].data());
   const double sampled = seconds_since(t0);
+  impl_->mass.t = t;
   const int code = cycle(q, v, tl.alpha.data(), tl.s.data(), tl.engaging.data());
   pack(tl.alpha.data(), tl.s.data());
   mark_moved(code, tl.s.data());
@@ -323,7 +367,16 @@ void WholeBody::set_target(int i, const double* p, const double* v, const double
 
 void WholeBody::set_rotation(int i, const double* R) { impl_->tasks.set_rotation(i, R); }
 
+void WholeBody::observe_loads(double total) { impl_->mass.loads = std::max(total, 0.0); }
+double WholeBody::mass_scale() const { return impl_->mass.alpha; }
+void WholeBody::set_mass_scale(double alpha) {
+  if (impl_->mass.mode != 0) throw std::invalid_argument("the mass scale is set only with mass_estimate off");
+  if (!(alpha >= 0.5 && alpha <= 2.0)) throw std::invalid_argument("the mass scale must lie in [0.5, 2]");
+  impl_->mass.alpha = alpha;
+}
+
 void WholeBody::reset() {
+  if (impl_->mass.mode != 0) impl_->mass.reset();  // (off: a set scale stays)
   impl_->ends.clear();
   impl_->part_valid = false;
   solves = 0;
@@ -400,6 +453,7 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   auto fail = [&](int code, const std::string& st, const std::string& msg) {
     status = st;
     message = msg;
+    s.mass.has_prev = false;  // no torque of this cycle's to compare
     cycle_time = seconds_since(s.t_start);
     return code;
   };
@@ -450,9 +504,27 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   }
   // wholebody.py: _state_terms: M~ = M + T D, h = nle + D v, the priority factors, each
   // task's unprojected largest J J^T eigenvalue and the QP's scale
-  s.M = data.M;
+  // the plant's mass over the model's (mass_estimate.py: MassEstimate.update), data.M and
+  // data.nle left unscaled (what the next update compares)
+  MassEstimate& me = s.mass;
+  // (only from the cycle one control period before: a gap leaves the torques between unknown)
+  const bool next = std::fabs(me.t - me.t_prev - o_.control_dt) <= 1e-6 * o_.control_dt;
+  if (me.mode == 1 && me.has_prev && next) {
+    auto y = me.y.head(me.nrows);
+    me.vp = (s.v - me.vp) / o_.control_dt;  // (the measured acceleration, in place)
+    y.noalias() = me.Mp.topRows(me.nrows) * me.vp;
+    y += me.hp.head(me.nrows);
+    me.num += me.beta * (me.rhs.head(me.nrows).dot(y) - me.num);
+    me.den += me.beta * (y.squaredNorm() - me.den);
+  } else if (me.mode == 2 && me.loads >= 0.0) {
+    me.num += me.beta * (me.loads - me.num);
+    me.den += me.beta * (me.weight - me.den);
+    me.loads = -1.0;
+  }
+  if (me.den > 1e-12) me.alpha = std::clamp(me.num / me.den, 0.5, 2.0);
+  s.M = me.alpha * data.M;
   if (o_.implicit_damping) s.M.diagonal() += o_.control_dt * s.Dv;
-  s.h = data.nle + s.Dv.cwiseProduct(s.v);
+  s.h = me.alpha * data.nle + s.Dv.cwiseProduct(s.v);
   priority_factors(alpha, nt_, o_.priority_weight_ratio, s.factors);
   s.hscale = -1.0;
   for (int i = 0; i < nt_; ++i) {
@@ -736,6 +808,24 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   if (!all_finite(tau.data(), n)) return fail(kNonFiniteCommand, "non-finite command", "the command is not finite");
   // the solver meets the limits to its tolerance: that residue removed exactly (wholebody.py)
   if (o_.torque_limits) tau = tau.cwiseMax(-o_.tau_limit).cwiseMin(o_.tau_limit);
+  // what the mass estimate compares next cycle (MassEstimate.remember): the rows of the
+  // joints that hold no contact up
+  if (me.mode == 1) {
+    me.nrows = 0;
+    me.t_prev = me.t;
+    for (int i = 6; i < nv_; ++i) {
+      bool busy = false;
+      for (int k = 0; k < nc_ && !busy; ++k) busy = me.holds[(size_t)i][(size_t)k];
+      if (busy) continue;
+      me.rows[(size_t)me.nrows] = i;
+      me.Mp.row(me.nrows) = s.data.M.row(i);
+      me.hp[me.nrows] = s.data.nle[i];
+      me.rhs[me.nrows] = tau[i - 6] - s.Dv[i] * s.v[i];
+      ++me.nrows;
+    }
+    me.vp = s.v;
+    me.has_prev = me.nrows > 0;
+  }
   status = limited.empty() ? "ok" : "limited";
   message = limited;
   cycle_time = seconds_since(s.t_start);

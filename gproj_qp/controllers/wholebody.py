@@ -82,6 +82,7 @@ from ..projector import StackProjector, hierarchy_rank
 from ..validation import as_float, as_vector
 from .base import Controller, ControlResult, CycleInputs
 from .joint_limits import JointLimitBounds
+from .mass_estimate import MassEstimate
 from .qp_controller import _DEFAULT_BUDGET, DEFAULT_SOLVER_BUDGET, REFERENCE_SOLVER_BUDGET
 from .qp_problem import QPProblem, active_labels_of, polish
 from .solvers import DualActiveSetSolver, ProxQPSolver, QPSolver, default_solver, make_solver
@@ -116,6 +117,12 @@ class WholeBodyController(Controller):
         wrench_regularisation: the ``wrench`` formulation's relative regularisation.
         force_regularisation: :math:`\\rho_f` (relative to the accelerations' scale).
         release_weight: :math:`\\kappa`, the extra force weight of a contact at ``s = 0``.
+        mass_estimate: how the plant's mass over the model's is estimated on line, the
+            model's inertia and gravity scaled by it (:mod:`~gproj_qp.controllers.mass_estimate`):
+            ``"joints"`` (default: from the joints that hold no engaged contact, no sensor
+            needed), ``"loads"`` (from the contacts' measured normal loads, passed by
+            :meth:`observe_loads`: foot force sensors) or ``"off"``.
+        mass_estimate_time_constant: [s] of the estimate's low-pass filter.
         slack_weight: where the rows cannot all hold (certified infeasible), each joint
             bound gets a slack of this weight times the QP's largest diagonal entry, the
             other rows held as before: the cycle is ``"limited"``, the message names the
@@ -174,6 +181,8 @@ class WholeBodyController(Controller):
         release_acceleration: float = 1.0,
         contact_switching: str = "blend",
         slack_weight: float = 1e6,
+        mass_estimate: str = "joints",
+        mass_estimate_time_constant: float = 0.1,
         wrench_projector: str | None = None,
         implicit_damping: bool = True,
         solver_eps: float = 1e-9,
@@ -237,6 +246,7 @@ class WholeBodyController(Controller):
         self.force_regularisation = as_float(force_regularisation, "force_regularisation", low=0.0, low_open=True)
         self.release_weight = as_float(release_weight, "release_weight", low=0.0)
         self.slack_weight = as_float(slack_weight, "slack_weight", low=0.0, low_open=True)
+        self._mass_args = (mass_estimate, mass_estimate_time_constant)
         self.release_acceleration = as_float(
             release_acceleration, "release_acceleration [m/s^2, rad/s^2]", low=0.0, low_open=True
         )
@@ -296,6 +306,17 @@ class WholeBodyController(Controller):
             singular_band=self.projector.singular_band, backend=self.kernels,
         )  # fmt: skip
         self._D = np.concatenate([np.zeros(6), robot.damping])
+        #: the plant's mass over the model's, estimated on line (the model scaled by it)
+        self.mass_estimate = MassEstimate(
+            robot, [c.frame_id for c in self.contacts], self._mass_args[0], self._mass_args[1], self.control_dt, self._D
+        )
+        if self.mass_estimate.mode == "joints" and self.mass_estimate.free.size == 0:
+            logger.warning(
+                "mass_estimate='joints': every joint of %r holds a contact up, so the plant's mass cannot be "
+                "estimated from the joints (it stays the model's); mass_estimate='loads' takes it from the "
+                "feet's force sensors",
+                robot.name,
+            )
         self._mass = robot.mass
         self._clear_loads()
         self._warned_release: set[int] = set()
@@ -348,6 +369,8 @@ class WholeBodyController(Controller):
         o.force_regularisation = self.force_regularisation
         o.release_weight = self.release_weight
         o.slack_weight = self.slack_weight
+        o.mass_estimate = {"joints": 1, "loads": 2, "off": 0}[self.mass_estimate.mode]
+        o.mass_estimate_time_constant = self.mass_estimate.time_constant
         o.mass = float(self._mass)
         self._core_solver_options(o)
         return o
@@ -453,6 +476,10 @@ class WholeBodyController(Controller):
             res = self._solve(inputs, s, self.solver, deadline, common)
         else:  # every contact engaged or released: the solver of that set, warm from its last cycle
             res = self._solve(inputs, s, self._end_solver(s), deadline, common)
+        est = self.mass_estimate
+        if est.mode != "off":
+            M0, nle0 = self._mass_terms
+            est.remember(M0, nle0, inputs.state.dq, None if res.fallback else res.tau)
         if not res.fallback:
             assert res.contact_forces is not None
             loads = np.array([float(res.contact_forces[c.name][:, 2].sum()) for c in self.contacts])
@@ -488,9 +515,15 @@ class WholeBodyController(Controller):
         M = st.mass_matrix.copy()
         il = self._tril
         M[il] = M.T[il]  # Pinocchio fills the upper triangle
+        nle = st.nonlinear_effects
+        est = self.mass_estimate
+        alpha = est.update(M, nle, st.dq, inputs.t) if est.mode != "off" else est.alpha
+        self._mass_terms = (M, nle)  # unscaled: what the estimate compares next cycle
+        M = alpha * M  # (a new array: the one kept stays unscaled and undamped)
+        nle = alpha * nle
         if self.implicit_damping:
             M[self._diag] += self.control_dt * self._D
-        h = st.nonlinear_effects + self._D * st.dq
+        h = nle + self._D * st.dq
         Minv = Lm = None
         if self.formulation == "wrench":  # M^-1 = Lm Lm^T, Lm = C^-T (Cholesky M = C C^T)
             Lm = np.linalg.inv(np.linalg.cholesky(M)).T
@@ -841,14 +874,14 @@ class WholeBodyController(Controller):
             if sol.found and sol.x is not None:
                 xs = polish(soft, sol.x, passes=8) if self.formulation == "dynamics" else None
                 xs = sol.x if xs is None else xs
-                sl = xs[problem.nx :]
+                slk = xs[problem.nx :]
                 parts = []
                 for j in range(n):
-                    bnd = (problem.l if sl[j] > 0.0 else problem.u)[rb + j] + a0[6 + j]
-                    if abs(sl[j]) > 1e-6 * (1.0 + abs(bnd)):
+                    bnd = (problem.l if slk[j] > 0.0 else problem.u)[rb + j] + a0[6 + j]
+                    if abs(slk[j]) > 1e-6 * (1.0 + abs(bnd)):
                         parts.append(
-                            f"ddq[{self._joint_names[j]}] {'>=' if sl[j] > 0 else '<='} {bnd:.4g} rad/s^2 missed by "
-                            f"{abs(sl[j]):.3g}"
+                            f"ddq[{self._joint_names[j]}] {'>=' if slk[j] > 0 else '<='} {bnd:.4g} rad/s^2 missed by "
+                            f"{abs(slk[j]):.3g}"
                         )
                 limited = (
                     f"the joint bounds cannot all hold with the torque available ({cert}): "
@@ -1123,8 +1156,48 @@ class WholeBodyController(Controller):
             return self._initial_tau.copy()  # standing at q0 (see _prime)
         return np.zeros(self.n_act)
 
+    @property
+    def mass_scale(self) -> float:
+        """The estimate of the plant's mass over the model's (the model's inertia and gravity
+        are scaled by it; 1 with ``mass_estimate="off"`` unless set)."""
+        if self._cycle is not None:
+            return float(self._cycle.c.mass_scale)
+        return self.mass_estimate.alpha
+
+    @mass_scale.setter
+    def mass_scale(self, value: float) -> None:
+        if self.mass_estimate.mode != "off":
+            raise InputError(
+                f"mass_scale is estimated here (mass_estimate={self.mass_estimate.mode!r}); it is set only with "
+                "mass_estimate='off'"
+            )
+        a = as_float(value, "mass_scale", low=0.5, high=2.0)
+        self.mass_estimate.alpha = a
+        if self._cycle is not None:
+            self._cycle.c.mass_scale = a
+
+    def observe_loads(self, loads: Any) -> None:
+        """The contacts' measured normal loads [N] (one per contact, in the stack's order, or a
+        mapping by name), for the next cycle's mass estimate (``mass_estimate="loads"``: the
+        robot's foot force sensors; the simulation passes the plant's)."""
+        if isinstance(loads, dict):
+            try:
+                vals = [float(loads[c.name]) for c in self.contacts]
+            except KeyError as exc:
+                names = [c.name for c in self.contacts]
+                raise InputError(f"observe_loads: no load for contact {exc}; contacts: {names}") from None
+        else:
+            vals = [float(x) for x in np.ravel(np.asarray(loads, dtype=float))]
+            if len(vals) != len(self.contacts):
+                raise InputError(f"observe_loads: need {len(self.contacts)} loads [N], got {len(vals)}")
+        total = float(np.sum(vals))
+        self.mass_estimate.observe_loads(total)
+        if self._cycle is not None:
+            self._cycle.c.observe_loads(total)
+
     def reset(self) -> None:
         super().reset()
+        self.mass_estimate.reset()
         self.solver.reset()
         self._end_solvers.clear()
         self._end_used.clear()

@@ -64,6 +64,10 @@ struct Options {
   // the force regularisation (rho_f, relative to the accelerations' scale, per kg^2), the
   // extra force weight of a contact released (kappa), the robot's mass [kg]
   double regularisation = 1e-8, force_regularisation = 1e-2, release_weight = 10.0, mass = 1.0;
+  // the floating-base cycle's estimate of the plant's mass over the model's (mass_estimate.py):
+  // 0 off, 1 from the joints that hold no engaged contact, 2 from measured normal loads
+  int mass_estimate = 0;
+  double mass_estimate_time_constant = 0.1;  // [s]
   bool skip_solve_when_feasible = true;
   bool warm_active_set = true;  // try the previous cycle's active set before the solver
   // the solver (the dual active-set method: a cap on its steps, 0 automatic) and the

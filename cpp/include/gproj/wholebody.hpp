@@ -56,6 +56,11 @@ class WholeBody {
   void set_rotation(int i, const double* R);
   void reset();
   void set_budget(double seconds) { o_.budget = seconds; }
+  // The contacts' measured normal loads this cycle, summed [N] (Options::mass_estimate 2).
+  void observe_loads(double total);
+  double mass_scale() const;  // the estimate of the plant's mass over the model's (1 when off)
+  // Set it (mass_estimate 0 only: a twin that follows another controller's estimate).
+  void set_mass_scale(double alpha);
   double budget() const { return o_.budget; }
 
   // One cycle at q (nq), v (nv), the tasks' priority matrix alpha (nt x nt, row-major), the
