@@ -302,6 +302,81 @@ def _quat_matrix(wxyz: np.ndarray) -> np.ndarray:
     )
 
 
+#: the links' boxes' collision bits: with the floor (contype 1, conaffinity 2) only, never
+#: with the feet (2, 1) or each other
+_BODY_CONTYPE, _BODY_CONAFFINITY = 4, 1
+
+
+def _add_body_boxes(spec: Any, m: Any, nj: int, home: Any, side: dict) -> int:
+    """Give every link of a floating-base plant that has no collision geometry a box, the
+    bounds of its visual meshes in its frame, colliding with the floor only (hidden, massless:
+    the links' inertias are the URDF's), except where a box touches the floor at the home
+    posture (standing: a foot's or an ankle's box would fight the feet's contact points).
+    Returns how many boxes were kept."""
+    colliding = {int(m.geom_bodyid[g]) for g in range(m.ngeom) if m.geom_contype[g] != 0 or m.geom_conaffinity[g] != 0}
+    lo: dict[int, np.ndarray] = {}
+    hi: dict[int, np.ndarray] = {}
+    for g in range(m.ngeom):
+        b = int(m.geom_bodyid[g])
+        if b == 0 or b in colliding or int(m.geom_type[g]) != int(mujoco.mjtGeom.mjGEOM_MESH):
+            continue
+        mid = int(m.geom_dataid[g])
+        verts = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, m.geom_quat[g])
+        pts = verts @ R.reshape(3, 3).T + m.geom_pos[g]
+        lo[b] = np.minimum(lo.get(b, pts.min(axis=0)), pts.min(axis=0))
+        hi[b] = np.maximum(hi.get(b, pts.max(axis=0)), pts.max(axis=0))
+    if not lo:
+        return 0
+    bodies = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b): b for b in lo}
+    added = []
+    for body in spec.bodies:
+        bid = bodies.get(body.name)
+        if bid is None:
+            continue
+        half = np.maximum(0.5 * (hi[bid] - lo[bid]), 1e-3)
+        geom = body.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_BOX, size=half.tolist(), pos=(0.5 * (hi[bid] + lo[bid])).tolist(),
+            name=f"{body.name}_box", rgba=[0.5, 0.5, 0.5, 0.0], group=4,
+        )  # fmt: skip
+        geom.contype, geom.conaffinity = _BODY_CONTYPE, _BODY_CONAFFINITY
+        geom.density = 0.0
+        geom.mass = 0.0
+        c = side.get("contact", {})
+        geom.solref = list(c.get("solref", [0.005, 1.0]))
+        geom.friction = [float(c.get("friction", 1.0)), 0.005, 0.0001]
+        added.append(geom)
+    # none may touch the floor at the home posture
+    test = spec.compile()
+    d = mujoco.MjData(test)
+    if home is not None:
+        d.qpos[7 : 7 + nj] = np.asarray(home, dtype=float)[:nj]
+    if side.get("base_position") is not None:
+        d.qpos[:3] = side["base_position"]
+    if side.get("base_quaternion_wxyz") is not None:
+        d.qpos[3:7] = side["base_quaternion_wxyz"]
+    mujoco.mj_forward(test, d)
+    names = {gm.name for gm in added}
+    touching = set()
+    for i in range(d.ncon):
+        for gid in (int(d.contact[i].geom1), int(d.contact[i].geom2)):
+            nm = mujoco.mj_id2name(test, mujoco.mjtObj.mjOBJ_GEOM, gid)
+            if nm in names:
+                touching.add(nm)
+    # a box within 1 cm of the floor standing would also catch on it: its lowest corner
+    for gm in added:
+        gid = mujoco.mj_name2id(test, mujoco.mjtObj.mjOBJ_GEOM, gm.name)
+        R = d.geom_xmat[gid].reshape(3, 3)
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * test.geom_size[gid]
+        if float((corners @ R.T + d.geom_xpos[gid])[:, 2].min()) < 0.01:
+            touching.add(gm.name)
+    for gm in added:
+        if gm.name in touching:
+            spec.delete(gm)
+    return len(added) - len(touching)
+
+
 class Robot:
     """A robot (fixed base, or floating base): the Pinocchio model of the controllers and the MuJoCo plant.
 
@@ -534,6 +609,15 @@ class Robot:
             # (a fixed base: contacts are off in the options; a geom with contype 0 would be
             # discarded by discardvisual)
             mj_model = spec.compile()
+            if floating:  # every other link collides with the floor too: a fall is a fall
+                home = None if q0 is not None or "home" not in side else side["home"]
+                added = _add_body_boxes(spec, mj_model, nj, q0 if q0 is not None else home, side)
+                if added:
+                    mj_model = spec.compile()
+                    notes.append(
+                        f"{added} links without collision geometry got a box (their visual meshes' bounds) that "
+                        "touches the floor only, so that a fall lands on the floor"
+                    )
         except ValueError as exc:
             raise ModelError(f"MuJoCo cannot build the plant from {path}: {exc}") from exc
         sources = {

@@ -80,3 +80,27 @@ def test_fixed_base_conversion_is_the_identity(robot):
     q, v = np.arange(7.0), -np.arange(7.0)
     assert np.array_equal(robot.model_state(q, v)[0], q) and np.array_equal(robot.plant_state(q, v)[1], v)
     assert not robot.floating and np.array_equal(robot.joint_v_index, np.arange(7))
+
+
+@pytest.mark.parametrize("name", ["g1", "go2"])
+def test_every_link_of_a_floating_plant_lands_on_the_floor_and_only_the_feet_touch_it_standing(name):
+    """The plant's links without collision geometry get a box (their visual meshes' bounds)
+    that touches the floor only: standing at home, the feet alone touch it; a G1 that cannot
+    hold itself (torque limits x0.01) lands on its links instead of sinking through the
+    floor (its base went to -0.5 m)."""
+    robot = g.load_robot(name)
+    m = robot.mj_model
+    boxes = [i for i in range(m.ngeom) if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or "").endswith("_box")]
+    assert len(boxes) >= 7 and all(m.geom_contype[i] == 4 and m.geom_conaffinity[i] == 1 for i in boxes)
+    assert all(m.geom_rgba[i][3] == 0.0 for i in boxes)  # not drawn
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = robot.plant_state(robot.q0, np.zeros(robot.nv))
+    mujoco.mj_forward(m, d)
+    assert not {int(d.contact[i].geom1) for i in range(d.ncon)} & set(boxes)
+    assert not {int(d.contact[i].geom2) for i in range(d.ncon)} & set(boxes)
+    if name == "g1":
+        sc = g.load_scenario("g1-foot-switch")
+        res = sc.simulation(sc.controller("qp", torque_limit_scale=0.01, solver_budget=None)).run(2.5)
+        z = res.log["q"][:, 2]
+        assert z.min() > 0.04  # [m]: the pelvis on the floor
+        assert z[-1] < 0.3  # (it did fall)
