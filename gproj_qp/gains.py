@@ -65,8 +65,9 @@ change that makes the combined loop unstable, or more unstable than it was, is r
 the others kept, or the common factor on every gain under the new priority) and nothing is
 assigned: the task's revision and the change count (:mod:`gproj_qp.changes`) do not move,
 so a compiled cycle never sees it. ``check_gains="warn"`` logs it and makes it; ``"off"``
-skips. A new weight is refused, whatever the mode, by a controller whose compiled cycle
-runs (the core takes the weights at construction). A controller dropped is forgotten (a
+skips. A new matrix weight is refused, whatever the mode, by a controller whose compiled
+cycle runs (the core takes scalar weights; a new scalar weight reaches it). A controller
+dropped is forgotten (a
 weak reference); each task alone and the random
 configurations are checked at construction only. A change costs one projector and one
 eigenvalue problem of the 2n x 2n loop per matrix and configuration, never a cycle:
@@ -853,11 +854,12 @@ def vet_task_change(task: Task, new: dict[str, Any]) -> None:
             continue
         k = next(i for i, t in enumerate(ctrl.stack.tasks) if t is task)
         same = "weight" in new and np.array_equal(new["weight"].matrix, task.weight.matrix)
-        if "weight" in new and not same and getattr(ctrl, "_cycle_built", None) is not None:
+        matrix = "weight" in new and not same and not new["weight"].is_scalar
+        if matrix and getattr(ctrl, "_cycle_built", None) is not None:
             errors.append(
-                f"task {task.name!r}: weight = {new['weight']!r} refused: a controller's compiled cycle took the "
-                "weight at construction (the core has no setter for it); build the controller again with the new "
-                "weight, or with compiled_cycle=False"
+                f"task {task.name!r}: weight = {new['weight']!r} refused: a controller's compiled cycle takes scalar "
+                "weights (a matrix weight runs in the Python path: build the controller with it, or with "
+                "compiled_cycle=False)"
             )
             continue
         if ctrl.check_gains_mode == "off":

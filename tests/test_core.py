@@ -803,10 +803,11 @@ def test_compiled_cycle_says_why_it_does_not_run(robot):
 
 
 def test_the_cores_step_reads_any_vector_and_refuses_wrong_ones():
-    """The step reads numpy's float64 vectors where they lie (numpy's C API), and converts any
-    other array (another dtype, a strided view) as nanobind does: the same torque; a wrong
-    length is a ValueError, something that is not a native array a TypeError, naming the input.
-    ``step_out`` hands back a new array each cycle, the results' buffer copied."""
+    """The step reads numpy's float64 vectors where they lie (numpy's C API) or a float64
+    buffer (the buffer protocol); a wrong length is a ValueError, anything else (another
+    dtype, a strided view, a list: Controller.compute checks and converts those, refusing a
+    complex or boolean array that a conversion here took without a word) a TypeError, naming
+    the input. ``step_out`` hands back a new array each cycle, the results' buffer copied."""
     require_core()
     sc = load_scenario("icra2015-static")
     for backend in ("analytical", "qp"):
@@ -822,19 +823,21 @@ def test_the_cores_step_reads_any_vector_and_refuses_wrong_ones():
         assert code2 >= 0 and not np.shares_memory(out, out2) and not np.shares_memory(out2, c.out)
         np.testing.assert_array_equal(out, kept)
         assert np.abs(out2[:7] - out[:7]).max() > 1e-6
+        import array
+
+        assert c.step_at(array.array("d", q), dq, 6.0) >= 0  # a float64 buffer: read where it lies
+        np.testing.assert_allclose(c.out[:7], tau, rtol=0, atol=1e-12)
         wide = np.zeros(14)
         wide[::2] = q
-        for qq in (wide[::2], q.copy(order="F")):
-            assert c.step_at(qq, dq, 6.0) >= 0
-            np.testing.assert_allclose(c.out[:7], tau, rtol=0, atol=1e-12)
-        assert c.step_at(q.astype(np.float32), dq, 6.0) >= 0  # converted (rounded to float32)
-        np.testing.assert_allclose(c.out[:7], tau, rtol=0, atol=1e-3)
+        for qq in (wide[::2], q.astype(np.float32), q.astype(complex), q > 0, list(q)):
+            with pytest.raises(TypeError, match="q: expected a 1-D float64 array of 7 entries"):
+                c.step_at(qq, dq, 6.0)
         with pytest.raises(ValueError, match="q: unexpected shape"):
             c.step_at(np.zeros(6), dq, 6.0)
         with pytest.raises(ValueError, match="dq: unexpected shape"):
             c.step_at(q, np.zeros((7, 1)), 6.0)
-        for bad in ("not an array", q.astype(">f8")):  # (Controller.compute converts a big-endian q)
-            with pytest.raises(TypeError, match="q: expected a 1-D array of 7 floats"):
+        for bad in ("not an array", q.astype(">f8"), None):  # (Controller.compute converts a big-endian q)
+            with pytest.raises(TypeError, match="q: expected a 1-D float64 array of 7 entries"):
                 c.step_at(bad, dq, 6.0)
 
 

@@ -253,16 +253,32 @@ def test_a_weight_change_that_makes_the_sum_unstable_is_refused(lwr):
     assert task.weight.value == pytest.approx(0.8 * w_max)
 
 
-def test_a_weight_change_the_compiled_cycle_cannot_take_is_refused(lwr):
-    stack = _wrist(lwr)
-    ctrl = g.make_controller("qp", lwr, stack)
-    assert ctrl.compiled_cycle
-    task = stack["wrist"]
+def test_a_weight_change_reaches_the_compiled_cycle(lwr):
+    """A new scalar weight reaches the core (its set_weight): where the limits bind, the
+    compiled cycle's torque moves with it and equals the reference's under the same weight.
+    A matrix weight, which the core does not take, is refused there."""
+    sc = g.load_scenario("icra2015-tight-limits")
+    fast = sc.controller("qp", solver_budget=None, skip_solve_when_feasible=False)
+    ref = sc.controller("qp", solver_budget=None, skip_solve_when_feasible=False, compiled_cycle=False)
+    assert fast.compiled_cycle and not ref.compiled_cycle
+    rng = np.random.default_rng(4)
+    states = [(sc.robot.q0 + rng.normal(0.0, 0.3, 7), rng.normal(0.0, 0.5, 7)) for _ in range(6)]
+    before = [fast.compute(q, dq, 12.0).tau for q, dq in states]
+    task = sc.stack["elbow"]
+    task.weight = 7.0 * task.weight.value
+    moved = 0.0
+    for (q, dq), tau0 in zip(states, before):
+        a, b = fast.compute(q, dq, 12.0), ref.compute(q, dq, 12.0)
+        np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-8)
+        moved = max(moved, float(np.abs(a.tau - tau0).max()))
+    assert moved > 1e-3  # [N m]: the weight acts where the limits bind
     w = task.weight
-    with pytest.raises(g.GainError, match=r"weight = 2 refused: a controller's compiled cycle took the weight"):
-        task.weight = 2.0
+    with pytest.raises(g.GainError, match="compiled cycle takes scalar weights"):
+        task.weight = np.diag([1.0, 2.0, 3.0])
     assert task.weight is w
-    task.weight = 1.0  # the same weight: nothing to refuse
+
+
+def test_a_weight_is_validated_as_at_construction(lwr):
     python = _wrist(lwr)
     ref = g.make_controller("qp", lwr, python, compiled_cycle=False)
     assert not ref.compiled_cycle

@@ -401,7 +401,8 @@ def test_position_limit_approach_bound_has_a_small_noise_gain():
         v = rng.uniform(-2.0, 2.0, n)
         lo_h, hi_h = hard.acceleration_bounds(q, v)
         lo_s, hi_s = smooth.acceleration_bounds(q, v)
-        assert np.all(hi_s <= hi_h + 1e-12) and np.all(lo_s >= lo_h - 1e-12)
+        ok = (lo_h < hi_h) & (lo_s < hi_s)  # (where a pair crossed, both are its midpoint)
+        assert np.all(hi_s[ok] <= hi_h[ok] + 1e-12) and np.all(lo_s[ok] >= lo_h[ok] - 1e-12)
         viable = (v <= hard.viability_bounds(q)[1]) & (v >= hard.viability_bounds(q)[0])
         # from a viable state, braking at a_max (or better) stays admissible
         assert np.all(hi_s[viable & (v > 0)] >= -10.0 - 1e-9)
@@ -463,7 +464,9 @@ def term_by_term_bounds(jb, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, 
     if jb.velocity:
         hi = np.minimum(hi, (jb.v_max - dq) / jb.time_constant)
         lo = np.maximum(lo, (-jb.v_max - dq) / jb.time_constant)
-    return lo, hi
+    crossed = lo > hi  # no acceleration meets both: their midpoint
+    mid = 0.5 * (lo + hi)
+    return np.where(crossed, mid, lo), np.where(crossed, mid, hi)
 
 
 @pytest.mark.parametrize("position", [True, False])

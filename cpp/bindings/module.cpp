@@ -63,16 +63,17 @@ struct ArgumentType : std::runtime_error {
 
 // A cycle's 1-D float64 input of n entries: a numpy array's own data when it is one of
 // aligned, C-contiguous, native float64 (numpy's C API: tens of nanoseconds), else read
-// through the buffer protocol when the object exports a C-contiguous one, else converted by
-// nanobind (a copy). nanobind's ndarray import asks __dlpack__ first, which costs a few
-// tenths of a microsecond an argument on a cycle of a few microseconds.
+// through the buffer protocol when the object exports a C-contiguous float64 one, else
+// refused as ArgumentType (the Python caller checks and converts it: lists, other dtypes).
+// nanobind's ndarray import asks __dlpack__ first, which costs a few tenths of a
+// microsecond an argument on a cycle of a few microseconds.
 class VecIn {
  public:
   VecIn(nb::handle h, size_t n, const char* name) {
     if (PyArray_Check(h.ptr())) {
       PyArrayObject* a = reinterpret_cast<PyArrayObject*>(h.ptr());
-      if (PyArray_TYPE(a) == NPY_DOUBLE && PyArray_NDIM(a) == 1 && PyArray_ISCARRAY_RO(a) && PyArray_ISNOTSWAPPED(a)) {
-        if ((size_t)PyArray_DIM(a, 0) != n)
+      if (PyArray_TYPE(a) == NPY_DOUBLE && PyArray_ISCARRAY_RO(a) && PyArray_ISNOTSWAPPED(a)) {
+        if (PyArray_NDIM(a) != 1 || (size_t)PyArray_DIM(a, 0) != n)
           throw ArgumentShape(std::string(name) + ": unexpected shape (expected " + std::to_string(n) + " entries)");
         data_ = static_cast<const double*>(PyArray_DATA(a));
         return;
@@ -91,18 +92,14 @@ class VecIn {
         data_ = static_cast<const double*>(view_.buf);
         return;
       }
-      release();  // another type or layout: nanobind converts it
+      release();  // another type or layout
     } else {
       PyErr_Clear();
     }
-    try {
-      conv_ = nb::cast<In>(h);
-    } catch (const std::exception&) {
-      throw ArgumentType(std::string(name) + ": expected a 1-D array of " + std::to_string(n) + " floats");
-    }
-    if (conv_.ndim() != 1 || conv_.shape(0) != n)
-      throw ArgumentShape(std::string(name) + ": unexpected shape (expected " + std::to_string(n) + " entries)");
-    data_ = conv_.data();
+    // anything else (lists, other dtypes, None): the caller checks and converts it
+    // (Controller._checked_state refuses what is not real numbers: a complex or boolean
+    // array would convert without a word here)
+    throw ArgumentType(std::string(name) + ": expected a 1-D float64 array of " + std::to_string(n) + " entries");
   }
   VecIn(const VecIn&) = delete;
   VecIn& operator=(const VecIn&) = delete;
@@ -116,7 +113,6 @@ class VecIn {
   }
   Py_buffer view_{};
   bool held_ = false;
-  In conv_;
   const double* data_ = nullptr;
 };
 
@@ -243,8 +239,9 @@ void bind_task_setters(Cls& cls) {
             c.set_rotation(i, R.data());
           },
           "i"_a, "R"_a)
+      .def("set_weight", &C::set_weight, "i"_a, "w"_a, "Task i's scalar weight (the next cycle uses it)")
       .def("reset", &C::reset)
-      .def_prop_rw("budget", &C::budget, &C::set_budget, "The QP solve's wall-clock budget [s] (<= 0: none).");
+      .def_prop_rw("budget", &C::budget, &C::set_budget, "The cycle's wall-clock budget [s] (<= 0: none).");
 }
 
 }  // namespace
@@ -426,6 +423,12 @@ NB_MODULE(_core, m) {
       .def_rw("skip_solve_when_feasible", &gproj::Options::skip_solve_when_feasible)
       .def_rw("warm_active_set", &gproj::Options::warm_active_set)
       .def_rw("max_iter", &gproj::Options::max_iter)
+      .def_rw("plausible_q_lo", &gproj::Options::plausible_q_lo)
+      .def_rw("plausible_q_hi", &gproj::Options::plausible_q_hi)
+      .def_rw("plausible_v_abs", &gproj::Options::plausible_v_abs)
+      .def_rw("plausible_quaternion_tol", &gproj::Options::plausible_quaternion_tol)
+      .def_rw("plausible_base_p", &gproj::Options::plausible_base_p)
+      .def_rw("plausible_base_v", &gproj::Options::plausible_base_v)
       .def_rw("budget", &gproj::Options::budget);
 
   using TL = gproj::Timeline;
@@ -524,7 +527,7 @@ NB_MODULE(_core, m) {
             const VecIn vi(v, (size_t)c.nv(), "dq");
             return c.step_at(qi.data(), vi.data(), t);
           },
-          "q"_a, "v"_a, "t"_a)
+          "q"_a.none(), "v"_a.none(), "t"_a)
       .def(
           "step_out",
           [](C& c, nb::handle q, nb::handle v, double t) {
@@ -533,7 +536,7 @@ NB_MODULE(_core, m) {
             const int code = c.step_at(qi.data(), vi.data(), t);
             return nb::make_tuple(code, fresh_copy(c.out));
           },
-          "q"_a, "v"_a, "t"_a, "step_at, and a copy of the results' buffer: (code, out)")
+          "q"_a.none(), "v"_a.none(), "t"_a, "step_at, and a copy of the results' buffer: (code, out)")
       .def(
           "step_result",
           [](C& c, nb::handle q, nb::handle v, double t, const ResultMaker& mk) -> nb::object {
@@ -543,7 +546,7 @@ NB_MODULE(_core, m) {
             if (code == 0 || code == 1) return make_result(mk, c.out, code);
             return nb::make_tuple(code, fresh_copy(c.out));
           },
-          "q"_a, "v"_a, "t"_a, "maker"_a,
+          "q"_a.none(), "v"_a.none(), "t"_a, "maker"_a,
           "step_at, and the cycle's result made by maker when it gave a torque (code 0 or 1), else (code, out) "
           "as step_out")
       .def_prop_ro("timeline", [](C& c) -> gproj::Timeline& { return c.timeline; }, nb::rv_policy::reference_internal)
@@ -696,7 +699,7 @@ NB_MODULE(_core, m) {
             const VecIn vi(v, (size_t)c.nv(), "dq");
             return c.step_at(qi.data(), vi.data(), t, lag);
           },
-          "q"_a, "v"_a, "t"_a, "lag"_a)
+          "q"_a.none(), "v"_a.none(), "t"_a, "lag"_a)
       .def(
           "step_out",
           [](WB& c, nb::handle q, nb::handle v, double t, double lag) {
@@ -705,7 +708,7 @@ NB_MODULE(_core, m) {
             const int code = c.step_at(qi.data(), vi.data(), t, lag);
             return nb::make_tuple(code, fresh_copy(c.out));
           },
-          "q"_a, "v"_a, "t"_a, "lag"_a, "step_at, and a copy of the results' buffer: (code, out)")
+          "q"_a.none(), "v"_a.none(), "t"_a, "lag"_a, "step_at, and a copy of the results' buffer: (code, out)")
       .def_prop_ro("timeline", [](WB& c) -> gproj::Timeline& { return c.timeline; }, nb::rv_policy::reference_internal)
       .def_prop_ro("out", [](WB& c) { return vec_view(c, c.out); }, nb::rv_policy::reference_internal)
       .def_prop_ro("layout", [](WB& c) { return layout_list(c.layout()); })
@@ -759,4 +762,5 @@ NB_MODULE(_core, m) {
   m.attr("NON_FINITE_COMMAND") = (int)gproj::kNonFiniteCommand;
   m.attr("NOT_POSITIVE_DEFINITE") = (int)gproj::kNotPositiveDefinite;
   m.attr("SOLVER_FAILED") = (int)gproj::kSolverFailed;
+  m.attr("IMPLAUSIBLE_STATE") = (int)gproj::kImplausibleState;
 }

@@ -286,6 +286,7 @@ void Controller::set_target(int i, const double* p, const double* v, const doubl
 }
 
 void Controller::set_rotation(int i, const double* R) { impl_->tasks.set_rotation(i, R); }
+void Controller::set_weight(int i, double w) { impl_->tasks.set_weight(i, w); }
 
 void Controller::reset() {
   impl_->qp->reset();
@@ -911,8 +912,12 @@ int Controller::cycle(const double* q, const double* v, const double* alpha) {
   solve_time = 0.0;
   if (n_in_) active.setZero();
   stage_times.fill(0.0);
-  if (!update_model(q, v))
+  if (!all_finite(q, impl_->model->nq) || !all_finite(v, nv_))
     return fail(kNonFiniteState, "non-finite state", "the measured q or dq contains NaN or inf");
+  // (before the model terms: an implausible state is never computed with, nor kept as valid)
+  if (!plausible(q, v, nv_, false, o_.plausible_q_lo, o_.plausible_q_hi, o_.plausible_v_abs, 0.0, 0.0, 0.0))
+    return fail(kImplausibleState, "implausible state", "the measured q or dq lies beyond its plausible bounds");
+  update_model(q, v);
   const Clock::time_point t1 = Clock::now();
   stage_times[0] = std::chrono::duration<double>(t1 - s.t_start).count();
   if (!task_terms()) return fail(kNonFiniteCommand, "non-finite task", "a task gave a non-finite term");

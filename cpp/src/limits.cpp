@@ -35,7 +35,30 @@ void joint_bounds(const JointBoundSpec& o, const double* q, const double* v, int
       else
         lo[j] = -b;
     }
+    if (lo[j] > hi[j]) lo[j] = hi[j] = 0.5 * (lo[j] + hi[j]);  // crossed: their midpoint (joint_limits.py)
   }
+}
+
+bool plausible(const double* q, const double* v, int n, bool floating, const Eigen::VectorXd& q_lo,
+               const Eigen::VectorXd& q_hi, const Eigen::VectorXd& v_abs, double quat_tol, double base_p,
+               double base_v) {
+  if (q_lo.size() != n) return true;  // no bounds given
+  int oq = 0, ov = 0;
+  if (floating) {
+    const double nq = std::sqrt(q[3] * q[3] + q[4] * q[4] + q[5] * q[5] + q[6] * q[6]);
+    if (!(std::fabs(nq - 1.0) <= quat_tol)) return false;
+    for (int i = 0; i < 3; ++i)
+      if (!(std::fabs(q[i]) <= base_p)) return false;
+    for (int i = 0; i < 6; ++i)
+      if (!(std::fabs(v[i]) <= base_v)) return false;
+    oq = 7;
+    ov = 6;
+  }
+  for (int j = 0; j < n; ++j) {
+    const double x = q[oq + j];
+    if (!(x >= q_lo[j] && x <= q_hi[j]) || !(std::fabs(v[ov + j]) <= v_abs[j])) return false;
+  }
+  return true;
 }
 
 void priority_factors(const double* alpha, int nt, double ratio, Eigen::VectorXd& factors) {

@@ -364,6 +364,7 @@ void WholeBody::set_gains(int i, const double* kp, const double* kd, const doubl
 void WholeBody::set_target(int i, const double* p, const double* v, const double* a) {
   impl_->tasks.set_target(i, p, v, a);
 }
+void WholeBody::set_weight(int i, double w) { impl_->tasks.set_weight(i, w); }
 
 void WholeBody::set_rotation(int i, const double* R) { impl_->tasks.set_rotation(i, R); }
 
@@ -459,6 +460,9 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   };
   if (!all_finite(q, nq_) || !all_finite(v, nv_))
     return fail(kNonFiniteState, "non-finite state", "the measured q or dq contains NaN or inf");
+  if (!plausible(q, v, na_, true, o_.plausible_q_lo, o_.plausible_q_hi, o_.plausible_v_abs,
+                 o_.plausible_quaternion_tol, o_.plausible_base_p, o_.plausible_base_v))
+    return fail(kImplausibleState, "implausible state", "the measured q or dq lies beyond its plausible bounds");
   if (!all_finite(alpha, (Eigen::Index)nt_ * nt_) || !all_finite(s_act, nc_))
     return fail(kNonFiniteCommand, "non-finite task", "a priority or an activation is not finite");
   const Model& model = *s.model;

@@ -48,6 +48,7 @@ _clock = time.perf_counter
 _isfinite = math.isfinite
 _hypot = math.hypot
 _ARG_ERRORS: tuple[type[BaseException], ...] | None = None
+_IMPLAUSIBLE = -5  # the core's code for an implausible state (gproj_qp._core.IMPLAUSIBLE_STATE)
 
 
 def _core_argument_errors() -> tuple[type[BaseException], ...]:
@@ -665,6 +666,19 @@ class Controller(ABC):
         o.band = self.projector.singular_band
         o.tau_limit = np.array(self.tau_limit, dtype=float)
         o.budget = -1.0
+        # the plausible states' bounds: the core refuses an implausible state before any
+        # model term (IMPLAUSIBLE_STATE); the message is made here (_implausible)
+        from .plausibility import BASE_POSITION, QUATERNION_TOLERANCE, UNLIMITED_VELOCITY
+
+        b = self._bounds()
+        o.plausible_q_lo, o.plausible_q_hi, o.plausible_v_abs = (
+            np.array(x, dtype=float) for x in (b._lo, b._hi, b._v_abs)
+        )
+        o.plausible_quaternion_tol, o.plausible_base_p, o.plausible_base_v = (
+            QUATERNION_TOLERANCE,
+            BASE_POSITION,
+            UNLIMITED_VELOCITY,
+        )
         return o
 
     def _core_limit_options(self, o: Any) -> None:
@@ -738,17 +752,15 @@ class Controller(ABC):
         if not _isfinite(t):
             raise NonFiniteError(f"t must be a finite time [s], got {t}")
         cyc = self._cycle
-        if cyc is None:
-            q, dq = self._checked_state(q, dq)
-        try:  # plausible (see plausibility): one norm bounds every coordinate; the exact check past it
-            far = _hypot(*q.tolist(), *dq.tolist()) > self._plausible_radius
-        except (AttributeError, TypeError):  # not 1-D arrays of real numbers: said by _checked_state
-            q, dq = self._checked_state(q, dq)
-            far = True
         why = None
-        if far:
+        if cyc is None:  # (the compiled cycle checks the state's plausibility itself)
             q, dq = self._checked_state(q, dq)
-            why = self._implausible(q, dq)
+            try:  # plausible (see plausibility): one norm bounds every coordinate; the exact check past it
+                far = _hypot(*q.tolist(), *dq.tolist()) > self._plausible_radius
+            except (AttributeError, TypeError):  # not 1-D arrays of real numbers: said by _checked_state
+                far = True
+            if far:
+                why = self._implausible(q, dq)
         stack = self.stack
         clock = stack._clock
         self.cycles += 1
@@ -775,10 +787,16 @@ class Controller(ABC):
                 self.cycles -= 1
                 stack._clock = clock
                 q, dq = self._checked_state(q, dq)  # a ShapeError saying what was expected
+                q, dq = np.ascontiguousarray(q), np.ascontiguousarray(dq)  # (a strided view: copied)
                 self.cycles += 1
                 if clock is None or t > clock:
                     stack._clock = t
                 r = cyc.run(q, dq, t, self._activation_lag)
+            if type(r) is tuple and r[0] == _IMPLAUSIBLE:  # refused before any model term
+                q, dq = self._checked_state(q, dq)
+                why = self._implausible(q, dq) or cyc.c.message
+                self._last_compiled = False
+                return self._finish(self._fault("implausible state", why), q, t, t_start)
             if type(r) is tuple:
                 res = self._compiled_result(r[0], r[1], t)
             else:
@@ -805,15 +823,18 @@ class Controller(ABC):
     _plausible_radius = -1.0
     _state_bounds: Any = None
 
-    def _implausible(self, q: np.ndarray, dq: np.ndarray) -> str | None:
-        """Why the measured ``q``, ``dq`` (checked arrays) are implausible, or None."""
+    def _bounds(self) -> Any:
         b = self._state_bounds
         if b is None:
             from .plausibility import StateBounds
 
             b = self._state_bounds = StateBounds(self.robot)
             self._plausible_radius = b.radius
-        return b.check(q, dq)
+        return b
+
+    def _implausible(self, q: np.ndarray, dq: np.ndarray) -> str | None:
+        """Why the measured ``q``, ``dq`` (checked arrays) are implausible, or None."""
+        return self._bounds().check(q, dq)
 
     def _checked_state(self, q: Any, dq: Any) -> tuple[np.ndarray, np.ndarray]:
         """``q`` and ``dq`` as float arrays of the robot's shapes, or an InputError (a

@@ -231,6 +231,8 @@ class CoreCycle:
             None if task.accel_kd is None else np.ascontiguousarray(task.accel_kd.matrix),
             np.ascontiguousarray(ff, dtype=float),
         )
+        if task.weight.is_scalar:  # (a matrix weight does not run compiled)
+            self.c.set_weight(i, float(task.weight.value))
         target = task.target if self._has_target[i] else None
         rotation = task.target_rotation if self._has_rotation[i] else None
         if rotation is not None:

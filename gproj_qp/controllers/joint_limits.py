@@ -178,9 +178,18 @@ class JointLimitBounds:
         ``+1`` for the upper), the same numbers as :meth:`viability_bounds` and the
         formulas of the module docstring (the compiled cycle computes them in C++, the
         same operations in the same order).
+        Where the two sides cross (a joint past one limit moving the other way faster than
+        its velocity limit: no acceleration meets both), both are their midpoint: a crossed
+        row no slack could meet.
         """
         bp, bv = self._signed_bounds(q, dq)
         b = bp if bv is None else bv if bp is None else np.minimum(bp, bv, out=bp)
         if b is None:
             return np.full_like(q, -np.inf), np.full_like(q, np.inf)
-        return -b[0], b[1]
+        lo, hi = -b[0], b[1]
+        crossed = lo > hi
+        if crossed.any():
+            mid = 0.5 * (lo[crossed] + hi[crossed])
+            lo[crossed] = mid
+            hi[crossed] = mid
+        return lo, hi

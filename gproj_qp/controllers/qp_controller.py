@@ -311,7 +311,6 @@ class QPController(Controller):
                     f"every task; task(s) {missing} have none (or use formulation='wrench')"
                 )
         self.gain_levels = ("acceleration",) if formulation == "dynamics" else ("torque",)
-        self.gain_margins = self.check_gains()
         if (
             isinstance(solver_max_iter, bool)
             or not isinstance(solver_max_iter, (int, np.integer))
@@ -414,6 +413,8 @@ class QPController(Controller):
         self._user_slack_names = tuple(f"slack[{c.name}][{k}]" for c in self.constraints for k in range(c.E.shape[0]))
         self._wrench_vars = tuple(f"w_{t.name}[{k}]" for t in stack.tasks for k in range(t.dim))
         self._dynamics_vars = tuple(f"ddq_{t.name}[{j}]" for t in stack.tasks for j in self.joint_names)
+        # the gains, once every option they depend on is set (task_damping, singularity_band...)
+        self.gain_margins = self.check_gains()
         why_not = None
         if self.priority_mode == "lexicographic":
             why_not = "priority_mode='lexicographic' runs in the Python path"

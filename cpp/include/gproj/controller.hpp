@@ -74,6 +74,12 @@ struct Options {
   // cycle's wall-clock budget [s], from the cycle's start to its torque (<= 0: none)
   int max_iter = 0;
   double budget = 5e-4;
+  // plausible measured states (gproj_qp/controllers/plausibility.py: StateBounds): per
+  // actuated joint q in [plausible_q_lo, plausible_q_hi], |v| <= plausible_v_abs; a floating
+  // base's quaternion norm within plausible_quaternion_tol of 1, |p_i| <= plausible_base_p,
+  // its six |v_i| <= plausible_base_v. Empty vectors: no check.
+  Vec plausible_q_lo, plausible_q_hi, plausible_v_abs;
+  double plausible_quaternion_tol = 1e-3, plausible_base_p = 1e5, plausible_base_v = 1e4;
 };
 
 // The parts of Options the shared units take, and the check of its per-joint vectors (n
@@ -91,6 +97,7 @@ enum Code {
   kNonFiniteCommand = -2,  // a non-finite task term or torque: the caller diagnoses it
   kNotPositiveDefinite = -3,
   kSolverFailed = -4,  // max iterations, infeasible or out of budget: the safe torque was sent
+  kImplausibleState = -5,  // a finite state beyond plausible bounds (Options::plausible): the safe torque
 };
 
 class Controller {
@@ -108,6 +115,8 @@ class Controller {
   // Gains (dim x dim, row-major) and the wrench feed-forward (dim) of task i.
   void set_gains(int i, const double* kp, const double* kd, const double* kpa, const double* kda, const double* ff,
                  bool has_accel);
+  // Task i's scalar weight (the next cycle uses it).
+  void set_weight(int i, double w);
   // Target of task i: position, velocity, acceleration (dim for posture, 3 for frame tasks).
   void set_target(int i, const double* p, const double* v, const double* a);
   // Target rotation of task i (3 x 3, row-major, frame to world).

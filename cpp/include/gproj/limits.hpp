@@ -18,6 +18,14 @@ struct JointBoundSpec {
 void joint_bounds(const JointBoundSpec& b, const double* q, const double* v, int n, Eigen::VectorXd& lo,
                   Eigen::VectorXd& hi);
 
+// gproj_qp/controllers/plausibility.py: StateBounds.check, the comparisons (not the message):
+// whether q (nq) and v (nv) of a robot with n actuated joints after a base of nq0 / nv0
+// coordinates (0 / 0, or a free flyer's 7 / 6: position, quaternion x y z w) lie within the
+// bounds (empty: none).
+bool plausible(const double* q, const double* v, int n, bool floating, const Eigen::VectorXd& q_lo,
+               const Eigen::VectorXd& q_hi, const Eigen::VectorXd& v_abs, double quat_tol, double base_p,
+               double base_v);
+
 // gproj_qp/controllers/qp_controller.py: priority_factors (the hierarchy rank of each task
 // in alpha (nt x nt, row-major), clipped): factors (nt) written.
 void priority_factors(const double* alpha, int nt, double ratio, Eigen::VectorXd& factors);

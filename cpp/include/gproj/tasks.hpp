@@ -6,6 +6,7 @@
 // at the frame, axes of the world), linear rows first.
 #pragma once
 
+#include <stdexcept>
 #include <vector>
 
 #include <Eigen/Core>
@@ -45,6 +46,12 @@ class TaskSet {
   int nt() const { return (int)specs_.size(); }
   int m() const { return row0_.back(); }
   const std::vector<TaskSpec>& specs() const { return specs_; }
+  // Task i's scalar weight (> 0, finite: std::invalid_argument otherwise).
+  void set_weight(int i, double w) {
+    if (i < 0 || i >= (int)specs_.size()) throw std::out_of_range("task index out of range");
+    if (!(w > 0.0) || !(w < 1e300)) throw std::invalid_argument("a task's weight must be finite and > 0");
+    specs_[(size_t)i].weight = w;
+  }
   const std::vector<int>& row0() const { return row0_; }  // nt + 1 row offsets
   const std::vector<int>& sizes() const { return sizes_; }
   const std::vector<int>& frames() const { return frames_; }  // the frames the tasks read

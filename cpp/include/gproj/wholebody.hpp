@@ -53,6 +53,7 @@ class WholeBody {
   void set_gains(int i, const double* kp, const double* kd, const double* kpa, const double* kda, const double* ff,
                  bool has_accel);
   void set_target(int i, const double* p, const double* v, const double* a);
+  void set_weight(int i, double w);  // task i's scalar weight (the next cycle uses it)
   void set_rotation(int i, const double* R);
   void reset();
   void set_budget(double seconds) { o_.budget = seconds; }
