@@ -137,23 +137,30 @@ def machine_info() -> dict[str, Any]:
 
 def machine_pauses(seconds: float = 0.3) -> dict[str, float]:
     """How often this machine stops this process: a loop doing nothing but read the clock
-    for ``seconds`` [s] (one clock read every ~0.15 us), and the gaps between two reads
+    for ``seconds`` [s] at least (one clock read every ~0.1-0.2 us), and the gaps between two reads
     longer than 5 us and 10 us, per millisecond, and the longest [us]. Nothing in the loop
     allocates or calls the package: a gap is the machine's (an interrupt, the hypervisor
     running another guest), the floor under any cycle's p99 here. A cycle of ``d`` us meets
     a pause of more than 5 us in about ``d * per_ms_over_5us / 1000`` of its cycles."""
     clock = time.perf_counter_ns
-    n = max(1000, int(seconds * 5e6))
-    ts = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        ts[i] = clock()
-    gaps = np.diff(ts)
-    ms = float(ts[-1] - ts[0]) / 1e6
+    block = np.empty(100_000, dtype=np.int64)
+    span = over5 = over10 = longest = 0
+    while True:  # blocks of reads until ``seconds`` of them (the gaps between blocks not counted)
+        for i in range(block.size):
+            block[i] = clock()
+        gaps = np.diff(block)
+        span += int(block[-1] - block[0])
+        over5 += int(np.count_nonzero(gaps > 5000))
+        over10 += int(np.count_nonzero(gaps > 10000))
+        longest = max(longest, int(gaps.max()))
+        if span >= seconds * 1e9:
+            break
+    ms = span / 1e6
     return {
         "seconds": ms / 1e3,
-        "per_ms_over_5us": float(np.count_nonzero(gaps > 5000)) / ms,
-        "per_ms_over_10us": float(np.count_nonzero(gaps > 10000)) / ms,
-        "longest_us": float(gaps.max()) / 1e3,
+        "per_ms_over_5us": over5 / ms,
+        "per_ms_over_10us": over10 / ms,
+        "longest_us": longest / 1e3,
     }
 
 

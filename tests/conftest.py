@@ -12,6 +12,19 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import gproj_qp as g
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _outside_the_source_tree(tmp_path_factory):
+    """Every test runs in a folder of its own, not the repository's root: a subprocess
+    (``python -c``, ``python -m gproj_qp.cli``) would otherwise import the source tree's
+    gproj_qp, which holds no compiled core (the installed package does), and run the
+    reference implementation without a word; and relative output folders (runs/) stay out
+    of the checkout."""
+    here = os.getcwd()
+    os.chdir(tmp_path_factory.mktemp("cwd"))
+    yield
+    os.chdir(here)
+
+
 @pytest.fixture(scope="session")
 def robot() -> g.Robot:
     return g.load_robot("lwr4")

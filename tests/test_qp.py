@@ -465,8 +465,9 @@ def term_by_term_bounds(jb, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, 
         hi = np.minimum(hi, (jb.v_max - dq) / jb.time_constant)
         lo = np.maximum(lo, (-jb.v_max - dq) / jb.time_constant)
     crossed = lo > hi  # no acceleration meets both: their midpoint
-    mid = 0.5 * (lo + hi)
-    return np.where(crossed, mid, lo), np.where(crossed, mid, hi)
+    lo, hi = lo.copy(), hi.copy()
+    lo[crossed] = hi[crossed] = 0.5 * (lo[crossed] + hi[crossed])
+    return lo, hi
 
 
 @pytest.mark.parametrize("position", [True, False])

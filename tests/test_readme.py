@@ -16,5 +16,6 @@ def test_the_readme_has_python_examples():
 
 
 @pytest.mark.parametrize("k", range(len(BLOCKS)))
-def test_readme_block_runs(k):
+def test_readme_block_runs(k, monkeypatch):
+    monkeypatch.chdir(README.parent)  # as a user runs them: from the checkout (its robots/, tests/data/)
     exec(compile(BLOCKS[k], f"README.md block {k}", "exec"), {})
