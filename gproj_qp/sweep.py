@@ -53,13 +53,17 @@ a whole hold); a floating base's are under ``support.`` (``support.fell``,
 when it finished (status ``ok``) and meets all of them.
 
 The output folder holds ``spec.json`` (the spec as read), ``runs/<k>/result.json`` (one per
-run: parameters, seed, status, error, attempts, time, metrics) and ``runs/<k>/metrics.json``
-(the run's full metrics), ``results.csv`` (one row per run, rebuilt from the results) and
-``summary.json`` and figures. A run that raises is a row with status ``failed`` and its
+run: parameters, seed, status, error, attempts, time, metrics, and ``worker``: the executor,
+host, process and nice value that ran it) and ``runs/<k>/metrics.json`` (the run's full
+metrics), ``results.csv`` (one row per run, rebuilt from the results) and ``summary.json``
+(``sessions``: every call that ran into the folder, its executor and workers, the runs it
+made, whether it resumed earlier ones and whether it was interrupted; ``executors``: the
+runs per executor) and figures. A run that raises is a row with status ``failed`` and its
 error; a run whose worker process died is rerun (``retries`` times) and then a row with
-status ``crashed``; the sweep goes on either way. Rerunning a sweep into the same folder
-runs only the runs without a result (``retry_failed=True``: also the failed and crashed
-ones); a folder holding a different spec's results is refused.
+status ``crashed``; the sweep goes on either way. Ctrl-C or SIGTERM stops a sweep, every
+finished run kept in the table. Rerunning a sweep into the same folder runs only the runs
+without a result (``retry_failed=True``: also the failed and crashed ones), on either
+executor; a folder holding a different spec's results is refused.
 """
 
 from __future__ import annotations
@@ -79,7 +83,7 @@ import sys
 import tempfile
 import time
 import traceback
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
@@ -616,6 +620,7 @@ def execute_run(payload: Mapping[str, Any]) -> dict[str, Any]:
     folder = payload.get("folder")
     t0 = time.perf_counter()
     record: dict[str, Any] = {"run": run["run"], "seed": run["seed"], "params": run["params"]}
+    record["worker"] = _worker_info(str(payload.get("executor", "local")))
     # the run's folder is used only where it can be reached (on a cluster without a shared
     # file system it cannot): the log is written there if the spec keeps logs
     here = folder is not None and Path(folder).parent.is_dir()
@@ -656,6 +661,26 @@ def execute_run(payload: Mapping[str, Any]) -> dict[str, Any]:
 #: Every worker (a local process or a Ray task) runs one run on one thread: no
 #: oversubscription of the cores, and the same arithmetic whichever executor runs it.
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+#: Ray's workers get these too. Ray starts its workers at nice 15 (its ``worker_niceness``)
+#: so that they yield to Ray's own processes; a sweep's workers are the job itself, and at
+#: nice 15 any ordinary process on the machine starves them (cycle medians of 0.5-1 ms
+#: against 13-23 us, and a solver budget that binds where it never would). At 0 they run at
+#: the driver's priority, as the local executor's processes do.
+RAY_WORKER_ENV = {**WORKER_ENV, "RAY_worker_niceness": "0"}
+
+
+def _worker_info(executor: str) -> dict[str, Any]:
+    """Where a run ran: the executor, the host, the process and its niceness (read from
+    /proc where there is one)."""
+    import socket
+
+    nice: int | None
+    try:
+        nice = os.getpriority(os.PRIO_PROCESS, 0)
+    except (AttributeError, OSError):  # pragma: no cover - not a POSIX system
+        nice = None
+    return {"executor": executor, "host": socket.gethostname(), "pid": os.getpid(), "nice": nice}
 
 
 def _worker_main(conn: Connection) -> None:  # pragma: no cover - runs in a child process
@@ -760,19 +785,34 @@ def _ray_run(
         import ray
     except ImportError as exc:
         raise SweepError("the ray executor needs Ray: pip install 'gproj-qp[ray]'") from exc
+    import signal
+    import threading
+
+    runtime_env = {"env_vars": dict(RAY_WORKER_ENV)}
     started_here = not ray.is_initialized()
     if started_here:
         kwargs: dict[str, Any] = {
             "include_dashboard": False,
             "log_to_driver": False,
             "logging_level": logging.WARNING,
-            "runtime_env": {"env_vars": dict(WORKER_ENV)},
+            "runtime_env": runtime_env,
         }
-        if address:
-            ray.init(address=address, **kwargs)
-        else:
-            ray.init(num_cpus=workers, **kwargs)
-    remote = ray.remote(num_cpus=1, max_retries=retries)(execute_run)
+        # ray.init replaces the SIGTERM handler (by sys.exit, behind Ray's C++ handler that
+        # prints a stack trace): the one in force before is put back, so that SIGTERM stops
+        # the sweep as Ctrl-C does, its finished runs kept, without a trace
+        main = threading.current_thread() is threading.main_thread()
+        before = signal.getsignal(signal.SIGTERM) if main else None
+        try:
+            if address:
+                ray.init(address=address, **kwargs)
+            else:
+                ray.init(num_cpus=workers, **kwargs)
+        finally:
+            if before is not None:
+                signal.signal(signal.SIGTERM, before)
+    # the task's own runtime env too: a Ray initialised by the caller, or a cluster's
+    # workers, get the normal priority and one thread as well
+    remote = ray.remote(num_cpus=1, max_retries=retries, runtime_env=runtime_env)(execute_run)
     queue = list(reversed(jobs))
     pending: dict[Any, dict[str, Any]] = {}
     try:
@@ -933,7 +973,19 @@ def run_sweep(
     attempts: dict[int, int] = {}
     counts: dict[str, int] = {}
     bar = _Progress(spec, len(runs), len(todo), workers, progress)
-    payloads = [{"spec": spec, "run": r, "folder": str((runs_dir / str(r["run"])).resolve())} for r in todo]
+    payloads = [
+        {"spec": spec, "run": r, "folder": str((runs_dir / str(r["run"])).resolve()), "executor": executor}
+        for r in todo
+    ]
+    previous = _sessions(folder / "summary.json")
+    session: dict[str, Any] = {
+        "executor": executor,
+        "workers": workers,
+        "address": address,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "resumed": bool(records),  # runs of an earlier call were kept
+        "ran": 0,
+    }
 
     def store(rec: dict[str, Any]) -> None:
         k = int(rec["run"])
@@ -946,6 +998,7 @@ def run_sweep(
         _write_json(d / "result.json", rec)
         (d / "started").unlink(missing_ok=True)
         records[k] = rec
+        session["ran"] += 1
         counts[rec["status"]] = counts.get(rec["status"], 0) + 1
         bar.update(counts)
 
@@ -966,22 +1019,29 @@ def run_sweep(
                 "attempts": attempts[k] if executor == "local" else spec.retries + 1,
                 "metrics": {m: None for m in spec.metrics},
                 "seconds": float("nan"),
+                "worker": {"executor": executor},
             }
         )
         return False
 
     t0 = time.perf_counter()
+    interrupted = True
     try:
         if todo:
-            if executor == "local":
-                _LocalPool(workers).run(payloads, store, crashed)
-            else:
-                _ray_run(payloads, workers, address, spec.retries, store, crashed)
+            with _sigterm_interrupts():
+                if executor == "local":
+                    _LocalPool(workers).run(payloads, store, crashed)
+                else:
+                    _ray_run(payloads, workers, address, spec.retries, store, crashed)
+        interrupted = False
     finally:  # an interrupted sweep keeps every finished run in its table
         seconds = time.perf_counter() - t0
+        session.update(seconds=seconds, interrupted=interrupted)
         rows = [_row(spec, records[r["run"]]) for r in runs if r["run"] in records]
         table = _write_table(spec, rows, folder / "results.csv")
         summary = _summary(spec, rows, len(runs), len(todo), seconds, executor, workers)
+        summary["executors"] = _executors(records.values())
+        summary["sessions"] = [*previous, session]
         _write_json(folder / "summary.json", summary)
     figs: list[Path] = []
     if figures and rows:
@@ -989,6 +1049,57 @@ def run_sweep(
 
         figs = plot_sweep(spec, rows, folder)
     return SweepOutcome(folder, table, rows, len(todo), seconds, figs)
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """While a sweep runs (in the main thread), SIGTERM stops it as Ctrl-C does (a
+    ``KeyboardInterrupt``: the finished runs are kept in the table), unless the caller
+    has a SIGTERM handler of its own."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.getsignal(signal.SIGTERM)
+    if before is not signal.SIG_DFL:
+        yield
+        return
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
+def _sessions(path: Path) -> list[dict[str, Any]]:
+    """The calls that ran this folder's sweep before (its ``summary.json``'s ``sessions``)."""
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return []
+    sessions = old.get("sessions") if isinstance(old, dict) else None
+    if isinstance(sessions, list):
+        return [s for s in sessions if isinstance(s, dict)]
+    if isinstance(old, dict) and old.get("executor"):  # a summary written before sessions were kept
+        return [{"executor": old["executor"], "workers": old.get("workers"), "ran": old.get("ran_now")}]
+    return []
+
+
+def _executors(records: Iterable[Mapping[str, Any]]) -> dict[str, int]:
+    """The runs of a folder per executor that ran them (``unknown``: a result written before
+    results said so)."""
+    out: dict[str, int] = {}
+    for rec in records:
+        w = rec.get("worker")
+        name = str(w.get("executor", "unknown")) if isinstance(w, Mapping) else "unknown"
+        out[name] = out.get(name, 0) + 1
+    return out
 
 
 def _jsonable(x: Any) -> Any:
