@@ -405,7 +405,9 @@ def sweep_from_dict(data: Mapping[str, Any], *, path: Path | None = None, max_ru
 
     The runs are counted first: more than ``max_runs`` (default the spec's ``max_runs``, else
     :data:`MAX_RUNS`) are refused before any is made. The first run's scenario is built here,
-    so that a wrong path or value fails now, with the spec's entry named, not in every worker.
+    so that a wrong path or value fails now, not in every worker, with the spec's entry named
+    (``parameters[1].path`` for a key the scenario does not have, ``parameters[1].values`` for
+    a value it refuses; controller options and ``qp.<key>`` paths checked against the backend).
     """
     if not isinstance(data, Mapping) or not isinstance(data.get("sweep"), Mapping):
         raise _fail(path, "sweep", "a sweep spec needs a [sweep] table (see gproj_qp.sweep)")
@@ -506,17 +508,72 @@ def sweep_from_dict(data: Mapping[str, Any], *, path: Path | None = None, max_ru
     first = next(spec.iter_runs(), None)
     if first is None:  # pragma: no cover - every axis is non-empty
         raise _fail(path, "parameters", "the sweep has no runs")
-    try:  # the first run's scenario, and every grid value of the scenario itself
-        _build_scenario(spec, first)
-        for p in params:
-            if p.path == "scenario":
-                for v in p.args:
-                    _scenario_document(v, path, f"parameters[{params.index(p)}]")
-    except SweepError:
-        raise
+    for k, p in enumerate(params):  # every grid value of the scenario itself
+        if p.path == "scenario":
+            for v in p.args:
+                _scenario_document(v, path, f"parameters[{k}].values")
+    try:  # the first run's scenario
+        sc = _build_scenario(spec, first)
     except GprojError as exc:
-        raise _fail(path, "parameters", f"the first run's scenario is invalid: {exc}") from exc
+        raise _first_run_error(spec, first, exc) from exc
+    _check_options(spec, sc.robot)
     return spec
+
+
+def _bare(exc: GprojError) -> str:
+    """An error's message without the scenario file's name in front (the user wrote the
+    sweep spec, not the scenario it names: the spec's entry is named instead)."""
+    text = str(exc)
+    where = getattr(exc, "path", None)
+    return text if where is None else text.replace(f"{where}: ", "")
+
+
+def _first_run_error(spec: SweepSpec, first: Mapping[str, Any], exc: GprojError) -> SweepError:
+    """The first run's scenario is refused: which parameter did it (each is set alone on the
+    scenario until one is refused), as an error naming that parameter's entry of the spec
+    (``parameters[k].path`` for a path the scenario does not have, ``parameters[k].<kind>``
+    for a value it refuses)."""
+    scenario = spec.scenario
+    for k, p in enumerate(spec.parameters):
+        if p.path == "scenario":
+            continue
+        alone = [q for q in spec.parameters if q is p or q.path == "scenario"]
+        try:
+            _build_scenario(spec, first, alone)
+        except GprojError as e:
+            why = _bare(e).replace(f"parameter path {p.path!r}: ", "")
+            value = first["params"][p.name]
+            if isinstance(e, _PathError) or "unknown key" in why:
+                return _fail(spec.path, f"parameters[{k}].path", f"{p.path!r} is not in scenario {scenario!r}: {why}")
+            return _fail(
+                spec.path,
+                f"parameters[{k}].{p.kind}",
+                f"{p.path} = {value!r} (the first run's value) is refused by scenario {scenario!r}: {why}",
+            )
+    return _fail(spec.path, "parameters", f"the first run's scenario ({scenario!r}) is invalid: {_bare(exc)}")
+
+
+def _check_options(spec: SweepSpec, robot: Any) -> None:
+    """The spec's controller options and its ``qp.<key>`` parameters are options the backend takes."""
+    from .controllers import option_names
+
+    floating = bool(getattr(robot, "floating", False))
+    valid = option_names(spec.backend, floating=floating)
+    bad = sorted(set(spec.options) - set(valid))
+    if bad:
+        raise _fail(spec.path, "sweep.options", f"option(s) {bad} do not apply to the {spec.backend!r} backend; "
+                    f"its options are {list(valid)}")  # fmt: skip
+    for k, p in enumerate(spec.parameters):
+        head, _, key = p.path.partition(".")
+        if head != "qp":
+            continue
+        if spec.backend != "qp":
+            raise _fail(spec.path, f"parameters[{k}].path", f"{p.path!r} sets a QP option, and the sweep's backend "
+                        f"is {spec.backend!r}: use backend = 'qp', or another parameter")  # fmt: skip
+        qp = option_names("qp", floating=floating)
+        if key not in qp:
+            raise _fail(spec.path, f"parameters[{k}].path",
+                        f"{p.path!r}: the QP backend has no option {key!r}; its options are {list(qp)}")  # fmt: skip
 
 
 def _scenario_document(name: Any, spec_path: Path | None, entry: str) -> tuple[Path, dict[str, Any]]:
@@ -548,6 +605,10 @@ def _parse_condition(cond: str, path: Path | None, entry: str) -> tuple[str, Cal
 
 
 # --------------------------------------------------------------------------- one run
+class _PathError(SweepError):
+    """A parameter's path names a task, contact or phase the scenario does not have."""
+
+
 def _apply(doc: dict[str, Any], where: str, value: Any) -> None:
     """Set ``value`` at a parameter path of a scenario document (in place)."""
     parts = where.split(".")
@@ -560,7 +621,7 @@ def _apply(doc: dict[str, Any], where: str, value: Any) -> None:
         phases = doc.get("phases", [])
         k = int(parts[1])
         if k >= len(phases):
-            raise SweepError(f"parameter path {where!r}: the scenario has {len(phases)} phases (0-based index)")
+            raise _PathError(f"parameter path {where!r}: the scenario has {len(phases)} phases (0-based index)")
         phases[k][parts[2]] = value
         return
     entries = doc.get(head, [])
@@ -569,23 +630,25 @@ def _apply(doc: dict[str, Any], where: str, value: Any) -> None:
             e[parts[2]] = value
             return
     have = [e.get("name") for e in entries]
-    raise SweepError(f"parameter path {where!r}: the scenario has no {head[:-1]} {parts[1]!r}; it has {have}")
+    raise _PathError(f"parameter path {where!r}: the scenario has no {head[:-1]} {parts[1]!r}; it has {have}")
 
 
-def _build_scenario(spec: SweepSpec, run: Mapping[str, Any]) -> Any:
-    """The scenario of one run: the document, each parameter's value set in it."""
+def _build_scenario(spec: SweepSpec, run: Mapping[str, Any], parameters: Sequence[Parameter] | None = None) -> Any:
+    """The scenario of one run: the document, each parameter's value set in it (only those
+    of ``parameters`` if given)."""
     import copy
 
     from .scenario import scenario_from_dict
 
     doc, where = spec.document, spec.scenario_path
     params = run["params"]
-    for p in spec.parameters:
+    chosen = spec.parameters if parameters is None else parameters
+    for p in chosen:
         if p.path == "scenario":
             where, doc = _scenario_document(params[p.name], spec.path, p.name)
     doc = copy.deepcopy(doc)
     doc.setdefault("plant", {})["seed"] = run["seed"]  # the run's noise seed (a parameter may set it)
-    for p in spec.parameters:
+    for p in chosen:
         if p.path != "scenario":
             _apply(doc, p.path, params[p.name])
     return scenario_from_dict(doc, path=where)
