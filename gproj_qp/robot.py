@@ -70,7 +70,6 @@ from __future__ import annotations
 
 import copy
 import logging
-import re
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -84,6 +83,7 @@ import pinocchio as pin
 from .errors import ModelError, UnknownFrameError, UnknownRobotError
 from .model_size import ModelLimits, size_model_file
 from .resources import robots_dir
+from .urdf_import import load_meshes, prepare_urdf
 from .validation import as_float, as_vector, readonly
 
 if sys.version_info >= (3, 11):
@@ -105,7 +105,7 @@ HOME_KEYFRAME = "home"
 _MODEL_SUFFIXES = (".xml", ".urdf")
 _SIDE_KEYS = {
     "description", "home", "timestep", "damping", "armature", "velocity_limits", "model",
-    "floating_base", "base_position", "base_quaternion_wxyz", "contact",
+    "floating_base", "base_position", "base_quaternion_wxyz", "contact", "package_dirs",
 }  # fmt: skip
 _CONTACT_KEYS = {"solref", "solimp", "friction", "condim", "impratio"}
 _WARNED: set[str] = set()
@@ -181,6 +181,14 @@ def _side_file(model_path: Path) -> dict[str, Any]:
     contact = table.get("contact", {})
     if not isinstance(contact, dict) or set(contact) - _CONTACT_KEYS:
         raise ModelError(f"{side}: [robot.contact] may hold {sorted(_CONTACT_KEYS)}, got {contact!r}")
+    dirs = table.get("package_dirs", [])
+    if isinstance(dirs, str):
+        dirs = [dirs]
+    if not isinstance(dirs, list) or not all(isinstance(d, str) and d for d in dirs):
+        raise ModelError(
+            f"{side}: package_dirs must be a list of folders (relative to the side file), got {table['package_dirs']!r}"
+        )
+    table["package_dirs"] = tuple((side.parent / Path(d).expanduser()).resolve() for d in dirs)
     table["_path"] = str(side)
     return table
 
@@ -261,31 +269,96 @@ def _add_overview_camera(spec: Any, compiled: mujoco.MjModel, *, track: bool = F
         cam.mode = mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM
 
 
-def _resolve_packages(text: str, base: Path, package_dirs: tuple[Path, ...]) -> str:
-    """URDF mesh file names: ``package://pkg/rest`` resolved against ``package_dirs``
-    (folders holding ``pkg``), relative names against the URDF's folder; absolute paths."""
+def _by_joint(value: Any, names: list[str], what: str, missing: float) -> Any:
+    """A per-joint value given as ``{joint name: value}`` as a vector in ``names``' order
+    (``missing`` where a joint is not named); anything else as it is."""
+    if not isinstance(value, Mapping):
+        return value
+    unknown = sorted(set(value) - set(names))
+    if unknown:
+        raise ModelError(f"{what}: unknown joint(s) {unknown}; the joints are {names}")
+    out = np.full(len(names), float(missing))
+    for k, name in enumerate(names):
+        if name in value:
+            out[k] = float(as_float(value[name], f"{what}[{name!r}]"))
+    return out
 
-    def resolve(match: re.Match) -> str:
-        name = match.group(1)
-        if name.startswith("package://"):
-            rel = name[len("package://") :]
-            for root in package_dirs:
-                cand = (root / rel).resolve()
-                if cand.is_file():
-                    return f'filename="{cand}"'
-                _pkg, _, rest = rel.partition("/")
-                cand = (root / rest).resolve()
-                if cand.is_file():
-                    return f'filename="{cand}"'
-            raise ModelError(
-                f"cannot resolve mesh {name!r}: not found under the package_dirs {[str(p) for p in package_dirs]}"
-            )
-        if name.startswith("file://"):
-            name = name[len("file://") :]
-        p = Path(name)
-        return f'filename="{(p if p.is_absolute() else (base / p)).resolve()}"'
 
-    return re.sub(r'filename="([^"]+)"', resolve, text)
+def _joint_ranges(m: mujoco.MjModel, floating: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The actuated joints' position ranges of a compiled model (+-inf where unlimited)."""
+    first = 1 if floating else 0
+    lo = np.array([m.jnt_range[j, 0] if m.jnt_limited[j] else -np.inf for j in range(first, m.njnt)])
+    hi = np.array([m.jnt_range[j, 1] if m.jnt_limited[j] else np.inf for j in range(first, m.njnt)])
+    return lo, hi
+
+
+def _default_joints(q_min: np.ndarray, q_max: np.ndarray) -> np.ndarray:
+    """The default posture: 0 inside the ranges (a range's middle where 0 is at or past a limit)."""
+    joints = np.clip(np.zeros(len(q_min)), q_min, q_max)
+    mid = 0.5 * (np.where(np.isfinite(q_min), q_min, 0.0) + np.where(np.isfinite(q_max), q_max, 0.0))
+    return np.where((joints <= q_min) | (joints >= q_max), mid, joints)
+
+
+def _lowest_point(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> float:
+    """The lowest world z of geom ``g`` [m] (after a forward kinematics pass)."""
+    R = d.geom_xmat[g].reshape(3, 3)
+    c = d.geom_xpos[g]
+    s = m.geom_size[g]
+    kind = int(m.geom_type[g])
+    G = mujoco.mjtGeom
+    if kind == int(G.mjGEOM_SPHERE):
+        return float(c[2] - s[0])
+    if kind == int(G.mjGEOM_CAPSULE):
+        return float(c[2] - abs(R[2, 2]) * s[1] - s[0])
+    if kind == int(G.mjGEOM_CYLINDER):
+        return float(c[2] - abs(R[2, 2]) * s[1] - s[0] * np.sqrt(max(0.0, 1.0 - R[2, 2] ** 2)))
+    if kind == int(G.mjGEOM_ELLIPSOID):
+        return float(c[2] - np.sqrt(np.sum((R[2] * s) ** 2)))
+    if kind == int(G.mjGEOM_BOX):
+        return float(c[2] - np.sum(np.abs(R[2]) * s))
+    if kind == int(G.mjGEOM_MESH):
+        mid = int(m.geom_dataid[g])
+        verts = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
+        return float(np.min(verts @ R[2] + c[2]))
+    aabb = m.geom_aabb[g]  # (centre, half sizes) in the geom frame: other kinds, bounded
+    return float(c[2] + R[2] @ aabb[:3] - np.sum(np.abs(R[2]) * aabb[3:]))
+
+
+def _floor_height(m: mujoco.MjModel, joints: Any, quat_wxyz: Any) -> tuple[float, str]:
+    """The base height [m] at which the lowest collision geometry of a floating-base plant
+    touches z = 0 at the posture ``joints`` (base orientation ``quat_wxyz``), and which geom that is."""
+    d = mujoco.MjData(m)
+    d.qpos[3:7] = [1.0, 0.0, 0.0, 0.0] if quat_wxyz is None else quat_wxyz
+    d.qpos[3:7] /= np.linalg.norm(d.qpos[3:7])
+    d.qpos[7:] = np.asarray(joints, dtype=float)
+    mujoco.mj_kinematics(m, d)
+    best, which = np.inf, -1
+    for g in range(m.ngeom):
+        if int(m.geom_bodyid[g]) == 0 or (m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0):
+            continue
+        z = _lowest_point(m, d, g)
+        if z < best:
+            best, which = z, g
+    if which < 0:
+        raise ModelError(
+            "a floating-base robot without collision geometry cannot stand: give its feet <collision> elements, "
+            "then the base starts where the lowest of them touches the floor"
+        )
+    body = m.body(int(m.geom_bodyid[which])).name
+    name = m.geom(which).name
+    return -best, (f"geom {name!r} of link {body!r}" if name else f"a geom of link {body!r}")
+
+
+def _compile_hint(message: str) -> str:
+    """What to do about a MuJoCo compile error of a generated plant ('' if nothing to add)."""
+    if "mass and inertia of moving bodies" in message:
+        return (
+            " (MuJoCo needs mass and inertia on every link that moves, Pinocchio does not: give that link an "
+            "<inertial>, or merge it into its child)"
+        )
+    if "mesh volume is too small" in message:
+        return " (a visual or collision mesh that encloses no volume: remove it or give it thickness)"
+    return ""
 
 
 def _quat_matrix(wxyz: np.ndarray) -> np.ndarray:
@@ -351,7 +424,8 @@ def _add_body_boxes(spec: Any, m: Any, nj: int, home: Any, side: dict) -> int:
     test = spec.compile()
     d = mujoco.MjData(test)
     if home is not None:
-        d.qpos[7 : 7 + nj] = np.asarray(home, dtype=float)[:nj]
+        home = np.asarray(home, dtype=float)
+        d.qpos[7 : 7 + nj] = home[7:] if home.shape == (7 + nj,) else home[:nj]
     if side.get("base_position") is not None:
         d.qpos[:3] = side["base_position"]
     if side.get("base_quaternion_wxyz") is not None:
@@ -510,27 +584,25 @@ class Robot:
             raise ModelError(f"robot model file {path} does not exist")
         size_model_file(path, limits)  # before a parser sees it: a huge model crashes Pinocchio's
         side = _side_file(path)
-        text = path.read_text()
-        dirs = tuple(
-            Path(p).resolve() for p in ([package_dirs] if isinstance(package_dirs, (str, Path)) else package_dirs)
-        )
-        text = _resolve_packages(text, path.parent, (*dirs, path.parent))
+        given = [package_dirs] if isinstance(package_dirs, (str, Path)) else list(package_dirs)
+        dirs = tuple(Path(p).expanduser().resolve() for p in given) + tuple(side.get("package_dirs", ()))
         floating = bool(side.get("floating_base", False) if floating_base is None else floating_base)
+        prepared = prepare_urdf(path, path.read_text(), package_dirs=dirs, floating=floating)
         try:
-            model = pin.buildModelFromXML(text, pin.JointModelFreeFlyer()) if floating else pin.buildModelFromXML(text)
+            pin_text = prepared.pinocchio_text
+            model = (
+                pin.buildModelFromXML(pin_text, pin.JointModelFreeFlyer())
+                if floating
+                else pin.buildModelFromXML(pin_text)
+            )
         except (RuntimeError, ValueError) as exc:
             raise ModelError(f"Pinocchio cannot read {path}: {exc}") from exc
-        notes: list[str] = []
-        compiler = (
-            f'<mujoco><compiler strippath="false" discardvisual="{"false" if floating else "true"}" '
-            'fusestatic="false" balanceinertia="false"/></mujoco>'
-        )
-        text = re.sub(r"(<robot\b[^>]*>)", lambda m: m.group(1) + compiler, text, count=1)
-        text = re.sub(r"<mujoco>.*?</mujoco>(?=<mujoco>)", "", text, flags=re.S)  # one compiler tag
+        notes: list[str] = list(prepared.notes)
         try:
-            spec = mujoco.MjSpec.from_string(text)
+            spec = mujoco.MjSpec.from_string(prepared.mujoco_text)
         except ValueError as exc:
             raise ModelError(f"MuJoCo cannot import {path}: {exc}") from exc
+        load_meshes(spec, prepared, path.name, floating=floating, notes=notes)
         dt = as_float(
             timestep if timestep is not None else side.get("timestep", 1e-3), "timestep [s]", low=0.0, low_open=True
         )
@@ -554,7 +626,8 @@ class Robot:
         if armature is None and "armature" in side:
             armature = side["armature"]
         if armature is not None:
-            A = as_vector(armature, nj, "armature [kg m^2]", allow_scalar=True)
+            A = as_vector(_by_joint(armature, [j.name for j in hinge], "armature", 0.0), nj, "armature [kg m^2]",
+                          allow_scalar=True)  # fmt: skip
             for j, a in zip(hinge, A):
                 j.armature = float(a)
         if floating:  # the collision geometry touches the floor, nothing else (no self-collision)
@@ -609,9 +682,23 @@ class Robot:
             # (a fixed base: contacts are off in the options; a geom with contype 0 would be
             # discarded by discardvisual)
             mj_model = spec.compile()
+            if q0 is None and "home" in side:
+                q0 = side["home"]
+            if isinstance(q0, Mapping):  # {joint name: [rad]}, the others at 0 inside their ranges
+                q0 = _by_joint(q0, [j.name for j in hinge], "home", np.nan)
+                q0 = np.where(np.isnan(q0), _default_joints(*_joint_ranges(mj_model, floating)), q0)
+            base_position = side.get("base_position")
+            if floating and base_position is None and not (q0 is not None and np.size(q0) == mj_model.nq):
+                joints = _default_joints(*_joint_ranges(mj_model, floating)) if q0 is None else q0
+                z, lowest = _floor_height(mj_model, joints, side.get("base_quaternion_wxyz"))
+                base_position = [0.0, 0.0, z]
+                notes.append(
+                    f"no base_position in the side file: the base starts at z = {z:.4f} m, where the lowest collision "
+                    f"geometry at the home posture ({lowest}) touches the floor (z = 0)"
+                )
             if floating:  # every other link collides with the floor too: a fall is a fall
-                home = None if q0 is not None or "home" not in side else side["home"]
-                added = _add_body_boxes(spec, mj_model, nj, q0 if q0 is not None else home, side)
+                home = _default_joints(*_joint_ranges(mj_model, floating)) if q0 is None else q0
+                added = _add_body_boxes(spec, mj_model, nj, home, dict(side, base_position=base_position))
                 if added:
                     mj_model = spec.compile()
                     notes.append(
@@ -619,7 +706,7 @@ class Robot:
                         "touches the floor only, so that a fall lands on the floor"
                     )
         except ValueError as exc:
-            raise ModelError(f"MuJoCo cannot build the plant from {path}: {exc}") from exc
+            raise ModelError(f"MuJoCo cannot build the plant from {path}: {exc}{_compile_hint(str(exc))}") from exc
         sources = {
             "model": f"URDF {path.name} (Pinocchio; the MuJoCo plant generated from it)",
             "tau_max": "URDF effort",
@@ -632,9 +719,7 @@ class Robot:
             if v.shape == (nj,) and np.all(np.isfinite(v)) and np.all(v > 0.0) and np.all(v < 1e30):
                 velocity_limits = v
                 sources["v_max"] = "URDF velocity"
-        if q0 is None and "home" in side:
-            q0 = side["home"]
-        base = (side.get("base_position"), side.get("base_quaternion_wxyz")) if floating else None
+        base = (base_position, side.get("base_quaternion_wxyz")) if floating else None
         return cls(
             model, mj_model, name=name or path.stem, path=path, q0=q0, velocity_limits=velocity_limits, notes=notes,
             limit_sources=sources, base_pose=base,
@@ -719,6 +804,11 @@ class Robot:
                     "pose (Pinocchio ignores it); mount the robot on its first jointed body"
                 )
         n = m.nv - off_v
+        if n == 0 and not floating:
+            raise ModelError(
+                f"{src}: a fixed-base robot without moving joints: nothing for a torque controller to drive "
+                "(a floating base is a free joint at the root: floating_base = true in the side file)"
+            )
         if m.nu != n:
             raise ModelError(f"{src}: expected one torque motor per actuated joint ({n}), found {m.nu} actuators")
         for a in range(m.nu):
@@ -804,9 +894,7 @@ class Robot:
                 key_q = np.array(m.keyframe(HOME_KEYFRAME).qpos, dtype=float)
                 home = self.model_state(key_q, np.zeros(m.nv))[0] if self.floating else key_q
             except KeyError:
-                joints = np.clip(np.zeros(n), q_min, q_max)
-                mid = 0.5 * (np.where(np.isfinite(q_min), q_min, 0.0) + np.where(np.isfinite(q_max), q_max, 0.0))
-                home = np.where((joints <= q_min) | (joints >= q_max), mid, joints)
+                home = _default_joints(q_min, q_max)
                 self.notes.append(
                     "no home posture (MJCF keyframe 'home' or side file 'home'): q0 = 0 inside the ranges"
                 )

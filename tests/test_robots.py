@@ -215,7 +215,8 @@ _URDF = """<robot name="two">
 </robot>"""
 
 
-def test_from_urdf_builds_the_plant_from_the_same_file(tmp_path):
+def test_from_urdf_builds_the_plant_from_the_same_file(tmp_path, monkeypatch):
+    monkeypatch.delenv("ROS_PACKAGE_PATH", raising=False)
     mesh = ROOT / "robots" / "panda" / "meshes" / "link7.stl"
     (tmp_path / "pkg" / "meshes").mkdir(parents=True)
     (tmp_path / "pkg" / "meshes" / "link.stl").write_bytes(mesh.read_bytes())
@@ -228,7 +229,14 @@ def test_from_urdf_builds_the_plant_from_the_same_file(tmp_path):
     # the closed loop runs on it at the plant's rate
     res = Simulation(g.make_controller("analytical", r, _posture_stack(r, gains="auto"))).run(0.1, log=False)
     assert res.cycles == 50
-    with pytest.raises(g.ModelError, match=r"cannot resolve mesh 'package://pkg/meshes/link.stl'.*package_dirs"):
+    # found above the URDF without package_dirs; elsewhere, the error names the ways to point at it
+    assert g.Robot.from_urdf(p).nv == 2
+    (tmp_path / "pkg").rename(tmp_path / "elsewhere")
+    with pytest.raises(
+        g.ModelError,
+        match=r"cannot find package 'pkg' of mesh 'package://pkg/meshes/link.stl'.*--package-dir DIR.*"
+        r"package_dirs=\[DIR\].*ROS_PACKAGE_PATH=DIR.*package_dirs = \[\"DIR\"\] under \[robot\] in the side file",
+    ):
         g.Robot.from_urdf(p)
 
 
