@@ -22,11 +22,37 @@ from .errors import GprojError, InputError
 __all__ = ["main"]
 
 
-def _cmd_info(args: argparse.Namespace) -> int:
-    from . import core
+def _load_robot(args: argparse.Namespace):
+    """The robot named on the command line, its URDF meshes searched in --package-dir too."""
     from .robot import load_robot
 
-    print(load_robot(args.robot).describe())
+    return load_robot(args.robot, package_dirs=args.package_dirs or ())
+
+
+def _image_name(robot) -> str:
+    """The default image file of a robot: its name, a file name ('erd:ur10' -> 'erd-ur10.png')."""
+    return robot.name.replace(":", "-").replace("/", "-") + ".png"
+
+
+def _robot_override(text: str | None) -> dict:
+    """``--robot``: the scenario's robot replaced; a path is the caller's (relative to the
+    working folder, not to the scenario file)."""
+    if text is None:
+        return {}
+    from pathlib import Path
+
+    from .robot import available_robots
+
+    if text.startswith("erd:") or text in available_robots():
+        return {"robot": text}
+    p = Path(text).expanduser()
+    return {"robot": str(p.resolve()) if (p.suffix or p.exists()) else text}
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from . import core
+
+    print(_load_robot(args).describe())
     print(f"  control cycle: {core.status()}")
     return 0
 
@@ -43,6 +69,17 @@ def _cmd_list(args: argparse.Namespace) -> int:
     print("robots (gproj-qp info NAME):")
     for name in available_robots():
         print(f"  {name}")
+    from .erd import ERD_INSTALL, erd_names
+    from .errors import ModelError
+
+    try:
+        erd = erd_names()
+    except ModelError:
+        print(f"robots of example-robot-data (erd:NAME): not installed ({ERD_INSTALL})")
+    else:
+        print(f"robots of example-robot-data (gproj-qp info erd:NAME; {len(erd)}):")
+        for k in range(0, len(erd), 6):
+            print("  " + "  ".join(f"erd:{n}" for n in erd[k : k + 6]))
     print(f"backends: {', '.join(BACKENDS)}")
     print(f"QP formulations (--formulation): {', '.join(FORMULATIONS)}")
     print(f"QP solvers installed (--solver): {', '.join(available_solvers())}")
@@ -52,10 +89,9 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 def _cmd_render(args: argparse.Namespace) -> int:
     from .render import render_image
-    from .robot import load_robot
 
-    robot = load_robot(args.robot)
-    out = args.out or f"{robot.name}.png"
+    robot = _load_robot(args)
+    out = args.out or _image_name(robot)
     path = render_image(robot, out, width=args.width, height=args.height, camera=args.camera)
     print(f"wrote {path}")
     return 0
@@ -216,7 +252,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
     from .scenario import load_scenario
 
     backend = _backend(args)
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, package_dirs=args.package_dirs or (), **_robot_override(args.robot))
     _check_log_size(scenario, args.duration, 2.0)
     viewer = LiveViewer(
         scenario,
@@ -249,7 +285,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         overrides["torque_limit_scale"] = args.torque_limit_scale
     if args.contact_transition is not None:
         overrides["contact_transition"] = args.contact_transition
-    scenario = load_scenario(args.scenario, **overrides)
+    overrides.update(_robot_override(args.robot))
+    scenario = load_scenario(args.scenario, package_dirs=args.package_dirs or (), **overrides)
     contact_flags = (
         ("--contact-transition", args.contact_transition),
         ("--contact-switching", args.contact_switching),
@@ -407,10 +444,9 @@ def _cmd_soak(args: argparse.Namespace) -> int:
 
 
 def _cmd_urdf(args: argparse.Namespace) -> int:
-    from .robot import load_robot
     from .urdf import mjcf_to_urdf, write_urdf
 
-    robot = load_robot(args.robot)
+    robot = _load_robot(args)
     if args.out:
         print(f"wrote {write_urdf(robot, args.out)}")
     else:
@@ -422,9 +458,8 @@ def _cmd_check_robot(args: argparse.Namespace) -> int:
     """Load a model file (or a shipped robot) and report what a user must know before control."""
     from .gains import stable_gain_table
     from .render import render_image
-    from .robot import load_robot
 
-    robot = load_robot(args.robot)
+    robot = _load_robot(args)
     print(robot.describe())
     dt = robot.dt if args.control_dt is None else args.control_dt
     print(
@@ -517,6 +552,24 @@ def _scenario_list() -> str:
     return "shipped scenarios:\n" + "\n".join(rows)
 
 
+_ROBOT_HELP = (
+    "a .urdf or MJCF .xml file, a shipped robot's name (gproj-qp list), or erd:NAME (a robot of "
+    "example-robot-data: erd:ur10, erd:talos)"
+)
+
+
+def _add_package_dir(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--package-dir",
+        dest="package_dirs",
+        action="append",
+        default=None,
+        metavar="DIR",
+        help="a folder holding the ROS packages of a URDF's package:// meshes (or a package's folder); "
+        "repeatable; searched before ROS_PACKAGE_PATH, the side file's package_dirs and the folders above the URDF",
+    )
+
+
 def _add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     """--backend, --formulation, --solver, --priority-mode: the same for run and view."""
     parser.add_argument(
@@ -555,11 +608,13 @@ def build_parser() -> argparse.ArgumentParser:
     lst.set_defaults(func=_cmd_list)
 
     info = sub.add_parser("info", help="print a robot's joints, limits and frames, and which core runs the cycle")
-    info.add_argument("robot", help="a shipped robot name (see gproj-qp list) or a model file (.urdf or .xml)")
+    info.add_argument("robot", help=_ROBOT_HELP)
+    _add_package_dir(info)
     info.set_defaults(func=_cmd_info)
 
     render = sub.add_parser("render", help="render a robot at its home posture into a PNG file")
-    render.add_argument("robot", help="a shipped robot name (see gproj-qp list) or a model file (.urdf or .xml)")
+    render.add_argument("robot", help=_ROBOT_HELP)
+    _add_package_dir(render)
     render.add_argument("--out", default=None, help="output PNG path (default: <robot name>.png)")
     render.add_argument("--width", type=_count("--width", 16), default=960, help="image width [px]")
     render.add_argument("--height", type=_count("--height", 16), default=720, help="image height [px]")
@@ -571,7 +626,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="load a URDF or MJCF file (or a shipped robot): model agreement, limits and where they came "
         "from, frames, the largest stable gains, and an image",
     )
-    check.add_argument("robot", help="a .urdf or .xml (MJCF) file, or a shipped robot name")
+    check.add_argument("robot", help=_ROBOT_HELP)
+    _add_package_dir(check)
     check.add_argument("--control-dt", type=_number("--control-dt", low=0.0), default=None,
                        help="control period [s] for the gain bounds (default: the plant step)")  # fmt: skip
     check.add_argument("--frame", action="append", default=None,
@@ -582,7 +638,8 @@ def build_parser() -> argparse.ArgumentParser:
     check.set_defaults(func=_cmd_check_robot)
 
     urdf = sub.add_parser("urdf", help="write a URDF of a robot generated from its MJCF")
-    urdf.add_argument("robot", help="a shipped robot name (see gproj-qp list) or a model file (.urdf or .xml)")
+    urdf.add_argument("robot", help=_ROBOT_HELP)
+    _add_package_dir(urdf)
     urdf.add_argument("--out", default=None, help="output file (default: standard output)")
     urdf.set_defaults(func=_cmd_urdf)
 
@@ -594,6 +651,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("scenario", help="a shipped scenario (listed below) or a TOML file")
     _add_controller_arguments(run)
+    run.add_argument("--robot", default=None, help="run the scenario on this robot instead: " + _ROBOT_HELP)
+    _add_package_dir(run)
     run.add_argument("--out", default=None, help="run folder (default runs/<scenario>-<backend>[-<formulation>])")
     run.add_argument(
         "--duration",
@@ -699,6 +758,8 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("scenario", nargs="?", default=None, help="a shipped scenario or a TOML file")
     view.add_argument("--replay", default=None, metavar="RUN_DIR", help="scrub a recorded run folder instead")
     _add_controller_arguments(view)
+    view.add_argument("--robot", default=None, help="run the scenario on this robot instead: " + _ROBOT_HELP)
+    _add_package_dir(view)
     view.add_argument("--speed", type=_number("--speed", low=0.0), default=1.0, help="x real time (default: 1)")
     view.add_argument("--duration", type=_number("--duration", low=0.0), default=None, help="simulated time [s]")
     view.add_argument("--paused", action="store_true", help="start paused (resume or step on the page)")

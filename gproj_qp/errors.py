@@ -103,12 +103,13 @@ class UnknownNameError(GprojError, LookupError):
 
     kind = "name"
 
-    def __init__(self, name: str, valid: Iterable[str], *, what: str | None = None) -> None:
+    def __init__(self, name: str, valid: Iterable[str], *, what: str | None = None, hint: str | None = None) -> None:
         self.name = name
         self.valid = tuple(valid)
         kind = what or self.kind
         options = ", ".join(repr(v) for v in self.valid) if self.valid else "(none)"
-        super().__init__(f"unknown {kind} {name!r}; valid {kind}s are: {options}")
+        message = f"unknown {kind} {name!r}; valid {kind}s are: {options}"
+        super().__init__(message if hint is None else f"{message}; {hint}")
 
     def __str__(self) -> str:  # LookupError subclasses would otherwise quote the message
         return str(self.args[0])

@@ -80,7 +80,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from .errors import ModelError, UnknownFrameError, UnknownRobotError
+from .errors import GprojError, ModelError, UnknownFrameError, UnknownRobotError
 from .model_size import ModelLimits, size_model_file
 from .resources import robots_dir
 from .urdf_import import load_meshes, prepare_urdf
@@ -94,7 +94,7 @@ else:  # pragma: no cover
 if TYPE_CHECKING:
     from .state import RobotState
 
-__all__ = ["FrameInfo", "ModelAgreement", "Robot", "available_robots", "load_robot"]
+__all__ = ["ROBOT_FORMS", "FrameInfo", "ModelAgreement", "Robot", "available_robots", "load_robot"]
 
 logger = logging.getLogger(__name__)
 
@@ -146,21 +146,72 @@ def available_robots() -> tuple[str, ...]:
     return tuple(sorted(p.name for p in root.iterdir() if any((p / f"{p.name}{s}").is_file() for s in _MODEL_SUFFIXES)))
 
 
-def load_robot(name: str) -> Robot:
-    """Load a shipped robot by name (``"lwr4"``) or a model file by path (MJCF ``.xml`` or ``.urdf``)."""
-    path = Path(name)
-    if path.suffix in _MODEL_SUFFIXES:
+#: what names a robot, for the messages of load_robot and the command line
+ROBOT_FORMS = (
+    "a robot here is a URDF file (.urdf), an MJCF file (.xml), a shipped robot's name (gproj-qp list), or "
+    "erd:<name> for a robot of example-robot-data (erd:ur10, erd:talos; pip install example-robot-data)"
+)
+_MESH_SUFFIXES = (".stl", ".obj", ".dae", ".ply", ".msh", ".glb", ".gltf", ".off", ".3mf", ".fbx", ".3ds", ".blend")
+
+
+def load_robot(name: str | Path, *, package_dirs: Any = ()) -> Robot:
+    """Load a robot: a shipped one by name (``"lwr4"``), a model file by path (MJCF ``.xml``
+    or ``.urdf``), or one of example-robot-data (``"erd:talos"``, :mod:`gproj_qp.erd`).
+    ``package_dirs``: folders where a URDF's ``package://`` meshes are found (see
+    :mod:`gproj_qp.urdf_import`)."""
+    from .erd import ERD_PREFIX, load_erd_robot
+
+    text = str(name)
+    if text.startswith(ERD_PREFIX):
+        return load_erd_robot(text, package_dirs=package_dirs)
+    path = Path(text).expanduser()
+    suffix = path.suffix.lower()
+    if suffix in _MODEL_SUFFIXES:
         if not path.is_file():
             raise ModelError(f"robot model file {path} does not exist (a shipped robot is named without a suffix)")
-        return Robot.from_file(path)
+        if suffix == ".urdf":
+            return Robot.from_urdf(path, package_dirs=package_dirs)
+        return Robot.from_mjcf(path)
     names = available_robots()
-    if name not in names:
-        raise UnknownRobotError(name, names)
-    folder = robots_dir() / name
-    for suffix in _MODEL_SUFFIXES:
-        if (folder / f"{name}{suffix}").is_file():
-            return Robot.from_file(folder / f"{name}{suffix}", name=name)
-    raise UnknownRobotError(name, names)  # pragma: no cover - listed above
+    if text in names:
+        folder = robots_dir() / text
+        if (folder / f"{text}.xml").is_file():  # the MJCF first (the LWR ships both)
+            return Robot.from_mjcf(folder / f"{text}.xml", name=text)
+        return Robot.from_urdf(folder / f"{text}.urdf", name=text, package_dirs=package_dirs)
+    raise _not_a_robot(path, text, names)
+
+
+def _not_a_robot(path: Path, text: str, names: tuple[str, ...]) -> GprojError:
+    """The error for a name that is no robot: what it is instead, and what a robot is."""
+    suffix = path.suffix.lower()
+    if path.is_dir():
+        found = sorted(
+            str(p.relative_to(path))
+            for pattern in ("*.urdf", "*.xml", "*/*.urdf", "*/*.xml")
+            for p in path.glob(pattern)
+        )
+        hint = (
+            f"; it holds {', '.join(found[:6])}{', ...' if len(found) > 6 else ''}: pass one of them" if found else ""
+        )
+        return ModelError(f"{path} is a folder, not a robot{hint}; {ROBOT_FORMS}")
+    if suffix in _MESH_SUFFIXES:
+        return ModelError(
+            f"{path} is a mesh (a link's shape), not a robot: pass the URDF or MJCF file that uses it; {ROBOT_FORMS}"
+        )
+    if suffix == ".xacro":
+        return ModelError(f"{path} is a xacro macro: expand it first (xacro {path.name} > robot.urdf); {ROBOT_FORMS}")
+    if suffix == ".srdf":
+        return ModelError(
+            f"{path} is an SRDF (postures, groups), not a robot: pass the URDF it goes with; {ROBOT_FORMS}"
+        )
+    if suffix == ".toml":
+        return ModelError(
+            f"{path} is a TOML file (a robot's side file sits next to its model; a scenario goes to gproj-qp run): "
+            f"{ROBOT_FORMS}"
+        )
+    if path.is_file() or suffix:
+        return ModelError(f"{path} is not a robot model ({suffix or 'no suffix'}): {ROBOT_FORMS}")
+    return UnknownRobotError(text, names, hint=ROBOT_FORMS)
 
 
 def _side_file(model_path: Path) -> dict[str, Any]:

@@ -9,7 +9,9 @@ Schema (units SI, angles in rad; see ``tasks/icra2015_static.toml`` for a full e
     # base = "icra2015-static"      # inherit a scenario: [scenario], [plant], [qp] keys are
     #                               # overridden, [[tasks]] / [[phases]] replaced if given
     # phase_transition = 0.3        # [s] every phase's transition time (overrides them)
-    robot = "lwr4"                  # a shipped robot, or an MJCF/URDF path relative to the file
+    robot = "lwr4"                  # a shipped robot, erd:<name> (example-robot-data), or an
+    #                               # MJCF/URDF path relative to the file
+    # package_dirs = ["../ros_ws/src"]  # folders of a URDF's package:// meshes (relative to the file)
     duration = 65.0                 # [s], default: end of the last phase
     control_rate = 1000.0           # [Hz], default: the plant's rate (1 / its step)
     torque_limit_scale = 1.0        # multiplies every torque limit (both backends)
@@ -69,7 +71,7 @@ import numpy as np
 from .contacts import Contact
 from .errors import GprojError, InputError, ScenarioError, UnknownScenarioError
 from .resources import scenarios_dir
-from .robot import Robot, load_robot
+from .robot import Robot, available_robots, load_robot
 from .simulation import PlantMismatch
 from .stack import TaskStack
 from .tasks import CoMTask, OrientationTask, PoseTask, PositionTask, PostureTask, Task
@@ -94,6 +96,7 @@ _SCENARIO_KEYS = {
     "base",
     "phase_transition",
     "contact_transition",
+    "package_dirs",
 }
 _GAIN_KEYS = {"kp", "kd", "accel_kp", "accel_kd", "gains", "bandwidth", "damping_ratio", "weight", "active"}
 _TASK_KEYS = {
@@ -191,15 +194,16 @@ def scenario_path(name_or_path: str | Path) -> Path:
     return shipped[key]
 
 
-def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
+def load_scenario(name_or_path: str | Path, *, package_dirs: Any = (), **overrides: Any) -> Scenario:
     """Load a shipped scenario by name or a TOML file by path.
 
     ``overrides`` replace keys of the ``[scenario]`` table (e.g. ``duration=5.0``,
-    ``torque_limit_scale=0.3``).
+    ``torque_limit_scale=0.3``, ``robot="erd:ur10"``); ``package_dirs``: folders where a
+    URDF robot's ``package://`` meshes are found (:mod:`gproj_qp.urdf_import`).
     """
     path = scenario_path(name_or_path)
     data = _read_with_base(path, set())
-    return scenario_from_dict(data, path=path, **overrides)
+    return scenario_from_dict(data, path=path, package_dirs=package_dirs, **overrides)
 
 
 def _read_with_base(path: Path, seen: set[Path]) -> dict[str, Any]:
@@ -526,8 +530,34 @@ def _soft(ctx: _Ctx, spec: Any, entry: str) -> dict[tuple[str, str], float]:
     return out
 
 
-def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **overrides: Any) -> Scenario:
-    """Build a :class:`Scenario` from parsed TOML (``path`` only for messages and relative files)."""
+def _robot(ctx: _Ctx, sc: Mapping[str, Any], path: Path | None, package_dirs: Any) -> Robot:
+    """The scenario's robot: a shipped name, ``erd:<name>``, or a file relative to the
+    scenario file; ``package_dirs`` (the caller's, then ``[scenario] package_dirs``,
+    relative to the file) for a URDF's ``package://`` meshes."""
+    robot_name = ctx.string(sc, "robot", "scenario", default="lwr4")
+    given = [package_dirs] if isinstance(package_dirs, (str, Path)) else list(package_dirs)
+    own = sc.get("package_dirs", [])
+    own = [own] if isinstance(own, str) else own
+    if not isinstance(own, list) or not all(isinstance(d, str) and d for d in own):
+        raise ctx.fail("scenario.package_dirs", f"must be a list of folders (relative to the file), got {own!r}")
+    here = path.parent if path is not None else Path.cwd()
+    dirs = [*given, *((here / Path(d).expanduser()).resolve() for d in own)]
+    name = robot_name
+    if path is not None and not robot_name.startswith("erd:") and robot_name not in available_robots():
+        candidate = path.parent / Path(robot_name).expanduser()
+        if Path(robot_name).suffix or candidate.exists():  # a file (or folder) beside the scenario
+            name = str(candidate.resolve())
+    try:
+        return load_robot(name, package_dirs=dirs)
+    except GprojError as exc:
+        raise ctx.fail("scenario.robot", str(exc)) from exc
+
+
+def scenario_from_dict(
+    data: Mapping[str, Any], *, path: Path | None = None, package_dirs: Any = (), **overrides: Any
+) -> Scenario:
+    """Build a :class:`Scenario` from parsed TOML (``path`` only for messages and relative
+    files; ``package_dirs``: folders of a URDF robot's ``package://`` meshes)."""
     ctx = _Ctx(path)
     if not isinstance(data, Mapping):
         raise ctx.fail("", "a scenario is a TOML document with tables")
@@ -547,14 +577,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, path: Path | None = None, **o
         check_folder_name(name, "the scenario name", "runs/")
     except InputError as exc:
         raise ctx.fail("scenario.name", str(exc)) from exc
-    robot_name = ctx.string(sc, "robot", "scenario", default="lwr4")
-    try:
-        if robot_name.endswith((".xml", ".urdf")) and path is not None:
-            robot = Robot.from_file((path.parent / robot_name).resolve())
-        else:
-            robot = load_robot(robot_name)
-    except GprojError as exc:
-        raise ctx.fail("scenario.robot", str(exc)) from exc
+    robot = _robot(ctx, sc, path, package_dirs)
     init = sc.get("initial_q", "home")
     q_init = robot.q0.copy() if init == "home" else ctx.vector(init, robot.nq, "scenario.initial_q")
     rate = ctx.number(sc, "control_rate", "scenario", default=1.0 / robot.dt, positive=True)
