@@ -469,8 +469,15 @@ def _cmd_check_robot(args: argparse.Namespace) -> int:
     for row in stable_gain_table(robot, dt, frames=args.frame or None):
         print(f"  {row.what:<40} kd < {row.kd_max:10.4g} {row.unit:<10} (at q0: {row.kd_max_home:.4g})")
     print('  (gproj_qp.gains explains the bound; gains = "auto" on a task scales kp and kd to the robot)')
+    feet = robot.floor_contacts()
+    if feet:
+        print("what touches the floor at the home posture, as a scenario's contacts (points [m] in the link's frame):")
+        for c in feet:
+            print(f'  [[contacts]]\n  name = "{c["name"]}"\n  frame = "{c["frame"]}"\n  kind = "{c["kind"]}"')
+            if "points" in c:
+                print(f"  points = {c['points']}")
     if not args.no_render:
-        out = args.out or f"{robot.name}.png"
+        out = args.out or _image_name(robot)
         print(f"wrote {render_image(robot, out)}")
     return 0
 

@@ -301,15 +301,27 @@ def _motors_for_servos(spec: Any, source: str, notes: list[str]) -> None:
         notes.append(f"actuator {act.name!r} ({kind}) replaced by a torque motor limited to +-{lim:g} N m ({where})")
 
 
-def _add_overview_camera(spec: Any, compiled: mujoco.MjModel, *, track: bool = False) -> None:
-    """A camera ``overview`` looking at the robot from the front left, above (images, videos);
-    ``track``: it follows the centre of mass (a floating base)."""
+def _add_overview_camera(spec: Any, compiled: mujoco.MjModel, *, track: bool = False, qpos: Any = None) -> None:
+    """A camera ``overview`` looking at the robot from the front left, above (images, videos),
+    framed on its geometry at ``qpos`` (default: MuJoCo's reference posture); ``track``: it
+    follows the centre of mass (a floating base)."""
     center = np.array(compiled.stat.center, dtype=float)
     extent = float(compiled.stat.extent)
-    if track:
-        d = mujoco.MjData(compiled)
-        mujoco.mj_forward(compiled, d)
-        center = np.array(d.subtree_com[0], dtype=float)
+    d = mujoco.MjData(compiled)
+    if qpos is not None:
+        d.qpos[:] = qpos
+    mujoco.mj_forward(compiled, d)
+    drawn = [g for g in range(compiled.ngeom) if compiled.geom_bodyid[g] != 0 and compiled.geom_rbound[g] > 0.0]
+    if qpos is not None and drawn:
+        r = compiled.geom_rbound[drawn][:, None]
+        lo = np.min(d.geom_xpos[drawn] - r, axis=0)
+        hi = np.max(d.geom_xpos[drawn] + r, axis=0)
+        center = 0.5 * (lo + hi)
+        extent = 0.9 * float(np.linalg.norm(hi - lo))  # the whole robot in a 45 degree view
+    if track:  # MuJoCo keeps the camera's offset from the centre of mass at its reference posture
+        d0 = mujoco.MjData(compiled)
+        mujoco.mj_forward(compiled, d0)
+        center = np.array(d0.subtree_com[0], dtype=float)
     pos = center + max(extent, 1.0) * np.array([0.85, -0.85, 0.4])
     forward = (center - pos) / np.linalg.norm(center - pos)
     x = np.cross(forward, [0.0, 0.0, 1.0])
@@ -719,7 +731,34 @@ class Robot:
             f"MuJoCo plant generated from {path.name}: {nj} torque motors (limits = URDF efforts), step {dt:g} s"
         )
         try:
-            _add_overview_camera(spec, spec.compile(), track=floating)  # framed on the robot alone
+            alone = spec.compile()  # the robot alone: its joint ranges, its feet, the camera's frame
+            if q0 is None and "home" in side:
+                q0 = side["home"]
+            if isinstance(q0, Mapping):  # {joint name: [rad]}, the others at 0 inside their ranges
+                q0 = _by_joint(q0, [j.name for j in hinge], "home", np.nan)
+                q0 = np.where(np.isnan(q0), _default_joints(*_joint_ranges(alone, floating)), q0)
+            whole = q0 is not None and np.size(q0) == alone.nq and floating  # a whole configuration (Pinocchio's)
+            home = _default_joints(*_joint_ranges(alone, floating)) if q0 is None else np.asarray(q0, dtype=float)
+            if whole:
+                home = home[7:]
+            base_position = side.get("base_position")
+            if floating and base_position is None and not whole:
+                z, lowest = _floor_height(alone, home, side.get("base_quaternion_wxyz"))
+                base_position = [0.0, 0.0, z]
+                notes.append(
+                    f"no base_position in the side file: the base starts at z = {z:.4f} m, where the lowest collision "
+                    f"geometry at the home posture ({lowest}) touches the floor (z = 0)"
+                )
+            qpos = home if home.shape == (alone.nq,) else None
+            if floating:
+                quat = side.get("base_quaternion_wxyz") or [1.0, 0.0, 0.0, 0.0]
+                q_all = np.asarray(q0, dtype=float) if whole else None
+                qpos = (
+                    np.concatenate([q_all[:3], q_all[[6, 3, 4, 5]], home])
+                    if q_all is not None
+                    else np.concatenate([base_position or [0.0, 0.0, 0.0], quat, home])
+                )
+            _add_overview_camera(spec, alone, track=floating, qpos=qpos)  # framed on the robot alone, at home
             spec.worldbody.add_light(pos=[0, 0, 3], dir=[0, 0, -1], diffuse=[0.7, 0.7, 0.7])
             floor = spec.worldbody.add_geom(
                 type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5, 5, 0.05], rgba=[0.3, 0.33, 0.38, 1], name="floor"
@@ -733,22 +772,7 @@ class Robot:
             # (a fixed base: contacts are off in the options; a geom with contype 0 would be
             # discarded by discardvisual)
             mj_model = spec.compile()
-            if q0 is None and "home" in side:
-                q0 = side["home"]
-            if isinstance(q0, Mapping):  # {joint name: [rad]}, the others at 0 inside their ranges
-                q0 = _by_joint(q0, [j.name for j in hinge], "home", np.nan)
-                q0 = np.where(np.isnan(q0), _default_joints(*_joint_ranges(mj_model, floating)), q0)
-            base_position = side.get("base_position")
-            if floating and base_position is None and not (q0 is not None and np.size(q0) == mj_model.nq):
-                joints = _default_joints(*_joint_ranges(mj_model, floating)) if q0 is None else q0
-                z, lowest = _floor_height(mj_model, joints, side.get("base_quaternion_wxyz"))
-                base_position = [0.0, 0.0, z]
-                notes.append(
-                    f"no base_position in the side file: the base starts at z = {z:.4f} m, where the lowest collision "
-                    f"geometry at the home posture ({lowest}) touches the floor (z = 0)"
-                )
             if floating:  # every other link collides with the floor too: a fall is a fall
-                home = _default_joints(*_joint_ranges(mj_model, floating)) if q0 is None else q0
                 added = _add_body_boxes(spec, mj_model, nj, home, dict(side, base_position=base_position))
                 if added:
                     mj_model = spec.compile()
@@ -1173,6 +1197,71 @@ class Robot:
         """``tau_max * scale`` [N m], with ``scale`` in (0, 10]."""
         s = as_float(scale, "torque_limit_scale", low=0.0, high=10.0, low_open=True)
         return self.tau_max * s
+
+    def floor_contacts(self, tolerance: float = 0.005) -> list[dict[str, Any]]:
+        """Where the plant's collision geometry touches the floor at ``q0`` (a floating base),
+        as ``[[contacts]]`` tables of a scenario: per link whose geometry comes within
+        ``tolerance`` [m] of the lowest point, ``kind = "point"`` for a sphere foot holding
+        the link's origin (a quadruped's), else ``kind = "surface"`` with the corners of the
+        touching points' rectangle in the floor's plane, in the link's frame [m]. Empty for a
+        fixed base."""
+        if not self.floating:
+            return []
+        m = self.mj_model
+        d = mujoco.MjData(m)
+        d.qpos[:], _ = self.plant_state(self.q0, np.zeros(self.nv))
+        mujoco.mj_kinematics(m, d)
+        touching: dict[int, list[np.ndarray]] = {}
+        spheres: dict[int, tuple[np.ndarray, float]] = {}  # a sphere foot: its centre and radius
+        low = np.inf
+        geoms = [
+            g
+            for g in range(m.ngeom)
+            if m.geom_bodyid[g] != 0 and (m.geom_contype[g] & 2 or m.geom_conaffinity[g] & 2)  # the feet's class
+        ]
+        for g in geoms:
+            low = min(low, _lowest_point(m, d, g))
+        G = mujoco.mjtGeom
+        for g in geoms:
+            if _lowest_point(m, d, g) > low + tolerance:
+                continue
+            b = int(m.geom_bodyid[g])
+            R, c = d.geom_xmat[g].reshape(3, 3), d.geom_xpos[g]
+            kind = int(m.geom_type[g])
+            if kind == int(G.mjGEOM_SPHERE):
+                pts = (c - [0.0, 0.0, m.geom_size[g, 0]])[None, :]
+                spheres[b] = (c, float(m.geom_size[g, 0]))
+            elif kind == int(G.mjGEOM_MESH):
+                mid = int(m.geom_dataid[g])
+                pts = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]] @ R.T + c
+            elif kind == int(G.mjGEOM_BOX):
+                signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+                pts = (signs * m.geom_size[g]) @ R.T + c
+            else:  # capsules, cylinders, ellipsoids: the lowest point
+                pts = np.array([[c[0], c[1], _lowest_point(m, d, g)]])
+            pts = pts[pts[:, 2] <= low + tolerance]
+            touching.setdefault(b, []).extend(pts)
+        out: list[dict[str, Any]] = []
+        for b, pts_w in touching.items():
+            name = m.body(b).name
+            Rb, pb = d.xmat[b].reshape(3, 3), d.xpos[b]
+            if b in spheres and len(pts_w) == 1 and np.linalg.norm(spheres[b][0] - pb) < spheres[b][1]:
+                out.append({"name": name, "frame": name, "kind": "point"})
+                continue
+            P = (np.array(pts_w) - pb) @ Rb  # in the link's frame
+            n = Rb.T @ np.array([0.0, 0.0, 1.0])  # the floor's normal in the link's frame
+            axis = int(np.argmin(np.abs(n)))  # the link axis most parallel to the floor
+            u = np.eye(3)[axis] - n * n[axis]
+            u /= np.linalg.norm(u)
+            v = np.cross(n, u)
+            a, bb, h = P @ u, P @ v, float(np.mean(P @ n))
+            if np.ptp(a) < 1e-3 or np.ptp(bb) < 1e-3:
+                continue  # a line or a point that is no frame's origin: no contact of either kind
+            corners = [h * n + x * u + y * v for x in (a.min(), a.max()) for y in (bb.min(), bb.max())]
+            out.append(
+                {"name": name, "frame": name, "kind": "surface", "points": [np.round(c, 4).tolist() for c in corners]}
+            )
+        return sorted(out, key=lambda c: c["name"])
 
     def describe(self) -> str:
         """A human-readable summary: joints, limits and frames."""

@@ -1,5 +1,6 @@
 """Robots from example-robot-data by name (erd:<name>) in Python, in scenarios and on the
-command line; what a robot is when something else is given; --package-dir and --robot."""
+command line; what a robot is when something else is given; --package-dir and --robot;
+a floating-base robot that is not shipped (the upstream Talos) standing on its own feet."""
 
 from __future__ import annotations
 
@@ -143,3 +144,62 @@ def test_a_scenario_names_an_erd_robot():
     bad = text.replace('robot = "erd:ur5"', 'robot = "erd:ur6"')
     with pytest.raises(g.ScenarioError, match=r"\[scenario.robot\] unknown robot 'erd:ur6'; valid robots are"):
         scenario_from_dict(tomllib.loads(bad), path=None)
+
+
+# ------------------------------------------------------------------ a floating base of one's own
+_STAND = """
+[scenario]
+name = "talos-stand"
+robot = "erd:talos"
+[qp]
+formulation = "dynamics"
+{contacts}
+[[tasks]]
+name = "com"
+type = "com"
+gains = "auto"
+target = "initial"
+[[tasks]]
+name = "torso"
+type = "orientation"
+frame = "torso_2_link"
+gains = "auto"
+target = "initial"
+[[tasks]]
+name = "posture"
+type = "posture"
+gains = "auto"
+target = "initial"
+[[phases]]
+priority = "com > torso > posture"
+hold = 0.3
+"""
+
+
+def _contacts_toml(robot: g.Robot) -> str:
+    rows = []
+    for c in robot.floor_contacts():
+        rows.append(f'[[contacts]]\nname = "{c["name"]}"\nframe = "{c["frame"]}"\nkind = "{c["kind"]}"\nmu = 0.7')
+        if "points" in c:
+            rows[-1] += f"\npoints = {c['points']}"
+    return "\n".join(rows)
+
+
+@needs_erd
+def test_the_upstream_talos_stands_on_its_feet_from_its_side_keys_alone(tmp_path):
+    robot = g.load_robot("erd:talos")
+    assert robot.floating and robot.n_joints == 32
+    note = next(n for n in robot.notes if "no base_position" in n)
+    assert "leg_" in note and "touches the floor (z = 0)" in note
+    feet = robot.floor_contacts()
+    assert [c["frame"] for c in feet] == ["leg_left_6_link", "leg_right_6_link"]
+    assert all(c["kind"] == "surface" and len(c["points"]) == 4 for c in feet)
+    # at q0 the soles touch the floor: the plant's contacts at rest carry the weight, the base stays up
+    (tmp_path / "stand.toml").write_text(_STAND.format(contacts=_contacts_toml(robot)))
+    sc = g.load_scenario(tmp_path / "stand.toml")
+    z0 = float(sc.robot.q0[2])
+    res = g.Simulation(sc.controller("qp")).run(0.3, out=tmp_path / "run")
+    assert res.fallback_cycles == 0 and res.log is not None
+    base_z = np.asarray(res.log["q"])[:, 2]
+    assert abs(base_z[0] - z0) < 1e-3
+    assert np.all(np.abs(base_z - z0) < 0.01), (base_z.min(), base_z.max(), z0)  # no sinking, no jump
