@@ -153,7 +153,8 @@ def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: f
       what the switching law alone does in one cycle, without the plant's answer (a foot
       touching or bouncing on the floor); ``twin_agreement_before``: their largest
       difference in the 20 ms before the switch, where they must agree (the solver's
-      tolerance); None without a twin;
+      tolerance); None without a twin; the switches that start after the run's last cycle
+      (a short ``duration``) are not measured: they are listed in ``switches_after_end``;
     * ``fell``: the base more than 0.1 m below its start.
     """
     stack = scenario.stack
@@ -196,9 +197,16 @@ def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: f
     both = np.all(engaged, axis=1) & (t >= settle) & (vc < 1e-3)
     load = plant[:, :, 2].sum(axis=1) / mg
     switches = []
+    beyond = []  # the switches the run ended before (a short --duration): not measured
+    t_end = float(t[-1]) if t.size else -np.inf
     for c in contacts:
         for sw in stack.contact_schedule(c.name).switches:
             k = contacts.index(c)
+            if sw.t1 > t_end:
+                beyond.append(
+                    {"contact": c.name, "kind": "engage" if sw.target == 1.0 else "release", "t_start": sw.t1}
+                )
+                continue
             win = (t >= sw.t1 - dt / 2) & (t <= sw.t2 + 0.5)
             idx = np.flatnonzero(win)
             idx = idx[idx > 0]
@@ -244,6 +252,7 @@ def support_metrics(scenario: Scenario, log: dict[str, np.ndarray], *, settle: f
         "light_load_cycles_cop_outside": int(np.sum(light & (cop < 0.0))),
         "double_support_load_ratio": [float(load[both].min()), float(load[both].max())] if np.any(both) else None,
         "switches": switches,
+        "switches_after_end": beyond,
         "engaged_unloaded_cycles": unloaded,
         "fell": bool(np.min(dz) < -0.1),
     }
