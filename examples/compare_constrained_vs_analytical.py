@@ -50,7 +50,7 @@ def run_one(name: str, out: Path, formulations: list[str], duration: float | Non
         label = backend if not opts else f"qp/{opts['formulation']}"
         folder = out / name / label.replace("/", "-")
         outcome = run_scenario(sc, backend, folder, duration=duration, figures=False, controller_options=opts)
-        runs[label] = {"metrics": outcome.metrics, "log": load_log(folder)}
+        runs[label] = {"metrics": outcome.metrics, "log": load_log(outcome.folder)}  # a new folder if one held a run
     lim = np.array(runs["analytical"]["metrics"]["torque_limits"])
     data = [run_data(sc, r["log"], label, lim) for label, r in runs.items()]
     title = f"{name}: {SCENARIOS.get(name, '')}"

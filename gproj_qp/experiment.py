@@ -5,6 +5,12 @@ A run folder holds ``log.npz`` (see :mod:`gproj_qp.runlog`), ``metrics.json`` (s
 ``<task>_path.png`` for moving targets (paper Fig. 4), ``torques.png``, ``joints.png``
 and, on request, ``video.mp4``. An interrupted or failed run still writes its log and a
 ``metrics.json`` with ``"partial": true``.
+
+The default folder is ``runs/<scenario>/<backend>[-<formulation>][-lexicographic]``
+(``gproj-qp demo`` lays its runs out the same way). A run never overwrites another: a
+folder that holds a run already (:func:`~gproj_qp.runlog.holds_run`) gets a sibling
+numbered ``-2``, ``-3``... (said in the log and in :attr:`RunOutcome.earlier`), unless
+``overwrite=True``.
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from .errors import GprojError
 from .figures import RunData, plot_joints, plot_priorities_errors, plot_task_deviation, plot_task_path, plot_torques
 from .metrics import compute_metrics, table1_markdown, write_metrics
 from .priority import PriorityMatrix
-from .runlog import load_log
+from .runlog import load_log, unused_run_folder
 from .scenario import Scenario
 from .tasks import PositionTask
 from .trajectories import ConstantTarget
@@ -37,10 +43,12 @@ logger = logging.getLogger(__name__)
 class RunOutcome:
     """What :func:`run_scenario` produced."""
 
-    folder: Path
+    folder: Path  #: where the run was written
     metrics: dict[str, Any]
     files: list[Path] = field(default_factory=list)
     interrupted: bool = False
+    #: the folder asked for, when it held an earlier run (kept: this run is in ``folder``)
+    earlier: Path | None = None
 
 
 def run_data(scenario: Scenario, log: dict[str, np.ndarray], label: str, tau_limit: np.ndarray) -> RunData:
@@ -304,26 +312,34 @@ def run_scenario(
     progress: bool = False,
     catch_interrupt: bool = True,
     controller_options: dict[str, Any] | None = None,
+    overwrite: bool = False,
 ) -> RunOutcome:
-    """Simulate ``scenario`` with a backend and write everything into ``out``.
+    """Simulate ``scenario`` with a backend and write everything into ``out`` (default
+    ``runs/<scenario>/<backend>[-<formulation>]``; see the module).
 
     Args:
         backend: ``"analytical"`` or ``"qp"`` (QP options from the scenario's ``[qp]``
             table, then ``controller_options``).
         duration: simulated time [s] (default the scenario's).
+        video: also write ``video.mp4`` (the ``video`` extra; checked before the run).
+        overwrite: write into ``out`` even if it holds a run (default: a new numbered
+            folder next to it, :attr:`RunOutcome.folder`).
     """
     options = dict(controller_options or {})
     T = as_float(duration, "duration", low=0.0, low_open=True) if duration is not None else scenario.duration
+    if video:  # before the run, not after minutes of simulation
+        check_video_writer()
     ctrl = scenario.controller(backend, **options)
     formulation = getattr(ctrl, "formulation", None)
     solver = getattr(getattr(ctrl, "solver", None), "name", None)
     priority_mode = getattr(ctrl, "priority_mode", None)
-    name = f"{scenario.name}-{backend}" + (f"-{formulation}" if formulation else "")
-    if priority_mode == "lexicographic":
-        name += "-lexicographic"
     if out is None:  # a name with a separator or '..' would write outside runs/
         check_folder_name(scenario.name, "the scenario name", "runs/")
-    folder = Path(out) if out is not None else Path("runs") / name
+    requested = Path(out) if out is not None else Path("runs") / scenario.name / run_tag(backend, ctrl)
+    folder = requested if overwrite else unused_run_folder(requested)
+    earlier = requested if folder != requested else None
+    if earlier is not None:
+        logger.warning("%s holds an earlier run, kept: this run is written to %s", earlier, folder)
     folder.mkdir(parents=True, exist_ok=True)
     info: dict[str, Any] = {
         "scenario": scenario.name,
@@ -386,7 +402,17 @@ def run_scenario(
         files += write_figures(scenario, log, ctrl, folder, label=backend + (f"/{formulation}" if formulation else ""))
     if video and log["t"].size:
         files.append(write_video(scenario, log, folder / "video.mp4"))
-    return RunOutcome(folder, metrics, files, interrupted)
+    return RunOutcome(folder, metrics, files, interrupted, earlier)
+
+
+def run_tag(backend: str, controller: Any) -> str:
+    """A run's folder name under ``runs/<scenario>/``: ``analytical``, ``qp-wrench``,
+    ``qp-dynamics-lexicographic``..."""
+    formulation = getattr(controller, "formulation", None)
+    tag = backend + (f"-{formulation}" if formulation else "")
+    if getattr(controller, "priority_mode", None) == "lexicographic":
+        tag += "-lexicographic"
+    return tag
 
 
 def write_figures(scenario: Scenario, log: dict[str, np.ndarray], ctrl: Any, folder: Path, *, label: str) -> list[Path]:
@@ -435,13 +461,14 @@ def scenario_phases_top(scenario: Scenario) -> list[list[str]]:
 def write_video(
     scenario: Scenario, log: dict[str, np.ndarray], path: Path, *, fps: int = 30, width: int = 640, height: int = 480
 ) -> Path:
-    """Replay a log offscreen into an MP4 (needs the ``video`` extra: imageio, imageio-ffmpeg)."""
-    try:
-        import imageio.v2 as imageio
-    except ImportError as exc:
-        raise GprojError(
-            "--video needs the 'video' extra: pip install 'gproj-qp[video]' (imageio, imageio-ffmpeg)"
-        ) from exc
+    """Replay a log offscreen into an MP4 (needs the ``video`` extra: imageio, imageio-ffmpeg).
+
+    The frames are the offscreen renders of :mod:`gproj_qp.render`, converted to the
+    video's YUV 4:2:0 with exact rounding and tagged (BT.601 matrix, sRGB primaries and
+    transfer, limited range): ffmpeg's default conversion lost 1-1.5 of 255 levels of
+    brightness on the way in and again on the way out, and untagged files are left to
+    each player's guess."""
+    imageio = check_video_writer()
     import mujoco
 
     from .render import Renderer
@@ -454,7 +481,12 @@ def write_video(
     pos_tasks = [(k, t_) for k, t_ in enumerate(scenario.stack.tasks) if isinstance(t_, PositionTask) and t_.dim == 3]
     offsets = np.concatenate([[0], np.cumsum(scenario.stack.block_sizes)])
     colors = [(0.9, 0.1, 0.1, 0.8), (0.1, 0.4, 0.95, 0.8), (0.1, 0.7, 0.2, 0.8)]
-    writer: Any = imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8)
+    try:
+        writer: Any = imageio.get_writer(
+            path, fps=fps, codec="libx264", quality=7, macro_block_size=8, output_params=list(VIDEO_COLOUR)
+        )
+    except (ValueError, RuntimeError, OSError) as exc:  # no backend for .mp4, or ffmpeg refused
+        raise GprojError(f"cannot write the video {path}: {exc}; {_VIDEO_EXTRA}") from exc
     with Renderer(m, width, height) as r, writer as w:
         for i in idx:
             # the log holds Pinocchio's configuration; MuJoCo's free joint orders it otherwise
@@ -465,3 +497,34 @@ def write_video(
             ]
             w.append_data(r.render(d, markers))
     return path
+
+
+_VIDEO_EXTRA = (
+    "a video (--video) needs the 'video' extra: pip install 'gproj-qp[video]' (imageio and its ffmpeg plugin, "
+    "imageio-ffmpeg)"
+)
+
+#: ffmpeg options of the MP4: exact RGB -> YUV rounding (and chroma), and the colour tags
+#: that say how to convert back (BT.601 matrix as swscale uses, sRGB primaries and transfer
+#: as MuJoCo renders, limited range; the primaries and transfer reach the stream only
+#: through x264's own options)
+VIDEO_COLOUR = (
+    "-sws_flags", "accurate_rnd+full_chroma_int",
+    "-colorspace", "smpte170m", "-color_range", "tv",
+    "-x264-params", "colorprim=bt709:transfer=iec61966-2-1:colormatrix=smpte170m:range=tv",
+)  # fmt: skip
+
+
+def check_video_writer() -> Any:
+    """``imageio.v2`` if it can write MP4s (its ffmpeg plugin installed), else a
+    :class:`~gproj_qp.errors.GprojError` naming the ``video`` extra."""
+    try:
+        import imageio.v2 as imageio
+        import imageio_ffmpeg
+    except ImportError as exc:
+        raise GprojError(f"{_VIDEO_EXTRA}; {exc}") from exc
+    try:
+        imageio_ffmpeg.get_ffmpeg_exe()
+    except RuntimeError as exc:  # the plugin without its ffmpeg binary
+        raise GprojError(f"{_VIDEO_EXTRA}; {exc}") from exc
+    return imageio

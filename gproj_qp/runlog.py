@@ -26,7 +26,10 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["LogColumns", "RunLogWriter", "load_log"]
+__all__ = ["RUN_FILES", "LogColumns", "RunLogWriter", "holds_run", "load_log", "unused_run_folder"]
+
+#: the files a run leaves in its folder: a folder holding one of them holds a run
+RUN_FILES = ("metrics.json", "log.npz", "log.bin", "log_schema.json")
 
 LogColumns = Mapping[str, tuple[int, str]]  # name -> (width, unit)
 
@@ -146,3 +149,23 @@ def load_log(folder: str | Path) -> dict[str, np.ndarray]:
     schema = json.loads(schema_path.read_text())
     cols = {c["name"]: (int(c["width"]), c["unit"]) for c in schema["columns"]}
     return _read_bin(folder / "log.bin", cols)
+
+
+def holds_run(folder: str | Path) -> bool:
+    """Whether ``folder`` holds a run (one of :data:`RUN_FILES`)."""
+    folder = Path(folder)
+    return any((folder / name).exists() for name in RUN_FILES)
+
+
+def unused_run_folder(folder: str | Path) -> Path:
+    """``folder`` if it holds no run, else the first of ``folder-2``, ``folder-3``... that
+    holds none: a run never overwrites another one."""
+    folder = Path(folder)
+    if not folder.name:  # "." or a root: number the folder by its own name
+        folder = folder.resolve()
+    k = 1
+    candidate = folder
+    while holds_run(candidate):
+        k += 1
+        candidate = folder.with_name(f"{folder.name}-{k}")
+    return candidate

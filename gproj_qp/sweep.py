@@ -702,6 +702,7 @@ def execute_run(payload: Mapping[str, Any]) -> dict[str, Any]:
             figures=False,
             catch_interrupt=False,
             controller_options=dict(spec.options),
+            overwrite=True,  # the run's own folder (a failed run's rerun replaces what it left)
         )
         m = outcome.metrics
         record["status"] = "partial" if m.get("partial") else "ok"
