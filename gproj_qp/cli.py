@@ -187,8 +187,11 @@ def _print_outcome(outcome) -> None:
 
     for line in LimitExceedances.sentences_of(m.get("limit_exceedances") or {}):
         print(f"    ! {line}")
-    if m.get("budget_overruns"):
-        print(f"    ! {m['budget_overruns']} cycles took longer than the control period")
+    from .simulation import budget_overrun_sentence
+
+    overruns = budget_overrun_sentence(m)
+    if overruns:
+        print(f"    note: {overruns}")
     print(
         f"    (* top task)  written to {outcome.folder}/" + ("  [PARTIAL: interrupted]" if outcome.interrupted else "")
     )

@@ -41,6 +41,7 @@ __all__ = [
     "PlantMismatch",
     "Simulation",
     "SimulationResult",
+    "budget_overrun_sentence",
     "log_bytes_per_second",
     "log_columns",
 ]
@@ -326,6 +327,32 @@ class LimitExceedances:
                     f"{e['max_ratio']:.3g} times it (first at t = {e['first_t']:.3f} s)"
                 )
         return out
+
+
+def budget_overrun_sentence(metrics: dict[str, Any]) -> str | None:
+    """The run summary's line on the cycles whose wall-clock compute time exceeded the
+    control period (``metrics["budget_overruns"]``), None when there were none.
+
+    The simulation waits for every cycle's torque before it steps the plant, so a slow cycle
+    changes no simulated result: on a shared machine the count measures the machine's load
+    (another process, a pause of the OS), not the controller; only a cycle that ran out of
+    its solver budget and sent the safe torque changes the run, and that is a fallback
+    cycle, counted apart."""
+    n = int(metrics.get("budget_overruns") or 0)
+    if n <= 0:
+        return None
+    cycles = int(metrics.get("cycles") or 0)
+    dt = metrics.get("dt")
+    worst = (metrics.get("control_time_us") or {}).get("max")
+    share = f" of {cycles} ({100.0 * n / cycles:.2g} %)" if cycles else ""
+    period = f"the {1e3 * float(dt):g} ms control period" if isinstance(dt, (int, float)) else "the control period"
+    longest = f", the longest {float(worst) / 1e3:.3g} ms" if isinstance(worst, (int, float)) else ""
+    return (
+        f"{n} cycles{share} took longer than {period} in wall-clock time{longest}. The simulation waits for "
+        "each cycle, so this alone changes no simulated result (a solve cut short by its time budget shows as a "
+        "fallback cycle); on a shared machine it measures the machine's load, not the controller (gproj-qp bench "
+        "times the cycle)"
+    )
 
 
 @dataclass

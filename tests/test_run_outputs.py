@@ -1,6 +1,6 @@
 """What a run writes and says: its folder (never overwritten, the same layout for run and
 demo), the video (a clear error without its plugin; as bright as the render), a short
-run's contact switches."""
+run's contact switches, the wall-clock overruns' wording."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ from gproj_qp.cli import main
 from gproj_qp.experiment import VIDEO_COLOUR, run_scenario
 from gproj_qp.runlog import load_log
 from gproj_qp.scenario import load_scenario
+from gproj_qp.simulation import budget_overrun_sentence
 
 
 def test_video_without_the_ffmpeg_plugin_is_a_clear_error_before_the_run(tmp_path, monkeypatch, capsys):
@@ -109,3 +110,12 @@ def test_runs_never_overwrite_each_other_and_run_and_demo_share_one_layout(tmp_p
     dynamics = run_scenario(load_scenario("icra2015-lemniscate"), "qp", duration=0.02, figures=False,
                             controller_options={"formulation": "dynamics"})  # fmt: skip
     assert dynamics.folder.parent.name == "icra2015-lemniscate" and dynamics.folder.name == "qp-dynamics-2"
+
+
+def test_wall_clock_overruns_are_said_not_to_change_the_simulated_results():
+    m = {"budget_overruns": 3, "cycles": 1000, "dt": 0.001, "control_time_us": {"max": 2500.0}}
+    text = budget_overrun_sentence(m)
+    assert text is not None
+    assert text.startswith("3 cycles of 1000 (0.3 %) took longer than the 1 ms control period in wall-clock time")
+    assert "the longest 2.5 ms" in text and "changes no simulated result" in text and "load" in text
+    assert budget_overrun_sentence(dict(m, budget_overruns=0)) is None
