@@ -120,6 +120,8 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
   if (o_.mode != kAnalytical) check_joint_options(o_, n, "joint");
   if (o_.tau_limit.size() != n) o_.tau_limit = Vec::Constant(n, std::numeric_limits<double>::infinity());
   impl_ = std::make_unique<Impl>(std::move(model), std::move(tasks), o_);
+  status.reserve(kStatusCapacity);  // (a cycle's status and message then allocate nothing)
+  message.reserve(kMessageCapacity);
   Impl& s = *impl_;
   m_ = s.tasks.m();
   row0_ = s.tasks.row0();
@@ -279,6 +281,20 @@ const Vec& Controller::nonlinear_effects() const { return impl_->data.nle; }
 void Controller::set_gains(int i, const double* kp, const double* kd, const double* kpa, const double* kda,
                            const double* ff, bool has_accel) {
   impl_->tasks.set_gains(i, kp, kd, kpa, kda, ff, has_accel);
+}
+
+void Controller::set_gains(int i, const std::vector<double>& kp, const std::vector<double>& kd,
+                           const std::vector<double>& kpa, const std::vector<double>& kda, const std::vector<double>& ff) {
+  if (i < 0 || i >= nt_) throw std::out_of_range("set_gains: task index out of range");
+  const size_t d = (size_t)task_dim(i);
+  const bool accel = !kpa.empty() || !kda.empty();
+  if (kp.size() != d * d || kd.size() != d * d || (accel && (kpa.size() != d * d || kda.size() != d * d)) ||
+      (!ff.empty() && ff.size() != d))
+    throw std::invalid_argument("set_gains: task " + std::to_string(i) + " takes " + std::to_string(d) + " x " +
+                                std::to_string(d) + " gains and a feed-forward of " + std::to_string(d));
+  const std::vector<double> zero(d, 0.0);
+  set_gains(i, kp.data(), kd.data(), accel ? kpa.data() : nullptr, accel ? kda.data() : nullptr,
+            ff.empty() ? zero.data() : ff.data(), accel);
 }
 
 void Controller::set_target(int i, const double* p, const double* v, const double* a) {
@@ -697,24 +713,34 @@ int Controller::command_dynamics() {
 // names the certificate and each row missed by more than 1e-6 (1 + |bound|).
 int Controller::solved_status() {
   Impl& s = *impl_;
-  status = "ok";
+  status.clear();
+  message.clear();
   if (!relaxed_) {
     // held exactly; the robot's own weight beyond a torque limit still makes it limited
-    const std::string diag = gravity_diagnosis();
-    if (diag.empty()) return kSolved;
-    status = "limited";
-    message = diag + "; the closest feasible torque was sent";
+    if (!gravity_diagnosis(message)) {
+      put(status, "ok");
+      return kSolved;
+    }
+    put(status, "limited");
+    put(message, "; the closest feasible torque was sent");
     return kLimited;
   }
-  std::ostringstream os;
+  put(status, "limited");
+  put(message, "the joint bounds and constraints cannot all hold with the torque available (");
+  for (size_t k = 0; k < s.hard_conflict.size(); ++k) {
+    if (k) put(message, ", ");
+    put_row_label(message, s.hard_conflict[k]);
+  }
+  put(message, "): ");
   bool any = false;
   const int s0 = nx_ - ns_ - nu_;
   for (int j = 0; j < ns_; ++j) {
     const double sj = x[s0 + j];
     const double b = sj > 0.0 ? s.lo[j] : s.hi[j];
     if (!(std::fabs(sj) > 1e-6 * (1.0 + std::fabs(b)))) continue;
-    os << (any ? ", " : "") << "ddq[" << s.joint_names[j] << "] " << (sj > 0.0 ? ">= " : "<= ") << fmt("%.4g", b)
-       << " rad/s^2 missed by " << fmt("%.3g", std::fabs(sj));
+    if (any) put(message, ", ");
+    putf(message, "ddq[%s] %s %.4g rad/s^2 missed by %.3g", s.joint_names[j].c_str(), sj > 0.0 ? ">=" : "<=", b,
+         std::fabs(sj));
     any = true;
   }
   int k0 = s0 + ns_;
@@ -723,19 +749,19 @@ int Controller::solved_status() {
       const double si = x[k0 + i];
       const double b = si > 0.0 ? c.lower[i] : c.upper[i];
       if (!(std::fabs(si) > 1e-6 * (1.0 + std::fabs(b)))) continue;
-      os << (any ? ", " : "") << c.name << "[" << i << "] " << (si > 0.0 ? ">= " : "<= ") << fmt("%.4g", b) << " "
-         << (c.on == 0 ? "rad/s^2" : "N m") << " missed by " << fmt("%.3g", std::fabs(si));
+      if (any) put(message, ", ");
+      putf(message, "%s[%d] %s %.4g %s missed by %.3g", c.name.c_str(), i, si > 0.0 ? ">=" : "<=", b,
+           c.on == 0 ? "rad/s^2" : "N m", std::fabs(si));
       any = true;
     }
     k0 += (int)c.E.rows();
   }
-  std::ostringstream cs;
-  for (size_t k = 0; k < s.hard_conflict.size(); ++k) cs << (k ? ", " : "") << row_label(s.hard_conflict[k]);
-  status = "limited";
-  message = "the joint bounds and constraints cannot all hold with the torque available (" + cs.str() + "): " +
-            (any ? os.str() : std::string("each missed by less than 1e-6 of its bound")) + "; the closest feasible torque was sent";
-  const std::string diag = gravity_diagnosis();
-  if (!diag.empty()) message += "; " + diag;
+  if (!any) put(message, "each missed by less than 1e-6 of its bound");
+  put(message, "; the closest feasible torque was sent");
+  if (gravity_diagnosis_needed()) {
+    put(message, "; ");
+    gravity_diagnosis(message);
+  }
   return kLimited;
 }
 
@@ -821,70 +847,84 @@ int Controller::solve_qp() {
     row_hi = u_;
     return kSolved;
   }
-  std::string why;
+  status.clear();
+  message.clear();
+  put(message, "qp: ");
   switch (out) {
     case kQPOutOfTime:
-      why = "out of the cycle's time budget (" + fmt("%.3g", o_.budget * 1e6) + " us) after " +
-            std::to_string(iterations) + " steps";
-      status = "qp failed (budget exceeded)";
+      putf(message, "out of the cycle's time budget (%.3g us) after %d steps", o_.budget * 1e6, iterations);
+      put(status, "qp failed (budget exceeded)");
       break;
     case kQPInfeasible: {
-      std::ostringstream os;
-      for (size_t k = 0; k < qp.conflict.size(); ++k) os << (k ? ", " : "") << row_label(qp.conflict[k]);
-      why = "the constraints cannot all hold: " + os.str();
-      status = "qp failed (infeasible)";
+      put(message, "the constraints cannot all hold: ");
+      for (size_t k = 0; k < qp.conflict.size(); ++k) {
+        if (k) put(message, ", ");
+        put_row_label(message, qp.conflict[k]);
+      }
+      put(status, "qp failed (infeasible)");
       break;
     }
     case kQPNotConvex:
-      why = "the QP's Hessian is not positive definite (or not finite)";
-      status = "qp failed (error)";
+      put(message, "the QP's Hessian is not positive definite (or not finite)");
+      put(status, "qp failed (error)");
       break;
     default:
-      why = "no convergence within " + std::to_string(iterations) + " steps";
-      status = "qp failed (max iterations)";
+      putf(message, "no convergence within %d steps", iterations);
+      put(status, "qp failed (max iterations)");
       break;
   }
-  message = "qp: " + why;
-  const std::string diag = gravity_diagnosis();
-  if (!diag.empty()) message += "; " + diag;
+  if (gravity_diagnosis_needed()) {
+    put(message, "; ");
+    gravity_diagnosis(message);
+  }
   return kSolverFailed;
 }
 
-std::string Controller::row_label(int k) const {
+void Controller::put_row_label(std::string& out, int k) const {
   const Impl& s = *impl_;
   int r = k;
   if (o_.torque_limits) {
-    if (r < nv_) return "tau[" + s.joint_names[r] + "]";
+    if (r < nv_) return putf(out, "tau[%s]", s.joint_names[r].c_str());
     r -= nv_;
   }
   if (ns_) {
-    if (r < nv_) return "ddq[" + s.joint_names[r] + "]";
+    if (r < nv_) return putf(out, "ddq[%s]", s.joint_names[r].c_str());
     r -= nv_;
   }
   for (const UserConstraint& c : o_.constraints) {
-    if (r < c.E.rows()) return c.name + "[" + std::to_string(r) + "]";
+    if (r < c.E.rows()) return putf(out, "%s[%d]", c.name.c_str(), r);
     r -= (int)c.E.rows();
   }
-  return "row" + std::to_string(k);
+  putf(out, "row%d", k);
+}
+
+std::string Controller::row_label(int k) const {
+  std::string out;
+  out.reserve(kStatusCapacity);
+  put_row_label(out, k);
+  return out;
+}
+
+bool Controller::gravity_diagnosis_needed() const {
+  return o_.torque_limits && (gravity.cwiseAbs() - o_.tau_limit).maxCoeff() > 0.0;
 }
 
 // Why the limits cannot hold the robot, when the reason is knowable: gravity alone asks
-// more than a joint's torque limit.
-std::string Controller::gravity_diagnosis() {
-  Impl& s = *impl_;
-  if (!o_.torque_limits || (gravity.cwiseAbs() - o_.tau_limit).maxCoeff() <= 0.0) return "";
-  std::ostringstream os;
+// more than a joint's torque limit (appended to out; false when it does not)
+bool Controller::gravity_diagnosis(std::string& out) const {
+  if (!gravity_diagnosis_needed()) return false;
+  const Impl& s = *impl_;
   bool any = false;
   for (int j = 0; j < nv_; ++j) {
     const double need = std::fabs(gravity[j]);
     if (need > o_.tau_limit[j]) {
-      os << (any ? ", " : "gravity alone needs ") << fmt("%.3g", need) << " N m at " << s.joint_names[j]
-         << " (limit " << fmt("%.3g", o_.tau_limit[j]) << " N m)";
+      putf(out, "%s%.3g N m at %s (limit %.3g N m)", any ? ", " : "gravity alone needs ", need,
+           s.joint_names[j].c_str(), o_.tau_limit[j]);
       any = true;
     }
   }
-  if (any) os << ": the torque limits cannot hold the robot here";
-  return os.str();
+  put(out, ": the torque limits cannot hold the robot here");
+  return true;
 }
 
 void Controller::compute_safe_torque() {
@@ -893,9 +933,15 @@ void Controller::compute_safe_torque() {
   safe_tau = s.data_safe.g.cwiseMax(-o_.tau_limit).cwiseMin(o_.tau_limit);
 }
 
-int Controller::fail(int code, const std::string& st, const std::string& msg) {
-  if (!st.empty()) status = st;
-  if (!msg.empty()) message = msg;
+int Controller::fail(int code, const char* st, const char* msg) {
+  if (*st) {
+    status.clear();
+    put(status, st);
+  }
+  if (*msg) {
+    message.clear();
+    put(message, msg);
+  }
   compute_safe_torque();
   tau = safe_tau;
   cycle_time = seconds_since(impl_->t_start);

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <limits>
 #include <map>
 #include <sstream>
 
@@ -43,8 +44,9 @@ struct BudgetedQP::Impl {
   std::vector<char> hdiag;
   std::vector<std::vector<int>> wcols;
   std::vector<SmallLLT> LLT;
-  Eigen::LDLT<Mat> LDLT;
-  std::vector<int> side, prev, idx;
+  std::vector<int> side, prev, idx, side_try, perm, tr;
+  Mat F;    // the pivoted LDL^T factor of S's held block (in place: L below the diagonal, D on it)
+  Vec chk;
   bool warm = false, ok = false;
 };
 
@@ -59,18 +61,23 @@ BudgetedQP::BudgetedQP(int nx, int n_eq, int n_in, std::vector<std::pair<int, in
   s.Ca = RowMat::Zero(nr, nx);
   s.S = Mat::Zero(nr, nr);
   s.Sb = Mat::Zero(nr, nr);
-  s.LDLT = Eigen::LDLT<Mat>(nr);
+  s.F = Mat::Zero(nr, nr);
+  s.tr.assign(nr, 0);
   for (const auto& blk : s.hblocks) {
     s.Hb.push_back(Mat::Zero(blk.second, blk.second));
     s.Wb.push_back(Mat::Zero(blk.second, nr));
     s.Ld.push_back(Vec::Zero(blk.second));
-    s.LLT.emplace_back();
+    s.LLT.emplace_back(blk.second);
   }
   s.hdiag.assign(s.hblocks.size(), 0);
   s.wcols.resize(s.hblocks.size());
   for (auto& w : s.wcols) w.reserve(nr);
   s.side.assign(nr, 0);
   s.prev.assign(nr, 0);
+  s.side_try.assign(nr, 0);
+  s.perm.assign(nr, 0);
+  s.idx.reserve(nr);
+  s.chk = Vec::Zero(nr);
   s.GJ = s.GR = Mat::Zero(nx, nx);
   s.gd = s.gz = s.gr = s.gu = s.gn = s.gy = Vec::Zero(nx);
   s.grn = Vec::Zero(nr);
@@ -88,6 +95,62 @@ BudgetedQP& BudgetedQP::operator=(BudgetedQP&&) noexcept = default;
 void BudgetedQP::reset() { impl_->warm = false; }
 
 namespace {
+
+// LDL^T with symmetric diagonal pivoting (the largest remaining diagonal first) of the
+// positive semi-definite n x n top-left block of W, in place: W's lower triangle becomes the
+// unit L, its diagonal D; tr[k] is the row swapped with row k at step k. Eigen's LDLT does
+// the same but reallocates its storage when n changes (the held rows' count changes from
+// one pass to the next); this one works inside W. False when a pivot is not finite, or zero
+// over a column that is not (then S is not semi-definite).
+bool ldlt_pivoted(Mat& W, int n, std::vector<int>& tr) {
+  for (int k = 0; k < n; ++k) {
+    int j = k;
+    double best = std::fabs(W(k, k));
+    for (int i = k + 1; i < n; ++i)
+      if (std::fabs(W(i, i)) > best) {
+        best = std::fabs(W(i, i));
+        j = i;
+      }
+    tr[k] = j;
+    if (j != k) {
+      for (int c = 0; c < n; ++c) std::swap(W(k, c), W(j, c));
+      for (int r = 0; r < n; ++r) std::swap(W(r, k), W(r, j));
+    }
+    const double d = W(k, k);
+    if (!std::isfinite(d)) return false;
+    if (d == 0.0) {
+      for (int i = k + 1; i < n; ++i)
+        if (W(i, k) != 0.0) return false;
+      continue;
+    }
+    for (int i = k + 1; i < n; ++i) W(i, k) /= d;
+    for (int c = k + 1; c < n; ++c) {  // the trailing block, both triangles (swapped above)
+      const double f = d * W(c, k);
+      if (f == 0.0) continue;
+      for (int i = k + 1; i < n; ++i) W(i, c) -= W(i, k) * f;
+    }
+  }
+  return true;
+}
+
+// x <- S^+ x with S = P^T L D L^T P factored by ldlt_pivoted (a zero pivot's entry is zero,
+// as Eigen's LDLT solves)
+template <typename V>
+void ldlt_pivoted_solve(const Mat& W, int n, const std::vector<int>& tr, V&& x) {
+  for (int k = 0; k < n; ++k) std::swap(x[k], x[tr[k]]);
+  for (int k = 0; k < n; ++k) {
+    const double xk = x[k];
+    if (xk != 0.0)
+      for (int i = k + 1; i < n; ++i) x[i] -= W(i, k) * xk;
+  }
+  for (int k = 0; k < n; ++k) x[k] = std::fabs(W(k, k)) > std::numeric_limits<double>::min() ? x[k] / W(k, k) : 0.0;
+  for (int k = n - 1; k >= 0; --k) {
+    double acc = x[k];
+    for (int i = k + 1; i < n; ++i) acc -= W(i, k) * x[i];
+    x[k] = acc;
+  }
+  for (int k = n - 1; k >= 0; --k) std::swap(x[k], x[tr[k]]);
+}
 
 // gproj_qp/controllers/qp_problem.py: active_set_solve. Given a guess of the rows at a
 // bound (side: -1 lower, 1 upper, 2 both, 0 free), the exact optimum with those rows held
@@ -127,7 +190,9 @@ void prepare(BudgetedQP::Impl& s, const Mat& H, const Vec& g) {
       continue;
     }
     Mat& Hb = s.Hb[b];
-    Hb.noalias() = s.D.segment(b0, bn).asDiagonal() * Hblk * s.D.segment(b0, bn).asDiagonal();
+    Hb = Hblk;  // D Hblk D, entry by entry (the product form made a temporary: an allocation)
+    for (int j = 0; j < bn; ++j)
+      for (int i = 0; i < bn; ++i) Hb(i, j) *= s.D[b0 + i] * s.D[b0 + j];
     SmallLLT& llt = s.LLT[b];
     if (!llt.compute(Hb)) {
       s.ok = false;
@@ -227,16 +292,20 @@ bool active_set(BudgetedQP::Impl& s, int n_eq, int max_passes, std::vector<int>&
       for (int attempt = 0; attempt < 2; ++attempt) {
         held_rows(s, idx);
         auto S = s.S.topLeftCorner(na, na);
-        s.LDLT.compute(S);
-        if (s.LDLT.info() != Eigen::Success) return false;
+        s.F.topLeftCorner(na, na) = S;
+        if (!ldlt_pivoted(s.F, na, s.tr)) return false;
         if (attempt == 1 || na < 2) break;
         Vec& D = s.Dpiv;
-        D.head(na) = s.LDLT.vectorD();
+        D.head(na) = s.F.diagonal().head(na);
         const double d0 = std::fabs(D[0]);  // the largest: the pivots are by the largest diagonal
-        const Eigen::PermutationMatrix<Eigen::Dynamic, Eigen::Dynamic, int> P(s.LDLT.transpositionsP());
+        // the permutation of the pivoting, from its transpositions (as Eigen's PermutationMatrix
+        // builds it, without allocating one)
+        std::vector<int>& perm = s.perm;
+        for (int a = 0; a < na; ++a) perm[a] = a;
+        for (int k = na - 1; k >= 0; --k) std::swap(perm[k], perm[s.tr[k]]);
         bool dropped = false;
         for (int a = 0; a < na; ++a) {
-          const int k = P.indices()[a];  // row a's pivot
+          const int k = perm[a];  // row a's pivot
           if (idx[a] >= n_eq && k > 0 && std::fabs(D[k]) <= 1e-10 * d0) {
             side[idx[a]] = 0;
             dropped = true;
@@ -256,8 +325,12 @@ bool active_set(BudgetedQP::Impl& s, int n_eq, int max_passes, std::vector<int>&
       auto r = s.R.head(na);
       r.noalias() = s.Ca.topRows(na) * s.Y0;
       for (int a = 0; a < na; ++a) r[a] -= side[idx[a]] == -1 ? l[idx[a]] : u[idx[a]];
-      lam = s.LDLT.solve(r);
-      if (!((S * lam - r).norm() <= 1e-9 * (1.0 + r.norm())) || !all_finite(lam.data(), na)) return false;
+      lam = r;
+      ldlt_pivoted_solve(s.F, na, s.tr, lam);
+      auto res = s.chk.head(na);
+      res.noalias() = S * lam;
+      res -= r;
+      if (!(res.norm() <= 1e-9 * (1.0 + r.norm())) || !all_finite(lam.data(), na)) return false;
       subtract_held(s, lam, y);
     }
     Vec& xp = s.X;
@@ -569,7 +642,8 @@ int BudgetedQP::solve(const Mat& H, const Vec& g, const Mat& A, const Vec& b, co
   // conditions are checked): consecutive cycles rarely change it, and then no step of the
   // dual method runs
   if (s.warm && set.warm_active_set) {
-    std::vector<int> side = s.prev;
+    std::vector<int>& side = s.side_try;
+    side = s.prev;  // (the same size: no allocation)
     int passes = 0;
     if (active_set(s, n_eq_, set.active_set_passes, side, passes, x)) {
       s.prev = side;

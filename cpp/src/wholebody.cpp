@@ -92,14 +92,27 @@ struct WholeBody::Impl {
   Vec gs;
   std::vector<std::pair<int, int>> hblocks_soft;
   MassEstimate mass;
-  Eigen::SelfAdjointEigenSolver<Mat> es;
   // per task, preallocated: J P J^T (symmetrised), its damping R, b, the eigensolver
   std::vector<Mat> Gm, Rt, GG;
   std::vector<Vec> bt, ft;
   std::vector<Eigen::SelfAdjointEigenSolver<Mat>> est;
+  std::vector<Vec> td, ts, wt;  // its tridiagonal form's diagonals, a workspace for Q
+  std::vector<Mat> Vt;          // the eigenvectors
   std::vector<Eigen::Tridiagonalization<Mat>> tri;
   Clock::time_point t_start;
   double hscale = 1.0;
+  // preallocated per cycle (the cycle allocates nothing): the running switches, the ends'
+  // weights, activations and loads, the keys of the engaged and the loaded contacts, the
+  // relaxed bounds' message; the drift compensation's terms per count of engaged rows
+  std::vector<int> switching;
+  std::vector<double> weight, s_end, load;
+  std::vector<char> key, lkey;
+  std::string limited;
+  std::vector<Mat> dJF, dA, dU, dV;
+  std::vector<Vec> ddF, dy;
+  std::vector<Eigen::LLT<Mat>> dllt;
+  std::vector<Eigen::JacobiSVD<Mat>> dsvd;
+  Vec te, de;
 
   Impl(std::shared_ptr<Model> m, std::vector<TaskSpec> specs, std::vector<ContactSpec> cs, const Options& o,
        const std::vector<int>& block_sizes)
@@ -201,6 +214,10 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
     s.ft.push_back(Vec::Zero(d));
     s.est.emplace_back(d);
     s.tri.emplace_back(d);
+    s.td.push_back(Vec::Zero(d));
+    s.ts.push_back(Vec::Zero(std::max(d - 1, 0)));
+    s.wt.push_back(Vec::Zero(d));
+    s.Vt.push_back(Mat::Zero(d, d));
   }
   s.gJ.assign(nt_, RowMat());
   s.lo = s.hi = Vec::Zero(n);
@@ -216,6 +233,37 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
   s.C = Mat::Zero(n_in_, nx_);
   s.l = Vec::Constant(n_in_, -kInf);
   s.u = Vec::Constant(n_in_, kInf);
+  // the cycle's own buffers: nothing is allocated in a cycle. The drift compensation's terms
+  // for every count of engaged rows a set of contacts makes; one solver (and its soft twin)
+  // per set of loaded contacts, made here for up to kPreallocatedContacts contacts (beyond,
+  // each set's is made the first time it occurs)
+  s.switching.reserve((size_t)nc_);
+  s.s_end.assign((size_t)nc_, 0.0);
+  s.load.assign((size_t)nc_, 0.0);
+  s.key.assign((size_t)nc_, 0);
+  s.lkey.assign((size_t)nc_, 0);
+  s.weight.reserve((size_t)1 << std::min(nc_, 20));
+  s.limited.reserve(kMessageCapacity);
+  status.reserve(kStatusCapacity);
+  message.reserve(kMessageCapacity);
+  s.te = Vec::Zero(n);
+  s.de = Vec::Zero(nv_);
+  {
+    const int rows_max = row - m_;
+    std::vector<char> can((size_t)rows_max + 1, 0);
+    can[0] = 1;
+    for (int k = 0; k < nc_; ++k)  // the sums of subsets of the contacts' row counts
+      for (int r = rows_max; r >= s.cdim[(size_t)k]; --r) can[(size_t)r] |= can[(size_t)(r - s.cdim[(size_t)k])];
+    for (int r = 0; r <= rows_max; ++r) {
+      const int rr = can[(size_t)r] ? r : 0;
+      s.dJF.push_back(Mat::Zero(rr, nv_));
+      s.ddF.push_back(Vec::Zero(rr));
+      s.dy.push_back(Vec::Zero(std::max(rr, 1)));
+      s.dA.push_back(Mat::Zero(rr, rr));
+      s.dllt.emplace_back(rr);
+      s.dsvd.emplace_back(rr, nv_, Eigen::ComputeThinU | Eigen::ComputeThinV);
+    }
+  }
   // the mass estimate (mass_estimate.py): which contacts each joint holds up
   {
     MassEstimate& me = s.mass;
@@ -274,6 +322,15 @@ WholeBody::WholeBody(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks, 
     s.l[r + 5 * np] = -kInf;
     s.u[r + 5 * np] = 0.0;
     r += 5 * np + 1;
+  }
+  if (nc_ <= kPreallocatedContacts) {
+    for (int mask = 0; mask < (1 << nc_); ++mask) {
+      std::vector<char> k((size_t)nc_);
+      for (int c = 0; c < nc_; ++c) k[(size_t)c] = (mask >> c) & 1;
+      EndSolver& end = s.ends[k];
+      end.qp = std::make_unique<BudgetedQP>(nx_, 6, n_in_, s.hblocks);
+      if (o_.bounds) end.soft = std::make_unique<BudgetedQP>(nx_ + n, 6, n_in_, s.hblocks_soft);
+    }
   }
   timeline = Timeline(nt_, s.tasks.target_sizes(), nc_);
   auto slot = [&](const char* name, int size) { add_slot(layout_, name, size); };
@@ -397,29 +454,40 @@ namespace {
 // wholebody.py: _drift_compensation, every engaged contact fully engaged: the least-norm a
 // with J_F a = -dJ_F v; by the normal equations when J_F has full row rank and is well
 // conditioned, else by the SVD.
-void drift_compensation(const Mat& JF, const Vec& dF, Vec& a0) {
-  const Mat A = JF * JF.transpose();
-  Eigen::LLT<Mat> llt(A);
+void drift_compensation(WholeBody::Impl& s, int rows, Vec& a0) {
+  const Mat& JF = s.dJF[(size_t)rows];
+  const Vec& dF = s.ddF[(size_t)rows];
+  Vec& y = s.dy[(size_t)rows];
+  Mat& A = s.dA[(size_t)rows];
+  A.noalias() = JF * JF.transpose();
+  Eigen::LLT<Mat>& llt = s.dllt[(size_t)rows];
+  llt.compute(A);
   if (llt.info() == Eigen::Success) {
-    const Vec d = Mat(llt.matrixL()).diagonal();
+    const auto d = llt.matrixLLT().diagonal();
     if (d.minCoeff() > 1e-5 * d.maxCoeff()) {
-      a0.noalias() = -(JF.transpose() * llt.solve(dF));
+      y = -dF;  // (negated first: a product's negation would be a temporary)
+      llt.solveInPlace(y);
+      a0.noalias() = JF.transpose() * y;
       return;
     }
   }
-  Eigen::JacobiSVD<Mat> svd(JF, Eigen::ComputeThinU | Eigen::ComputeThinV);
+  Eigen::JacobiSVD<Mat>& svd = s.dsvd[(size_t)rows];
+  svd.compute(JF, Eigen::ComputeThinU | Eigen::ComputeThinV);
   const Vec& sv = svd.singularValues();
   const double top = sv.size() ? std::max(sv[0], 1e-300) : 1e-300;
   int rank = 0;
   for (int k = 0; k < sv.size(); ++k) rank += sv[k] > 1e-10 * top;
-  const Vec c = (svd.matrixU().leftCols(rank).transpose() * dF).cwiseQuotient(sv.head(rank));
-  a0.noalias() = -(svd.matrixV().leftCols(rank) * c);
+  auto c = y.head(rank);
+  c.noalias() = svd.matrixU().leftCols(rank).transpose() * dF;
+  c.array() /= -sv.head(rank).array();
+  a0.noalias() = svd.matrixV().leftCols(rank) * c;
 }
 
 // How many eigenvalues of the symmetric tridiagonal matrix (diagonal a, off-diagonal b) lie
 // below x: the negative terms of its Sturm sequence (LAPACK dstebz's count, a zero pivot
 // replaced by a tiny one).
-int sturm_count(const Vec& a, const Vec& b, double x) {
+template <typename DA, typename DB>  // (the tridiagonal form's own diagonals: no copies)
+int sturm_count(const DA& a, const DB& b, double x) {
   const Eigen::Index n = a.size();
   double scale = 0.0;
   for (Eigen::Index k = 0; k < n; ++k) scale = std::max(scale, std::fabs(a[k]));
@@ -451,9 +519,13 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   active.setZero();
   stage_times.fill(0.0);
   ++s.cycle;
-  auto fail = [&](int code, const std::string& st, const std::string& msg) {
-    status = st;
-    message = msg;
+  auto fail = [&](int code, const char* st, const char* msg) {  // (null: status and message written)
+    if (st) {
+      status.clear();
+      put(status, st);
+      message.clear();
+      put(message, msg);
+    }
     s.mass.has_prev = false;  // no torque of this cycle's to compare
     cycle_time = seconds_since(s.t_start);
     return code;
@@ -547,8 +619,10 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
         es6.compute(Small(Ji * Ji.transpose()), Eigen::EigenvaluesOnly);
         top = es6.eigenvalues()[d - 1];
       } else {
-        s.es.compute(Mat(Ji * Ji.transpose()), Eigen::EigenvaluesOnly);
-        top = s.es.eigenvalues()[d - 1];
+        Mat& JJ = s.GG[i];  // (the task's scratch, preallocated d x d)
+        JJ.noalias() = Ji * Ji.transpose();
+        s.est[i].compute(JJ, Eigen::EigenvaluesOnly);
+        top = s.est[i].eigenvalues()[d - 1];
       }
       s.gmax[i] = std::max(top, 1e-12);
     }
@@ -559,11 +633,13 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   s.part_valid = false;
   // the ends: each running switch's contact engaged (1) or released / held without a load
   // (0); none running: the cycle's own activations (each 0 or 1)
-  std::vector<int> switching;
+  std::vector<int>& switching = s.switching;
+  switching.clear();
   for (int k = 0; k < nc_; ++k)
     if (s_act[k] > 0.0 && s_act[k] < 1.0) switching.push_back(k);
   const int n_ends = 1 << (int)switching.size();
-  std::vector<double> weight(n_ends, 1.0);
+  std::vector<double>& weight = s.weight;
+  weight.assign((size_t)n_ends, 1.0);
   int main = 0;
   for (int e = 0; e < n_ends; ++e) {
     for (size_t j = 0; j < switching.size(); ++j) {
@@ -577,8 +653,10 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   tau.setZero();
   ddq.setZero();
   forces.setZero();
-  std::vector<double> s_end(nc_), load(nc_);
-  std::string limited;  // an end whose joint bounds were relaxed: what it missed
+  std::vector<double>& s_end = s.s_end;
+  std::vector<double>& load = s.load;
+  std::string& limited = s.limited;  // an end whose joint bounds were relaxed: what it missed
+  limited.clear();
   const int n = na_, ny = m_;
   for (int e = 0; e < n_ends; ++e) {
     for (int k = 0; k < nc_; ++k) s_end[k] = load[k] = s_act[k];
@@ -589,7 +667,7 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
       load[k] = on ? 1.0 : 0.0;
     }
     // the task part, shared by the ends of equal engaged contacts (wholebody.py: _solve)
-    std::vector<char> key(nc_);
+    std::vector<char>& key = s.key;
     for (int k = 0; k < nc_; ++k) key[k] = s_end[k] > 0.0;
     if (!s.part_valid || key != s.part_key) {
       s.part_key = key;
@@ -598,8 +676,8 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
       int rows = 0;
       for (int k = 0; k < nc_; ++k) rows += key[k] ? s.cdim[k] : 0;
       if (rows) {
-        Mat JF(rows, nv_);
-        Vec dF(rows);
+        Mat& JF = s.dJF[(size_t)rows];
+        Vec& dF = s.ddF[(size_t)rows];
         int r = 0;
         for (int k = 0; k < nc_; ++k) {
           if (!key[k]) continue;
@@ -607,7 +685,7 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
           dF.segment(r, s.cdim[k]) = s.dc[k];
           r += s.cdim[k];
         }
-        drift_compensation(JF, dF, s.a0);
+        drift_compensation(s, rows, s.a0);
       }
       // the projectors over the tasks and the contacts: every task yields to an engaged one
       const int na = nt_ + nc_;
@@ -663,14 +741,23 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
         }
         Mat& R = s.Rt[i];
         if (inside) {
-          es.compute(Gm, Eigen::ComputeEigenvectors);
+          // the eigenvectors from the tridiagonal form computed above: T's, then Q's
+          // reflections applied in a preallocated workspace (SelfAdjointEigenSolver::compute
+          // allocates one when it forms Q)
+          Eigen::Tridiagonalization<Mat>& tri = s.tri[i];  // (computed above: inside needs disc > 0)
+          s.td[i] = tri.diagonal();
+          s.ts[i] = tri.subDiagonal();
+          es.computeFromTridiagonal(s.td[i], s.ts[i], Eigen::ComputeEigenvectors);
+          Mat& V = s.Vt[i];
+          V = es.eigenvectors();
+          tri.matrixQ().applyThisOnTheLeft(V, s.wt[i]);
           Vec& f = s.ft[i];
           for (int k = 0; k < d; ++k) {
             const double ev = std::max(es.eigenvalues()[k], 0.0);
             f[k] = ev * std::max(0.0, cb - ev) + reg;
           }
-          GG.noalias() = es.eigenvectors() * f.asDiagonal();
-          R.noalias() = GG * es.eigenvectors().transpose();
+          GG.noalias() = V * f.asDiagonal();
+          R.noalias() = GG * V.transpose();
         } else {
           R.setZero();
           R.diagonal().setConstant(reg);
@@ -717,7 +804,7 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
       s.u[r] = load[k] * s.contacts[k].f_max;
       r += 1;
     }
-    std::vector<char> lkey(nc_);
+    std::vector<char>& lkey = s.lkey;
     for (int k = 0; k < nc_; ++k) lkey[k] = load[k] > 0.0;
     EndSolver& end = s.ends[lkey];
     if (!end.qp) {
@@ -735,8 +822,6 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
       // the rows cannot all hold (certified): the joint bounds take a slack each, weighted
       // slack_weight times the QP's largest diagonal entry, the other rows held as before
       // (wholebody.py: _solve's soft problem)
-      std::ostringstream cs;
-      for (size_t k = 0; k < used->conflict.size(); ++k) cs << (k ? ", " : "") << row_label(used->conflict[k]);
       const int rb = o_.torque_limits ? n : 0;
       s.Hs.topLeftCorner(nx_, nx_) = s.H;
       s.Hs.diagonal().tail(n).setConstant(o_.slack_weight * s.H.diagonal().maxCoeff());
@@ -750,55 +835,70 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
       iterations += used->iterations;
       solve_time += used->solve_time;
       if (out == kQPSolved) {
-        std::ostringstream os;
+        limited.clear();
+        put(limited, "the joint bounds cannot all hold with the torque available (");
+        const std::vector<int>& conflict = end.qp->conflict;  // (the hard QP's certificate)
+        for (size_t k = 0; k < conflict.size(); ++k) {
+          if (k) put(limited, ", ");
+          put_row_label(limited, conflict[k]);
+        }
+        put(limited, "): ");
         bool any = false;
         for (int j = 0; j < n; ++j) {
           const double sj = used->x[nx_ + j];
           const double bnd = sj > 0.0 ? s.l[rb + j] + s.a0[6 + j] : s.u[rb + j] + s.a0[6 + j];
           if (!(std::fabs(sj) > 1e-6 * (1.0 + std::fabs(bnd)))) continue;
-          os << (any ? ", " : "") << "ddq[" << s.model->names[(size_t)j + 2] << "] " << (sj > 0.0 ? ">= " : "<= ")
-             << fmt("%.4g", bnd) << " rad/s^2 missed by " << fmt("%.3g", std::fabs(sj));
+          if (any) put(limited, ", ");
+          putf(limited, "ddq[%s] %s %.4g rad/s^2 missed by %.3g", s.model->names[(size_t)j + 2].c_str(),
+               sj > 0.0 ? ">=" : "<=", bnd, std::fabs(sj));
           any = true;
         }
-        limited = "the joint bounds cannot all hold with the torque available (" + cs.str() +
-                  "): " + (any ? os.str() : std::string("each missed by less than 1e-6 of its bound")) +
-                  "; the closest feasible torque was sent";
+        if (!any) put(limited, "each missed by less than 1e-6 of its bound");
+        put(limited, "; the closest feasible torque was sent");
       }
     }
     BudgetedQP& qp = *used;
     if (out != kQPSolved) {
-      std::string failure = "max iterations", reason;
+      status.clear();
+      message.clear();
+      put(status, "QP ");
+      put(message, "the whole-body QP failed: ");
       if (out == kQPOutOfTime) {
-        failure = "budget exceeded";
-        reason = "out of the cycle's time budget after " + std::to_string(qp.iterations) + " steps (not converged)";
+        put(status, "budget exceeded");
+        putf(message, "out of the cycle's time budget after %d steps (not converged)", qp.iterations);
       } else if (out == kQPInfeasible) {
-        failure = "infeasible";
-        std::ostringstream os;
-        for (size_t k = 0; k < qp.conflict.size(); ++k) os << (k ? ", " : "") << row_label(qp.conflict[k]);
-        reason = "the constraints cannot all hold: " + os.str();
+        put(status, "infeasible");
+        put(message, "the constraints cannot all hold: ");
+        for (size_t k = 0; k < qp.conflict.size(); ++k) {
+          if (k) put(message, ", ");
+          put_row_label(message, qp.conflict[k]);
+        }
       } else if (out == kQPNotConvex) {
-        failure = "error";
-        reason = "the QP's Hessian is not positive definite (or not finite)";
+        put(status, "error");
+        put(message, "the QP's Hessian is not positive definite (or not finite)");
       } else {
-        reason = "no convergence within " + std::to_string(qp.iterations) + " steps";
+        put(status, "max iterations");
+        putf(message, "no convergence within %d steps", qp.iterations);
       }
-      std::string msg = "the whole-body QP failed: " + reason;
       if (!switching.empty()) {
-        std::ostringstream os;
-        os << " (at the end s = [";
-        for (int k = 0; k < nc_; ++k) os << (k ? ", " : "") << (s_end[k] > 0.0 ? "1.0" : "0.0");
-        os << "] of a contact switch)";
-        msg += os.str();
+        put(message, " (at the end s = [");
+        for (int k = 0; k < nc_; ++k) {
+          if (k) put(message, ", ");
+          put(message, s_end[k] > 0.0 ? "1.0" : "0.0");
+        }
+        put(message, "] of a contact switch)");
       }
-      return fail(kSolverFailed, "QP " + failure, msg);
+      return fail(kSolverFailed, nullptr, nullptr);
     }
     const Vec& x = qp.x;  // (the soft QP's: its first nx entries)
     const double w = weight[e];
-    Vec te = s.MB.bottomRows(n) * x.head(ny);
+    Vec& te = s.te;
+    te.noalias() = s.MB.bottomRows(n) * x.head(ny);
     te.noalias() -= s.F.bottomRows(n) * x.segment(ny, nf_);
     te += s.k0.tail(n);
     tau += w * te;
-    Vec de = s.a0;
+    Vec& de = s.de;
+    de = s.a0;
     de.noalias() += s.B * x.head(ny);
     ddq += w * de;
     forces += w * x.segment(ny, nf_);
@@ -842,31 +942,38 @@ int WholeBody::task_dim(int i) const { return impl_->tasks.sizes()[(size_t)i]; }
 
 // Row k of the QP of an end ([A; C]: the base's six rows, torque limits, joint bounds, the
 // contacts' force rows), as wholebody.py's labels name it (contacts by their index)
-std::string WholeBody::row_label(int k) const {
+void WholeBody::put_row_label(std::string& out, int k) const {
   const Impl& s = *impl_;
   const Model& mo = *s.model;
-  if (k < 6) return "base[" + std::to_string(k) + "]";
+  if (k < 6) return putf(out, "base[%d]", k);
   int r = k - 6;
   const int n = na_;
   if (o_.torque_limits) {
-    if (r < n) return "tau[" + mo.names[(size_t)r + 2] + "]";
+    if (r < n) return putf(out, "tau[%s]", mo.names[(size_t)r + 2].c_str());
     r -= n;
   }
   if (o_.bounds) {
-    if (r < n) return "ddq[" + mo.names[(size_t)r + 2] + "]";
+    if (r < n) return putf(out, "ddq[%s]", mo.names[(size_t)r + 2].c_str());
     r -= n;
   }
   for (int c = 0; c < nc_; ++c) {
     const int rows = 5 * s.cnp[c] + 1;
-    const std::string& name = s.contacts[(size_t)c].name;
+    const char* name = s.contacts[(size_t)c].name.c_str();
     if (r < rows) {
-      if (r == rows - 1) return "load[" + name + "]";
+      if (r == rows - 1) return putf(out, "load[%s]", name);
       static const char* edge[] = {"fz", "+x", "-x", "+y", "-y"};
-      return "force[" + name + "][" + std::to_string(r / 5) + "]" + edge[r % 5];
+      return putf(out, "force[%s][%d]%s", name, r / 5, edge[r % 5]);
     }
     r -= rows;
   }
-  return "row" + std::to_string(k);
+  putf(out, "row%d", k);
+}
+
+std::string WholeBody::row_label(int k) const {
+  std::string out;
+  out.reserve(kStatusCapacity);
+  put_row_label(out, k);
+  return out;
 }
 
 }  // namespace gproj

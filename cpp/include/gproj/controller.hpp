@@ -115,6 +115,11 @@ class Controller {
   // Gains (dim x dim, row-major) and the wrench feed-forward (dim) of task i.
   void set_gains(int i, const double* kp, const double* kd, const double* kpa, const double* kda, const double* ff,
                  bool has_accel);
+  // The same from vectors: kp, kd d x d row-major (gproj::diagonal), the acceleration gains
+  // (both or neither; empty: none) and the wrench feed-forward (empty: zero); sizes checked.
+  void set_gains(int i, const std::vector<double>& kp, const std::vector<double>& kd,
+                 const std::vector<double>& accel_kp = {}, const std::vector<double>& accel_kd = {},
+                 const std::vector<double>& ff = {});
   // Task i's scalar weight (the next cycle uses it).
   void set_weight(int i, double w);
   // Target of task i: position, velocity, acceleration (dim for posture, 3 for frame tasks).
@@ -213,8 +218,10 @@ class Controller {
   int solve_qp();
   int solved_status();
   std::string row_label(int k) const;
-  int fail(int code, const std::string& st, const std::string& msg);
-  std::string gravity_diagnosis();
+  void put_row_label(std::string& out, int k) const;  // (appended, no allocation)
+  int fail(int code, const char* st, const char* msg);
+  bool gravity_diagnosis_needed() const;
+  bool gravity_diagnosis(std::string& out) const;
   void compute_safe_torque();
 };
 

@@ -68,6 +68,9 @@ inline void small_lower_solve(const Eigen::MatrixXd& llt_matrix, X_t&& X, bool t
 // update through block expressions: several times the flops of a 7 x 7), Eigen's beyond.
 class SmallLLT {
  public:
+  SmallLLT() = default;
+  // sized for n x n matrices (no allocation when they are factored)
+  explicit SmallLLT(int n) : big_(n > kSmall), L_(Eigen::MatrixXd::Zero(n, n)), llt_(n) {}
   // false when A is not (numerically) positive definite or not finite
   bool compute(const Eigen::MatrixXd& A) {
     const int n = (int)A.rows();

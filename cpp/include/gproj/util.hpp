@@ -3,6 +3,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <cstdarg>
 #include <cstdio>
 #include <string>
 
@@ -22,6 +23,37 @@ inline std::string fmt(const char* f, double x) {
   char buf[64];
   std::snprintf(buf, sizeof buf, f, x);
   return buf;
+}
+
+// A cycle's status and message are written into strings whose capacity was reserved at
+// construction: appended text that would need more is cut (with "..."), so that writing a
+// limited or failed cycle's message allocates nothing in the real-time thread.
+constexpr std::size_t kMessageCapacity = 2047, kStatusCapacity = 63;
+
+inline void put(std::string& out, const char* text) {
+  const std::size_t room = out.capacity() > out.size() ? out.capacity() - out.size() : 0;
+  std::size_t n = std::char_traits<char>::length(text);
+  if (n <= room) {
+    out.append(text, n);
+    return;
+  }
+  if (room >= 3) {
+    out.append(text, room - 3);
+    out.append("...");
+  }
+}
+
+// put() of a printf format
+#if defined(__GNUC__)
+__attribute__((format(printf, 2, 3)))
+#endif
+inline void putf(std::string& out, const char* f, ...) {
+  char buf[256];
+  va_list ap;
+  va_start(ap, f);
+  std::vsnprintf(buf, sizeof buf, f, ap);
+  va_end(ap);
+  put(out, buf);
 }
 
 }  // namespace gproj

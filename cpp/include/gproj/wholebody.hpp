@@ -24,6 +24,9 @@
 
 namespace gproj {
 
+// the contacts up to which every set of loaded contacts has its solver made at construction
+constexpr int kPreallocatedContacts = 6;
+
 struct ContactSpec {
   int frame = -1;
   int kind = 0;                // 0: surface (6 rows, forces at the points), 1: point (3 rows, one force)
@@ -125,6 +128,7 @@ class WholeBody {
   void pack(const double* alpha, const double* s);
   void mark_moved(int code, const double* s);
   std::string row_label(int k) const;
+  void put_row_label(std::string& out, int k) const;  // (appended, no allocation)
   std::vector<double> s_prev_;  // the activations of the last solved cycle (NaN: none)
 };
 
