@@ -1,7 +1,7 @@
 # gproj_qp's compiled core, built by scikit-build-core when the package is installed.
 #
 # It compiles against the headers and libraries of the Python wheels it runs with:
-# Pinocchio (pin / libpinocchio), ProxSuite (proxsuite), Eigen (cmeel-eigen), found through
+# Pinocchio (pin / libpinocchio) and Eigen (cmeel-eigen), found through
 # their CMake package configs under the build environment's cmeel.prefix. The versions the
 # build and the run must share are pinned in pyproject.toml ([build-system] requires and
 # [project] dependencies) and checked at import (gproj_qp/core.py).
@@ -38,24 +38,34 @@ execute_process(
 find_package(nanobind CONFIG REQUIRED)
 
 find_package(pinocchio 4.1.0 EXACT CONFIG REQUIRED)
-find_package(proxsuite 0.8.0 EXACT CONFIG REQUIRED COMPONENTS proxsuite)
 
-nanobind_add_module(_core NB_STATIC NOMINSIZE
-  cpp/bindings/module.cpp
+# The controller library (cpp/src): a static library, installed with its headers and a
+# CMake package (find_package(gproj_qp) from a C++ program: see cpp/examples); the Python
+# module links the same library. The core needs Pinocchio alone (its own QP solver).
+add_library(gproj_core STATIC
   cpp/src/projector.cpp
   cpp/src/controller.cpp
   cpp/src/limits.cpp
   cpp/src/model_io.cpp
   cpp/src/model_terms.cpp
+  cpp/src/api.cpp
   cpp/src/qp_solve.cpp
   cpp/src/tasks.cpp
   cpp/src/timeline.cpp
   cpp/src/wholebody.cpp)
-target_include_directories(_core PRIVATE cpp/include)
-target_link_libraries(_core PRIVATE pinocchio::pinocchio_default proxsuite::proxsuite Python::NumPy)
+add_library(gproj_qp::core ALIAS gproj_core)
+set_target_properties(gproj_core PROPERTIES POSITION_INDEPENDENT_CODE ON OUTPUT_NAME gproj_qp EXPORT_NAME core)
+target_compile_features(gproj_core PUBLIC cxx_std_17)
+target_include_directories(gproj_core PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/cpp/include>
+  $<INSTALL_INTERFACE:gproj_qp/include>)
+target_link_libraries(gproj_core PUBLIC pinocchio::pinocchio_default pinocchio::pinocchio_parsers)
 if(DEFINED SKBUILD_PROJECT_VERSION)
-  target_compile_definitions(_core PRIVATE GPROJ_QP_VERSION="${SKBUILD_PROJECT_VERSION}")
+  target_compile_definitions(gproj_core PUBLIC GPROJ_QP_VERSION="${SKBUILD_PROJECT_VERSION}")
 endif()
+
+nanobind_add_module(_core NB_STATIC NOMINSIZE cpp/bindings/module.cpp)
+target_link_libraries(_core PRIVATE gproj_core Python::NumPy)
 target_compile_definitions(_core PRIVATE GPROJ_BUILD_TYPE="${CMAKE_BUILD_TYPE}")
 
 # find the wheels' shared libraries (libpinocchio_default, boost) next to the package at run
@@ -67,15 +77,28 @@ set_target_properties(_core PROPERTIES
 # what the core was built against and a digest of the installed library, read and checked
 # before the core is imported (gproj_qp/core.py): a damaged or replaced library is refused
 if(NOT DEFINED SKBUILD_PROJECT_VERSION)
-  set(SKBUILD_PROJECT_VERSION "unknown")
+  set(SKBUILD_PROJECT_VERSION "0.0.0")
 endif()
 install(TARGETS _core LIBRARY DESTINATION gproj_qp)
 install(CODE "
 set(GPROJ_SO \"$<TARGET_FILE_NAME:_core>\")
 set(GPROJ_VERSION \"${SKBUILD_PROJECT_VERSION}\")
 set(GPROJ_PINOCCHIO \"${pinocchio_VERSION}\")
-set(GPROJ_PROXSUITE \"${proxsuite_VERSION}\")
 set(GPROJ_COMPILER \"${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPILER_VERSION}\")
 set(GPROJ_BUILD_TYPE \"${CMAKE_BUILD_TYPE}\")
 ")
 install(SCRIPT cpp/build_record.cmake)
+
+# the C++ library: headers, the static library, its CMake package (under the installed
+# package: gproj_qp/include, gproj_qp/lib, gproj_qp/lib/cmake/gproj_qp)
+install(TARGETS gproj_core EXPORT gproj_qpTargets ARCHIVE DESTINATION gproj_qp/lib)
+install(DIRECTORY cpp/include/gproj DESTINATION gproj_qp/include)
+install(EXPORT gproj_qpTargets NAMESPACE gproj_qp:: DESTINATION gproj_qp/lib/cmake/gproj_qp)
+include(CMakePackageConfigHelpers)
+configure_package_config_file(cpp/gproj_qpConfig.cmake.in "${CMAKE_CURRENT_BINARY_DIR}/gproj_qpConfig.cmake"
+  INSTALL_DESTINATION gproj_qp/lib/cmake/gproj_qp)
+string(REGEX MATCH "^[0-9]+\\.[0-9]+\\.[0-9]+" GPROJ_NUMERIC_VERSION "${SKBUILD_PROJECT_VERSION}")
+write_basic_package_version_file("${CMAKE_CURRENT_BINARY_DIR}/gproj_qpConfigVersion.cmake"
+  VERSION "${GPROJ_NUMERIC_VERSION}" COMPATIBILITY ExactVersion)
+install(FILES "${CMAKE_CURRENT_BINARY_DIR}/gproj_qpConfig.cmake" "${CMAKE_CURRENT_BINARY_DIR}/gproj_qpConfigVersion.cmake"
+  DESTINATION gproj_qp/lib/cmake/gproj_qp)

@@ -5,6 +5,6 @@ file(SHA256 "${dir}/${GPROJ_SO}" digest)
 file(SIZE "${dir}/${GPROJ_SO}" size)
 file(WRITE "${dir}/_core_build.json"
   "{\"gproj_qp\": \"${GPROJ_VERSION}\", \"pinocchio\": \"${GPROJ_PINOCCHIO}\", "
-  "\"proxsuite\": \"${GPROJ_PROXSUITE}\", \"compiler\": \"${GPROJ_COMPILER}\", "
+  "\"compiler\": \"${GPROJ_COMPILER}\", "
   "\"build_type\": \"${GPROJ_BUILD_TYPE}\", \"library\": \"${GPROJ_SO}\", "
   "\"size\": ${size}, \"sha256\": \"${digest}\"}\n")

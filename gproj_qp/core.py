@@ -1,7 +1,8 @@
-"""The compiled core (``gproj_qp._core``): C++ on Pinocchio and ProxQP, built at install.
+"""The compiled core (``gproj_qp._core``): C++ on Pinocchio with its own QP solver, built at
+install.
 
 ``pip install .`` compiles ``cpp/`` with CMake (scikit-build-core, nanobind) against the
-``pin``, ``proxsuite`` and ``cmeel-eigen`` wheels' own headers and libraries. Where no C++
+``pin`` and ``cmeel-eigen`` wheels' own headers and libraries. Where no C++
 compiler works the install still succeeds, without the core, and gproj_qp runs its
 reference implementation (numpy and Pinocchio's Python bindings: the same numbers, slower).
 Nothing is compiled, downloaded or cached at run time.
@@ -11,7 +12,7 @@ The core is refused (the reference path runs, and :func:`status` says so) when
 
 * ``GPROJ_QP_NATIVE=0`` is set;
 * it was not built (no compiler at install time);
-* the Pinocchio or ProxSuite found at run time is not the version it was built against (a
+* the Pinocchio found at run time is not the version it was built against (a
   mismatched Pinocchio imports fine and then crashes inside the core, so it is checked
   before the core is imported);
 * the library is not the one that was built: its size and SHA-256, recorded at install in
@@ -55,7 +56,6 @@ def load() -> ModuleType | None:
         _STATUS = "disabled by GPROJ_QP_NATIVE=0: the reference implementation (numpy + Pinocchio's Python API) runs"
         return None
     import pinocchio  # loads the wheel's libpinocchio before the core links to it
-    import proxsuite
 
     try:
         spec = importlib.util.find_spec("gproj_qp._core")  # locates the module, runs nothing
@@ -73,7 +73,7 @@ def load() -> ModuleType | None:
         return None
     try:
         built_info = json.loads(record.read_text())
-        built = (str(built_info["pinocchio"]), str(built_info["proxsuite"]))
+        built = str(built_info["pinocchio"])
         size, digest = int(built_info["size"]), str(built_info["sha256"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         _STATUS = f"the compiled core's build record {record} is unreadable ({exc}): the reference implementation runs"
@@ -93,14 +93,14 @@ def load() -> ModuleType | None:
         )
         logger.warning("gproj_qp: %s", _STATUS)
         return None
-    running = (pinocchio.__version__, proxsuite.__version__)
+    running = pinocchio.__version__
     if built != running:
         # the core's symbols resolve against whatever libpinocchio is loaded; a different
         # version crashes inside it, so it is not even imported
         _STATUS = (
-            f"the compiled core was built against pinocchio {built[0]} and proxsuite {built[1]}, but "
-            f"pinocchio {running[0]} and proxsuite {running[1]} are installed: reinstall gproj_qp "
-            "(pip install --force-reinstall .) or the versions it pins; the reference implementation runs"
+            f"the compiled core was built against pinocchio {built}, but pinocchio {running} is installed: "
+            "reinstall gproj_qp (pip install --force-reinstall .) or the version it pins; the reference "
+            "implementation runs"
         )
         logger.warning("gproj_qp: %s", _STATUS)
         return None
@@ -110,13 +110,13 @@ def load() -> ModuleType | None:
         _STATUS = f"the compiled core is installed but cannot be imported ({exc}): the reference implementation runs"
         logger.warning("gproj_qp: %s", _STATUS)
         return None
-    if built != (core.PINOCCHIO_VERSION, core.PROXSUITE_VERSION):  # pragma: no cover - a tampered record
+    if built != core.PINOCCHIO_VERSION:  # pragma: no cover - a tampered record
         _STATUS = "the compiled core does not match its build record: the reference implementation runs"
         return None
     _CORE = core
     _STATUS = (
-        f"compiled core in use ({core.__file__}; gproj_qp {core.CORE_VERSION}, pinocchio {built[0]}, "
-        f"proxsuite {built[1]}, {core.BUILD_TYPE} build)"
+        f"compiled core in use ({core.__file__}; gproj_qp {core.CORE_VERSION}, pinocchio {built}, "
+        f"{core.BUILD_TYPE} build)"
     )
     return core
 

@@ -62,9 +62,7 @@ def test_ci_without_the_core_fails_the_suite_whatever_disables_it(env, message):
 def test_the_core_reports_the_versions_it_was_built_against():
     mod = require_core()
     assert pin.__version__ == mod.PINOCCHIO_VERSION
-    import proxsuite
-
-    assert proxsuite.__version__ == mod.PROXSUITE_VERSION
+    assert not hasattr(mod, "PROXSUITE_VERSION")  # the core solves its QPs itself: no ProxSuite in it
     assert g.__version__ == mod.CORE_VERSION
     assert mod.BUILD_TYPE == "Release"
 

@@ -17,7 +17,6 @@
 #include <nanobind/stl/vector.h>
 #include <pinocchio/config.hpp>
 #include <pinocchio/multibody.hpp>
-#include <proxsuite/config.hpp>
 
 #define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
 #include <numpy/arrayobject.h>
@@ -247,9 +246,8 @@ void bind_task_setters(Cls& cls) {
 }  // namespace
 
 NB_MODULE(_core, m) {
-  m.doc() = "gproj_qp's compiled core (Pinocchio + ProxQP + the generalized projector kernel)";
+  m.doc() = "gproj_qp's compiled core (Pinocchio, the generalized projector kernel, its dual active-set QP solver)";
   m.attr("PINOCCHIO_VERSION") = PINOCCHIO_VERSION;
-  m.attr("PROXSUITE_VERSION") = PROXSUITE_VERSION;
 #ifdef GPROJ_QP_VERSION
   m.attr("CORE_VERSION") = GPROJ_QP_VERSION;
 #else
