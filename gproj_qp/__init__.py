@@ -22,6 +22,7 @@ if (
 
 from .contacts import Contact
 from .controllers import AnalyticalController, ControlResult, QPController, WholeBodyController, make_controller
+from .controllers.export import export_controller
 from .errors import (
     ControlFault,
     DuplicateNameError,
@@ -116,6 +117,7 @@ __all__ = [
     "auto_gains",
     "available_robots",
     "available_scenarios",
+    "export_controller",
     "gain_margins",
     "generalized_projector",
     "load_robot",

@@ -166,6 +166,7 @@ class CoreCycle:
 
         mod = core.require()
         robot, stack = ctrl.robot, ctrl.stack
+        self.options = options  # (as built: gproj_qp.export_controller writes them)
         self.stack = stack
         self.tasks = stack.tasks
         specs = [_spec(mod, t) for t in self.tasks]
