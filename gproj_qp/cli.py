@@ -211,13 +211,21 @@ def _install_sigterm() -> None:
     signal.signal(signal.SIGTERM, _raise)
 
 
-def _backend(args: argparse.Namespace) -> str:
-    """The backend asked for; QP options without --backend select the QP backend (said so)."""
+def _backend(args: argparse.Namespace, scenario: Any = None) -> str:
+    """The backend asked for; QP options without --backend select the QP backend (said so),
+    and so does a floating-base scenario (the analytical backend needs a fixed base)."""
     qp_opts = [f"--{k.replace('_', '-')}" for k in ("formulation", "solver", "priority_mode") if getattr(args, k, None)]
     if args.backend is None:
         if qp_opts:
             verb = "select" if len(qp_opts) > 1 else "selects"
             print(f"gproj-qp: note: {' and '.join(qp_opts)} {verb} the QP backend (--backend qp)", file=sys.stderr)
+            return "qp"
+        if scenario is not None and scenario.robot.floating:
+            print(
+                f"gproj-qp: note: {scenario.robot.name} has a floating base: the QP backend (--backend qp; the "
+                "analytical one needs a fixed base)",
+                file=sys.stderr,
+            )
             return "qp"
         return "analytical"
     if args.backend == "analytical" and qp_opts:
@@ -254,8 +262,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
         raise InputError("gproj-qp view needs a scenario (gproj-qp list shows them) or --replay RUN_DIR")
     from .scenario import load_scenario
 
-    backend = _backend(args)
     scenario = load_scenario(args.scenario, package_dirs=args.package_dirs or (), **_robot_override(args.robot))
+    backend = _backend(args, scenario)
     _check_log_size(scenario, args.duration, 2.0)
     viewer = LiveViewer(
         scenario,
@@ -282,7 +290,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .experiment import run_scenario
     from .scenario import load_scenario
 
-    backend = _backend(args)
     overrides = {}
     if args.torque_limit_scale is not None:
         overrides["torque_limit_scale"] = args.torque_limit_scale
@@ -290,6 +297,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         overrides["contact_transition"] = args.contact_transition
     overrides.update(_robot_override(args.robot))
     scenario = load_scenario(args.scenario, package_dirs=args.package_dirs or (), **overrides)
+    backend = _backend(args, scenario)
     contact_flags = (
         ("--contact-transition", args.contact_transition),
         ("--contact-switching", args.contact_switching),
