@@ -12,9 +12,10 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 from . import __version__
 from .errors import GprojError, InputError
@@ -52,6 +53,13 @@ def _robot_override(text: str | None) -> dict:
 def _cmd_info(args: argparse.Namespace) -> int:
     from . import core
 
+    if args.robot is None:  # the installation: which core runs the cycle
+        from . import __version__
+
+        print(f"gproj-qp {__version__}")
+        print(f"control cycle: {core.status()}")
+        print("(gproj-qp info ROBOT describes a robot; gproj-qp list names them)")
+        return 0
     print(_load_robot(args).describe())
     print(f"  control cycle: {core.status()}")
     return 0
@@ -64,8 +72,10 @@ def _cmd_list(args: argparse.Namespace) -> int:
     from .scenario import available_scenarios, scenario_description
 
     print("scenarios (gproj-qp run NAME):")
-    for name, path in available_scenarios().items():
-        print(f"  {name:<26} {scenario_description(path)}")
+    scenarios = available_scenarios()
+    width = max(map(len, scenarios), default=0)
+    for name, path in scenarios.items():
+        print(f"  {name:<{width}}  {scenario_description(path)}")
     print("robots (gproj-qp info NAME):")
     for name in available_robots():
         print(f"  {name}")
@@ -78,8 +88,11 @@ def _cmd_list(args: argparse.Namespace) -> int:
         print(f"robots of example-robot-data (erd:NAME): not installed ({ERD_INSTALL})")
     else:
         print(f"robots of example-robot-data (gproj-qp info erd:NAME; {len(erd)}):")
-        for k in range(0, len(erd), 6):
-            print("  " + "  ".join(f"erd:{n}" for n in erd[k : k + 6]))
+        cells = [f"erd:{n}" for n in erd]
+        width = max(map(len, cells), default=0)
+        per_line = max(1, 96 // (width + 2))
+        for k in range(0, len(cells), per_line):
+            print("  " + "  ".join(f"{c:<{width}}" for c in cells[k : k + per_line]).rstrip())
     print(f"backends: {', '.join(BACKENDS)}")
     print(f"QP formulations (--formulation): {', '.join(FORMULATIONS)}")
     print(f"QP solvers installed (--solver): {', '.join(available_solvers())}")
@@ -527,6 +540,19 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with short errors: one line naming the flag once and where the help is,
+    not the whole usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        m = re.match(r"argument ([^:]+): (.*)", message, re.S)
+        if m:
+            flags, rest = m.group(1), m.group(2)
+            names = flags.split("/")
+            message = rest if any(rest.startswith(n) or f"{n} " in rest for n in names) else f"{flags}: {rest}"
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _number(flag: str, *, low: float | None = None, high: float | None = None, open_low: bool = True):
     """An argparse type: a finite number in range; the error names the flag."""
 
@@ -564,7 +590,9 @@ def _scenario_list() -> str:
     try:
         from .scenario import available_scenarios, scenario_description
 
-        rows = [f"  {name:<24} {scenario_description(path)}" for name, path in available_scenarios().items()]
+        shipped = available_scenarios()
+        width = max(map(len, shipped), default=0)
+        rows = [f"  {name:<{width}}  {scenario_description(path)}" for name, path in shipped.items()]
     except GprojError:  # pragma: no cover - a broken installation
         rows = ["  (none found)"]
     return "shipped scenarios:\n" + "\n".join(rows)
@@ -614,7 +642,7 @@ def _add_controller_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="gproj-qp",
         description="Hierarchical whole-body torque control with the generalized projector "
         "(Liu, Hak, Padois, ICRA 2015): strict and soft priorities, continuous transitions, QPs with limits.",
@@ -626,7 +654,7 @@ def build_parser() -> argparse.ArgumentParser:
     lst.set_defaults(func=_cmd_list)
 
     info = sub.add_parser("info", help="print a robot's joints, limits and frames, and which core runs the cycle")
-    info.add_argument("robot", help=_ROBOT_HELP)
+    info.add_argument("robot", nargs="?", default=None, help=_ROBOT_HELP + "; without one, the core alone")
     _add_package_dir(info)
     info.set_defaults(func=_cmd_info)
 
