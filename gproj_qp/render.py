@@ -6,6 +6,7 @@ when no display is present). Task targets can be drawn as markers.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,8 @@ import numpy as np
 from .errors import GprojError, InputError
 
 __all__ = ["Renderer", "render_image"]
+
+logger = logging.getLogger(__name__)
 
 
 class Renderer:
@@ -74,6 +77,24 @@ class Renderer:
             scene.ngeom += 1
         return self._r.render().copy()
 
+    def robot_mask(self, data: mujoco.MjData) -> np.ndarray:
+        """Which of the image's pixels show the robot (geometry of a body other than the
+        world: not the floor), from MuJoCo's segmentation rendering."""
+        self._r.enable_segmentation_rendering()
+        try:
+            if self.camera is None:
+                self._r.update_scene(data)
+            else:
+                self._r.update_scene(data, camera=self.camera)
+            seg = self._r.render()
+        finally:
+            self._r.disable_segmentation_rendering()
+        ids, types = seg[..., 0], seg[..., 1]
+        geom = (types == int(mujoco.mjtObj.mjOBJ_GEOM)) & (ids >= 0)
+        robot = np.zeros_like(geom)
+        robot[geom] = self.model.geom_bodyid[ids[geom]] != 0
+        return robot
+
     def close(self) -> None:
         self._r.close()
 
@@ -100,7 +121,24 @@ def render_image(
     mujoco.mj_forward(m, d)
     with Renderer(m, width, height, camera) as r:
         img = r.render(d)
+        robot = r.robot_mask(d)
+        view = f"camera {r.camera!r}" if r.camera else "the free camera"
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     plt.imsave(path, img)
+    share = float(robot.mean())
+    if share < 0.001:
+        logger.warning(
+            "%s shows no robot (%.2g %% of its pixels): nothing of it is in view of %s, or it has no "
+            "visual geometry (gproj-qp check-robot's notes say what was dropped)",
+            path, 100 * share, view,
+        )  # fmt: skip
+    else:
+        level = float(np.percentile(img.max(axis=2), 99))  # 0-255: the brightest 1 % of the image
+        if level < 48.0:
+            logger.warning(
+                "%s is all but black (its brightest pixels at %.0f of 255): no light reaches the scene seen "
+                "from %s (an MJCF without <light> and with its headlight off?)",
+                path, level, view,
+            )  # fmt: skip
     return path

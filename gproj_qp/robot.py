@@ -260,9 +260,11 @@ def _servo_kind(act: Any) -> str:
     return "general actuator"
 
 
-def _motors_for_servos(spec: Any, source: str, notes: list[str]) -> None:
-    """Replace every joint servo of ``spec`` by a torque motor limited by its force range."""
+def _motors_for_servos(spec: Any, source: str, notes: list[str]) -> list[str]:
+    """Replace every joint servo of ``spec`` by a torque motor limited by its force range;
+    where each replaced actuator's limit came from (``"its forcerange"``...)."""
     joints = {j.name: j for j in spec.joints}
+    wheres: list[str] = []
     for act in spec.actuators:
         if act.trntype != mujoco.mjtTrn.mjTRN_JOINT:
             raise ModelError(
@@ -299,6 +301,8 @@ def _motors_for_servos(spec: Any, source: str, notes: list[str]) -> None:
         act.forcerange = [-lim, lim]
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         notes.append(f"actuator {act.name!r} ({kind}) replaced by a torque motor limited to +-{lim:g} N m ({where})")
+        wheres.append(where)
+    return wheres
 
 
 def _add_overview_camera(spec: Any, compiled: mujoco.MjModel, *, track: bool = False, qpos: Any = None) -> None:
@@ -590,7 +594,7 @@ class Robot:
         notes: list[str] = []
         try:
             spec = mujoco.MjSpec.from_file(str(path))
-            _motors_for_servos(spec, path.name, notes)
+            replaced = _motors_for_servos(spec, path.name, notes)
             mj_model = spec.compile()
         except ValueError as exc:
             raise ModelError(f"MuJoCo cannot load {path}: {exc}") from exc
@@ -600,6 +604,18 @@ class Robot:
             raise ModelError(f"Pinocchio cannot load {path}: {exc}") from exc
         side = _side_file(path)
         sources = {"model": f"MJCF {path.name} (Pinocchio and MuJoCo)"}
+        if replaced:  # the servos' limits, as the motors that replaced them keep them
+            kept = len(spec.actuators) - len(replaced)
+            said = {
+                "its forcerange": "the actuators' forcerange",
+                "the joint's actuatorfrcrange": "the joints' actuatorfrcrange",
+                "its ctrlrange times its gear": "the motors' ctrlrange times gear",
+            }
+            sources["tau_max"] = (
+                " / ".join(dict.fromkeys(said.get(w, w) for w in replaced))
+                + f" ({len(replaced)} servos or geared motors made torque motors"
+                + (f"; {kept} torque motors' ctrlrange)" if kept else ")")
+            )
         if velocity_limits is None and "velocity_limits" in side:
             velocity_limits = side["velocity_limits"]
             sources["v_max"] = f"side file {Path(side['_path']).name}"
@@ -763,6 +779,20 @@ class Robot:
             floor = spec.worldbody.add_geom(
                 type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5, 5, 0.05], rgba=[0.3, 0.33, 0.38, 1], name="floor"
             )
+            if not floating and qpos is not None:  # an arm hanging below its base: the floor under it
+                d_home = mujoco.MjData(alone)
+                d_home.qpos[:] = qpos
+                mujoco.mj_kinematics(alone, d_home)
+                low = min(
+                    (_lowest_point(alone, d_home, g) for g in range(alone.ngeom) if alone.geom_bodyid[g] != 0),
+                    default=0.0,
+                )
+                if low < 0.0:
+                    floor.pos = [0.0, 0.0, low - 0.02]
+                    notes.append(
+                        f"the floor (images only: a fixed base has no contacts) drawn at z = {low - 0.02:.3f} m, "
+                        "under the robot's lowest geometry at home"
+                    )
             if floating:
                 floor.contype, floor.conaffinity = 1, 2
                 floor.condim = 3
