@@ -15,6 +15,7 @@ meshes are read where they lie (the package's own folder); nothing is copied or 
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import xml.etree.ElementTree as ET
@@ -300,7 +301,20 @@ def load_erd_robot(name: str, *, package_dirs: Any = (), **options: Any) -> Robo
 
 
 def _known_joints(values: dict[str, float], urdf: Path) -> dict[str, float]:
-    """``values`` restricted to the URDF's moving joints (an SRDF may name others)."""
+    """``values`` restricted to the URDF's moving joints (an SRDF may name others), a
+    revolute joint's value outside its limits brought into them by whole turns where that
+    lands inside (the Kinova's SRDF has -pi/2 for a joint limited to [0.33, 5.95])."""
     root = ET.parse(urdf).getroot()
-    moving = {j.get("name") for j in root if j.tag == "joint" and j.get("type") not in ("fixed", None)}
-    return {k: v for k, v in values.items() if k in moving}
+    joints = {j.get("name"): j for j in root if j.tag == "joint" and j.get("type") not in ("fixed", None)}
+    out = {}
+    for k, v in values.items():
+        if k not in joints:
+            continue
+        limit = joints[k].find("limit")
+        if joints[k].get("type") == "revolute" and limit is not None:
+            lo, hi = float(limit.get("lower", "-inf")), float(limit.get("upper", "inf"))
+            if not lo <= v <= hi:
+                turned = v + 2.0 * math.pi * math.ceil((lo - v) / (2.0 * math.pi))
+                v = turned if lo <= turned <= hi else v
+        out[k] = v
+    return out

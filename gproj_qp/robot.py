@@ -1231,10 +1231,11 @@ class Robot:
     def floor_contacts(self, tolerance: float = 0.005) -> list[dict[str, Any]]:
         """Where the plant's collision geometry touches the floor at ``q0`` (a floating base),
         as ``[[contacts]]`` tables of a scenario: per link whose geometry comes within
-        ``tolerance`` [m] of the lowest point, ``kind = "point"`` for a sphere foot holding
-        the link's origin (a quadruped's), else ``kind = "surface"`` with the corners of the
-        touching points' rectangle in the floor's plane, in the link's frame [m]. Empty for a
-        fixed base."""
+        ``tolerance`` [m] of the lowest point, ``kind = "point"`` for a round foot (a sphere
+        holding the link's origin, or a mesh whose patch within 1 mm of the floor is much
+        narrower than within ``tolerance``, its origin above it: a quadruped's), else
+        ``kind = "surface"`` with the corners of the touching points' rectangle in the
+        floor's plane, in the link's frame [m]. Empty for a fixed base."""
         if not self.floating:
             return []
         m = self.mj_model
@@ -1285,6 +1286,18 @@ class Robot:
             u /= np.linalg.norm(u)
             v = np.cross(n, u)
             a, bb, h = P @ u, P @ v, float(np.mean(P @ n))
+            heights = np.array(pts_w)[:, 2]
+            flat = heights <= heights.min() + 1e-3  # the points within 1 mm of the lowest one
+            lowest = np.array(pts_w)[int(np.argmin(heights))]
+            if (
+                np.ptp(heights) > 2e-3
+                and np.ptp(a[flat]) < 0.7 * np.ptp(a)
+                and np.ptp(bb[flat]) < 0.7 * np.ptp(bb)
+                and np.linalg.norm((lowest - pb)[:2]) < 0.01
+            ):  # a round foot under the link's origin: the patch within 1 mm of the floor is much
+                # narrower than within 5 mm (a ball's by sqrt(5); a sole's the same): it has no sole
+                out.append({"name": name, "frame": name, "kind": "point"})
+                continue
             if np.ptp(a) < 1e-3 or np.ptp(bb) < 1e-3:
                 continue  # a line or a point that is no frame's origin: no contact of either kind
             corners = [h * n + x * u + y * v for x in (a.min(), a.max()) for y in (bb.min(), bb.max())]

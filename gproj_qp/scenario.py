@@ -31,7 +31,8 @@ Schema (units SI, angles in rad; see ``tasks/icra2015_static.toml`` for a full e
     [[tasks]]
     name = "ee"
     type = "position"               # posture | position | orientation | pose
-    frame = "ee"
+    frame = "ee"                    # or "@tip" (the end of the longest chain of revolute
+    #                               # joints: an arm's flange), "@base" (a floating base's link)
     kp = 300.0                      # torque-level gains (N/m, N s/m; N m/rad, N m s/rad)
     kd = 80.0
     accel_kp = 100.0                # acceleration-level gains (1/s^2, 1/s), 'dynamics'
@@ -40,6 +41,10 @@ Schema (units SI, angles in rad; see ``tasks/icra2015_static.toml`` for a full e
     # bandwidth = 10.0              # the initial posture, natural frequency [rad/s]
     # damping_ratio = 1.0           # (gproj_qp.gains.auto_gains)
     target = [0.68, 0.05, 0.38]     # or "initial", or a table: constant | lemniscate | minimum_jerk
+
+    # [[contacts]] tables (name, frame, kind = "point" | "surface", points, mu, f_max), or
+    # [scenario] contacts = "feet": what touches the floor at home, as gproj-qp check-robot
+    # prints it (Robot.floor_contacts), mu 0.7
 
     [[phases]]                      # the first phase sets the initial priority
     label = "posture > ee > elbow"
@@ -67,6 +72,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from .contacts import Contact
 from .errors import GprojError, InputError, ScenarioError, UnknownScenarioError
@@ -97,6 +103,7 @@ _SCENARIO_KEYS = {
     "phase_transition",
     "contact_transition",
     "package_dirs",
+    "contacts",
 }
 _GAIN_KEYS = {"kp", "kd", "accel_kp", "accel_kd", "gains", "bandwidth", "damping_ratio", "weight", "active"}
 _TASK_KEYS = {
@@ -487,18 +494,18 @@ def _task(ctx: _Ctx, spec: Any, k: int, robot: Robot, q_init: np.ndarray) -> tup
             target = _trajectory(ctx, spec.get("target", "initial"), len(idx), f"{entry}.target", q_init[qi])
             task = PostureTask(name, robot, target, joints=joints, **gains)
         elif kind == "position":
-            frame = ctx.string(spec, "frame", entry)
+            frame = _frame(ctx, spec, entry, robot)
             p0 = state.frame_position(robot.frame_id(frame)).copy()
             target = _trajectory(ctx, spec.get("target", "initial"), 3, f"{entry}.target", p0)
             task = PositionTask(name, robot, frame, target, axes=spec.get("axes", "xyz"), **gains)
         elif kind == "orientation":
-            frame = ctx.string(spec, "frame", entry)
+            frame = _frame(ctx, spec, entry, robot)
             R0 = state.frame_rotation(robot.frame_id(frame)).copy()
             task = OrientationTask(
                 name, robot, frame, _rotation(ctx, spec.get("target"), f"{entry}.target", R0), **gains
             )
         else:
-            frame = ctx.string(spec, "frame", entry)
+            frame = _frame(ctx, spec, entry, robot)
             p0, R0 = (a.copy() for a in state.frame_pose(robot.frame_id(frame)))
             target = _trajectory(ctx, spec.get("target", "initial"), 3, f"{entry}.target", p0)
             task = PoseTask(
@@ -511,6 +518,57 @@ def _task(ctx: _Ctx, spec: Any, k: int, robot: Robot, q_init: np.ndarray) -> tup
     except GprojError as exc:
         raise ctx.fail(entry, str(exc)) from exc
     return task, active
+
+
+#: the frames a scenario names without knowing the robot (a scenario run with --robot)
+FRAME_ALIASES = ("@tip", "@base")
+
+
+def tip_frame(robot: Robot) -> str:
+    """The frame at the end of the robot's longest chain of revolute joints (an arm's flange,
+    past its last link's fixed joints; a gripper's prismatic fingers are not counted)."""
+    m = robot.model
+    depth = [0] * m.njoints
+    best = 0
+    for j in range(1, m.njoints):
+        revolute = m.joints[j].shortname().startswith("JointModelR")
+        depth[j] = depth[m.parents[j]] + (1 if revolute else 0)
+        if revolute and depth[j] > depth[best]:
+            best = j
+    if best == 0:
+        raise ScenarioError(f"{robot.name} has no revolute joint: '@tip' names no frame")
+    # the last body frame on that joint: the end of its links' fixed chain (Pinocchio's order)
+    names = [f.name for f in m.frames if f.type == pin.FrameType.BODY and int(f.parentJoint) == best]
+    return names[-1]
+
+
+def base_frame(robot: Robot) -> str:
+    """A floating base's link (the body frame of the free joint)."""
+    if not robot.floating:
+        raise ScenarioError(f"{robot.name} has a fixed base: '@base' names a floating base's link")
+    m = robot.model
+    return next(f.name for f in m.frames if f.type == pin.FrameType.BODY and int(f.parentJoint) == 1)
+
+
+def _frame(ctx: _Ctx, spec: Any, entry: str, robot: Robot) -> str:
+    """A task's frame: a name of the robot's, or one of :data:`FRAME_ALIASES`."""
+    name = ctx.string(spec, "frame", entry)
+    if name not in FRAME_ALIASES:
+        return name
+    try:
+        return tip_frame(robot) if name == "@tip" else base_frame(robot)
+    except ScenarioError as exc:
+        raise ctx.fail(f"{entry}.frame", str(exc)) from exc
+
+
+def _feet(ctx: _Ctx, robot: Robot) -> list[dict[str, Any]]:
+    """``contacts = "feet"``: the contacts of :meth:`Robot.floor_contacts` at home."""
+    if not robot.floating:
+        raise ctx.fail("contacts", f'"feet": {robot.name} has a fixed base, nothing stands on the floor')
+    feet = robot.floor_contacts()
+    if not feet:
+        raise ctx.fail("contacts", f'"feet": no collision geometry of {robot.name} touches the floor at home')
+    return [dict(c, mu=0.7) for c in feet]
 
 
 def _soft(ctx: _Ctx, spec: Any, entry: str) -> dict[tuple[str, str], float]:
@@ -598,8 +656,16 @@ def scenario_from_dict(
             raise ctx.fail(f"tasks[{k}]", str(exc)) from exc
 
     contacts_spec = data.get("contacts", [])
+    if "contacts" in sc:  # [scenario] contacts = "feet"
+        if sc["contacts"] != "feet":
+            raise ctx.fail("scenario.contacts", f'must be "feet" (or give [[contacts]] tables), got {sc["contacts"]!r}')
+        if contacts_spec:
+            raise ctx.fail("scenario.contacts", '"feet" or [[contacts]] tables, not both')
+        contacts_spec = "feet"
+    if contacts_spec == "feet":
+        contacts_spec = _feet(ctx, robot)
     if not isinstance(contacts_spec, list):
-        raise ctx.fail("contacts", "[[contacts]] is a list of tables")
+        raise ctx.fail("contacts", f'[[contacts]] is a list of tables, or contacts = "feet"; got {contacts_spec!r}')
     for k, cs in enumerate(contacts_spec):
         entry = f"contacts[{k}]"
         cs = ctx.entry_table(cs, entry, "contact", _CONTACT_KEYS)
