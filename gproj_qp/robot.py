@@ -748,6 +748,13 @@ class Robot:
         )
         try:
             alone = spec.compile()  # the robot alone: its joint ranges, its feet, the camera's frame
+            friction = np.asarray(alone.dof_frictionloss[6 if floating else 0 :])
+            if np.any(friction > 0.0):
+                notes.append(
+                    f"plant joint friction (URDF <dynamics friction>, MuJoCo frictionloss) up to {friction.max():g} "
+                    "N m: no controller compensates it, so a task settles within about friction / stiffness of "
+                    "its target"
+                )
             if q0 is None and "home" in side:
                 q0 = side["home"]
             if isinstance(q0, Mapping):  # {joint name: [rad]}, the others at 0 inside their ranges

@@ -29,7 +29,9 @@ try:
     ERD = erd.erd_robots_dir()
 except g.ModelError:  # pragma: no cover - an optional package
     ERD = None
-needs_erd = pytest.mark.skipif(ERD is None, reason="example-robot-data is not installed (pip install example-robot-data)")
+needs_erd = pytest.mark.skipif(
+    ERD is None, reason="example-robot-data is not installed (pip install example-robot-data)"
+)
 
 
 @pytest.fixture(autouse=True)
@@ -49,6 +51,10 @@ def test_an_erd_robot_loads_by_name_with_its_home_and_notes():
     assert any("read by trimesh" in n and ".dae" in n for n in k.notes)
     assert "home: the SRDF's 'arm_up' posture (kinova.srdf)" in k.notes
     assert k.q0[0] == pytest.approx(1.5707) and k.q0[1] == pytest.approx(2.618)
+    assert not any("friction" in n for n in r.notes)  # the UR10's URDF has none
+    z1 = g.load_robot("erd:z1")  # its URDF's <dynamics friction="1.0">: said, not cancelled
+    np.testing.assert_allclose(z1.mj_model.dof_frictionloss, [1.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    assert any(n.startswith("plant joint friction (URDF <dynamics friction>") and "up to 2 N m" in n for n in z1.notes)
 
 
 @needs_erd
