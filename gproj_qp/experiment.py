@@ -68,6 +68,7 @@ def run_data(scenario: Scenario, log: dict[str, np.ndarray], label: str, tau_lim
         + [(sw.t1, sw.t2) for c in st.contacts for sw in st.contact_schedule(c.name).switches if sw.t2 > sw.t1],
         holds=scenario.hold_windows(),
         contact_names=[c.name for c in st.contacts],
+        task_kinds=[type(t).__name__.removesuffix("Task").lower() for t in st.tasks],
     )
 
 

@@ -48,10 +48,21 @@ class RunData:
     holds: Sequence[tuple[str, float, float]] = ()
     contact_names: Sequence[str] = ()  # a floating-base robot's contacts (their activations are logged)
     constraint_labels: Sequence[str] = ()  # the QP's constraint rows (the log's "active" columns)
+    task_kinds: Sequence[str] = ()  # "posture", "orientation", "pose"... (the panels' labels)
 
     @property
     def t(self) -> np.ndarray:
         return self.log["t"]
+
+
+def _angular_label(kinds: Sequence[str]) -> str:
+    """The label of the panel of the tasks not in metres: what they are (a floating base's
+    orientation tasks are no joint-space error), and their units."""
+    if not kinds or set(kinds) == {"posture"}:
+        return "joint-space error [rad]"
+    words = {"posture": "joint", "orientation": "orientation", "pose": "pose"}
+    what = ", ".join(dict.fromkeys(words.get(k, k) for k in kinds))
+    return f"{what} error\n[rad" + ("; pose: m, rad]" if "pose" in kinds else "]")
 
 
 def _shade(ax: plt.Axes, run: RunData, labels: bool = False) -> None:
@@ -112,7 +123,7 @@ def plot_priorities_errors(runs: Sequence[RunData], path: str | Path, *, title: 
     cart = [k for k, u in enumerate(units) if u == "m"]
     ang = [k for k, u in enumerate(units) if u != "m"]
     panels = ([(cart, "Cartesian task error [m]")] if cart else []) + (
-        [(ang, "joint-space error [rad]")] if ang else []
+        [(ang, _angular_label([ref.task_kinds[k] for k in ang] if ref.task_kinds else []))] if ang else []
     )
     contacts = list(ref.contact_names) if "contact_s" in ref.log else []
     S = np.asarray(ref.log["contact_s"]).reshape(len(ref.t), -1) if contacts else None
@@ -250,7 +261,8 @@ def plot_task_path(
     ax.set_ylabel(f"{axes_names[1]} [m] (robot base frame)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right")
+    # below the axes: inside, any corner covers a part of a closed path (the lemniscate's)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, frameon=False)
     span = ", ".join(f"[{w0:g}, {w1:g}] s" for w0, w1 in windows)
     ax.set_title(f"path while {task} is on top: {span}\n(dot: start, arrow: direction of travel)", fontsize=9)
     for r_i, run in enumerate(runs):

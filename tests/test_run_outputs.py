@@ -119,3 +119,28 @@ def test_wall_clock_overruns_are_said_not_to_change_the_simulated_results():
     assert text.startswith("3 cycles of 1000 (0.3 %) took longer than the 1 ms control period in wall-clock time")
     assert "the longest 2.5 ms" in text and "changes no simulated result" in text and "load" in text
     assert budget_overrun_sentence(dict(m, budget_overruns=0)) is None
+
+
+def test_figures_label_a_floating_base_s_panels_and_keep_the_legend_off_the_path(tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+
+    from gproj_qp import figures
+    from gproj_qp.experiment import run_data
+
+    assert figures._angular_label(["posture"]) == "joint-space error [rad]"
+    assert figures._angular_label(["orientation", "pose", "posture"]) == (
+        "orientation, pose, joint error\n[rad; pose: m, rad]"
+    )  # the G1's torso, swing and posture: not a joint-space error
+    sc = load_scenario("icra2015-lemniscate")
+    out = run_scenario(sc, "analytical", tmp_path / "lem", duration=9.0, figures=False)
+    data = run_data(sc, load_log(out.folder), "analytical", sc.robot.tau_max)
+    assert list(data.task_kinds) == ["posture", "position", "position"]
+    kept = {}
+    monkeypatch.setattr(figures, "_save", lambda fig, path: kept.setdefault("fig", fig) and Path(path))
+    figures.plot_task_path([data], tmp_path / "ee_path.png", "ee", [(8.0, 9.0)])
+    fig = kept["fig"]
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    legend = ax.get_legend().get_window_extent()
+    assert legend.y1 <= ax.get_window_extent().y0  # below the path's axes, covering none of it
+    plt.close(fig)
