@@ -74,3 +74,33 @@ def test_round_mesh_feet_are_points_and_a_posture_is_turned_into_its_range():
     k = kinova.joint_index("j2s6s200_joint_3")
     assert kinova.q0[k] == pytest.approx(-1.5707 + 2 * np.pi)
     assert np.all(kinova.q0 >= kinova.q_min) and np.all(kinova.q0 <= kinova.q_max)
+
+
+@needs_erd
+def test_a_humanoid_of_ones_own_stands_from_its_side_file_alone(tmp_path, capsys):
+    """docs/floating_base_robot.md's steps on example-robot-data's Talos, copied out of its
+    package as a user's robot: a URDF, a side file (floating_base, home by joint name,
+    package_dirs), no base_position, no contacts written by hand."""
+    root = erd.erd_robots_dir()
+    (tmp_path / "mine").mkdir()
+    urdf = tmp_path / "mine" / "my_robot.urdf"
+    urdf.write_text((root / "talos_data" / "robots" / "talos_reduced.urdf").read_text())
+    home = erd.srdf_posture(root / "talos_data" / "srdf" / "talos.srdf", "half_sitting")
+    rows = ", ".join(f"{k} = {v!r}" for k, v in home.items() if k.startswith(("leg_", "torso_", "arm_")))
+    (tmp_path / "mine" / "my_robot.toml").write_text(
+        f'[robot]\nfloating_base = true\nhome = {{ {rows} }}\npackage_dirs = ["{root.parent.parent}"]\n'
+    )
+    robot = g.load_robot(urdf)
+    assert robot.floating and robot.name == "my_robot"
+    note = next(n for n in robot.notes if "no base_position" in n)
+    assert "leg_" in note and "touches the floor (z = 0)" in note
+    assert main(["check-robot", str(urdf), "--no-render"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("[[contacts]]") == 2 and 'frame = "leg_left_6_link"' in out and 'kind = "surface"' in out
+    run = tmp_path / "run"
+    args = ["run", "stand", "--robot", str(urdf), "--duration", "0.6", "--quiet", "--no-figures", "--out", str(run)]
+    assert main(args) == 0
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["backend"] == "qp" and m["fallback_cycles"] == 0
+    s = m["support"]
+    assert not s["fell"] and s["base_height_deviation_m"] < 0.02 and s["max_slip_m"] < 0.002, s
