@@ -809,7 +809,7 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--speed", type=_number("--speed", low=0.0), default=1.0, help="x real time (default: 1)")
     view.add_argument("--duration", type=_number("--duration", low=0.0), default=None, help="simulated time [s]")
     view.add_argument("--paused", action="store_true", help="start paused (resume or step on the page)")
-    view.add_argument("--out", default=None, help="run folder for the log (default runs/view-<scenario>)")
+    view.add_argument("--out", default=None, help="run folder for the log (default runs/<scenario>/view-<backend>...)")
     view.add_argument(
         "--host",
         default="127.0.0.1",

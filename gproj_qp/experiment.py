@@ -345,6 +345,7 @@ def run_scenario(
     info: dict[str, Any] = {
         "scenario": scenario.name,
         "scenario_file": str(scenario.path) if scenario.path else None,
+        "robot": robot_source(scenario.robot),
         "backend": backend,
         "formulation": formulation,
         "solver": solver,
@@ -404,6 +405,16 @@ def run_scenario(
     if video and log["t"].size:
         files.append(write_video(scenario, log, folder / "video.mp4"))
     return RunOutcome(folder, metrics, files, interrupted, earlier)
+
+
+def robot_source(robot: Any) -> str:
+    """What loads ``robot`` again (:func:`~gproj_qp.robot.load_robot`): a shipped or
+    example-robot-data name, else its model file (a replay of a run made with ``--robot``)."""
+    from .robot import available_robots
+
+    if robot.name.startswith("erd:") or robot.name in available_robots() or robot.path is None:
+        return str(robot.name)
+    return str(robot.path)
 
 
 def run_tag(backend: str, controller: Any) -> str:

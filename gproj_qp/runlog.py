@@ -29,7 +29,7 @@ from .errors import InputError
 __all__ = ["RUN_FILES", "LogColumns", "RunLogWriter", "holds_run", "load_log", "unused_run_folder"]
 
 #: the files a run leaves in its folder: a folder holding one of them holds a run
-RUN_FILES = ("metrics.json", "log.npz", "log.bin", "log_schema.json")
+RUN_FILES = ("metrics.json", "run.json", "log.npz", "log.bin", "log_schema.json")
 
 LogColumns = Mapping[str, tuple[int, str]]  # name -> (width, unit)
 

@@ -36,6 +36,7 @@ import itertools
 import logging
 import os
 import queue
+import re
 import threading
 import time
 from collections import deque
@@ -50,7 +51,7 @@ import numpy as np
 from .errors import GprojError, InputError
 from .validation import check_folder_name
 
-__all__ = ["LiveViewer", "ReplayViewer", "ViewerError", "priority_heatmap", "require_viser"]
+__all__ = ["LiveViewer", "ReplayViewer", "ViewerError", "priority_chain", "priority_heatmap", "require_viser"]
 
 logger = logging.getLogger(__name__)
 
@@ -295,14 +296,32 @@ def _time_plot(server: Any, title: str, names: Sequence[str], colours: Sequence[
     )
 
 
+def priority_chain(P: Any) -> str:
+    """A priority matrix as its chain, ``"ee > {posture, elbow} > x"`` (the strict levels,
+    top first; tasks of one level in braces), then its soft entries and removed tasks; a
+    hierarchy that is no chain (``ee > elbow`` and ``posture > x`` unrelated) as its strict
+    pairs, as :meth:`~gproj_qp.priority.PriorityMatrix.describe` says it."""
+    A = np.asarray(P.values)
+    names = list(P.names)
+    levels = [lv for lv in P.levels() if not all(A[k, k] == 1.0 for k in lv)]
+    chain = len(levels) > 1 and all(
+        A[lo, hi] == 1.0 for a, upper in enumerate(levels) for lower in levels[a + 1 :] for hi in upper for lo in lower
+    )
+    if not chain:
+        return str(P.describe())
+    words = [names[lv[0]] if len(lv) == 1 else "{" + ", ".join(names[k] for k in lv) + "}" for lv in levels]
+    rest = [part for part in P.describe().split("; ") if not re.fullmatch(r"[^>;]+ > [^>;]+", part)]
+    return "; ".join([" > ".join(words), *rest])
+
+
 def _priority_line(schedule: Any, t: float) -> str:
-    """The priority at ``t`` [s] in words: the transition under way (how far), or the matrix."""
+    """The priority at ``t`` [s] in words: the transition under way (how far), or the chain."""
     from .transitions import transition_profile
 
     for tr in schedule.transitions:
         if tr.t1 < t < tr.t2:
             return f"priority: transition to **{tr.label}** ({100 * transition_profile(t, tr.t1, tr.t2):.0f} %)"
-    return f"priority: **{schedule.at(t).describe()}**"
+    return f"priority: **{priority_chain(schedule.at(t))}**"
 
 
 def _marker_kind(task: Any) -> str:
@@ -409,7 +428,8 @@ class LiveViewer:
     Args:
         scenario: a :class:`~gproj_qp.scenario.Scenario`.
         backend: ``"analytical"`` or ``"qp"``; ``options``: the controller's options.
-        out: the run folder for the log (default ``runs/view-<scenario>``).
+        out: the run folder for the log (default ``runs/<scenario>/view-<backend>[-<formulation>]``,
+            laid out as ``gproj-qp run``'s; a folder that holds a run gets a numbered sibling).
         duration: simulated time [s] (default the scenario's); the viewer keeps serving the
             last state when it ends.
         speed: simulated seconds per wall-clock second (1: real time).
@@ -454,7 +474,16 @@ class LiveViewer:
         self.speed = as_float(speed, "speed", low=1e-3, high=100.0)
         if out is None:  # a name with a separator or '..' would write outside runs/
             check_folder_name(scenario.name, "the scenario name", "runs/")
-        self.out = Path(out) if out is not None else Path("runs") / f"view-{scenario.name}"
+        from .experiment import run_tag
+        from .runlog import unused_run_folder
+
+        requested = (
+            Path(out) if out is not None else Path("runs") / scenario.name / f"view-{run_tag(backend, self.controller)}"
+        )
+        self.out = unused_run_folder(requested)  # never over an earlier run
+        if self.out != requested:
+            logger.warning("%s holds an earlier run, kept: this run is written to %s", requested, self.out)
+        self.backend = backend
         if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
             raise InputError(f"port must be an integer in [0, 65535] (0: a free one), got {port!r}")
         self.host, self.port = host, port
@@ -481,6 +510,8 @@ class LiveViewer:
         self.result: Any = None
         self.error: BaseException | None = None
         self.messages: deque[str] = deque(maxlen=6)
+        self.finished: str | None = None  # the sentence that says the run has ended
+        self._last_cycle: tuple[float, Any] | None = None
         self._passive: Any = None
         self._ui_failed = False
 
@@ -613,23 +644,14 @@ class LiveViewer:
     # ------------------------------------------------------------------ threads
     def _on_cycle(self, t: float, res: Any) -> None:
         self._apply_requests(t)
+        self._last_cycle = (t, res)
         errs = res.task_errors or []
         if errs:
             self.history.add(t, np.array([float(np.sqrt(e @ e)) for e in errs]), np.array(res.tau, dtype=float))
         now = time.perf_counter()
         if now - getattr(self, "_last_snap", 0.0) >= self.frame_dt * 0.5:
             self._last_snap = now
-            st = self.controller.cycle_state()  # (a compiled cycle leaves controller.state as it was)
-            markers = [_marker_poses(self.scenario.stack.tasks[k], st, t) for k, _, _ in self.panels.markers]
-            with self._lock:
-                self._snapshot = {
-                    "t": t,
-                    "alpha": np.array(self.scenario.stack.alpha_at(t)),
-                    "markers": markers,
-                    "status": res.status,
-                    "fallback": bool(res.fallback),
-                    "qpos": np.array(self.sim.data.qpos),
-                }
+            self._take_snapshot(t, res)
         if self._passive is not None and now - getattr(self, "_last_sync", 0.0) > 1.0 / 60.0:
             self._last_sync = now
             self._passive.sync()
@@ -651,12 +673,48 @@ class LiveViewer:
         if self._stop.is_set():
             raise KeyboardInterrupt  # Simulation.run keeps what it wrote
 
+    def _take_snapshot(self, t: float, res: Any) -> None:
+        st = self.controller.cycle_state()  # (a compiled cycle leaves controller.state as it was)
+        markers = [_marker_poses(self.scenario.stack.tasks[k], st, t) for k, _, _ in self.panels.markers]
+        with self._lock:
+            self._snapshot = {
+                "t": t,
+                "alpha": np.array(self.scenario.stack.alpha_at(t)),
+                "markers": markers,
+                "status": res.status,
+                "fallback": bool(res.fallback),
+                "qpos": np.array(self.sim.data.qpos),
+            }
+
     def _run(self) -> None:
+        import json
+
+        from .experiment import robot_source
+
         try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "run.json").write_text(  # what the replay loads (a live run has no metrics.json)
+                json.dumps(
+                    {
+                        "scenario": self.scenario.name,
+                        "scenario_file": str(self.scenario.path) if self.scenario.path else None,
+                        "robot": robot_source(self.scenario.robot),
+                        "backend": self.backend,
+                        "viewer": "live",
+                    },
+                    indent=2,
+                )
+            )
             self.result = self.sim.run(
                 self.duration, out=self.out, keep_log=False, catch_interrupt=True, on_cycle=self._on_cycle
             )
-            self.messages.append(f"run ended at t = {self.result.duration:.3f} s; log in {self.out}")
+            if self._last_cycle is not None:  # the page shows the last cycle, not a frame before it
+                self._take_snapshot(*self._last_cycle)
+            self.finished = (
+                f"The run finished at t = {self.result.duration:.3f} s of {self.duration:g} s; its log is in "
+                f"{self.out} (gproj-qp view --replay {self.out}); the page shows its last state"
+            )
+            self.messages.append(self.finished)
         except BaseException as exc:
             self.error = exc
             logger.exception("the viewer's simulation failed")
@@ -688,7 +746,7 @@ class LiveViewer:
         t = snap["t"]
         state = "paused" if self._pause.is_set() else f"running x{self.speed:g}"
         if self._thread is not None and not self._thread.is_alive():
-            state = "ended"
+            state = "**ended**"
         lines = [
             f"**t = {t:.3f} s** ({state}) · {self.controller.describe()} · cycle status `{snap['status']}`"
             + (" **(fallback)**" if snap.get("fallback") else ""),
@@ -787,17 +845,18 @@ class ReplayViewer:
         self.token: str | None = None
         self.viser = require_viser()
         run_dir = Path(run_dir)
-        metrics_path = run_dir / "metrics.json"
-        if not metrics_path.exists():
+        described = [run_dir / name for name in ("metrics.json", "run.json") if (run_dir / name).exists()]
+        if not described:
             raise ViewerError(
-                f"{run_dir} is not a run folder (no metrics.json; make one with gproj-qp run ... --out DIR)"
+                f"{run_dir} is not a run folder (no metrics.json or run.json; make one with gproj-qp run ... --out DIR "
+                "or gproj-qp view SCENARIO --out DIR)"
             )
-        meta = json.loads(metrics_path.read_text())
+        meta = json.loads(described[0].read_text())
         self.log = load_log(run_dir)
         if self.log["t"].size == 0:
             raise ViewerError(f"the run in {run_dir} logged no cycle")
         source = meta.get("scenario_file") or meta.get("scenario")
-        self.scenario = load_scenario(source)
+        self.scenario = load_scenario(source, **({"robot": meta["robot"]} if meta.get("robot") else {}))
         self.host, self.port = host, port
         self.history = history
         self.server: Any = None
@@ -842,6 +901,16 @@ class ReplayViewer:
                 self.slider.value = float(t[0]) if nxt > t[-1] else nxt
             time.sleep(0.05)
 
+    def window(self, t_show: float) -> tuple[float, float]:
+        """The time span [s] the plots show around ``t_show``: ``history`` seconds (the whole
+        run if shorter) holding it, centred on it where the run allows (from the first frame:
+        the first seconds, not one point)."""
+        t = self.log["t"]
+        t0, t1 = float(t[0]), float(t[-1])
+        width = min(float(self.history), t1 - t0)
+        lo = min(max(t_show - 0.5 * width, t0), t1 - width)
+        return lo, lo + width
+
     def show(self, t_show: float) -> None:
         """Show the logged state at the cycle nearest ``t_show`` [s]."""
         log = self.log
@@ -857,10 +926,11 @@ class ReplayViewer:
         st = robot.state()
         st.update(log["q"][k], np.zeros(robot.nv))  # positions only: the markers
         markers = [_marker_poses(self.scenario.stack.tasks[i], st, float(t[k])) for i, _, _ in self.panels.markers]
-        sel = (t >= t[k] - self.history) & (t <= t[k])
+        lo, hi = self.window(float(t[k]))
+        sel = (t >= lo) & (t <= hi)
         hist = (t[sel], np.asarray(log["err_norm"])[sel].reshape(int(sel.sum()), -1), np.asarray(log["tau_cmd"])[sel])
         status = (
-            f"**replay** t = {t[k]:.3f} s (cycle {k} of {t.size}) · "
+            f"**replay** t = {t[k]:.3f} s (cycle {k} of {t.size}; plots {lo:.2f}-{hi:.2f} s) · "
             + ("fallback" if log["fallback"][k] else "ok")
             + "\n\n"
             + _priority_line(self.scenario.stack.schedule, float(t[k]))
@@ -888,8 +958,13 @@ def serve_forever(viewer: Any, *, print_fn: Callable[[str], None] = print) -> in
             f"  served to other machines: the page needs its token {viewer.token} (in the URL above); anyone "
             "given it can pause the robot and change its priorities"
         )
+    said = False
     try:
         while True:
+            finished = getattr(viewer, "finished", None)
+            if finished and not said:  # the end of a live run, said where it was started
+                said = True
+                print_fn(f"  {finished[0].lower()}{finished[1:]} (Ctrl-C to stop the viewer)")
             time.sleep(0.5)
     except KeyboardInterrupt:
         print_fn("stopping the viewer")
