@@ -351,11 +351,20 @@ def _read_with_trimesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return verts, faces
 
 
+def _drop(spec: Any, mesh: Any) -> None:
+    """Delete a mesh of the spec and the geoms that use it."""
+    for geom in list(spec.geoms):
+        if geom.type == mujoco.mjtGeom.mjGEOM_MESH and geom.meshname == mesh.name:
+            spec.delete(geom)
+    spec.delete(mesh)
+
+
 def load_meshes(spec: Any, prepared: PreparedUrdf, source: str, *, floating: bool, notes: list[str]) -> None:
     """Hand MuJoCo's spec the meshes its decoders cannot read, as vertex and face arrays
     (read by trimesh), or drop them where the plant does not need them (see the module)."""
     converted: dict[str, list[str]] = {}
     dropped: list[str] = []
+    unreadable: list[tuple[str, str]] = []  # (file, why): read by nothing, and not needed
     for mesh in list(spec.meshes):
         path = Path(mesh.file)
         if not mesh.file or not path.is_absolute():
@@ -372,7 +381,16 @@ def load_meshes(spec: Any, prepared: PreparedUrdf, source: str, *, floating: boo
                     "OBJ (trimesh, Blender, MeshLab) and point the URDF at the new file"
                     + ("" if floating else ", or delete its <collision> element (a fixed base needs no collision)")
                 )
-            verts, faces = _read_with_trimesh(path)
+            try:
+                verts, faces = _read_with_trimesh(path)
+            except ModelError as exc:  # a broken file (anymal_foot.dae: its scene instances nothing)
+                if floating and where.startswith("collision"):
+                    raise ModelError(
+                        f"{source}: the collision mesh {path} ({where}) of a floating-base robot: {exc}"
+                    ) from exc
+                _drop(spec, mesh)
+                unreadable.append((path.name, str(exc)))
+                continue
             mesh.file = ""
             mesh.uservert = verts.ravel().tolist()
             mesh.userface = faces.ravel().tolist()
@@ -384,14 +402,20 @@ def load_meshes(spec: Any, prepared: PreparedUrdf, source: str, *, floating: boo
                 f"{source}: the collision mesh {path} ({where}) of a floating-base robot cannot be read: {why}, "
                 f"and {missing}; {MESH_EXTRA} to convert it at load"
             )
-        for geom in list(spec.geoms):
-            if geom.type == mujoco.mjtGeom.mjGEOM_MESH and geom.meshname == mesh.name:
-                spec.delete(geom)
-        spec.delete(mesh)
+        _drop(spec, mesh)
         dropped.append(path.name)
     for why, names in converted.items():
         shown = ", ".join(sorted(set(names))[:6]) + (", ..." if len(set(names)) > 6 else "")
         notes.append(f"{len(names)} meshes read by trimesh at load, in memory ({why}: {shown})")
+    if unreadable:
+        names = sorted({n for n, _ in unreadable})
+        notes.append(
+            f"{len(unreadable)} meshes nothing could read dropped ({', '.join(names[:6])}"
+            + (", ..." if len(names) > 6 else "")
+            + "): "
+            + ("visual only" if floating else "a fixed base's plant has contacts off and needs none")
+            + f"; the first: {unreadable[0][1]}"
+        )
     if dropped:
         shown = ", ".join(sorted(set(dropped))[:6]) + (", ..." if len(set(dropped)) > 6 else "")
         notes.append(

@@ -148,11 +148,15 @@ def test_a_mesh_nothing_can_read_is_a_model_error_naming_the_file_and_the_fix(tm
     assert "convert it to STL or OBJ" in msg and "delete its <collision> element" in msg
 
 
-def test_a_broken_collada_file_is_a_model_error(tmp_path):
+def test_a_broken_collada_file_is_dropped_where_not_needed_else_a_model_error(tmp_path):
     (tmp_path / "meshes").mkdir()
     (tmp_path / "meshes" / "l1.dae").write_text("<COLLADA>not a mesh</COLLADA>")
-    with pytest.raises(g.ModelError, match=r"trimesh cannot read the mesh .*l1.dae|holds no triangles"):
-        g.Robot.from_urdf(_arm(tmp_path, "meshes/l1.dae"))
+    robot = g.Robot.from_urdf(_arm(tmp_path, "meshes/l1.dae"))  # a fixed base's collision: not needed
+    note = next(n for n in robot.notes if "nothing could read dropped" in n)
+    assert "(l1.dae)" in note and "a fixed base's plant has contacts off" in note
+    assert re.search(r"trimesh cannot read the mesh .*l1.dae|holds no triangles", note)
+    with pytest.raises(g.ModelError, match=r"the collision mesh .*l1.dae .* of a floating-base robot: "):
+        g.Robot.from_urdf(_arm(tmp_path, "meshes/l1.dae"), floating_base=True)
 
 
 # ------------------------------------------------------------------ what Pinocchio and MuJoCo read differently
