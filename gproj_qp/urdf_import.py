@@ -187,11 +187,15 @@ def _predicted_order(root: ET.Element, *, sort: bool) -> list[str]:
     return order
 
 
-def _physical_inertia(values: np.ndarray) -> tuple[np.ndarray, float] | None:
+def _physical_inertia(values: np.ndarray, mass: float = 0.0) -> tuple[np.ndarray, float] | None:
     """A physical inertia near ``values`` (ixx ixy ixz iyy iyz izz), and the largest raise
-    of a principal moment; None if MuJoCo accepts it as it is."""
+    of a principal moment; None if MuJoCo accepts it as it is. A point mass (``mass`` > 0,
+    no inertia: the iCub's hips) gets a 2 mm ball's, ``mass * 1e-6``."""
     ixx, ixy, ixz, iyy, iyz, izz = values
     if not np.any(values):
+        if mass > 0.0:  # MuJoCo refuses a moving body without inertia
+            moment = 1e-6 * mass
+            return np.array([moment, 0.0, 0.0, moment, 0.0, moment]), moment
         return None  # a massless link's (MuJoCo accepts no inertia at all)
     inertia = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     lam, vec = np.linalg.eigh(inertia)
@@ -251,7 +255,12 @@ def prepare_urdf(
             raise ModelError(f"{src}: link {link.get('name')!r}: inertia values must be numbers: {exc}") from exc
         if not np.all(np.isfinite(values)):
             raise ModelError(f"{src}: link {link.get('name')!r}: inertia values must be finite, got {values.tolist()}")
-        fix = _physical_inertia(values)
+        mass_el = link.find("inertial/mass")
+        try:
+            mass = float(mass_el.get("value", "0")) if mass_el is not None else 0.0
+        except ValueError as exc:
+            raise ModelError(f"{src}: link {link.get('name')!r}: mass must be a number: {exc}") from exc
+        fix = _physical_inertia(values, mass)
         if fix is None:
             continue
         for k, v in zip(("ixx", "ixy", "ixz", "iyy", "iyz", "izz"), fix[0]):

@@ -214,6 +214,20 @@ def test_a_tree_as_the_ecosystem_writes_it_loads_fixed_and_floating(tmp_path):
         assert lam[0] + lam[1] >= lam[2] and lam[2] == pytest.approx(0.0025)
 
 
+def test_a_point_mass_gets_the_inertia_of_a_small_ball(tmp_path):
+    urdf = _arm(tmp_path, "meshes/none.stl")
+    text = urdf.read_text().replace(
+        'ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"', 'ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"'
+    )
+    text = re.sub(r"<collision>.*?</collision>", "", text)  # the iCub's hips: 0.754 kg, no inertia
+    urdf.write_text(text)
+    r = g.Robot.from_urdf(urdf)  # MuJoCo refused it: "mass and inertia of moving bodies must be larger"
+    assert any("['l1']" in n and "not physical" in n for n in r.notes)
+    inertia = r.model.inertias[r.model.getJointId("j1")]
+    assert inertia.mass == pytest.approx(1.0)
+    np.testing.assert_allclose(inertia.inertia, 1e-6 * np.eye(3), atol=1e-18)  # a 1.6 mm ball's, in both models
+
+
 def test_an_inertia_without_positive_eigenvalues_is_made_physical(tmp_path):
     r = g.Robot.from_urdf(_tree(tmp_path, c_ixx="0.001", c_ixy="0.001"))  # [[1, 1], [1, 1]] e-3: singular
     assert any("['c']" in n and "not physical" in n for n in r.notes)
