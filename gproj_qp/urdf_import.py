@@ -194,7 +194,7 @@ def _physical_inertia(values: np.ndarray, mass: float = 0.0) -> tuple[np.ndarray
     ixx, ixy, ixz, iyy, iyz, izz = values
     if not np.any(values):
         if mass > 0.0:  # MuJoCo refuses a moving body without inertia
-            moment = 1e-6 * mass
+            moment = max(1e-6 * mass, 100.0 * _MIN_MOMENT)  # above MuJoCo's floor (SO-101's 1e-9 kg frame)
             return np.array([moment, 0.0, 0.0, moment, 0.0, moment]), moment
         return None  # a massless link's (MuJoCo accepts no inertia at all)
     inertia = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])

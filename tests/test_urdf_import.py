@@ -226,6 +226,9 @@ def test_a_point_mass_gets_the_inertia_of_a_small_ball(tmp_path):
     inertia = r.model.inertias[r.model.getJointId("j1")]
     assert inertia.mass == pytest.approx(1.0)
     np.testing.assert_allclose(inertia.inertia, 1e-6 * np.eye(3), atol=1e-18)  # a 1.6 mm ball's, in both models
+    tiny = urdf_import._physical_inertia(np.zeros(6), 1e-9)  # the SO-101's 1e-9 kg gripper frame
+    assert tiny is not None and tiny[0][0] > 10 * urdf_import._MIN_MOMENT  # MuJoCo refused 1e-15
+    assert urdf_import._physical_inertia(np.zeros(6), 0.0) is None  # a massless link stays massless
 
 
 def test_an_inertia_without_positive_eigenvalues_is_made_physical(tmp_path):
