@@ -215,6 +215,27 @@ def main() -> int:
         "needs a fixed base: `gproj-qp run` chooses the QP backend for them and says so).",
         "",
     ]
+    from gproj_qp.erd import erd_names, erd_robots_dir
+
+    loaded, refused = [], []
+    for name in erd_names():
+        p = gproj("info", f"erd:{name}")
+        if p.returncode == 0:
+            loaded.append(name)
+        else:
+            why = " ".join(line.strip() for line in p.stderr.strip().splitlines())
+            why = why.removeprefix("gproj-qp: error: ").replace(str(erd_robots_dir()) + "/", "")
+            refused.append((name, why.removeprefix("gproj-qp: error: ")))
+        print("info", name, "ok" if p.returncode == 0 else refused[-1][1][:100], flush=True)
+    lines += [
+        f"**Every robot of the installed package, by `gproj-qp info erd:NAME`:** {len(loaded)} of "
+        f"{len(loaded) + len(refused)} load: "
+        + ", ".join(f"`{n}`" for n in loaded)
+        + "."
+        + (f" {len(refused)} are refused, each with its reason:" if refused else ""),
+        "",
+    ]
+    lines += [f"* `erd:{n}`: {why}" for n, why in refused] + [""]
     sheet = contact_sheet([(n, args.out / f"{n}.png") for n, c, _r in rows if c["check"] == "ok"], args.doc)
     lines += [f"![The robots at their home postures, as check-robot renders them]({sheet.name})", ""]
     args.doc.write_text("\n".join(lines))
