@@ -39,6 +39,21 @@ find_package(nanobind CONFIG REQUIRED)
 
 find_package(pinocchio 4.1.0 EXACT CONFIG REQUIRED)
 
+# Compile jobs capped by the memory free at configure time: a translation unit on
+# Pinocchio's headers peaks at 1-2 GB (its algorithms are not instantiated here: they are
+# called on Eigen::Ref arguments, the types libpinocchio instantiates, see gproj/util.hpp's
+# pin_arg), so a machine short of memory compiles one at a time instead of swapping.
+# GPROJ_COMPILE_JOB_MB overrides the memory budgeted per job [MiB].
+set(GPROJ_COMPILE_JOB_MB 2200 CACHE STRING "memory budgeted per compile job [MiB]")
+cmake_host_system_information(RESULT _gproj_free_mb QUERY AVAILABLE_PHYSICAL_MEMORY)
+math(EXPR _gproj_jobs "${_gproj_free_mb} / ${GPROJ_COMPILE_JOB_MB}")
+if(_gproj_jobs LESS 1)
+  set(_gproj_jobs 1)
+endif()
+set_property(GLOBAL APPEND PROPERTY JOB_POOLS gproj_compile=${_gproj_jobs})
+set(CMAKE_JOB_POOL_COMPILE gproj_compile)
+message(STATUS "gproj_qp: at most ${_gproj_jobs} compile jobs at once (${_gproj_free_mb} MiB free, ${GPROJ_COMPILE_JOB_MB} MiB each)")
+
 # The controller library (cpp/src): a static library, installed with its headers and a
 # CMake package (find_package(gproj_qp) from a C++ program: see cpp/examples); the Python
 # module links the same library. The core needs Pinocchio alone (its own QP solver).

@@ -1,6 +1,7 @@
 // The C++ API's helpers (api.hpp): models from files, tasks by frame name, priority matrices
 // from their specification, a fixed-base controller's default options, and the controller
 // files the Python package writes (gproj_qp/controllers/export.py, the format's reference).
+#include "gproj/util.hpp"
 #include "gproj/api.hpp"
 
 #include <algorithm>
@@ -190,7 +191,7 @@ Options qp_options(const Model& model, int mode, Vec tau_limit, Vec damping, dou
     }
     Data data(model);
     const Vec q0 = pinocchio::neutral(model);
-    pinocchio::crba(model, data, q0);
+    pinocchio::crba(model, data, pin_arg(q0));
     o.a_max = Vec(n);
     for (int j = 0; j < n; ++j) o.a_max[j] = std::min(10.0, 0.25 * o.tau_limit[j] / data.M(j, j));
     o.bound_tau_v = 0.02;

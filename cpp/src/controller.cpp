@@ -347,7 +347,7 @@ bool Controller::update_model(const double* q, const double* v) {
   const Model& model = *s.model;
   Data& data = s.data;
   if (o_.mode == kAnalytical) {
-    pinocchio::computeJointJacobians(model, data, s.q);
+    pinocchio::computeJointJacobians(model, data, pin_arg(s.q));
     for (int f : s.tasks.frames()) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);
     gravity_from_jacobians(model, data, s.sub_mass, s.sub_mc);
   } else {
@@ -355,7 +355,7 @@ bool Controller::update_model(const double* q, const double* v) {
     // the terms it adds that no formulation uses (centre of mass, energies): 3.2 -> 2.6 us.
     // The world-convention CRBA leaves the joint placements and Jacobians (what
     // computeJointJacobians computes) on its way to M.
-    pinocchio::crba(model, data, s.q, pinocchio::Convention::WORLD);
+    pinocchio::crba(model, data, pin_arg(s.q), pinocchio::Convention::WORLD);
     for (int f : s.tasks.frames()) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);  // the tasks' only
     data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
     s.bias_terms.compute(model, data, s.q, s.v);  // nonLinearEffects on the CRBA's placements
@@ -929,7 +929,7 @@ bool Controller::gravity_diagnosis(std::string& out) const {
 
 void Controller::compute_safe_torque() {
   Impl& s = *impl_;
-  pinocchio::computeGeneralizedGravity(*s.model, s.data_safe, s.q_safe);
+  pinocchio::computeGeneralizedGravity(*s.model, s.data_safe, pin_arg(s.q_safe));
   safe_tau = s.data_safe.g.cwiseMax(-o_.tau_limit).cwiseMin(o_.tau_limit);
 }
 

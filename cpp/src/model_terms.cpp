@@ -1,3 +1,4 @@
+#include "gproj/util.hpp"
 #include "gproj/model_terms.hpp"
 
 #include <string>
@@ -52,13 +53,13 @@ BiasTerms::BiasTerms(const Model& model) : S_((size_t)model.njoints) {
   // each joint's S, read once at the neutral configuration (constant for these types)
   Data data(model);
   const Eigen::VectorXd q0 = pinocchio::neutral(model);
-  pinocchio::forwardKinematics(model, data, q0);
+  pinocchio::forwardKinematics(model, data, pin_arg(q0));
   for (int j = 1; j < model.njoints; ++j) S_[(size_t)j] = data.joints[(size_t)j].S().matrix();
 }
 
 void BiasTerms::compute(const Model& model, Data& data, const Eigen::VectorXd& q, const Eigen::VectorXd& v) const {
   if (!fast_) {
-    pinocchio::nonLinearEffects(model, data, q, v);
+    pinocchio::nonLinearEffects(model, data, pin_arg(q), pin_arg(v));
     return;
   }
   using Motion = pinocchio::Motion;
@@ -102,7 +103,7 @@ Eigen::VectorXd nonlinear_effects_after_crba(const Model& model, const Eigen::Ve
                                              bool* fast) {
   Data data(model);
   const BiasTerms terms(model);
-  pinocchio::crba(model, data, q, pinocchio::Convention::WORLD);
+  pinocchio::crba(model, data, pin_arg(q), pinocchio::Convention::WORLD);
   terms.compute(model, data, q, v);
   if (fast) *fast = terms.fast();
   return data.nle;

@@ -1,5 +1,6 @@
 // The tasks' terms and PD laws: see tasks.hpp. Every formula mirrors the Python reference
 // named in the comments.
+#include "gproj/util.hpp"
 #include "gproj/tasks.hpp"
 
 #include <algorithm>
@@ -14,16 +15,6 @@
 #include <pinocchio/spatial.hpp>
 
 namespace gproj {
-
-namespace {
-
-bool all_finite(const double* a, Eigen::Index n) {
-  for (Eigen::Index k = 0; k < n; ++k)
-    if (!std::isfinite(a[k])) return false;
-  return true;
-}
-
-}  // namespace
 
 TaskSet::TaskSet(const Model& model, std::vector<TaskSpec> specs) : specs_(std::move(specs)) {
   if (specs_.empty()) throw std::invalid_argument("a controller needs at least one task");
@@ -163,7 +154,7 @@ int TaskSet::compute(const Model& model, Data& data, Data& com_data, const Vec& 
           }
           com_a = acc / mass + model.gravity.linear();
         } else {
-          pinocchio::jacobianCenterOfMass(model, com_data, q, false);
+          pinocchio::jacobianCenterOfMass(model, com_data, pin_arg(q), false);
         }
         com = com_data.com[0];
         com_v.noalias() = com_data.Jcom * v;

@@ -545,7 +545,7 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   // world-convention CRBA leaves them and the placements the frames read on its way to M),
   // the frames; the drifts (dJ v) come from nonLinearEffects' accelerations at ddq = 0
   // (frame_drift): no pass of computeJointJacobiansTimeVariation
-  pinocchio::crba(model, data, s.q, pinocchio::Convention::WORLD);
+  pinocchio::crba(model, data, pin_arg(s.q), pinocchio::Convention::WORLD);
   data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
   s.bias_terms.compute(model, data, s.q, s.v);  // nonLinearEffects on the CRBA's placements
   for (int f : s.frames) pinocchio::updateFramePlacement(model, data, (pinocchio::FrameIndex)f);

@@ -7,7 +7,15 @@
 #include <cstdio>
 #include <string>
 
+#include <Eigen/Core>
+
 namespace gproj {
+
+// A configuration or velocity as Pinocchio's algorithms are instantiated for in its library
+// (PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION: extern templates on Eigen::Ref<const VectorXd>):
+// passing a VectorXd itself instantiates the whole algorithm again in our translation unit
+// (most of the build's time and memory).
+inline Eigen::Ref<const Eigen::VectorXd> pin_arg(const Eigen::VectorXd& x) { return Eigen::Ref<const Eigen::VectorXd>(x); }
 
 inline double seconds_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
