@@ -20,8 +20,14 @@
 //   auto loaded = gproj::load_controller("paper.gpc");
 //   gproj::Controller& ctrl = *loaded.fixed;
 //
-// After its first cycles, Controller::step_at does not allocate on the paths that give a
-// torque (codes 0 to 2; a failure's message is a string; cpp/tests/test_api.cpp counts).
+// Real time: a controller allocates when it is built; its cycles (Controller::step_at,
+// WholeBody::step_at) allocate nothing, limited or failed ones included (their status and
+// message are written into strings reserved at construction). cpp/examples' test_api and
+// replay --no-alloc count every allocation of the process; a whole-body controller with
+// more than six contacts makes each set of loaded contacts' solver the first time it occurs.
+// set_target, set_rotation and set_weight copy into the controller's buffers (no allocation:
+// a trajectory streamed from the real-time thread); set_gains and the timeline's setters
+// allocate, call them outside it.
 // Units: q [rad or m], v [rad/s or m/s], torques [N m or N], t [s], task errors in task units.
 #pragma once
 

@@ -1,0 +1,184 @@
+"""The C++ library as a C++ program uses it: cpp/examples copied out of the repository, built
+with CMake against the installed package (``find_package(gproj_qp)``, the prefix from
+``python -m gproj_qp.cmake``), run on controllers the Python package exported.
+
+* ``replay``: each exported controller on states recorded from a closed-loop run gives the
+  Python API's torques and statuses on those states, bit for bit (the same compiled cycle),
+  and allocates nothing after its first cycles (LWR free and at its torque limits, the G1
+  through a foot's lift, the Go2's four feet);
+* ``test_api``: the C++ API's own checks, no allocation in any mode, limits far and binding;
+* ``paper_lwr``: the paper's stack built in C++, driven at 1 kHz by MuJoCo's C API through its
+  eq. 7 swap, and the same from the exported file.
+
+The build needs the ``cpp`` extra (CMake, Eigen's and urdfdom's headers), part of ``test``:
+without it these tests fail, they do not skip.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import gproj_qp as g
+from gproj_qp.resources import robots_dir
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "cpp" / "examples"
+
+# (label, scenario, seconds, scenario overrides): the recorded runs replayed in C++
+RUNS = (
+    ("lwr-swap", "icra2015-fast-swap", 2.0, {}),
+    ("lwr-limited", "icra2015-fast-swap", 2.0, {"torque_limit_scale": 0.15}),
+    ("lwr-joint-limit", "joint-limit", 2.0, {}),
+    ("g1-foot-switch", "g1-foot-switch", 3.0, {}),
+    ("go2-stand-lift", "go2-stand-lift", 4.0, {}),
+)
+
+
+def _record(data: Path, label: str, scenario: str, seconds: float, overrides: dict) -> dict[str, int]:
+    """States of a closed-loop run (the plant's measurements), then a fresh controller
+    exported before its first cycle and run on them through the Python API: the torques
+    and statuses the C++ replay must give. Returns the count of each status (and of the
+    cycles with a contact released or switching)."""
+    sc = g.load_scenario(scenario, **overrides)
+    sim = sc.simulation(sc.controller("qp"))
+    states: list[tuple[np.ndarray, np.ndarray]] = []
+    measure = sim._measure
+
+    def recording() -> tuple[np.ndarray, np.ndarray]:
+        q, dq = measure()
+        states.append((q.copy(), dq.copy()))
+        return q, dq
+
+    sim._measure = recording
+    sim.run(seconds, log=False)
+    fresh = sc.controller("qp")
+    g.export_controller(fresh, data / f"{label}.gpc", name=label)
+    dt = sim.control_dt
+    s_lines, t_lines, counts = [], [], {}
+    for k, (q, dq) in enumerate(states):
+        t = k * dt
+        res = fresh.compute(q, dq, t)
+        s_lines.append(" ".join(repr(float(x)) for x in (t, *q, *dq)))
+        t_lines.append(" ".join(repr(float(x)) for x in res.tau) + " | " + res.status)
+        counts[res.status] = counts.get(res.status, 0) + 1
+        if fresh.stack.contacts and np.any(np.asarray(fresh.stack.contact_activation(t)) < 1.0):
+            counts["contact not fully on"] = counts.get("contact not fully on", 0) + 1
+    (data / f"{label}.states.txt").write_text("\n".join(s_lines) + "\n")
+    (data / f"{label}.torques.txt").write_text("\n".join(t_lines) + "\n")
+    return counts
+
+
+def _run(cmd: list[str], cwd: Path, timeout: float = 900) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory) -> dict:
+    root = tmp_path_factory.mktemp("cpp_program")
+    src = root / "src"
+    shutil.copytree(EXAMPLES, src)  # a project of its own, outside the repository
+    data = root / "data"
+    data.mkdir()
+    shutil.copy(robots_dir() / "lwr4" / "lwr4.xml", data / "lwr4.xml")
+    counts = {label: _record(data, label, scn, sec, ov) for label, scn, sec, ov in RUNS}
+    cmake = shutil.which("cmake", path=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
+    assert cmake, "CMake is missing: the 'cpp' extra (part of 'test') installs it"
+    prefix = _run([sys.executable, "-m", "gproj_qp.cmake"], root).stdout.strip()
+    import mujoco
+
+    configure = _run(
+        [
+            cmake,
+            "-S", str(src), "-B", str(root / "build"),
+            f"-DCMAKE_PREFIX_PATH={prefix}",
+            f"-DMUJOCO_DIR={Path(mujoco.__file__).parent}",
+            f"-DGPROJ_EXAMPLE_DATA={data}",
+            "-Wno-dev",
+        ],
+        root,
+    )  # fmt: skip
+    assert configure.returncode == 0, f"cmake configure failed:\n{configure.stdout}\n{configure.stderr}"
+    build = _run([cmake, "--build", str(root / "build"), "-j2"], root)
+    assert build.returncode == 0, f"the C++ examples did not build:\n{build.stdout[-4000:]}\n{build.stderr[-4000:]}"
+    return {"root": root, "bin": root / "build", "data": data, "counts": counts, "configure": configure.stdout}
+
+
+def test_found_the_installed_package(built):
+    """The program found gproj_qp's CMake package in the installed Python package, and
+    Pinocchio's from the same wheels."""
+    cache = (built["bin"] / "CMakeCache.txt").read_text()
+    found = re.search(r"^gproj_qp_DIR:PATH=(.*)$", cache, re.M)
+    assert found, "gproj_qp_DIR is not in the cache"
+    assert Path(found.group(1)).is_dir() and "gproj_qp" in found.group(1)
+    assert str(EXAMPLES.parents[1]) not in found.group(1).replace(str(EXAMPLES.parents[1] / ".venv"), "")
+
+
+@pytest.mark.parametrize("label", [r[0] for r in RUNS])
+def test_replay_gives_the_python_torques_without_allocating(built, label):
+    d = built["data"]
+    out = _run(
+        [
+            str(built["bin"] / "replay"),
+            str(d / f"{label}.gpc"),
+            str(d / f"{label}.states.txt"),
+            "--expect",
+            str(d / f"{label}.torques.txt"),
+            "--no-alloc",
+        ],
+        built["root"],
+    )
+    assert out.returncode == 0, f"replay {label}:\n{out.stdout}\n{out.stderr}"
+    m = re.search(r"replay: (\d+) cycles, largest torque difference from the Python API (\S+) N m, (\d+) statuses", out.stdout)
+    assert m, out.stdout
+    n, diff, bad = int(m.group(1)), float(m.group(2)), int(m.group(3))
+    assert n == sum(v for k, v in built["counts"][label].items() if k != "contact not fully on") and n >= 1000
+    assert diff <= 1e-9 and bad == 0
+    assert "replay: 0 allocations" in out.stdout
+
+
+def test_the_runs_reach_what_they_guard(built):
+    """The replays cover binding limits and contact changes, not only the free case."""
+    counts = built["counts"]
+    assert counts["lwr-limited"].get("limited", 0) > 100 and counts["lwr-limited"].get("ok", 0) > 100, counts
+    assert counts["lwr-joint-limit"].get("ok", 0) > 1000, counts  # the joint bounds' rows held by the QP
+    assert counts["lwr-swap"].get("unconstrained", 0) > 1000, counts
+    for label in ("g1-foot-switch", "go2-stand-lift"):
+        assert counts[label].get("ok", 0) > 1000 and counts[label].get("contact not fully on", 0) > 100, counts
+
+
+def test_api_checks_and_no_allocation_in_any_mode(built):
+    out = _run([str(built["bin"] / "test_api"), str(built["data"] / "lwr4.xml")], built["root"])
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "FAILED" not in out.stdout and "every check holds" in out.stdout
+    assert len(re.findall(r"0 allocations, 0 failed", out.stdout)) == 6  # 3 modes x 2 limit scales
+
+
+@pytest.mark.parametrize("from_file", [False, True])
+def test_paper_stack_at_1khz_in_mujoco(built, from_file):
+    cmd = [str(built["bin"] / "paper_lwr"), str(built["data"] / "lwr4.xml"), "--seconds", "9"]
+    if from_file:
+        cmd += ["--controller", str(built["data"] / "lwr-swap.gpc")]
+    out = _run(cmd, built["root"])
+    assert out.returncode == 0, out.stdout + out.stderr
+    m = re.search(r"median (\S+) us, p99 (\S+) us, max (\S+) us", out.stdout)
+    assert m, out.stdout
+    med, p99, mx = map(float, m.groups())
+    assert 0.0 < med <= p99 <= mx
+    assert re.search(r"9000 cycles", out.stdout), out.stdout
+
+
+def test_ctest_runs_the_same(built):
+    """The CMake project's own tests (ctest), as a user runs them."""
+    ctest = shutil.which("ctest", path=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
+    assert ctest
+    out = _run([ctest, "--output-on-failure"], built["bin"])
+    assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
+    assert "100% tests passed" in out.stdout
+    assert len(re.findall(r"Test +#\d+: replay_", out.stdout)) == len(RUNS)
