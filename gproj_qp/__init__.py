@@ -51,14 +51,41 @@ from .gains import auto_gains, gain_margins
 from .priority import PriorityMatrix
 from .projector import StackProjector, generalized_projector, task_projectors
 from .robot import ModelAgreement, Robot, available_robots, load_robot
-from .scenario import Scenario, available_scenarios, load_scenario
-from .simulation import PlantMismatch, Simulation
 from .stack import TaskStack
 from .state import RobotState
-from .sweep import load_sweep, run_sweep
 from .tasks import CoMTask, Gain, OrientationTask, PoseTask, PositionTask, PostureTask, Task, TaskTerms
 from .trajectories import ConstantTarget, Lemniscate, MinimumJerk, Trajectory, Waypoints
 from .transitions import Phase, PrioritySchedule, PriorityTransition, transition_profile
+
+# the harness (scenarios, the simulation, sweeps) is imported when first named: a program
+# that only controls a robot does not load it
+_HARNESS = {
+    "Scenario": "scenario",
+    "available_scenarios": "scenario",
+    "load_scenario": "scenario",
+    "PlantMismatch": "simulation",
+    "Simulation": "simulation",
+    "load_sweep": "sweep",
+    "run_sweep": "sweep",
+}
+
+
+def __getattr__(name: str):
+    import importlib
+    import importlib.util
+
+    module = _HARNESS.get(name)
+    if module is None:
+        if not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
+            return importlib.import_module(f".{name}", __name__)  # a submodule not imported yet (gproj_qp.sweep)
+        raise AttributeError(f"module 'gproj_qp' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_HARNESS))
 
 __all__ = [
     "AnalyticalController",
