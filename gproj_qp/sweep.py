@@ -181,8 +181,9 @@ METRICS_KEYS = frozenset(
         "fallback_cycles", "faults",
         "formulation", "gproj_qp_version", "joint_limit_violation", "limit_exceedances", "machine",
         "max_torque_rate", "max_torque_ratio", "max_velocity_ratio", "partial", "phases", "priority_mode", "python",
-        "requested_duration", "scenario", "scenario_file", "solve_time_us", "solver", "support", "task_deviation",
-        "tasks", "torque_limit_scale", "torque_limits", "unconstrained_fraction", "units", "wrench_projector",
+        "requested_duration", "robot", "scenario", "scenario_file", "solve_time_us", "solver", "support",
+        "task_deviation", "tasks", "torque_limit_scale", "torque_limits", "unconstrained_fraction", "units",
+        "wrench_projector",
     }
 )  # fmt: skip
 
