@@ -159,7 +159,7 @@ def main() -> int:
         "",
         f"{datetime.date.today()}, example-robot-data {version('example-robot-data')}, gproj-qp "
         f"{version('gproj-qp')}, on a shared 2-core machine. With the package installed "
-        "(`pip install example-robot-data`, and `pip install 'gproj-qp[meshes]'` for its COLLADA meshes), "
+        "(`pip install 'gproj-qp[erd]'`: example-robot-data and the COLLADA reader for its meshes), "
         "every robot below was run by `python docs/robots_erd.py` through the commands a user types:",
         "",
         "```bash",

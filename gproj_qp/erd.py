@@ -33,7 +33,7 @@ __all__ = ["ERD_INSTALL", "ERD_PREFIX", "ErdRobot", "erd_names", "erd_robot", "e
 #: the prefix of a robot name that names an example-robot-data robot
 ERD_PREFIX = "erd:"
 #: how to install it
-ERD_INSTALL = "pip install example-robot-data"
+ERD_INSTALL = "pip install 'gproj-qp[erd]' (example-robot-data and the COLLADA reader)"
 _SHARE = Path("share") / "example-robot-data" / "robots"
 #: an elbow-up posture away from the singularities, for the UR arms (their SRDFs have none)
 _UR_HOME = (0.0, -1.2, 1.6, -1.97, -1.5708, 0.0)

@@ -68,7 +68,7 @@ def test_an_unknown_erd_name_lists_the_installed_ones():
 
 def test_without_example_robot_data_the_error_says_how_to_install_it(monkeypatch):
     monkeypatch.setattr(erd, "_candidates", list)
-    with pytest.raises(g.ModelError, match=r"example-robot-data is not installed.*pip install example-robot-data"):
+    with pytest.raises(g.ModelError, match=r"example-robot-data is not installed.*pip install 'gproj-qp\[erd\]'"):
         g.load_robot("erd:talos")
     assert main(["list"]) == 0  # the list says so too, and does not fail
 
