@@ -8,7 +8,9 @@ with CMake against the installed package (``find_package(gproj_qp)``, the prefix
   through a foot's lift, the Go2's four feet);
 * ``test_api``: the C++ API's own checks, no allocation in any mode, limits far and binding;
 * ``paper_lwr``: the paper's stack built in C++, driven at 1 kHz by MuJoCo's C API through its
-  eq. 7 swap, and the same from the exported file.
+  eq. 7 swap, and the same from the exported file;
+* ``load_controller`` on damaged files (truncated, wrong counts, NaN, a huge declared size,
+  not a controller): a std::invalid_argument naming the file, the line and what was wrong.
 
 The build needs the ``cpp`` extra (CMake, Eigen's and urdfdom's headers), part of ``test``:
 without it these tests fail, they do not skip.
@@ -182,3 +184,78 @@ def test_ctest_runs_the_same(built):
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
     assert "100% tests passed" in out.stdout
     assert len(re.findall(r"Test +#\d+: replay_", out.stdout)) == len(RUNS)
+
+
+def _lines_with(text: str, key: str) -> list[int]:
+    return [k for k, line in enumerate(text.split("\n")) if line.startswith(key)]
+
+
+def _replace_line(text: str, key: str, new) -> str:
+    """``text`` with its first line that starts with ``key`` replaced by ``new(line)``."""
+    lines = text.split("\n")
+    k = _lines_with(text, key)[0]
+    lines[k] = new(lines[k])
+    return "\n".join(lines)
+
+
+def _drop_from(text: str, key: str) -> str:
+    lines = text.split("\n")
+    return "\n".join(lines[: _lines_with(text, key)[0]]) + "\n"
+
+
+# (label, the damage done to the exported lwr-swap.gpc, what the refusal says)
+DAMAGED = (
+    ("empty", lambda s: "", "the file is empty"),
+    ("not-a-controller", lambda s: "a text file\nthat is not a controller\n", "not a gproj_qp controller file"),
+    ("newer-version", lambda s: s.replace("gproj-controller 1", "gproj-controller 2", 1), "this library reads version 1"),
+    ("truncated-in-the-model", lambda s: s[:3000], "the model's text is truncated"),
+    ("truncated-in-a-line", lambda s: s[: s.index("\ngains 1 ") + 40], "the line ends before its"),
+    ("truncated-at-a-line", lambda s: _drop_from(s, "prime"), "no 'end' line: the file is truncated"),
+    ("huge-model-size", lambda s: re.sub(r"^model \d+", "model 1000000000", s, flags=re.M), "1000000000 bytes declared"),
+    ("model-size-off", lambda s: re.sub(r"^model (\d+)", lambda m: f"model {int(m.group(1)) - 7}", s, flags=re.M),
+     "does not end where its byte count"),
+    ("count-too-small", lambda s: _replace_line(s, "option tau_limit 7 ", lambda x: x.replace(" 7 ", " 6 ", 1)),
+     "a count does not match its values"),
+    ("count-too-large", lambda s: _replace_line(s, "option tau_limit 7 ", lambda x: x.replace(" 7 ", " 8 ", 1)),
+     "the line ends before its option tau_limit"),
+    ("nan-gain", lambda s: _replace_line(s, "gains 1 ", lambda x: x.replace(" 300.0 ", " nan ", 1)), "'nan' is not a decimal number"),
+    ("nan-option", lambda s: _replace_line(s, "option control_dt", lambda x: "option control_dt nan"), "'nan' is not a decimal number"),
+    ("inf-damping", lambda s: _replace_line(s, "option damping 7 ", lambda x: x.replace(" 7 ", " 7 inf ", 1).rsplit(" ", 1)[0]),
+     "option damping must be finite"),
+    ("unknown-mode", lambda s: _replace_line(s, "option mode", lambda x: "option mode 7"), "option mode: expected a whole number in [0, 2]"),
+    ("huge-constraint", lambda s: s.replace("\nbuild\n", "\noption constraint c 0 65536 65536\nbuild\n"), "constraint's row count"),
+    ("option-after-build", lambda s: s.replace("\nbuild\n", "\nbuild\noption mode 1\n"), "'option' after 'build'"),
+    ("frame-out-of-range", lambda s: re.sub(r"^task ee (\d+) \d+", r"task ee \1 999", s, flags=re.M), "task's frame"),
+    ("q-bounds-crossed", lambda s: _replace_line(s, "option q_min 7 ", lambda x: x.replace(" 7 ", " 7 5.0 ", 1).replace(" -2.9670597", "", 1)),
+     "option q_min must be <= option q_max"),
+)
+
+
+@pytest.mark.parametrize("label,damage,says", DAMAGED, ids=[d[0] for d in DAMAGED])
+def test_load_controller_refuses_a_damaged_file(built, label, damage, says):
+    """Each damage is refused where it is, with a message naming the file (and the line),
+    what was wrong and what was expected: a std::invalid_argument (replay prints it, exit 2),
+    never a crash, an allocation of the declared size or a controller built from it."""
+    d = built["data"]
+    bad = built["root"] / "damaged" / f"{label}.gpc"
+    bad.parent.mkdir(exist_ok=True)
+    text = damage((d / "lwr-swap.gpc").read_text())
+    assert text != (d / "lwr-swap.gpc").read_text()
+    bad.write_text(text)
+    out = _run([str(built["bin"] / "replay"), str(bad), str(d / "lwr-swap.states.txt")], built["root"], timeout=60)
+    assert out.returncode == 2, f"{label}: exit {out.returncode}\n{out.stdout[-500:]}\n{out.stderr[-2000:]}"
+    assert f"replay: controller file '{bad}'" in out.stderr and says in out.stderr, out.stderr
+    if label not in ("empty",):
+        assert re.search(r"', line \d+", out.stderr), out.stderr
+
+
+def test_load_controller_reads_every_double(built):
+    """A subnormal number (as repr writes it) is read, not refused as out of range."""
+    d = built["data"]
+    text = _replace_line((d / "lwr-swap.gpc").read_text(), "target 2 3 ", lambda x: x.replace(" 0.0 ", " 5e-324 ", 1))
+    assert "5e-324" in text
+    path = built["root"] / "subnormal.gpc"
+    path.write_text(text)
+    out = _run([str(built["bin"] / "replay"), str(path), str(d / "lwr-swap.states.txt"), "--out", str(built["root"] / "t.txt")],
+               built["root"])  # fmt: skip
+    assert out.returncode == 0, out.stderr
