@@ -119,7 +119,13 @@ def test_found_the_installed_package(built):
     found = re.search(r"^gproj_qp_DIR:PATH=(.*)$", cache, re.M)
     assert found, "gproj_qp_DIR is not in the cache"
     assert Path(found.group(1)).is_dir() and "gproj_qp" in found.group(1)
-    assert str(EXAMPLES.parents[1]) not in found.group(1).replace(str(EXAMPLES.parents[1] / ".venv"), "")
+    # in the installed package's folder (the compiled module's: an editable install keeps it
+    # apart from the sources), wherever the venv is (inside the checkout, as the README's)
+    import importlib.util
+
+    installed = Path(importlib.util.find_spec("gproj_qp._core").origin).resolve().parent
+    assert Path(found.group(1)).resolve().is_relative_to(installed), (found.group(1), installed)
+    assert not Path(found.group(1)).resolve().is_relative_to(EXAMPLES.parents[1] / "gproj_qp")
 
 
 @pytest.mark.parametrize("label", [r[0] for r in RUNS])
