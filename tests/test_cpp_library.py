@@ -149,6 +149,8 @@ def test_replay_gives_the_python_torques_without_allocating(built, label):
     assert n == sum(v for k, v in built["counts"][label].items() if k != "contact not fully on") and n >= 1000
     assert diff <= 1e-9 and bad == 0
     assert "replay: 0 allocations" in out.stdout
+    t = re.search(r"replay: cycle median (\S+) us, p99 (\S+) us, max (\S+) us over (\d+) cycles", out.stdout)
+    assert t and 0.0 < float(t.group(1)) <= float(t.group(2)) <= float(t.group(3)) and int(t.group(4)) == n, out.stdout
 
 
 def test_the_runs_reach_what_they_guard(built):
@@ -180,6 +182,40 @@ def test_paper_stack_at_1khz_in_mujoco(built, from_file):
     med, p99, mx = map(float, m.groups())
     assert 0.0 < med <= p99 <= mx
     assert re.search(r"9000 cycles", out.stdout), out.stdout
+
+
+def test_paper_lwr_reports_any_lwr_controller(built):
+    """A controller file with other tasks than the paper's: its own tasks' errors, by name."""
+    cmd = [str(built["bin"] / "paper_lwr"), str(built["data"] / "lwr4.xml"), "--seconds", "0.5",
+           "--controller", str(built["data"] / "lwr-joint-limit.gpc")]  # fmt: skip
+    out = _run(cmd, built["root"])
+    assert out.returncode == 0, out.stdout + out.stderr
+    errors = re.search(r"the tasks' errors \(task units\): (.*); status", out.stdout)
+    assert errors and [w for w in errors.group(1).split()[::2]] == ["posture", "ee"], out.stdout
+
+
+@pytest.mark.parametrize(
+    "args,says",
+    [
+        (["--seconds"], "missing the value of --seconds"),
+        (["--seconds", "abc"], "--seconds takes a duration"),
+        (["--seconds", "-1"], "--seconds takes a duration"),
+        (["--bogus", "1"], "unknown option --bogus"),
+        (["--controller", "FLOATING"], "holds a floating-base controller"),
+    ],
+)
+def test_paper_lwr_refuses_bad_arguments(built, args, says):
+    args = [str(built["data"] / "g1-foot-switch.gpc") if a == "FLOATING" else a for a in args]
+    out = _run([str(built["bin"] / "paper_lwr"), str(built["data"] / "lwr4.xml"), *args], built["root"], timeout=60)
+    assert out.returncode == 2 and says in out.stderr, out.stdout + out.stderr
+
+
+def test_replay_refuses_states_of_another_robot(built):
+    """The G1's states given to the LWR's controller: refused at their first line, not read
+    as the LWR's first 15 numbers."""
+    d = built["data"]
+    out = _run([str(built["bin"] / "replay"), str(d / "lwr-swap.gpc"), str(d / "g1-foot-switch.states.txt")], built["root"])
+    assert out.returncode == 2 and "states line 1: expected t, q (7), v (7): 15 numbers" in out.stderr, out.stderr
 
 
 def test_ctest_runs_the_same(built):

@@ -3,14 +3,15 @@
 // The paper's LWR stack (posture > ee > elbow, then ee > elbow > posture through a 3 s eq. 7
 // transition at t = 5 s) built with the C++ API, or a controller the Python package wrote
 // (--controller), driven at 1 kHz by MuJoCo's C API on the same MJCF (its torque motors, its
-// "home" keyframe). Prints the cycle's median, p99 and max [us], its outcomes, and the top
-// task's error at the end. Exit 1 if a cycle failed.
+// "home" keyframe). Prints the cycle's median, p99 and max [us], its outcomes, and each task's
+// error at the end. Exit 1 if a cycle failed, 2 if the arguments or a file are refused.
 #include <gproj/api.hpp>
 #include <mujoco/mujoco.h>
 
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <iostream>
 #include <map>
@@ -59,11 +60,21 @@ int main(int argc, char** argv) {
   }
   double seconds = 10.0;
   std::string file;
-  for (int k = 2; k + 1 < argc; k += 2) {
-    if (!std::strcmp(argv[k], "--seconds")) seconds = std::stod(argv[k + 1]);
-    else if (!std::strcmp(argv[k], "--controller")) file = argv[k + 1];
-    else {
-      std::cerr << "paper_lwr: unknown option " << argv[k] << "\n";
+  for (int k = 2; k < argc; k += 2) {
+    const bool known = !std::strcmp(argv[k], "--seconds") || !std::strcmp(argv[k], "--controller");
+    if (!known || k + 1 >= argc) {
+      std::cerr << "paper_lwr: " << (known ? "missing the value of " : "unknown option ") << argv[k]
+                << "\nusage: paper_lwr LWR4.xml [--seconds S] [--controller FILE.gpc]\n";
+      return 2;
+    }
+    if (!std::strcmp(argv[k], "--controller")) {
+      file = argv[k + 1];
+      continue;
+    }
+    char* end = nullptr;
+    seconds = std::strtod(argv[k + 1], &end);
+    if (end == argv[k + 1] || *end != '\0' || !(seconds > 0.0 && seconds <= 1e6)) {
+      std::cerr << "paper_lwr: --seconds takes a duration in (0, 1e6] s, got '" << argv[k + 1] << "'\n";
       return 2;
     }
   }
@@ -79,6 +90,7 @@ int main(int argc, char** argv) {
   mj_forward(m, d);
   std::unique_ptr<gproj::Controller> own;
   gproj::LoadedController loaded;
+  std::vector<std::string> names = {"posture", "ee", "elbow"};  // (the stack's tasks)
   gproj::Controller* c = nullptr;
   try {
     if (file.empty()) {
@@ -86,8 +98,11 @@ int main(int argc, char** argv) {
       c = own.get();
     } else {
       loaded = gproj::load_controller(file);
-      if (!loaded.fixed) throw std::invalid_argument("a fixed-base controller file is needed");
+      if (!loaded.fixed)
+        throw std::invalid_argument(file + " holds a floating-base controller; paper_lwr drives the fixed-base LWR "
+                                    "(replay runs any controller file on recorded states)");
       c = loaded.fixed.get();
+      names = loaded.task_names;
     }
   } catch (const std::exception& e) {
     std::cerr << "paper_lwr: " << e.what() << "\n";
@@ -119,8 +134,10 @@ int main(int argc, char** argv) {
               file.empty() ? "stack built in C++" : file.c_str(), cycles, 1.0 / dt, median, p99, sorted.back());
   std::printf("  outcomes:");
   for (const auto& kv : codes) std::printf(" code %d: %ld", kv.first, kv.second);
-  std::printf("\n  at the end: ee error %.3g m, elbow error %.3g m, status '%s'\n", c->E.segment(7, 3).norm(),
-              c->E.segment(10, 3).norm(), c->status.c_str());
+  std::printf("\n  at the end, the tasks' errors (task units):");
+  for (int i = 0, row = 0; i < c->nt(); row += c->task_dim(i), ++i)
+    std::printf(" %s %.3g", i < (int)names.size() ? names[(size_t)i].c_str() : "?", c->E.segment(row, c->task_dim(i)).norm());
+  std::printf("; status '%s'\n", c->status.c_str());
   mj_deleteData(d);
   mj_deleteModel(m);
   long failed = 0;

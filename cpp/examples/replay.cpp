@@ -6,8 +6,12 @@
 // are printed, "tau_1 .. tau_n | status" (or written to --out). With --expect (lines of the
 // same form, from the Python API), exit 1 if any torque differs by more than 1e-9 N m or any
 // status differs. With --no-alloc, exit 1 if a cycle after the first 10 allocated memory.
+// The cycles' median, p99 and max [us] are printed at the end (on stderr when the torques go
+// to stdout). Exit 2 if a file is refused.
 #include <gproj/api.hpp>
 
+#include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -60,7 +64,11 @@ int main(int argc, char** argv) {
       if (!want) throw std::invalid_argument("cannot open " + expect);
     }
     std::ofstream out;
-    if (!outpath.empty()) out.open(outpath);
+    if (!outpath.empty()) {
+      out.open(outpath);
+      if (!out) throw std::invalid_argument("cannot write " + outpath);
+    }
+    std::vector<double> us;  // each cycle's time [us]
     std::vector<double> q(nq), v(nv);
     double t = 0.0, worst = 0.0;
     int cycles = 0, status_mismatch = 0;
@@ -72,14 +80,21 @@ int main(int argc, char** argv) {
       in >> t;
       for (auto& x : q) in >> x;
       for (auto& x : v) in >> x;
-      if (!in) throw std::invalid_argument("states line " + std::to_string(cycles + 1) + ": expected t, q, v");
+      std::string extra;
+      if (!in || (in >> extra))
+        throw std::invalid_argument("states line " + std::to_string(cycles + 1) + ": expected t, q (" +
+                                    std::to_string(nq) + "), v (" + std::to_string(nv) + "): " +
+                                    std::to_string(1 + nq + nv) + " numbers");
       allocations = 0;
       counting = cycles >= 10;
+      const auto t0 = std::chrono::steady_clock::now();
       if (lc.fixed)
         lc.fixed->step_at(q.data(), v.data(), t);
       else
         lc.floating->step_at(q.data(), v.data(), t, 0.0);
+      const auto t1 = std::chrono::steady_clock::now();
       counting = false;
+      us.push_back(std::chrono::duration<double, std::micro>(t1 - t0).count());
       n_alloc += allocations;
       std::ostringstream row;
       row.precision(17);
@@ -109,6 +124,12 @@ int main(int argc, char** argv) {
       ++cycles;
     }
     int rc = 0;
+    if (!us.empty()) {
+      std::sort(us.begin(), us.end());
+      std::fprintf(expect.empty() && outpath.empty() ? stderr : stdout,
+                   "replay: cycle median %.1f us, p99 %.1f us, max %.1f us over %zu cycles\n", us[us.size() / 2],
+                   us[(size_t)(0.99 * (us.size() - 1))], us.back(), us.size());
+    }
     if (!expect.empty()) {
       std::printf("replay: %d cycles, largest torque difference from the Python API %.3g N m, %d statuses differ\n",
                   cycles, worst, status_mismatch);
