@@ -46,6 +46,17 @@ def _vec(v: Any) -> str:
     return " ".join([str(a.size), *(_num(x) for x in a)])
 
 
+def _word(what: str, name: Any) -> str:
+    """A name written as one word of the file."""
+    name = str(name)
+    if not name or any(c.isspace() for c in name):
+        raise InputError(
+            f"export_controller: {what} {name!r} cannot be written: the file's names are single words "
+            "(no spaces), rename it"
+        )
+    return name
+
+
 def _ints(v: Any) -> str:
     a = [int(x) for x in v]
     return " ".join([str(len(a)), *(str(x) for x in a)])
@@ -110,7 +121,8 @@ def _options(o: Any) -> list[str]:
             for c in v:
                 E = np.asarray(c.E, dtype=float)
                 vals = [_num(x) for x in E.ravel()] + [_num(x) for x in c.lower] + [_num(x) for x in c.upper]
-                lines.append(" ".join([f"option constraint {c.name} {int(c.on)} {E.shape[0]} {E.shape[1]}", *vals]))
+                head = f"option constraint {_word('the constraint', c.name)} {int(c.on)} {E.shape[0]} {E.shape[1]}"
+                lines.append(" ".join([head, *vals]))
         elif isinstance(v, bool):
             lines.append(f"option {name} {int(v)}")
         elif isinstance(v, int):
@@ -127,8 +139,14 @@ def export_controller(ctrl: Any, path: str | Path, *, name: str = "") -> Path:
     library's ``gproj::load_controller``; returns the path. ``name``: a label kept in the
     file (no spaces)."""
     from . import compiled
+    from .base import Controller
     from .compiled import CoreCycle
 
+    if not isinstance(ctrl, Controller):
+        raise InputError(
+            f"export_controller: expected a controller (such as load_scenario(name).controller('qp')), "
+            f"got {type(ctrl).__name__}"
+        )
     cyc = getattr(ctrl, "_cycle", None)
     if cyc is None:
         raise InputError(
@@ -145,7 +163,7 @@ def export_controller(ctrl: Any, path: str | Path, *, name: str = "") -> Path:
         lines.append(f"scenario {name}")
     lines.append(f"kind {'floating' if cyc.floating else 'fixed'}")
     for j in ctrl.robot.joint_names:
-        lines.append(f"joint {j}")
+        lines.append(f"joint {_word('the joint', j)}")
     text = ctrl.robot.model.saveToString()
     lines.append(f"model {len(text.encode())}\n{text}")
     lines += _options(options)
@@ -154,10 +172,14 @@ def export_controller(ctrl: Any, path: str | Path, *, name: str = "") -> Path:
     mod = core.require()
     for task in cyc.tasks:
         s = compiled._spec(mod, task)
-        lines.append(f"task {task.name} {s.type} {s.frame} {_num(s.weight)} {_ints(s.rows)} {_ints(s.q_rows)}")
+        lines.append(
+            f"task {_word('the task', task.name)} {s.type} {s.frame} {_num(s.weight)} {_ints(s.rows)} {_ints(s.q_rows)}"
+        )
     for c in cyc.contacts:
         s = compiled._contact_spec(mod, c)
-        lines.append(f"contact {c.name} {s.frame} {s.kind} {_num(s.mu)} {_num(s.f_max)} {_vec(s.points)}")
+        lines.append(
+            f"contact {_word('the contact', c.name)} {s.frame} {s.kind} {_num(s.mu)} {_num(s.f_max)} {_vec(s.points)}"
+        )
     lines.append("build")
     # the tasks' gains, targets and paths, and the schedules: what the compiled cycle was
     # handed (CoreCycle's own binding, run on a writer)
