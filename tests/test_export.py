@@ -4,11 +4,15 @@ loaded and run in C++, are tested in test_cpp_library.py.)"""
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import gproj_qp as g
-from gproj_qp.errors import InputError
+from gproj_qp import cmake
+from gproj_qp.errors import GprojError, InputError
 from gproj_qp.trajectories import Trajectory
 
 
@@ -62,3 +66,31 @@ def test_what_cannot_be_written_is_refused(tmp_path, make, says):
 def test_a_label_with_a_space_is_refused(tmp_path):
     with pytest.raises(InputError, match="name must have no spaces"):
         g.export_controller(_fast_swap(), tmp_path / "c.gpc", name="paper run")
+
+
+def test_cmake_prefix_says_when_the_library_is_missing(monkeypatch, tmp_path, capsys):
+    """``python -m gproj_qp.cmake`` where the gproj_qp imported has no C++ library (a source
+    checkout's, imported from the current folder): a GprojError that says so, exit 1, not a
+    prefix CMake then fails on."""
+    fake = tmp_path / "gproj_qp" / "_core.so"
+    fake.parent.mkdir()
+
+    class Spec:
+        origin = str(fake)
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: Spec() if n == "gproj_qp._core" else real(n, *a))
+    with pytest.raises(GprojError, match=r"gproj_qp's C\+\+ library is not installed: no .*gproj_qpConfig\.cmake"):
+        cmake.prefix_path()
+    assert cmake.main() == 1
+    assert "gproj_qp.cmake: gproj_qp's C++ library is not installed" in capsys.readouterr().err
+    # no compiled module at all: the sources of a checkout (here, a package folder without one)
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n == "gproj_qp._core" else real(n, *a))
+    monkeypatch.setattr(cmake, "__file__", str(fake.parent / "cmake.py"))
+    with pytest.raises(GprojError, match="run this from outside a source checkout"):
+        cmake.prefix_path()
+
+
+def test_cmake_prefix_finds_the_installed_package():
+    first = cmake.prefix_path().split(";")[0]
+    assert (Path(first) / "gproj_qp" / "gproj_qpConfig.cmake").is_file()
