@@ -143,7 +143,9 @@ def test_replay_gives_the_python_torques_without_allocating(built, label):
         built["root"],
     )
     assert out.returncode == 0, f"replay {label}:\n{out.stdout}\n{out.stderr}"
-    m = re.search(r"replay: (\d+) cycles, largest torque difference from the Python API (\S+) N m, (\d+) statuses", out.stdout)
+    m = re.search(
+        r"replay: (\d+) cycles, largest torque difference from the Python API (\S+) N m, (\d+) statuses", out.stdout
+    )
     assert m, out.stdout
     n, diff, bad = int(m.group(1)), float(m.group(2)), int(m.group(3))
     assert n == sum(v for k, v in built["counts"][label].items() if k != "contact not fully on") and n >= 1000
@@ -195,7 +197,7 @@ def test_paper_lwr_reports_any_lwr_controller(built):
 
 
 @pytest.mark.parametrize(
-    "args,says",
+    ("args", "says"),
     [
         (["--seconds"], "missing the value of --seconds"),
         (["--seconds", "abc"], "--seconds takes a duration"),
@@ -214,7 +216,9 @@ def test_replay_refuses_states_of_another_robot(built):
     """The G1's states given to the LWR's controller: refused at their first line, not read
     as the LWR's first 15 numbers."""
     d = built["data"]
-    out = _run([str(built["bin"] / "replay"), str(d / "lwr-swap.gpc"), str(d / "g1-foot-switch.states.txt")], built["root"])
+    out = _run(
+        [str(built["bin"] / "replay"), str(d / "lwr-swap.gpc"), str(d / "g1-foot-switch.states.txt")], built["root"]
+    )
     assert out.returncode == 2 and "states line 1: expected t, q (7), v (7): 15 numbers" in out.stderr, out.stderr
 
 
@@ -249,31 +253,72 @@ def _drop_from(text: str, key: str) -> str:
 DAMAGED = (
     ("empty", lambda s: "", "the file is empty"),
     ("not-a-controller", lambda s: "a text file\nthat is not a controller\n", "not a gproj_qp controller file"),
-    ("newer-version", lambda s: s.replace("gproj-controller 1", "gproj-controller 2", 1), "this library reads version 1"),
+    (
+        "newer-version",
+        lambda s: s.replace("gproj-controller 1", "gproj-controller 2", 1),
+        "this library reads version 1",
+    ),
     ("truncated-in-the-model", lambda s: s[:3000], "the model's text is truncated"),
     ("truncated-in-a-line", lambda s: s[: s.index("\ngains 1 ") + 40], "the line ends before its"),
     ("truncated-at-a-line", lambda s: _drop_from(s, "prime"), "no 'end' line: the file is truncated"),
-    ("huge-model-size", lambda s: re.sub(r"^model \d+", "model 1000000000", s, flags=re.M), "1000000000 bytes declared"),
-    ("model-size-off", lambda s: re.sub(r"^model (\d+)", lambda m: f"model {int(m.group(1)) - 7}", s, flags=re.M),
-     "does not end where its byte count"),
-    ("count-too-small", lambda s: _replace_line(s, "option tau_limit 7 ", lambda x: x.replace(" 7 ", " 6 ", 1)),
-     "a count does not match its values"),
-    ("count-too-large", lambda s: _replace_line(s, "option tau_limit 7 ", lambda x: x.replace(" 7 ", " 8 ", 1)),
-     "the line ends before its option tau_limit"),
-    ("nan-gain", lambda s: _replace_line(s, "gains 1 ", lambda x: x.replace(" 300.0 ", " nan ", 1)), "'nan' is not a decimal number"),
-    ("nan-option", lambda s: _replace_line(s, "option control_dt", lambda x: "option control_dt nan"), "'nan' is not a decimal number"),
-    ("inf-damping", lambda s: _replace_line(s, "option damping 7 ", lambda x: x.replace(" 7 ", " 7 inf ", 1).rsplit(" ", 1)[0]),
-     "option damping must be finite"),
-    ("unknown-mode", lambda s: _replace_line(s, "option mode", lambda x: "option mode 7"), "option mode: expected a whole number in [0, 2]"),
-    ("huge-constraint", lambda s: s.replace("\nbuild\n", "\noption constraint c 0 65536 65536\nbuild\n"), "constraint's row count"),
+    (
+        "huge-model-size",
+        lambda s: re.sub(r"^model \d+", "model 1000000000", s, flags=re.M),
+        "1000000000 bytes declared",
+    ),
+    (
+        "model-size-off",
+        lambda s: re.sub(r"^model (\d+)", lambda m: f"model {int(m.group(1)) - 7}", s, flags=re.M),
+        "does not end where its byte count",
+    ),
+    (
+        "count-too-small",
+        lambda s: _replace_line(s, "option tau_limit 7 ", lambda x: x.replace(" 7 ", " 6 ", 1)),
+        "a count does not match its values",
+    ),
+    (
+        "count-too-large",
+        lambda s: _replace_line(s, "option tau_limit 7 ", lambda x: x.replace(" 7 ", " 8 ", 1)),
+        "the line ends before its option tau_limit",
+    ),
+    (
+        "nan-gain",
+        lambda s: _replace_line(s, "gains 1 ", lambda x: x.replace(" 300.0 ", " nan ", 1)),
+        "'nan' is not a decimal number",
+    ),
+    (
+        "nan-option",
+        lambda s: _replace_line(s, "option control_dt", lambda x: "option control_dt nan"),
+        "'nan' is not a decimal number",
+    ),
+    (
+        "inf-damping",
+        lambda s: _replace_line(s, "option damping 7 ", lambda x: x.replace(" 7 ", " 7 inf ", 1).rsplit(" ", 1)[0]),
+        "option damping must be finite",
+    ),
+    (
+        "unknown-mode",
+        lambda s: _replace_line(s, "option mode", lambda x: "option mode 7"),
+        "option mode: expected a whole number in [0, 2]",
+    ),
+    (
+        "huge-constraint",
+        lambda s: s.replace("\nbuild\n", "\noption constraint c 0 65536 65536\nbuild\n"),
+        "constraint's row count",
+    ),
     ("option-after-build", lambda s: s.replace("\nbuild\n", "\nbuild\noption mode 1\n"), "'option' after 'build'"),
     ("frame-out-of-range", lambda s: re.sub(r"^task ee (\d+) \d+", r"task ee \1 999", s, flags=re.M), "task's frame"),
-    ("q-bounds-crossed", lambda s: _replace_line(s, "option q_min 7 ", lambda x: x.replace(" 7 ", " 7 5.0 ", 1).replace(" -2.9670597", "", 1)),
-     "option q_min must be <= option q_max"),
+    (
+        "q-bounds-crossed",
+        lambda s: _replace_line(
+            s, "option q_min 7 ", lambda x: x.replace(" 7 ", " 7 5.0 ", 1).replace(" -2.9670597", "", 1)
+        ),
+        "option q_min must be <= option q_max",
+    ),
 )
 
 
-@pytest.mark.parametrize("label,damage,says", DAMAGED, ids=[d[0] for d in DAMAGED])
+@pytest.mark.parametrize(("label", "damage", "says"), DAMAGED, ids=[d[0] for d in DAMAGED])
 def test_load_controller_refuses_a_damaged_file(built, label, damage, says):
     """Each damage is refused where it is, with a message naming the file (and the line),
     what was wrong and what was expected: a std::invalid_argument (replay prints it, exit 2),
@@ -298,6 +343,6 @@ def test_load_controller_reads_every_double(built):
     assert "5e-324" in text
     path = built["root"] / "subnormal.gpc"
     path.write_text(text)
-    out = _run([str(built["bin"] / "replay"), str(path), str(d / "lwr-swap.states.txt"), "--out", str(built["root"] / "t.txt")],
-               built["root"])  # fmt: skip
+    replay = [str(built["bin"] / "replay"), str(path), str(d / "lwr-swap.states.txt")]
+    out = _run([*replay, "--out", str(built["root"] / "t.txt")], built["root"])
     assert out.returncode == 0, out.stderr
