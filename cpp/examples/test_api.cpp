@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <functional>
+#include <limits>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -105,6 +106,21 @@ int main(int argc, char** argv) {
             "mode " + std::to_string(mode) + ", torque limits x" + std::to_string(scale) + ": 2000 cycles (" +
                 std::to_string(solved) + " QP solves), " + std::to_string(n_alloc) + " allocations, " +
                 std::to_string(failed) + " failed");
+      // failed cycles, each the first of its kind: a non-finite state, a non-finite target
+      const double nan = std::numeric_limits<double>::quiet_NaN(), bad[3] = {nan, 0.0, 0.0};
+      state(2300);
+      const double q0 = q[0];
+      allocations = 0;
+      counting = true;
+      q[0] = nan;
+      const int code_state = c.step_at(q, v, 2.3);
+      q[0] = q0;
+      c.set_target(1, bad, zero.data(), zero.data());
+      const int code_task = c.step_at(q, v, 2.301);
+      counting = false;
+      check(code_state == gproj::kNonFiniteState && code_task == gproj::kNonFiniteCommand && allocations == 0,
+            "mode " + std::to_string(mode) + ": failed cycles (codes " + std::to_string(code_state) + ", " +
+                std::to_string(code_task) + ") flagged, " + std::to_string((long)allocations) + " allocations");
       if (mode != gproj::kAnalytical && scale < 1.0) check(solved > 100, "the binding limits made the QP solve");
     }
   }
