@@ -149,7 +149,7 @@ def test_replay_gives_the_python_torques_without_allocating(built, label):
     assert m, out.stdout
     n, diff, bad = int(m.group(1)), float(m.group(2)), int(m.group(3))
     assert n == sum(v for k, v in built["counts"][label].items() if k != "contact not fully on") and n >= 1000
-    assert diff <= 1e-9 and bad == 0
+    assert diff == 0.0 and bad == 0  # bit for bit (replay's own check allows 1e-9 N m)
     assert "replay: 0 allocations" in out.stdout
     t = re.search(r"replay: cycle median (\S+) us, p99 (\S+) us, max (\S+) us over (\d+) cycles", out.stdout)
     assert t and 0.0 < float(t.group(1)) <= float(t.group(2)) <= float(t.group(3)) and int(t.group(4)) == n, out.stdout

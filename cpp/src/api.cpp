@@ -561,15 +561,19 @@ LoadedController load_controller(const std::string& path) {
                             std::vector<double>(times.data(), times.data() + times.size()));
       } else if (key == "prime") {
         // the cycle a controller runs once when it is built (Controller._prime): at q0, at
-        // rest, t = 0, no budget; its warm start stays
+        // rest, t = 0, no budget, and a fixed base's QP solved even where the unconstrained
+        // optimum is feasible (QPController._prime); its warm start stays
         const Vec q0 = r.vec("q0");
         if (out.fixed) {
           if (q0.size() != out.fixed->nv()) r.fail("q0 is not of the model's size");
           const double b = out.fixed->budget();
+          const bool skip = out.fixed->skip_solve();
           out.fixed->set_budget(-1.0);
+          out.fixed->set_skip_solve(false);
           const Vec v0 = Vec::Zero(out.fixed->nv());
           out.fixed->step_at(q0.data(), v0.data(), 0.0);
           out.fixed->set_budget(b);
+          out.fixed->set_skip_solve(skip);
         } else if (out.floating) {
           if (q0.size() != out.floating->nq()) r.fail("q0 is not of the model's size");
           const double b = out.floating->budget();
