@@ -27,7 +27,10 @@
 // more than six contacts makes each set of loaded contacts' solver the first time it occurs.
 // set_target, set_rotation and set_weight copy into the controller's buffers (no allocation:
 // a trajectory streamed from the real-time thread); set_gains and the timeline's setters
-// allocate, call them outside it.
+// allocate, call them outside it. The setters that take pointers (set_target, set_rotation,
+// the pointer set_gains, Timeline::set_priority, add_transition) read as many values as the
+// task or the stack has and check neither the arrays' sizes nor the task index: pass arrays
+// of task_dim(i) (3 x 3, nt x nt) values; set_gains' vector form checks its sizes.
 // Units: q [rad or m], v [rad/s or m/s], torques [N m or N], t [s], task errors in task units.
 #pragma once
 
@@ -74,8 +77,12 @@ std::vector<double> priority_matrix(const std::vector<std::string>& names, const
 Options qp_options(const Model& model, int mode, Vec tau_limit = Vec(), Vec damping = Vec(), double control_dt = 1e-3);
 
 // A controller written by the Python package (gproj_qp.export_controller: its model, tasks,
-// gains, targets, schedules and options, exactly as its compiled cycle holds them). One of
-// fixed / floating is set.
+// gains, targets, schedules and options, exactly as its compiled cycle holds them), primed as
+// the Python controller is when it is built: its cycles give the Python API's torques, bit for
+// bit, on the same states from the same first cycle. One of fixed / floating is set. A file
+// that is not one (truncated, a count that does not match its values, NaN, a value out of its
+// range, an unknown keyword or option) throws std::invalid_argument naming the file, the line
+// and what was wrong; a declared size is checked against the file before it is allocated.
 struct LoadedController {
   std::unique_ptr<Controller> fixed;
   std::unique_ptr<WholeBody> floating;
