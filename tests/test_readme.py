@@ -18,4 +18,10 @@ def test_the_readme_has_python_examples():
 @pytest.mark.parametrize("k", range(len(BLOCKS)))
 def test_readme_block_runs(k, monkeypatch):
     monkeypatch.chdir(README.parent)  # as a user runs them: from the checkout (its robots/, tests/data/)
-    exec(compile(BLOCKS[k], f"README.md block {k}", "exec"), {})
+    before = set(README.parent.iterdir())
+    try:
+        exec(compile(BLOCKS[k], f"README.md block {k}", "exec"), {})
+    finally:  # what a block wrote into the checkout (paper.gpc) is not left there
+        for path in set(README.parent.iterdir()) - before:
+            if path.is_file():
+                path.unlink()
