@@ -337,6 +337,23 @@ def test_load_controller_refuses_a_damaged_file(built, label, damage, says):
         assert re.search(r"', line \d+", out.stderr), out.stderr
 
 
+def test_load_controller_refusals_stay_short(built):
+    """A directory, and a file of binary garbage or one long line: said in a line, the file's
+    words cut to 40 printable characters."""
+    d = built["data"]
+    garbage = built["root"] / "garbage.gpc"
+    garbage.write_bytes(bytes(range(256)) * 400 + b"x" * 100000)
+    for path, says in ((built["root"], "is a directory"), (garbage, "not a gproj_qp controller file")):
+        out = _run([str(built["bin"] / "replay"), str(path), str(d / "lwr-swap.states.txt")], built["root"], timeout=60)
+        assert out.returncode == 2 and says in out.stderr and len(out.stderr) < 400, out.stderr[:1000]
+    long_line = built["root"] / "long-line.gpc"
+    long_line.write_text((d / "lwr-swap.gpc").read_text().replace("\nbuild\n", "\n" + "x" * 100000 + "\nbuild\n"))
+    out = _run([str(built["bin"] / "replay"), str(long_line), str(d / "lwr-swap.states.txt")], built["root"])
+    assert out.returncode == 2 and "unknown keyword 'xxxxxxxx" in out.stderr and len(out.stderr) < 400, out.stderr[
+        :1000
+    ]
+
+
 def test_load_controller_reads_every_double(built):
     """A subnormal number (as repr writes it) is read, not refused as out of range."""
     d = built["data"]

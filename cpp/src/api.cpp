@@ -5,7 +5,9 @@
 #include "gproj/api.hpp"
 
 #include <algorithm>
+#include <cctype>
 #include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <functional>
 #include <limits>
@@ -236,8 +238,15 @@ struct Reader {
   [[noreturn]] void fail(const std::string& what) const {
     std::string where = "controller file '" + path + "'";
     if (line_no > 0) where += ", line " + std::to_string(line_no);
-    if (!key.empty()) where += " (" + key + ")";
+    if (!key.empty()) where += " (" + shown(key) + ")";
     throw FileError(where + ": " + what);
+  }
+  // A word of the file in a message: at most 40 characters, unprintable ones as '?'.
+  static std::string shown(const std::string& w) {
+    std::string out = w.substr(0, 40);
+    for (char& c : out)
+      if (!std::isprint((unsigned char)c)) c = '?';
+    return w.size() > 40 ? out + "..." : out;
   }
   // The next line that is not blank (false at the end of the file); its keyword in `key`.
   bool next_line() {
@@ -255,7 +264,7 @@ struct Reader {
   void done() {
     std::string extra;
     if (in >> extra)
-      fail("more values than the line's counts declare (from '" + extra.substr(0, 40) +
+      fail("more values than the line's counts declare (from '" + shown(extra) +
            "' on): a count does not match its values");
   }
   std::string word(const std::string& what) {
@@ -273,7 +282,7 @@ struct Reader {
     double x = 0.0;
     s >> x;
     if (s.fail() || !(s >> std::ws).eof())
-      fail(what + ": '" + w.substr(0, 40) + "' is not a decimal number within a double's range (nor inf, -inf)");
+      fail(what + ": '" + shown(w) + "' is not a decimal number within a double's range (nor inf, -inf)");
     return x;
   }
   double finite(const std::string& what) {
@@ -289,7 +298,7 @@ struct Reader {
     s >> x;
     if (s.fail() || !(s >> std::ws).eof() || x < lo || x > hi)
       fail(what + ": expected a whole number in [" + std::to_string(lo) + ", " + std::to_string(hi) + "], got '" +
-           w.substr(0, 40) + "'");
+           shown(w) + "'");
     return (int)x;
   }
   std::vector<double> values(int n, const std::string& what, bool finite_only = true) {
@@ -407,6 +416,9 @@ void check_options(Reader& r, const Options& o) {
 //   prime Q0 | contact_schedule K INITIAL T1S T2S TARGETS | end
 // The model, options, tasks and contacts come before 'build', the rest after it.
 LoadedController load_controller(const std::string& path) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec))
+    throw std::invalid_argument("the controller file '" + path + "' is a directory");
   std::ifstream f(path, std::ios::binary);
   if (!f) throw std::invalid_argument("cannot open the controller file '" + path + "'");
   Reader r{f, path};
@@ -417,7 +429,7 @@ LoadedController load_controller(const std::string& path) {
   if (r.key != "gproj-controller")
     r.fail("not a gproj_qp controller file (its first line is not 'gproj-controller 1')");
   const std::string version = r.word("version");
-  if (version != "1") r.fail("version '" + version.substr(0, 20) + "': this library reads version 1");
+  if (version != "1") r.fail("version '" + Reader::shown(version) + "': this library reads version 1");
   r.done();
   LoadedController out;
   std::shared_ptr<Model> model;
@@ -449,7 +461,7 @@ LoadedController load_controller(const std::string& path) {
       } else if (key == "kind") {
         before_build();
         const std::string k = r.word("kind");
-        if (k != "fixed" && k != "floating") r.fail("kind must be fixed or floating, got '" + k.substr(0, 40) + "'");
+        if (k != "fixed" && k != "floating") r.fail("kind must be fixed or floating, got '" + Reader::shown(k) + "'");
         floating = k == "floating";
       } else if (key == "model") {
         before_build();
@@ -592,7 +604,7 @@ LoadedController load_controller(const std::string& path) {
         auto v = [](const Vec& x) { return std::vector<double>(x.data(), x.data() + x.size()); };
         timeline().set_contact(k, initial, v(t1), v(t2), v(tg));
       } else {
-        r.fail("unknown keyword '" + key.substr(0, 40) + "'");
+        r.fail("unknown keyword '" + Reader::shown(key) + "'");
       }
       r.done();
     } catch (const FileError&) {
