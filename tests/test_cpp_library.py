@@ -171,6 +171,8 @@ def test_api_checks_and_no_allocation_in_any_mode(built):
     assert "FAILED" not in out.stdout and "every check holds" in out.stdout
     assert len(re.findall(r"0 allocations, 0 failed", out.stdout)) == 6  # 3 modes x 2 limit scales
     assert len(re.findall(r"failed cycles \(codes -1, -2\) flagged, 0 allocations", out.stdout)) == 6
+    assert len(re.findall(r"a non-finite time fails the cycle \(code -1\), the next one runs", out.stdout)) == 6
+    assert len(re.findall(r"ok +mode \d: a limited cycle \(code 2\), 0 allocations", out.stdout)) == 2
 
 
 @pytest.mark.parametrize("from_file", [False, True])

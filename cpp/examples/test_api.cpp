@@ -122,6 +122,30 @@ int main(int argc, char** argv) {
             "mode " + std::to_string(mode) + ": failed cycles (codes " + std::to_string(code_state) + ", " +
                 std::to_string(code_task) + ") flagged, " + std::to_string((long)allocations) + " allocations");
       if (mode != gproj::kAnalytical && scale < 1.0) check(solved > 100, "the binding limits made the QP solve");
+      c.set_target(1, ee, zero.data(), zero.data());
+      allocations = 0;
+      counting = true;
+      const int code_time = c.step_at(q, v, nan);  // a clock gone wrong
+      counting = false;
+      const int code_after = c.step_at(q, v, 2.302);
+      check(code_time == gproj::kNonFiniteState && c.status != "non-finite time" && code_after >= 0 && allocations == 0,
+            "mode " + std::to_string(mode) + ": a non-finite time fails the cycle (code " + std::to_string(code_time) +
+                "), the next one runs");
+      if (mode != gproj::kAnalytical && scale < 1.0) {
+        // a limited cycle, the first of its kind: j2 past its stop and still moving out, its
+        // bounds beyond what the torque limits can reach (certified infeasible, relaxed)
+        c.set_target(1, ee, zero.data(), zero.data());
+        state(2400);
+        q[1] = model->upperPositionLimit[1] + 0.2;
+        v[1] = 2.0;
+        allocations = 0;
+        counting = true;
+        const int code_limited = c.step_at(q, v, 2.4);
+        counting = false;
+        check(code_limited == gproj::kLimited && allocations == 0 && c.message.find("missed by") != std::string::npos,
+              "mode " + std::to_string(mode) + ": a limited cycle (code " + std::to_string(code_limited) + "), " +
+                  std::to_string((long)allocations) + " allocations: " + c.message.substr(0, 80));
+      }
     }
   }
   std::printf("%s\n", failures ? "test_api: FAILED" : "test_api: every check holds");

@@ -192,6 +192,7 @@ Controller::Controller(std::shared_ptr<Model> model, std::vector<TaskSpec> tasks
     for (int i = 0; i < nt_; ++i) hblocks_.emplace_back(i * n, n);
   for (int k = 0; k < ns_ + nu_; ++k) hblocks_.emplace_back(nx_ - ns_ - nu_ + k, 1);
   s.qp = std::make_unique<BudgetedQP>(nx_, 0, n_in_, hblocks_);
+  s.hard_conflict.reserve((size_t)n_in_ + 1);  // (copied from the hard solve's: no allocation)
   s.A0 = Mat::Zero(0, nx_);
   s.b0 = Vec::Zero(0);
   if (ns_ + nu_ > 0) {
@@ -260,8 +261,9 @@ int Controller::step(const double* q, const double* v, const double* alpha) {
 
 int Controller::step_at(const double* q, const double* v, double t) {
   const Clock::time_point t0 = Clock::now();
-  timeline.evaluate(t, 0.0);
-  if (timeline.has_paths())
+  bad_time_ = !std::isfinite(t);  // (the schedules keep their last values; the cycle fails)
+  if (!bad_time_) timeline.evaluate(t, 0.0);
+  if (!bad_time_ && timeline.has_paths())
     for (int i = 0; i < nt_; ++i)
       if (timeline.path_kind(i))
         impl_->tasks.set_target(i, timeline.p[i].data(), timeline.v[i].data(), timeline.a[i].data());
@@ -960,6 +962,10 @@ int Controller::cycle(const double* q, const double* v, const double* alpha) {
   stage_times.fill(0.0);
   if (!all_finite(q, impl_->model->nq) || !all_finite(v, nv_))
     return fail(kNonFiniteState, "non-finite state", "the measured q or dq contains NaN or inf");
+  if (bad_time_) {
+    bad_time_ = false;
+    return fail(kNonFiniteState, "non-finite time", "the cycle's time t is NaN or inf");
+  }
   // (before the model terms: an implausible state is never computed with, nor kept as valid)
   if (!plausible(q, v, nv_, false, o_.plausible_q_lo, o_.plausible_q_hi, o_.plausible_v_abs, 0.0, 0.0, 0.0))
     return fail(kImplausibleState, "implausible state", "the measured q or dq lies beyond its plausible bounds");

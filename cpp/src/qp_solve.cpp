@@ -78,6 +78,7 @@ BudgetedQP::BudgetedQP(int nx, int n_eq, int n_in, std::vector<std::pair<int, in
   s.perm.assign(nr, 0);
   s.idx.reserve(nr);
   s.chk = Vec::Zero(nr);
+  conflict.reserve((size_t)nr + 1);  // (a certificate names at most every row, plus one)
   s.GJ = s.GR = Mat::Zero(nx, nx);
   s.gd = s.gz = s.gr = s.gu = s.gn = s.gy = Vec::Zero(nx);
   s.grn = Vec::Zero(nr);

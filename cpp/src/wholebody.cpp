@@ -395,12 +395,13 @@ int WholeBody::step(const double* q, const double* v, const double* alpha, const
 int WholeBody::step_at(const double* q, const double* v, double t, double lag) {
   const auto t0 = std::chrono::steady_clock::now();
   Timeline& tl = timeline;
-  tl.evaluate(t, lag);
-  if (tl.has_paths())
+  bad_time_ = !std::isfinite(t) || !std::isfinite(lag);  // (the schedules keep their last values; the cycle fails)
+  if (!bad_time_) tl.evaluate(t, lag);
+  if (!bad_time_ && tl.has_paths())
     for (int i = 0; i < nt_; ++i)
       if (tl.path_kind(i)) impl_->tasks.set_target(i, tl.p[i].data(), tl.v[i].data(), tl.a[i].data());
   const double sampled = seconds_since(t0);
-  impl_->mass.t = t;
+  if (!bad_time_) impl_->mass.t = t;
   const int code = cycle(q, v, tl.alpha.data(), tl.s.data(), tl.engaging.data());
   pack(tl.alpha.data(), tl.s.data());
   mark_moved(code, tl.s.data());
@@ -532,6 +533,10 @@ int WholeBody::cycle(const double* q, const double* v, const double* alpha, cons
   };
   if (!all_finite(q, nq_) || !all_finite(v, nv_))
     return fail(kNonFiniteState, "non-finite state", "the measured q or dq contains NaN or inf");
+  if (bad_time_) {
+    bad_time_ = false;
+    return fail(kNonFiniteState, "non-finite time", "the cycle's time t or the activations' lag is NaN or inf");
+  }
   if (!plausible(q, v, na_, true, o_.plausible_q_lo, o_.plausible_q_hi, o_.plausible_v_abs,
                  o_.plausible_quaternion_tol, o_.plausible_base_p, o_.plausible_base_v))
     return fail(kImplausibleState, "implausible state", "the measured q or dq lies beyond its plausible bounds");

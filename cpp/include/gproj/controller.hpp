@@ -191,6 +191,7 @@ class Controller {
   struct Impl;
   std::unique_ptr<Impl> impl_;
   int nv_, m_, nt_, nx_, n_in_, ns_, nu_ = 0;
+  bool bad_time_ = false;  // step_at's t is not finite: the cycle fails (non-finite state)
   bool relaxed_ = false;  // the last solve needed the slacks (its rows could not all hold)  // ns_: joint-bound slacks, nu_: user rows (each a slack)
   Options o_;
   std::vector<int> row0_;

@@ -119,6 +119,7 @@ class WholeBody {
  private:
   std::unique_ptr<Impl> impl_;
   int nv_, nq_, na_, m_, nt_, nc_, nf_, nx_, n_in_;
+  bool bad_time_ = false;  // step_at's t or lag is not finite: the cycle fails (non-finite state)
   Options o_;
   RowMat J_;
   std::vector<double> P_;
