@@ -47,12 +47,16 @@ find_package(pinocchio 4.1.0 EXACT CONFIG REQUIRED)
 set(GPROJ_COMPILE_JOB_MB 2200 CACHE STRING "memory budgeted per compile job [MiB]")
 cmake_host_system_information(RESULT _gproj_free_mb QUERY AVAILABLE_PHYSICAL_MEMORY)
 math(EXPR _gproj_jobs "${_gproj_free_mb} / ${GPROJ_COMPILE_JOB_MB}")
+cmake_host_system_information(RESULT _gproj_cores QUERY NUMBER_OF_LOGICAL_CORES)
+if(_gproj_jobs GREATER _gproj_cores)
+  set(_gproj_jobs ${_gproj_cores})
+endif()
 if(_gproj_jobs LESS 1)
   set(_gproj_jobs 1)
 endif()
 set_property(GLOBAL APPEND PROPERTY JOB_POOLS gproj_compile=${_gproj_jobs})
 set(CMAKE_JOB_POOL_COMPILE gproj_compile)
-message(STATUS "gproj_qp: at most ${_gproj_jobs} compile jobs at once (${_gproj_free_mb} MiB free, ${GPROJ_COMPILE_JOB_MB} MiB each)")
+message(STATUS "gproj_qp: at most ${_gproj_jobs} compile jobs at once (${_gproj_cores} cores, ${_gproj_free_mb} MiB free, ${GPROJ_COMPILE_JOB_MB} MiB each)")
 
 # The controller library (cpp/src): a static library, installed with its headers and a
 # CMake package (find_package(gproj_qp) from a C++ program: see cpp/examples); the Python
