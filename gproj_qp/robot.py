@@ -149,7 +149,7 @@ def available_robots() -> tuple[str, ...]:
 #: what names a robot, for the messages of load_robot and the command line
 ROBOT_FORMS = (
     "a robot here is a URDF file (.urdf), an MJCF file (.xml), a shipped robot's name (gproj-qp list), or "
-    "erd:<name> for a robot of example-robot-data (erd:ur10, erd:talos; pip install example-robot-data)"
+    "erd:<name> for a robot of example-robot-data (erd:ur10, erd:talos; pip install 'gproj-qp[erd]')"
 )
 _MESH_SUFFIXES = (".stl", ".obj", ".dae", ".ply", ".msh", ".glb", ".gltf", ".off", ".3mf", ".fbx", ".3ds", ".blend")
 

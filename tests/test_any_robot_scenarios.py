@@ -23,7 +23,7 @@ try:
 except g.ModelError:  # pragma: no cover - an optional package
     HAVE_ERD = False
 needs_erd = pytest.mark.skipif(
-    not HAVE_ERD, reason="example-robot-data is not installed (pip install example-robot-data)"
+    not HAVE_ERD, reason="example-robot-data is not installed (pip install 'gproj-qp[erd]')"
 )
 
 

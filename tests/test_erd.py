@@ -30,7 +30,7 @@ try:
 except g.ModelError:  # pragma: no cover - an optional package
     ERD = None
 needs_erd = pytest.mark.skipif(
-    ERD is None, reason="example-robot-data is not installed (pip install example-robot-data)"
+    ERD is None, reason="example-robot-data is not installed (pip install 'gproj-qp[erd]')"
 )
 
 
