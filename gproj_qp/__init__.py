@@ -87,6 +87,7 @@ def __getattr__(name: str):
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_HARNESS))
 
+
 __all__ = [
     "AnalyticalController",
     "CoMTask",

@@ -22,9 +22,7 @@ try:
     HAVE_ERD = True
 except g.ModelError:  # pragma: no cover - an optional package
     HAVE_ERD = False
-needs_erd = pytest.mark.skipif(
-    not HAVE_ERD, reason="example-robot-data is not installed (pip install 'gproj-qp[erd]')"
-)
+needs_erd = pytest.mark.skipif(not HAVE_ERD, reason="example-robot-data is not installed (pip install 'gproj-qp[erd]')")
 
 
 def test_tip_and_base_name_frames_without_knowing_the_robot():

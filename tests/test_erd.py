@@ -29,9 +29,7 @@ try:
     ERD = erd.erd_robots_dir()
 except g.ModelError:  # pragma: no cover - an optional package
     ERD = None
-needs_erd = pytest.mark.skipif(
-    ERD is None, reason="example-robot-data is not installed (pip install 'gproj-qp[erd]')"
-)
+needs_erd = pytest.mark.skipif(ERD is None, reason="example-robot-data is not installed (pip install 'gproj-qp[erd]')")
 
 
 @pytest.fixture(autouse=True)

@@ -8,6 +8,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 HARNESS = (
     "gproj_qp.scenario",
     "gproj_qp.simulation",
@@ -44,10 +46,9 @@ def test_a_controller_without_the_harness():
 import numpy as np
 import gproj_qp as g
 robot = g.load_robot("lwr4")
-stack = g.TaskStack(
-    [g.PostureTask("posture", robot, kp=5.0, kd=0.01), g.PositionTask("ee", robot, "ee", [0.6762, 0.047, 0.3781], kp=300.0, kd=80.0)],
-    priority="posture > ee",
-)
+posture = g.PostureTask("posture", robot, kp=5.0, kd=0.01)
+ee = g.PositionTask("ee", robot, "ee", [0.6762, 0.047, 0.3781], kp=300.0, kd=80.0)
+stack = g.TaskStack([posture, ee], priority="posture > ee")
 for backend in ("analytical", "qp"):
     res = g.make_controller(backend, robot, stack).compute(robot.q0, np.zeros(robot.nv), 0.0)
     assert np.all(np.isfinite(res.tau))
@@ -61,12 +62,8 @@ def test_the_harness_names_still_resolve():
 
     assert g.load_scenario("icra2015-static").name == "icra2015-static"
     assert "load_scenario" in dir(g) and callable(g.Simulation) and callable(g.run_sweep)
-    try:
+    with pytest.raises(AttributeError, match="no_such_name"):
         g.no_such_name  # noqa: B018
-    except AttributeError as e:
-        assert "no_such_name" in str(e)
-    else:  # pragma: no cover
-        raise AssertionError("an unknown attribute must raise AttributeError")
 
 
 def test_a_harness_submodule_by_attribute():
