@@ -228,7 +228,9 @@ def test_a_killed_worker_reruns_its_run_and_leaves_the_others_intact(tmp_path, e
 
 
 def test_a_run_whose_worker_dies_beyond_its_retries_is_marked_crashed(tmp_path):
-    spec = sweep_from_dict(_spec(duration=3.0, samples=1, retries=0))
+    # 20 s of simulation (~2 s of compute): a 3 s run could end before the kill landed, 0.3 s
+    # after its start (CI saw it 'ok'); none is rerun here, so the margin costs one run
+    spec = sweep_from_dict(_spec(duration=20.0, samples=1, retries=0))
     killed: list[int] = []
     watcher = threading.Thread(target=_kill_first_started, args=(tmp_path, killed))
     watcher.start()
