@@ -76,10 +76,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import mujoco
 import numpy as np
 import pinocchio as pin
 
+from ._lazy import lazy_module
 from .errors import GprojError, ModelError, UnknownFrameError, UnknownRobotError
 from .model_size import ModelLimits, size_model_file
 from .resources import robots_dir
@@ -93,6 +93,11 @@ else:  # pragma: no cover
 
 if TYPE_CHECKING:
     from .state import RobotState
+
+if TYPE_CHECKING:
+    import mujoco
+else:
+    mujoco = lazy_module("mujoco")  # (imported when first used)
 
 __all__ = ["ROBOT_FORMS", "FrameInfo", "ModelAgreement", "Robot", "available_robots", "load_robot"]
 

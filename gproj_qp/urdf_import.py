@@ -39,12 +39,17 @@ import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import mujoco
 import numpy as np
 
+from ._lazy import lazy_module
 from .errors import ModelError
+
+if TYPE_CHECKING:
+    import mujoco
+else:
+    mujoco = lazy_module("mujoco")  # (imported when first used)
 
 __all__ = [
     "MESH_EXTRA",

@@ -1,6 +1,6 @@
 """The controller library apart from the lab: importing gproj_qp loads none of the harness
-(scenarios, the simulation, sweeps, run logs, figures, the viewer) nor matplotlib; the
-harness's names still resolve from the package when a program uses them."""
+(scenarios, the simulation, sweeps, run logs, figures, the viewer), nor matplotlib, nor
+MuJoCo; the harness's names still resolve from the package when a program uses them."""
 
 from __future__ import annotations
 
@@ -35,9 +35,10 @@ def _loaded_after(code: str) -> list[str]:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def test_import_loads_no_harness():
+def test_import_loads_no_harness_and_no_mujoco():
+    """MuJoCo too is imported only when a robot's plant is made (gproj_qp._lazy)."""
     loaded = set(_loaded_after("import gproj_qp"))
-    assert not loaded & set(HARNESS), sorted(loaded & set(HARNESS))
+    assert not loaded & {*HARNESS, "mujoco"}, sorted(loaded & {*HARNESS, "mujoco"})
 
 
 def test_a_controller_without_the_harness():
