@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import threading
 import time
 
 import numpy as np
@@ -208,8 +209,12 @@ def test_a_remote_viewer_answers_only_requests_with_its_token(tmp_path, monkeypa
         assert v.gate.refused == 12
         printed = []
 
-        def interrupt(_):
-            raise KeyboardInterrupt
+        real_sleep, main = viewer.time.sleep, threading.main_thread()
+
+        def interrupt(seconds):  # Ctrl-C in serve_forever's wait; the viewer's own threads sleep on
+            if threading.current_thread() is main:
+                raise KeyboardInterrupt
+            real_sleep(seconds)
 
         monkeypatch.setattr(viewer.time, "sleep", interrupt)
         assert viewer.serve_forever(v, print_fn=printed.append) == 0  # stops the viewer
