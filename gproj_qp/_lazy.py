@@ -4,9 +4,9 @@ loaded robot, the gains' check on it) without loading it when ``gproj_qp`` is im
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["lazy_module"]
+__all__ = ["lazy_module", "mujoco"]
 
 
 class _LazyModule:
@@ -23,3 +23,9 @@ class _LazyModule:
 def lazy_module(name: str) -> Any:
     """``name``'s module, imported at its first attribute's use."""
     return _LazyModule(name)
+
+
+if TYPE_CHECKING:
+    import mujoco
+else:
+    mujoco = lazy_module("mujoco")  # what the library's modules import (from ._lazy import mujoco)

@@ -90,7 +90,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ._lazy import lazy_module
+from ._lazy import mujoco
 from .errors import GainError, InputError
 from .tasks.base import Gain
 from .validation import as_float, as_vector
@@ -99,11 +99,6 @@ if TYPE_CHECKING:
     from .robot import Robot
     from .stack import TaskStack
     from .tasks.base import Task
-
-if TYPE_CHECKING:
-    import mujoco
-else:
-    mujoco = lazy_module("mujoco")  # (imported when first used)
 
 __all__ = [
     "CHECK_GAINS_MODES",

@@ -79,7 +79,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
-from ._lazy import lazy_module
+from ._lazy import mujoco
 from .errors import GprojError, ModelError, UnknownFrameError, UnknownRobotError
 from .model_size import ModelLimits, size_model_file
 from .resources import robots_dir
@@ -93,11 +93,6 @@ else:  # pragma: no cover
 
 if TYPE_CHECKING:
     from .state import RobotState
-
-if TYPE_CHECKING:
-    import mujoco
-else:
-    mujoco = lazy_module("mujoco")  # (imported when first used)
 
 __all__ = ["ROBOT_FORMS", "FrameInfo", "ModelAgreement", "Robot", "available_robots", "load_robot"]
 

@@ -39,17 +39,12 @@ import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from ._lazy import lazy_module
+from ._lazy import mujoco
 from .errors import ModelError
-
-if TYPE_CHECKING:
-    import mujoco
-else:
-    mujoco = lazy_module("mujoco")  # (imported when first used)
 
 __all__ = [
     "MESH_EXTRA",
